@@ -1,0 +1,159 @@
+//! [`ControllerCore`]: reference + velocity estimate + law, as one allocation-free step that
+//! the controller process and the in-process simulation both call, so they agree bit for bit.
+
+use nalgebra::Vector3;
+
+use super::{ControlError, ControlLaw, LawInput, VelocityEstimator, all_finite};
+use crate::config::{ControllerKind, StackConfig};
+use crate::dynamics::DeltaModel;
+use crate::kinematics::DeltaKinematics;
+use crate::trajectory::Trajectory;
+
+/// Everything one control cycle produced (published as the controller's state).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerStep {
+    /// Cycle index.
+    pub k: u64,
+    /// The commanded torque, before the gate, N m.
+    pub tau_cmd_nm: Vector3<f64>,
+    /// Reference angles `qd`, rad.
+    pub qd_rad: Vector3<f64>,
+    /// Reference velocity `qd_dot`, rad/s.
+    pub qd_dot_radps: Vector3<f64>,
+    /// Reference acceleration `qd_ddot`, rad/s^2.
+    pub qd_ddot_radps2: Vector3<f64>,
+    /// Reference plate position `Xd`, m.
+    pub xd_m: Vector3<f64>,
+    /// Plate position from the measured angles, `FK(q_meas)`, m.
+    pub x_meas_m: Vector3<f64>,
+    /// Cartesian error `Xd - FK(q_meas)`, m (paper eq. 24).
+    pub e_x_m: Vector3<f64>,
+    /// Joint error `qd - q_meas`, rad (paper eq. 6 and 25).
+    pub e_q_rad: Vector3<f64>,
+    /// The shared velocity estimate `q_dot_hat`, rad/s.
+    pub qdot_est_radps: Vector3<f64>,
+    /// Sliding variable `s = e_dot + lambda e`, rad/s.
+    pub s: Vector3<f64>,
+    /// The law's integral term before this cycle's update (N m; rad/s^2 for ST-SMC).
+    pub w: Vector3<f64>,
+    /// The parameters `[I_arm, m_tp, m_req]` the law used (the estimate for AFF-ST-SMC, the
+    /// nominal values otherwise).
+    pub theta_hat: Vector3<f64>,
+}
+
+/// Reference, shared velocity estimate, and the selected law.
+#[derive(Debug, Clone)]
+pub struct ControllerCore {
+    kin: DeltaKinematics,
+    model: DeltaModel,
+    trajectory: Trajectory,
+    estimator: VelocityEstimator,
+    law: ControlLaw,
+    lambda_per_s: f64,
+    period_s: f64,
+    last_k: Option<u64>,
+}
+
+impl ControllerCore {
+    /// The controller of `cfg.run.controller` on the scenario `cfg.run.scenario`, with the
+    /// nominal model of `cfg.robot`. The configuration should have passed
+    /// [`StackConfig::validate`]; the values the controller relies on are checked again.
+    pub fn new(cfg: &StackConfig) -> Result<Self, ControlError> {
+        Self::with_kind(cfg, cfg.run.controller)
+    }
+
+    /// As [`ControllerCore::new`], for another law than the configured one.
+    pub fn with_kind(cfg: &StackConfig, kind: ControllerKind) -> Result<Self, ControlError> {
+        let period_s = cfg.period_s();
+        if !(period_s.is_finite() && period_s > 0.0) {
+            return Err(ControlError::InvalidConfig("run.period_ns"));
+        }
+        let lambda_per_s = cfg.control.lambda_per_s;
+        if !(lambda_per_s.is_finite() && lambda_per_s > 0.0) {
+            return Err(ControlError::InvalidConfig("control.lambda_per_s"));
+        }
+        let kin = DeltaKinematics::new(&cfg.robot);
+        let model = DeltaModel::new(&cfg.robot);
+        let trajectory = Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)?;
+        let law = ControlLaw::new(kind, &cfg.control, &model.theta);
+        Ok(Self {
+            kin,
+            model,
+            trajectory,
+            estimator: VelocityEstimator::new(&cfg.control.velocity),
+            law,
+            lambda_per_s,
+            period_s,
+            last_k: None,
+        })
+    }
+
+    /// The reference trajectory.
+    pub fn trajectory(&self) -> &Trajectory {
+        &self.trajectory
+    }
+
+    /// The controller's nominal model.
+    pub fn model(&self) -> &DeltaModel {
+        &self.model
+    }
+
+    /// The law and its state.
+    pub fn law(&self) -> &ControlLaw {
+        &self.law
+    }
+
+    /// One control cycle for sample `k` (taken at `t = k * period`): reference at `t`,
+    /// errors, shared velocity estimate, law. `k` must increase from call to call; a gap
+    /// (lost samples) is handled by using `dt = (k - k_prev) * period`. On error the
+    /// controller's state is unchanged except for the estimator, and the caller should stop.
+    pub fn step(
+        &mut self,
+        k: u64,
+        q_meas_rad: &Vector3<f64>,
+    ) -> Result<ControllerStep, ControlError> {
+        if !all_finite(q_meas_rad) {
+            return Err(ControlError::NonFiniteMeasurement);
+        }
+        let dt_s = match self.last_k {
+            Some(last) if k <= last => return Err(ControlError::OutOfOrder { k, last }),
+            Some(last) => (k - last) as f64 * self.period_s,
+            None => self.period_s,
+        };
+        let t_s = k as f64 * self.period_s;
+        let reference = self.trajectory.joint(t_s)?;
+        let x_meas_m = self.kin.forward(q_meas_rad)?;
+        let e_rad = reference.q_rad - q_meas_rad;
+        let qdot_est_radps =
+            self.estimator
+                .update(q_meas_rad, &reference.q_rad, &reference.qd_radps, dt_s);
+        let e_dot_radps = reference.qd_radps - qdot_est_radps;
+        let s_radps = e_dot_radps + self.lambda_per_s * e_rad;
+        let input = LawInput {
+            q_meas_rad: *q_meas_rad,
+            reference,
+            e_rad,
+            e_dot_radps,
+            s_radps,
+            lambda_per_s: self.lambda_per_s,
+            dt_s,
+        };
+        let out = self.law.step(&self.model, &input)?;
+        self.last_k = Some(k);
+        Ok(ControllerStep {
+            k,
+            tau_cmd_nm: out.tau_nm,
+            qd_rad: reference.q_rad,
+            qd_dot_radps: reference.qd_radps,
+            qd_ddot_radps2: reference.qdd_radps2,
+            xd_m: reference.x_m,
+            x_meas_m,
+            e_x_m: reference.x_m - x_meas_m,
+            e_q_rad: e_rad,
+            qdot_est_radps,
+            s: s_radps,
+            w: out.w,
+            theta_hat: out.theta_hat,
+        })
+    }
+}
