@@ -1,0 +1,61 @@
+//! The controller process: takes sensor sample k, runs the selected law
+//! (`delta_core::control::ControllerCore`), publishes `torque_cmd` k and `controller_state` k.
+//!
+//! - [`rt_loop`]: the realtime loop (owns the 1 ms clock: absolute sleep, optional
+//!   sleep-then-spin, bounded poll for the sensor sample, sleeps every cycle).
+//! - [`lockstep`]: the lockstep loop (waits for sensor k, answers, no sleeping).
+//! - [`publish`]: turning a `ControllerStep` into the wire payloads.
+//!
+//! Neither loop allocates, logs or waits on a non-real-time peer once it runs; what happened
+//! is returned as a [`LoopReport`] and logged by `main` after the loop.
+
+pub mod lockstep;
+pub mod publish;
+pub mod rt_loop;
+
+use delta_core::control::ControlError;
+use delta_ipc::IpcError;
+use delta_ipc::rt::RtError;
+use thiserror::Error;
+
+/// Why the controller stopped with an error.
+#[derive(Debug, Error)]
+pub enum ControllerError {
+    /// The control law could not be built from the configuration.
+    #[error("cannot build the control law: {0}")]
+    Setup(#[from] ControlError),
+    /// IPC set-up or transport failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// A required real-time setting could not be obtained.
+    #[error(transparent)]
+    Rt(#[from] RtError),
+    /// Realtime mode needs the start time.
+    #[error("realtime mode needs --t0-ns (the monotonic start time, given by the supervisor)")]
+    MissingT0,
+    /// The sensor stream stopped in lockstep mode.
+    #[error("no sensor sample {cycle} within {timeout_ms} ms: the plant is gone")]
+    PeerTimeout {
+        /// Cycle waited for.
+        cycle: u64,
+        /// Timeout.
+        timeout_ms: u64,
+    },
+}
+
+/// What a loop did, for the log after the run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LoopReport {
+    /// Cycles answered with a command.
+    pub cycles_done: u64,
+    /// Cycles answered with the last (stale) sensor sample.
+    pub stale_cycles: u64,
+    /// Cycles skipped because the loop woke more than a period late.
+    pub skipped_cycles: u64,
+    /// Cycles in which the control law failed (zero torque sent, flagged).
+    pub law_errors: u64,
+    /// Sensor samples lost on the way (seq gaps).
+    pub sensor_gaps: u64,
+    /// The loop ended on a stop request.
+    pub stopped: bool,
+}

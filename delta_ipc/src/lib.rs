@@ -1,0 +1,96 @@
+//! delta_ipc: the IPC contract of delta-rt, the only coupling between its processes.
+//!
+//! Transport: iceoryx2 0.10 publish-subscribe (zero-copy shared memory) plus one event service
+//! per wake-up topic. Service names are `<instance>/<topic>` (instance: `--instance`, default
+//! `delta`, checked by `delta_core::config::validate_instance_name`), events
+//! `<instance>/<topic>/ready`.
+//!
+//! # Topics
+//!
+//! | topic | type name | from -> to | per cycle k |
+//! | --- | --- | --- | --- |
+//! | `sensor` | `delta_rt.SensorSample.v1` | plant -> controller, supervisor, recorder | q at T0 + k period |
+//! | `torque_cmd` | `delta_rt.TorqueCmd.v1` | controller -> supervisor, recorder | the law's torque |
+//! | `torque` | `delta_rt.GatedTorque.v1` | supervisor -> plant, recorder | the gated torque |
+//! | `controller_state` | `delta_rt.ControllerState.v1` | controller -> supervisor, recorder | references, errors, s, w, theta_hat, timing |
+//! | `supervisor_state` | `delta_rt.SupervisorState.v1` | supervisor -> recorder | mode, fault, misses, counters |
+//! | `events` | `delta_rt.Event.v1` | supervisor -> recorder | on change only |
+//!
+//! # Fields and units
+//!
+//! | type | field | unit / meaning |
+//! | --- | --- | --- |
+//! | all | `seq` | cycle index k (events: running number; `cycle` is k) |
+//! | all but events | `t_sample_ns` | monotonic ns at which the data was valid (lockstep: k period_ns) |
+//! | SensorSample | `t_publish_ns` | monotonic ns, publication |
+//! | SensorSample | `q_rad[3]` | measured angles, rad |
+//! | SensorSample | `tau_applied_nm[3]`, `tau_applied_seq` | torque in effect, N m, and its seq |
+//! | SensorSample | `flags` | bit 0 watchdog tripped (torque off), bit 1 no torque yet |
+//! | SensorSample | `torque_gaps` | gated torques lost (seq gaps), total |
+//! | TorqueCmd | `t_sensor_recv_ns`, `t_wake_ns`, `t_publish_ns` | monotonic ns of each stage |
+//! | TorqueCmd | `tau_nm[3]` | commanded torque, N m (unlimited) |
+//! | TorqueCmd | `flags` | bit 0 sensor stale (last sample reused), bit 1 law error |
+//! | GatedTorque | `t_cmd_publish_ns`, `t_gate_recv_ns`, `t_gate_publish_ns` | monotonic ns |
+//! | GatedTorque | `tau_nm[3]` | torque to apply, N m, within the limit |
+//! | GatedTorque | `mode`, `verdict` | 0 normal / 1 safe stop / 2 off; 0 pass / 1 clamped / 2 fault / 3 n.a. |
+//! | ControllerState | `qd_rad`, `qd_dot_radps`, `q_meas_rad`, `qdot_est_radps` | rad, rad/s |
+//! | ControllerState | `xd_m`, `x_meas_m`, `e_x_m`; `e_q_rad` | m; rad |
+//! | ControllerState | `s`, `w`, `theta_hat`, `tau_cmd_nm` | rad/s, N m, [kg m^2, kg, kg m], N m |
+//! | ControllerState | `wake_latency_ns`, `compute_ns`, `flags`, `sensor_gaps` | ns, ns, as TorqueCmd, total |
+//! | SupervisorState | `t_ns`, `state`, `fault_reason`, `fault_cycle` | ns, [`SupervisorMode`], [`reason`], k |
+//! | SupervisorState | `deadline_late_total`, `deadline_missed_total`, `consecutive_misses` | cycles |
+//! | SupervisorState | `max_abs_tau_nm`, `cycles_gated`, `cycles_clamped`, `cmd_gaps` | N m, cycles |
+//! | Event | `cycle`, `t_ns`, `kind`, `reason`, `joint`, `value`, `message[64]` | k, ns, [`EventKind`], [`reason`], 0-2 or none, f64, UTF-8 |
+//!
+//! # Protocol
+//!
+//! - realtime: the plant samples at T0 + k period and publishes sensor k; the controller wakes
+//!   at T0 + k period + phase offset, polls for sensor k for at most `sensor_wait_us` (reuses
+//!   the last sample and flags `sensor stale` if it did not come), publishes torque_cmd k and
+//!   controller_state k; the supervisor gates torque_cmd k on its event, checks the deadline
+//!   (arrival - t_sample_ns > `deadline_us`: late), publishes torque k; the plant applies it
+//!   when it arrives (zero-order hold, real transport delay).
+//! - lockstep: the same messages; each process waits for its peer (bounded spin, then the
+//!   event), nobody sleeps, nothing is dropped (blocking delivery).
+//!
+//! See [`services`] for the buffer, overflow and backpressure choices, [`rt`] for the
+//! real-time set-up, [`clock`] for time, [`signal`] for SIGINT/SIGTERM.
+
+pub mod clock;
+pub mod payload;
+pub mod ports;
+pub mod rt;
+pub mod seq;
+pub mod services;
+pub mod signal;
+
+pub use payload::*;
+pub use ports::{
+    ControllerPorts, Incoming, Outgoing, PlantPorts, RecorderPorts, SupervisorPorts, Wake,
+    open_controller_ports, open_plant_ports, open_recorder_ports, open_supervisor_ports,
+};
+pub use seq::SeqTracker;
+pub use services::{IpcError, Peers, Role, StackNode, Topic};
+
+/// How long a lockstep process waits for its peer before giving up, ns. Generous: a lockstep
+/// peer answers in microseconds; this only bounds the wait when a peer hangs.
+pub const LOCKSTEP_PEER_TIMEOUT_NS: u64 = 10_000_000_000;
+
+/// How long processes wait for their peers to connect at start-up, ms.
+pub const CONNECT_TIMEOUT_MS: u64 = 10_000;
+
+/// Fault reason codes on the wire (`SupervisorState::fault_reason`, `Event::reason`): the
+/// stable codes of `delta_core::gate::FaultReason::code()` (1 non-finite torque, 2 torque limit
+/// exceeded, 3 deadline misses, 4 controller dead, 5 controller silent, 6 plant dead, 7 sensor
+/// invalid, 8 stop requested, 9 controller error, 10 recorder dead), 0 for none.
+pub mod reason {
+    pub use delta_core::gate::FaultReason;
+
+    /// No fault.
+    pub const NONE: u32 = 0;
+
+    /// The wire code of a reason.
+    pub fn code(reason: Option<FaultReason>) -> u32 {
+        reason.map_or(NONE, FaultReason::code)
+    }
+}

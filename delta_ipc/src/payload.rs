@@ -1,0 +1,446 @@
+//! The payloads that cross process boundaries.
+//!
+//! Rules (checked by the tests at the bottom of this file):
+//! - `#[repr(C)]`, `Copy`, fixed size, no pointers, no heap: they live in shared memory.
+//! - Each carries an explicit iceoryx2 type name `delta_rt.<Type>.v<N>`; `N` is bumped whenever
+//!   a field changes, so a process built against another layout is refused at connect time
+//!   (iceoryx2 compares the type name, the size and the alignment).
+//! - Every payload carries `seq` (the cycle index it belongs to) and `t_sample_ns`, the
+//!   monotonic time at which its data was valid, plus the time it passed each stage, so the
+//!   latency of each hop can be computed from a log alone.
+//! - Times are `u64` nanoseconds of `CLOCK_MONOTONIC` in realtime mode; in lockstep mode they
+//!   are virtual (`k * period_ns`) for `t_sample_ns` and monotonic for the stage stamps.
+//! - Flags are `u32` bit sets (not `bool`) so that the layout has no padding surprises.
+//!
+//! See the crate docs for the table of topics, fields and units.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Marker value of "no sequence number yet" (e.g. no torque applied so far).
+pub const NO_SEQ: u64 = u64::MAX;
+
+/// `SensorSample::flags`: the plant's watchdog has turned the torque off.
+pub const SENSOR_FLAG_WATCHDOG: u32 = 1 << 0;
+/// `SensorSample::flags`: the torque applied during the last period was zero because no gated
+/// torque has been received yet (start-up).
+pub const SENSOR_FLAG_NO_TORQUE_YET: u32 = 1 << 1;
+
+/// Topic `sensor`: what the plant (or a hardware driver) measured at the start of cycle `seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("delta_rt.SensorSample.v1")]
+pub struct SensorSample {
+    /// Cycle index k.
+    pub seq: u64,
+    /// Time the angles were sampled (T0 + k period), ns.
+    pub t_sample_ns: u64,
+    /// Time the sample was published, monotonic ns.
+    pub t_publish_ns: u64,
+    /// Measured joint angles (quantised, noisy), rad.
+    pub q_rad: [f64; 3],
+    /// Torque applied at the end of the previous period (after the watchdog), N m.
+    pub tau_applied_nm: [f64; 3],
+    /// `seq` of the gated torque that was in effect at the sampling instant ([`NO_SEQ`]: none).
+    pub tau_applied_seq: u64,
+    /// Bit set of `SENSOR_FLAG_*`.
+    pub flags: u32,
+    /// Gated torques that arrived with a seq gap (dropped on the way), total.
+    pub torque_gaps: u32,
+}
+
+/// Topic `torque_cmd`: what the controller wants for cycle `seq` (not limited: limits live in
+/// the supervisor's gate).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("delta_rt.TorqueCmd.v1")]
+pub struct TorqueCmd {
+    /// Cycle index k (same as the sensor sample it answers).
+    pub seq: u64,
+    /// `t_sample_ns` of sensor sample k (copied), ns.
+    pub t_sample_ns: u64,
+    /// Time the controller received sensor sample k, monotonic ns.
+    pub t_sensor_recv_ns: u64,
+    /// Time the controller woke up for cycle k, monotonic ns.
+    pub t_wake_ns: u64,
+    /// Time this command was published, monotonic ns.
+    pub t_publish_ns: u64,
+    /// Commanded joint torques, N m.
+    pub tau_nm: [f64; 3],
+    /// Bit set of `CMD_FLAG_*`.
+    pub flags: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// `TorqueCmd::flags` / `ControllerState::flags`: sensor sample k did not arrive in time; the
+/// last sample was reused.
+pub const CMD_FLAG_SENSOR_STALE: u32 = 1 << 0;
+/// `TorqueCmd::flags` / `ControllerState::flags`: the control law failed (e.g. a kinematic
+/// error); the torque is zero and the supervisor treats it as a fault.
+pub const CMD_FLAG_LAW_ERROR: u32 = 1 << 1;
+
+/// Mode of a gated torque.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TorqueMode {
+    /// The controller's command, after the gate.
+    Normal = 0,
+    /// The supervisor's safe stop (gravity compensation plus damping).
+    SafeStop = 1,
+    /// Torque off.
+    Off = 2,
+}
+
+impl TorqueMode {
+    /// Decodes the wire value; unknown values read as `Off` (the safe side).
+    pub fn from_code(code: u32) -> Self {
+        match code {
+            0 => Self::Normal,
+            1 => Self::SafeStop,
+            _ => Self::Off,
+        }
+    }
+}
+
+/// Verdict of the gate on a command, as carried on the wire.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GateVerdictCode {
+    /// Within limits, forwarded unchanged.
+    Pass = 0,
+    /// Beyond the limit but within the tolerance: clamped.
+    Clamped = 1,
+    /// Fault: the command was not forwarded.
+    Fault = 2,
+    /// No controller command involved (safe stop or torque off).
+    NotApplicable = 3,
+}
+
+/// Topic `torque`: the torque the plant must apply from now on (zero-order hold).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("delta_rt.GatedTorque.v1")]
+pub struct GatedTorque {
+    /// Cycle index k.
+    pub seq: u64,
+    /// `t_sample_ns` of sensor sample k, ns.
+    pub t_sample_ns: u64,
+    /// `t_publish_ns` of the controller's command k (0 in safe stop), monotonic ns.
+    pub t_cmd_publish_ns: u64,
+    /// Time the gate received command k, monotonic ns.
+    pub t_gate_recv_ns: u64,
+    /// Time this torque was published, monotonic ns.
+    pub t_gate_publish_ns: u64,
+    /// Torque to apply, N m (|tau| <= the gate's limit).
+    pub tau_nm: [f64; 3],
+    /// [`TorqueMode`] as `u32`.
+    pub mode: u32,
+    /// [`GateVerdictCode`] as `u32`.
+    pub verdict: u32,
+}
+
+/// Topic `controller_state`: everything the controller computed in cycle `seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("delta_rt.ControllerState.v1")]
+pub struct ControllerState {
+    /// Cycle index k.
+    pub seq: u64,
+    /// `t_sample_ns` of the sensor sample used, ns.
+    pub t_sample_ns: u64,
+    /// Desired joint angles qd, rad.
+    pub qd_rad: [f64; 3],
+    /// Desired joint rates qd_dot, rad/s.
+    pub qd_dot_radps: [f64; 3],
+    /// Measured joint angles, rad.
+    pub q_meas_rad: [f64; 3],
+    /// Estimated joint rates, rad/s.
+    pub qdot_est_radps: [f64; 3],
+    /// Desired plate position Xd, m.
+    pub xd_m: [f64; 3],
+    /// FK of the measured angles, m.
+    pub x_meas_m: [f64; 3],
+    /// Cartesian error Xd - FK(q_meas), m.
+    pub e_x_m: [f64; 3],
+    /// Joint error qd - q_meas, rad.
+    pub e_q_rad: [f64; 3],
+    /// Sliding variable s = e_dot + lambda e, rad/s.
+    pub s: [f64; 3],
+    /// Super-twisting integral term w, N m.
+    pub w: [f64; 3],
+    /// Estimated parameters [I_arm kg m^2, m_tp kg, m_req kg m].
+    pub theta_hat: [f64; 3],
+    /// Commanded torque, N m.
+    pub tau_cmd_nm: [f64; 3],
+    /// Wake-up time minus the planned wake-up time, ns (0 in lockstep).
+    pub wake_latency_ns: u64,
+    /// Time spent in the control law, ns.
+    pub compute_ns: u64,
+    /// Bit set of `CMD_FLAG_*`.
+    pub flags: u32,
+    /// Sensor samples that arrived with a seq gap, total.
+    pub sensor_gaps: u32,
+}
+
+/// State of the supervisor's state machine.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SupervisorMode {
+    /// Waiting for the processes to connect.
+    Starting = 0,
+    /// Forwarding gated torques.
+    Running = 1,
+    /// A fault is latched; safe stop in progress.
+    SafeStop = 2,
+    /// A fault is latched; torque off.
+    TorqueOff = 3,
+    /// The run ended normally.
+    Finished = 4,
+}
+
+impl SupervisorMode {
+    /// The name used in summaries.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Starting => "starting",
+            Self::Running => "running",
+            Self::SafeStop => "safe-stop",
+            Self::TorqueOff => "torque-off",
+            Self::Finished => "finished",
+        }
+    }
+}
+
+/// Topic `supervisor_state`: the supervisor's state after gating cycle `seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("delta_rt.SupervisorState.v1")]
+pub struct SupervisorState {
+    /// Cycle index k.
+    pub seq: u64,
+    /// Time of publication, monotonic ns.
+    pub t_ns: u64,
+    /// [`SupervisorMode`] as `u32`.
+    pub state: u32,
+    /// Latched fault reason code (0: none; see [`crate::reason`]).
+    pub fault_reason: u32,
+    /// Cycle the fault was latched in ([`NO_SEQ`]: none).
+    pub fault_cycle: u64,
+    /// Cycles whose command arrived after the deadline, total.
+    pub deadline_late_total: u64,
+    /// Cycles whose command never arrived, total.
+    pub deadline_missed_total: u64,
+    /// Current streak of late or missed cycles.
+    pub consecutive_misses: u64,
+    /// Largest |tau| forwarded to the plant so far, N m.
+    pub max_abs_tau_nm: f64,
+    /// Cycles gated so far (pass + clamped).
+    pub cycles_gated: u64,
+    /// Cycles clamped by the gate so far.
+    pub cycles_clamped: u64,
+    /// `torque_cmd` samples that arrived with a seq gap, total.
+    pub cmd_gaps: u64,
+}
+
+/// Length of the fixed text field of an [`Event`], bytes.
+pub const EVENT_MESSAGE_LEN: usize = 64;
+
+/// Kind of an [`Event`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EventKind {
+    /// The run started (all processes connected).
+    RunStarted = 1,
+    /// The run ended normally.
+    RunFinished = 2,
+    /// A fault was latched (reason in `reason`).
+    FaultLatched = 3,
+    /// Safe stop started.
+    SafeStopStarted = 4,
+    /// Torque off.
+    TorqueOff = 5,
+    /// A command was clamped by the gate (first of a run of clamps).
+    Clamped = 6,
+    /// A cycle missed its deadline (first of a streak).
+    DeadlineMiss = 7,
+    /// Stop requested (SIGINT/SIGTERM).
+    StopRequested = 8,
+}
+
+impl EventKind {
+    /// Decodes the wire value.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            1 => Self::RunStarted,
+            2 => Self::RunFinished,
+            3 => Self::FaultLatched,
+            4 => Self::SafeStopStarted,
+            5 => Self::TorqueOff,
+            6 => Self::Clamped,
+            7 => Self::DeadlineMiss,
+            8 => Self::StopRequested,
+            _ => return None,
+        })
+    }
+
+    /// The name used in logs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::RunStarted => "run-started",
+            Self::RunFinished => "run-finished",
+            Self::FaultLatched => "fault-latched",
+            Self::SafeStopStarted => "safe-stop-started",
+            Self::TorqueOff => "torque-off",
+            Self::Clamped => "clamped",
+            Self::DeadlineMiss => "deadline-miss",
+            Self::StopRequested => "stop-requested",
+        }
+    }
+}
+
+/// `Event::joint` when the event concerns no particular joint.
+pub const NO_JOINT: u32 = u32::MAX;
+
+/// Topic `events`: something noteworthy happened in cycle `cycle`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("delta_rt.Event.v1")]
+pub struct Event {
+    /// Running number of the event.
+    pub seq: u64,
+    /// Cycle the event belongs to.
+    pub cycle: u64,
+    /// Time of the event, monotonic ns.
+    pub t_ns: u64,
+    /// [`EventKind`] as `u32`.
+    pub kind: u32,
+    /// Reason code (0: none; see [`crate::reason`]).
+    pub reason: u32,
+    /// Joint concerned (0..3) or [`NO_JOINT`].
+    pub joint: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// A value that goes with the event (the torque, the lateness in us, ...).
+    pub value: f64,
+    /// Human-readable text, UTF-8, zero-padded.
+    pub message: [u8; EVENT_MESSAGE_LEN],
+}
+
+impl Event {
+    /// Builds an event; `message` is cut at [`EVENT_MESSAGE_LEN`] bytes on a char boundary.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        seq: u64,
+        cycle: u64,
+        t_ns: u64,
+        kind: EventKind,
+        reason: u32,
+        joint: u32,
+        value: f64,
+        message: &str,
+    ) -> Self {
+        let mut buf = [0u8; EVENT_MESSAGE_LEN];
+        let mut end = message.len().min(EVENT_MESSAGE_LEN);
+        while !message.is_char_boundary(end) {
+            end -= 1;
+        }
+        buf[..end].copy_from_slice(&message.as_bytes()[..end]);
+        Self {
+            seq,
+            cycle,
+            t_ns,
+            kind: kind as u32,
+            reason,
+            joint,
+            reserved: 0,
+            value,
+            message: buf,
+        }
+    }
+
+    /// The message as text (up to the first zero byte; invalid UTF-8 is cut).
+    pub fn message_str(&self) -> &str {
+        let end = self
+            .message
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(EVENT_MESSAGE_LEN);
+        match core::str::from_utf8(&self.message[..end]) {
+            Ok(s) => s,
+            Err(e) => core::str::from_utf8(&self.message[..e.valid_up_to()]).unwrap_or(""),
+        }
+    }
+}
+
+macro_rules! zeroed_default {
+    ($($t:ty),*) => {$(
+        impl Default for $t {
+            /// All fields zero (every `seq`-like field that means "none" is documented).
+            fn default() -> Self {
+                // SAFETY: the type is repr(C) and made only of integers, floats and arrays of
+                // them, for which the all-zero bit pattern is a valid value.
+                unsafe { core::mem::zeroed() }
+            }
+        }
+    )*};
+}
+zeroed_default!(
+    SensorSample,
+    TorqueCmd,
+    GatedTorque,
+    ControllerState,
+    SupervisorState
+);
+
+impl Default for Event {
+    fn default() -> Self {
+        Self::new(0, 0, 0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_carry_a_schema_version() {
+        // SAFETY: `type_name` is only unsafe to implement, calling it is harmless.
+        let names = unsafe {
+            [
+                SensorSample::type_name(),
+                TorqueCmd::type_name(),
+                GatedTorque::type_name(),
+                ControllerState::type_name(),
+                SupervisorState::type_name(),
+                Event::type_name(),
+            ]
+        };
+        for n in names {
+            assert!(n.starts_with("delta_rt.") && n.contains(".v"), "{n}");
+        }
+    }
+
+    #[test]
+    fn payloads_have_no_padding_holes() {
+        assert_eq!(core::mem::size_of::<SensorSample>(), 8 * 3 + 8 * 6 + 8 + 8);
+        assert_eq!(core::mem::size_of::<TorqueCmd>(), 8 * 5 + 8 * 3 + 8);
+        assert_eq!(core::mem::size_of::<GatedTorque>(), 8 * 5 + 8 * 3 + 8);
+        assert_eq!(
+            core::mem::size_of::<Event>(),
+            8 * 3 + 16 + 8 + EVENT_MESSAGE_LEN
+        );
+    }
+
+    #[test]
+    fn when_message_is_too_long_expect_it_cut_on_a_char_boundary() {
+        let long = "é".repeat(100);
+        let sut = Event::new(0, 0, 0, EventKind::FaultLatched, 0, NO_JOINT, 0.0, &long);
+        assert!(sut.message_str().len() <= EVENT_MESSAGE_LEN);
+        assert!(sut.message_str().chars().all(|c| c == 'é'));
+    }
+
+    #[test]
+    fn when_mode_code_is_unknown_expect_torque_off() {
+        assert_eq!(TorqueMode::from_code(99), TorqueMode::Off);
+    }
+}

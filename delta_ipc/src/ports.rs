@@ -1,0 +1,228 @@
+//! The ports of each role: `open_*_ports(cfg)` is the one call every process makes, so they all
+//! open the same services with the same settings.
+
+use core::time::Duration;
+
+use delta_core::config::StackConfig;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+
+use crate::payload::{
+    ControllerState, Event, GatedTorque, SensorSample, SupervisorState, TorqueCmd,
+};
+use crate::services::{
+    EventService, Ipc, IpcError, Peers, Pub, PubSubService, Role, StackNode, Sub, Topic,
+    subscriber_count, wait_until,
+};
+
+/// A published topic: its service (for connection counts) and the publisher.
+#[derive(Debug)]
+pub struct Outgoing<T: crate::services::Payload> {
+    /// The opened service.
+    pub service: PubSubService<T>,
+    /// The publisher.
+    pub publisher: Pub<T>,
+    /// The topic.
+    pub topic: Topic,
+}
+
+/// A subscribed topic.
+#[derive(Debug)]
+pub struct Incoming<T: crate::services::Payload> {
+    /// The opened service.
+    pub service: PubSubService<T>,
+    /// The subscriber.
+    pub subscriber: Sub<T>,
+    /// The topic.
+    pub topic: Topic,
+}
+
+/// An event service with the port of this process.
+#[derive(Debug)]
+pub struct Wake<P: core::fmt::Debug> {
+    /// The opened service.
+    pub service: EventService,
+    /// The notifier or listener.
+    pub port: P,
+}
+
+fn outgoing<T: crate::services::Payload>(
+    node: &StackNode,
+    topic: Topic,
+) -> Result<Outgoing<T>, IpcError> {
+    let service = node.open_topic::<T>(topic)?;
+    let publisher = node.publisher(&service, topic)?;
+    Ok(Outgoing {
+        service,
+        publisher,
+        topic,
+    })
+}
+
+fn incoming<T: crate::services::Payload>(
+    node: &StackNode,
+    cfg: &StackConfig,
+    topic: Topic,
+) -> Result<Incoming<T>, IpcError> {
+    let service = node.open_topic::<T>(topic)?;
+    let subscriber = node.subscriber(cfg, &service, topic)?;
+    Ok(Incoming {
+        service,
+        subscriber,
+        topic,
+    })
+}
+
+fn notifier(node: &StackNode, topic: Topic) -> Result<Wake<Notifier<Ipc>>, IpcError> {
+    let service = node.open_event(topic)?;
+    let port = node.notifier(&service, topic)?;
+    Ok(Wake { service, port })
+}
+
+fn listener(node: &StackNode, topic: Topic) -> Result<Wake<Listener<Ipc>>, IpcError> {
+    let service = node.open_event(topic)?;
+    let port = node.listener(&service, topic)?;
+    Ok(Wake { service, port })
+}
+
+impl<T: crate::services::Payload> Outgoing<T> {
+    /// Waits until the topic has the subscribers `peers` expects.
+    pub fn wait_for_subscribers(&self, peers: Peers, timeout: Duration) -> Result<(), IpcError> {
+        let want = peers.subscribers(self.topic);
+        wait_until(
+            timeout,
+            || subscriber_count(&self.service) >= want,
+            || {
+                format!(
+                    "topic '{}' has {} of {} subscribers",
+                    self.topic.as_str(),
+                    subscriber_count(&self.service),
+                    want
+                )
+            },
+        )
+    }
+}
+
+/// Ports of the plant (or a hardware driver).
+#[derive(Debug)]
+pub struct PlantPorts {
+    /// Publishes `sensor`.
+    pub sensor: Outgoing<SensorSample>,
+    /// Notifies `sensor/ready`.
+    pub sensor_ready: Wake<Notifier<Ipc>>,
+    /// Receives `torque`.
+    pub torque: Incoming<GatedTorque>,
+    /// Listens on `torque/ready`.
+    pub torque_ready: Wake<Listener<Ipc>>,
+}
+
+/// Opens the plant's ports.
+pub fn open_plant_ports(node: &StackNode, cfg: &StackConfig) -> Result<PlantPorts, IpcError> {
+    Ok(PlantPorts {
+        torque: incoming(node, cfg, Topic::Torque)?,
+        torque_ready: listener(node, Topic::Torque)?,
+        sensor: outgoing(node, Topic::Sensor)?,
+        sensor_ready: notifier(node, Topic::Sensor)?,
+    })
+}
+
+/// Ports of the controller.
+#[derive(Debug)]
+pub struct ControllerPorts {
+    /// Receives `sensor`.
+    pub sensor: Incoming<SensorSample>,
+    /// Listens on `sensor/ready`.
+    pub sensor_ready: Wake<Listener<Ipc>>,
+    /// Publishes `torque_cmd`.
+    pub torque_cmd: Outgoing<TorqueCmd>,
+    /// Notifies `torque_cmd/ready`.
+    pub torque_cmd_ready: Wake<Notifier<Ipc>>,
+    /// Publishes `controller_state`.
+    pub state: Outgoing<ControllerState>,
+}
+
+/// Opens the controller's ports.
+pub fn open_controller_ports(
+    node: &StackNode,
+    cfg: &StackConfig,
+) -> Result<ControllerPorts, IpcError> {
+    Ok(ControllerPorts {
+        sensor: incoming(node, cfg, Topic::Sensor)?,
+        sensor_ready: listener(node, Topic::Sensor)?,
+        torque_cmd: outgoing(node, Topic::TorqueCmd)?,
+        torque_cmd_ready: notifier(node, Topic::TorqueCmd)?,
+        state: outgoing(node, Topic::ControllerState)?,
+    })
+}
+
+/// Ports of the supervisor.
+#[derive(Debug)]
+pub struct SupervisorPorts {
+    /// Receives `torque_cmd`.
+    pub torque_cmd: Incoming<TorqueCmd>,
+    /// Listens on `torque_cmd/ready`.
+    pub torque_cmd_ready: Wake<Listener<Ipc>>,
+    /// Receives `sensor` (the latest q for the safe stop).
+    pub sensor: Incoming<SensorSample>,
+    /// Listens on `sensor/ready` (drives the safe stop).
+    pub sensor_ready: Wake<Listener<Ipc>>,
+    /// Receives `controller_state` (metrics).
+    pub controller_state: Incoming<ControllerState>,
+    /// Publishes `torque`.
+    pub torque: Outgoing<GatedTorque>,
+    /// Notifies `torque/ready`.
+    pub torque_ready: Wake<Notifier<Ipc>>,
+    /// Publishes `supervisor_state`.
+    pub state: Outgoing<SupervisorState>,
+    /// Publishes `events`.
+    pub events: Outgoing<Event>,
+}
+
+/// Opens the supervisor's ports.
+pub fn open_supervisor_ports(
+    node: &StackNode,
+    cfg: &StackConfig,
+) -> Result<SupervisorPorts, IpcError> {
+    Ok(SupervisorPorts {
+        torque_cmd: incoming(node, cfg, Topic::TorqueCmd)?,
+        torque_cmd_ready: listener(node, Topic::TorqueCmd)?,
+        sensor: incoming(node, cfg, Topic::Sensor)?,
+        sensor_ready: listener(node, Topic::Sensor)?,
+        controller_state: incoming(node, cfg, Topic::ControllerState)?,
+        torque: outgoing(node, Topic::Torque)?,
+        torque_ready: notifier(node, Topic::Torque)?,
+        state: outgoing(node, Topic::SupervisorState)?,
+        events: outgoing(node, Topic::Events)?,
+    })
+}
+
+/// Ports of the recorder: a subscriber on every topic, with the recorder's buffer.
+#[derive(Debug)]
+pub struct RecorderPorts {
+    /// `sensor`.
+    pub sensor: Incoming<SensorSample>,
+    /// `torque_cmd`.
+    pub torque_cmd: Incoming<TorqueCmd>,
+    /// `torque`.
+    pub torque: Incoming<GatedTorque>,
+    /// `controller_state`.
+    pub controller_state: Incoming<ControllerState>,
+    /// `supervisor_state`.
+    pub supervisor_state: Incoming<SupervisorState>,
+    /// `events`.
+    pub events: Incoming<Event>,
+}
+
+/// Opens the recorder's ports (the node must have [`Role::Recorder`] for the large buffers).
+pub fn open_recorder_ports(node: &StackNode, cfg: &StackConfig) -> Result<RecorderPorts, IpcError> {
+    debug_assert_eq!(node.role(), Role::Recorder);
+    Ok(RecorderPorts {
+        sensor: incoming(node, cfg, Topic::Sensor)?,
+        torque_cmd: incoming(node, cfg, Topic::TorqueCmd)?,
+        torque: incoming(node, cfg, Topic::Torque)?,
+        controller_state: incoming(node, cfg, Topic::ControllerState)?,
+        supervisor_state: incoming(node, cfg, Topic::SupervisorState)?,
+        events: incoming(node, cfg, Topic::Events)?,
+    })
+}

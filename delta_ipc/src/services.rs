@@ -1,0 +1,631 @@
+//! Service names, per-topic settings, and the ports of each role, opened the same way by every
+//! process ([`StackNode`] + `open_*_ports`).
+//!
+//! Settings, chosen on purpose (PLATFORM.md: the iceoryx2 defaults drop silently):
+//! - **No safe overflow** on any topic: a full subscriber buffer never silently replaces the
+//!   oldest sample. What happens instead is the publisher's backpressure strategy, chosen per
+//!   clock mode ([`backpressure_for`]): in `lockstep` the publisher waits until delivered
+//!   (`RetryUntilDelivered`: nothing is ever lost, runs stay bit-for-bit deterministic); in
+//!   `realtime` it discards the sample for that one full subscriber (`DiscardData`: a slow
+//!   reader never blocks the real-time loop). Either way every receiver counts `seq` gaps
+//!   ([`crate::SeqTracker`]), so every drop is counted.
+//! - Subscriber buffers: the real-time readers drain every cycle and keep small buffers
+//!   ([`buffer_for`]); the recorder asks for `recorder.buffer_samples`; the services allow up
+//!   to [`max_buffer_size`].
+//! - History 0, 2 publishers, 8 subscribers per topic (iceoryx2 defaults kept: one writer per
+//!   topic plus a spare for a test probe).
+//! - Wake-ups: the topics `sensor`, `torque_cmd` and `torque` each have an event service
+//!   `<instance>/<topic>/ready`, notified after every publish.
+//! - Every node is created with iceoryx2's signal handling disabled (see [`crate::signal`]),
+//!   after removing the resources of dead nodes (`kill -9` leftovers): [`cleanup_dead_nodes`].
+
+use core::fmt::Debug;
+use core::time::Duration;
+
+use delta_core::config::{ClockMode, StackConfig, validate_instance_name};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use thiserror::Error;
+
+use crate::payload::{
+    ControllerState, Event, GatedTorque, SensorSample, SupervisorState, TorqueCmd,
+};
+
+/// The service type of the whole stack (inter-process, ports used from one thread).
+pub type Ipc = ipc::Service;
+/// A publisher of the stack.
+pub type Pub<T> = Publisher<Ipc, T, ()>;
+/// A subscriber of the stack.
+pub type Sub<T> = Subscriber<Ipc, T, ()>;
+/// A port factory (opened service) of the stack.
+pub type PubSubService<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+/// An opened event service.
+pub type EventService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+
+/// What a payload type must be (the bounds iceoryx2 needs, in one name).
+pub trait Payload: Debug + Copy + ZeroCopySend + 'static {}
+impl<T: Debug + Copy + ZeroCopySend + 'static> Payload for T {}
+
+/// The topics of the stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    /// [`SensorSample`], plant -> controller, supervisor.
+    Sensor,
+    /// [`TorqueCmd`], controller -> supervisor.
+    TorqueCmd,
+    /// [`GatedTorque`], supervisor -> plant.
+    Torque,
+    /// [`ControllerState`], controller -> supervisor, recorder.
+    ControllerState,
+    /// [`SupervisorState`], supervisor -> recorder.
+    SupervisorState,
+    /// [`Event`], supervisor -> recorder.
+    Events,
+}
+
+impl Topic {
+    /// Every topic.
+    pub const ALL: [Topic; 6] = [
+        Self::Sensor,
+        Self::TorqueCmd,
+        Self::Torque,
+        Self::ControllerState,
+        Self::SupervisorState,
+        Self::Events,
+    ];
+
+    /// The topic part of the service name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Sensor => "sensor",
+            Self::TorqueCmd => "torque_cmd",
+            Self::Torque => "torque",
+            Self::ControllerState => "controller_state",
+            Self::SupervisorState => "supervisor_state",
+            Self::Events => "events",
+        }
+    }
+
+    /// The iceoryx2 type name of the topic's payload.
+    pub fn type_name(self) -> &'static str {
+        // SAFETY: calling `type_name` is harmless; only implementing it is unsafe.
+        unsafe {
+            match self {
+                Self::Sensor => SensorSample::type_name(),
+                Self::TorqueCmd => TorqueCmd::type_name(),
+                Self::Torque => GatedTorque::type_name(),
+                Self::ControllerState => ControllerState::type_name(),
+                Self::SupervisorState => SupervisorState::type_name(),
+                Self::Events => Event::type_name(),
+            }
+        }
+    }
+
+    /// Size of the topic's payload, bytes.
+    pub fn payload_size(self) -> usize {
+        match self {
+            Self::Sensor => size_of::<SensorSample>(),
+            Self::TorqueCmd => size_of::<TorqueCmd>(),
+            Self::Torque => size_of::<GatedTorque>(),
+            Self::ControllerState => size_of::<ControllerState>(),
+            Self::SupervisorState => size_of::<SupervisorState>(),
+            Self::Events => size_of::<Event>(),
+        }
+    }
+}
+
+/// Who opens the ports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The simulated robot or a hardware driver.
+    Plant,
+    /// The controller.
+    Controller,
+    /// The supervisor (gate + launcher).
+    Supervisor,
+    /// The recorder.
+    Recorder,
+    /// A test probe or tool.
+    Probe,
+}
+
+impl Role {
+    /// The name used in node names.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Plant => "plant",
+            Self::Controller => "controller",
+            Self::Supervisor => "supervisor",
+            Self::Recorder => "recorder",
+            Self::Probe => "probe",
+        }
+    }
+}
+
+/// Errors of opening the stack's services and ports.
+#[derive(Debug, Error, Clone, PartialEq, Eq)]
+pub enum IpcError {
+    /// The instance name is not valid.
+    #[error("{0}")]
+    InvalidInstance(String),
+    /// A service exists with another payload layout: a process built from another version.
+    #[error(
+        "service '{service}' exists with another payload layout: this process expects type \
+         '{expected_type}' ({expected_size} bytes). A process built from another version of \
+         delta-rt is using instance '{instance}': stop it, or run with another --instance"
+    )]
+    IncompatibleTypes {
+        /// Service name.
+        service: String,
+        /// The instance.
+        instance: String,
+        /// The type name this process expects.
+        expected_type: &'static str,
+        /// Its size.
+        expected_size: usize,
+    },
+    /// A service exists with other settings (buffer sizes, overflow, limits).
+    #[error(
+        "service '{service}' exists with other settings ({detail}): another stack with a \
+         different configuration is using this instance name; use another --instance"
+    )]
+    IncompatibleSettings {
+        /// Service name.
+        service: String,
+        /// What differs.
+        detail: String,
+    },
+    /// Any other failure of iceoryx2, with its description.
+    #[error("iceoryx2 failure on '{service}' while {action}: {detail}")]
+    Iceoryx {
+        /// Service (or node) name.
+        service: String,
+        /// What we were doing.
+        action: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// The peers did not connect in time.
+    #[error("timed out after {waited_ms} ms waiting for peers: {missing}")]
+    PeersMissing {
+        /// What is missing.
+        missing: String,
+        /// How long we waited.
+        waited_ms: u64,
+    },
+    /// A stop was requested while waiting.
+    #[error("stop requested")]
+    StopRequested,
+}
+
+fn iox<'a, E: Debug>(
+    service: &'a str,
+    action: &'static str,
+) -> impl FnOnce(E) -> IpcError + use<'a, E> {
+    move |e| IpcError::Iceoryx {
+        service: service.to_owned(),
+        action,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// `<instance>/<topic>`.
+pub fn service_name(instance: &str, topic: Topic) -> String {
+    format!("{instance}/{}", topic.as_str())
+}
+
+/// `<instance>/<topic>/ready`: the event service notified after each publish on `topic`.
+pub fn event_name(instance: &str, topic: Topic) -> String {
+    format!("{instance}/{}/ready", topic.as_str())
+}
+
+/// Largest subscriber buffer a service allows (the recorder's, or 16).
+pub fn max_buffer_size(cfg: &StackConfig) -> usize {
+    (cfg.recorder.buffer_samples as usize).max(16)
+}
+
+/// The subscriber buffer of `role` on `topic`, samples.
+pub fn buffer_for(cfg: &StackConfig, role: Role, topic: Topic) -> usize {
+    match (role, topic) {
+        (Role::Recorder, _) => max_buffer_size(cfg),
+        (Role::Controller, Topic::Sensor) => 2,
+        (_, _) => 8,
+    }
+}
+
+/// The publishers' backpressure strategy for a clock mode (see the module docs).
+pub fn backpressure_for(clock: ClockMode) -> BackpressureStrategy {
+    match clock {
+        ClockMode::Lockstep => BackpressureStrategy::RetryUntilDelivered,
+        ClockMode::Realtime => BackpressureStrategy::DiscardData,
+    }
+}
+
+/// Removes the resources of dead nodes (processes killed with -9). Returns how many dead nodes
+/// were cleaned and how many could not be.
+pub fn cleanup_dead_nodes() -> (u64, u64) {
+    let mut cleaned = 0;
+    let mut failed = 0;
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(()) => cleaned += 1,
+                Err(_) => failed += 1,
+            }
+        }
+        CallbackProgression::Continue
+    });
+    (cleaned, failed)
+}
+
+/// The iceoryx2 node of one process of one stack instance.
+#[derive(Debug)]
+pub struct StackNode {
+    node: Node<Ipc>,
+    instance: String,
+    role: Role,
+    clock: ClockMode,
+    max_buffer: usize,
+    /// Dead nodes cleaned when this node was created.
+    pub dead_nodes_cleaned: u64,
+}
+
+impl StackNode {
+    /// Cleans dead nodes, then creates the node `<instance>.<role>` (iceoryx2 signal handling
+    /// disabled).
+    pub fn new(cfg: &StackConfig, role: Role) -> Result<Self, IpcError> {
+        let instance = cfg.run.instance.clone();
+        validate_instance_name(&instance).map_err(IpcError::InvalidInstance)?;
+        // iceoryx2 warns on every start that it uses its default config (which is what the
+        // stack wants); keep its warnings unless IOX2_LOG_LEVEL says otherwise.
+        iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
+        let (cleaned, _failed) = cleanup_dead_nodes();
+        let name_str = format!("{instance}.{}", role.as_str());
+        let name: NodeName = name_str
+            .as_str()
+            .try_into()
+            .map_err(iox(&name_str, "naming the node"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(iox(&name_str, "creating the node"))?;
+        let cleaned = cleaned + node.try_cleanup_dead_nodes().cleanups;
+        Ok(Self {
+            node,
+            instance,
+            role,
+            clock: cfg.run.clock,
+            max_buffer: max_buffer_size(cfg),
+            dead_nodes_cleaned: cleaned,
+        })
+    }
+
+    /// The iceoryx2 node.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// The instance name.
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
+    /// The role.
+    pub fn role(&self) -> Role {
+        self.role
+    }
+
+    /// Opens (or creates) the publish-subscribe service of `topic` with the stack's settings.
+    pub fn open_topic<T: Payload>(&self, topic: Topic) -> Result<PubSubService<T>, IpcError> {
+        let name = service_name(&self.instance, topic);
+        let sn: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(iox(&name, "naming the service"))?;
+        self.node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(false)
+            .history_size(0)
+            .subscriber_max_buffer_size(self.max_buffer)
+            .max_publishers(2)
+            .max_subscribers(8)
+            .open_or_create()
+            .map_err(|e| map_pubsub_error(e, &name, &self.instance, topic))
+    }
+
+    /// Opens (or creates) the event service `<instance>/<topic>/ready`.
+    pub fn open_event(&self, topic: Topic) -> Result<EventService, IpcError> {
+        let name = event_name(&self.instance, topic);
+        let sn: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(iox(&name, "naming the service"))?;
+        self.node
+            .service_builder(&sn)
+            .event()
+            .open_or_create()
+            .map_err(|e: EventOpenOrCreateError| IpcError::Iceoryx {
+                service: name.clone(),
+                action: "opening the event service",
+                detail: format!("{e:?}"),
+            })
+    }
+
+    /// A publisher on `topic` with the clock mode's backpressure strategy.
+    pub fn publisher<T: Payload>(
+        &self,
+        service: &PubSubService<T>,
+        topic: Topic,
+    ) -> Result<Pub<T>, IpcError> {
+        let name = service_name(&self.instance, topic);
+        service
+            .publisher_builder()
+            .backpressure_strategy(backpressure_for(self.clock))
+            .create()
+            .map_err(iox(&name, "creating a publisher"))
+    }
+
+    /// A subscriber on `topic` with the role's buffer size.
+    pub fn subscriber<T: Payload>(
+        &self,
+        cfg: &StackConfig,
+        service: &PubSubService<T>,
+        topic: Topic,
+    ) -> Result<Sub<T>, IpcError> {
+        let name = service_name(&self.instance, topic);
+        service
+            .subscriber_builder()
+            .buffer_size(buffer_for(cfg, self.role, topic))
+            .create()
+            .map_err(iox(&name, "creating a subscriber"))
+    }
+
+    /// A notifier on the event service of `topic`.
+    pub fn notifier(
+        &self,
+        service: &EventService,
+        topic: Topic,
+    ) -> Result<Notifier<Ipc>, IpcError> {
+        let name = event_name(&self.instance, topic);
+        service
+            .notifier_builder()
+            .create()
+            .map_err(iox(&name, "creating a notifier"))
+    }
+
+    /// A listener on the event service of `topic`.
+    pub fn listener(
+        &self,
+        service: &EventService,
+        topic: Topic,
+    ) -> Result<Listener<Ipc>, IpcError> {
+        let name = event_name(&self.instance, topic);
+        service
+            .listener_builder()
+            .create()
+            .map_err(iox(&name, "creating a listener"))
+    }
+}
+
+fn map_pubsub_error(
+    e: PublishSubscribeOpenOrCreateError,
+    name: &str,
+    instance: &str,
+    topic: Topic,
+) -> IpcError {
+    use PublishSubscribeOpenError as O;
+    match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::IncompatibleTypes) => {
+            IpcError::IncompatibleTypes {
+                service: name.to_owned(),
+                instance: instance.to_owned(),
+                expected_type: topic.type_name(),
+                expected_size: topic.payload_size(),
+            }
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            o @ (O::IncompatibleOverflowBehavior
+            | O::DoesNotSupportRequestedMinBufferSize
+            | O::DoesNotSupportRequestedMinHistorySize
+            | O::DoesNotSupportRequestedAmountOfPublishers
+            | O::DoesNotSupportRequestedAmountOfSubscribers
+            | O::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+            | O::IncompatibleAttributes
+            | O::IncompatibleMessagingPattern),
+        ) => IpcError::IncompatibleSettings {
+            service: name.to_owned(),
+            detail: format!("{o:?}"),
+        },
+        other => IpcError::Iceoryx {
+            service: name.to_owned(),
+            action: "opening the service",
+            detail: format!("{other:?}"),
+        },
+    }
+}
+
+/// Waits (polling every 1 ms, honouring stop requests) until `ready()` is true or `timeout`
+/// passes; `missing()` describes what is missing for the error.
+pub fn wait_until(
+    timeout: Duration,
+    mut ready: impl FnMut() -> bool,
+    missing: impl Fn() -> String,
+) -> Result<(), IpcError> {
+    let start = std::time::Instant::now();
+    loop {
+        if ready() {
+            return Ok(());
+        }
+        if crate::signal::stop_requested() {
+            return Err(IpcError::StopRequested);
+        }
+        if start.elapsed() >= timeout {
+            return Err(IpcError::PeersMissing {
+                missing: missing(),
+                waited_ms: timeout.as_millis() as u64,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// How many subscribers each topic must have before its publisher starts, so that nobody
+/// misses the first samples (history is 0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Peers {
+    /// A recorder takes part (one more subscriber on every topic).
+    pub recorder: bool,
+}
+
+impl Peers {
+    /// Subscribers expected on `topic`.
+    pub fn subscribers(&self, topic: Topic) -> usize {
+        let core = match topic {
+            Topic::Sensor => 2,          // controller, supervisor
+            Topic::TorqueCmd => 1,       // supervisor
+            Topic::Torque => 1,          // plant
+            Topic::ControllerState => 1, // supervisor
+            Topic::SupervisorState | Topic::Events => 0,
+        };
+        core + usize::from(self.recorder)
+    }
+}
+
+/// Subscriber count of a service now.
+pub fn subscriber_count<T: Payload>(service: &PubSubService<T>) -> usize {
+    service.dynamic_config().number_of_subscribers()
+}
+
+/// Publisher count of a service now.
+pub fn publisher_count<T: Payload>(service: &PubSubService<T>) -> usize {
+    service.dynamic_config().number_of_publishers()
+}
+
+/// Receives everything pending on `sub`, calling `f` on each sample in order; returns how
+/// many were received. Errors of the connection count as "nothing received".
+pub fn drain<T: Payload>(sub: &Sub<T>, mut f: impl FnMut(T)) -> usize {
+    let mut n = 0;
+    while let Ok(Some(sample)) = sub.receive() {
+        f(*sample);
+        n += 1;
+    }
+    n
+}
+
+/// Publishes a copy of `value` and notifies `notifier` if given. Returns how many subscribers
+/// got it.
+pub fn publish<T: Payload>(
+    publisher: &Pub<T>,
+    notifier: Option<&Notifier<Ipc>>,
+    value: T,
+) -> Result<usize, IpcError> {
+    let n = publisher.send_copy(value).map_err(|e| IpcError::Iceoryx {
+        service: String::new(),
+        action: "publishing",
+        detail: format!("{e:?}"),
+    })?;
+    if let Some(notifier) = notifier {
+        notifier.notify().map_err(|e| IpcError::Iceoryx {
+            service: String::new(),
+            action: "notifying",
+            detail: format!("{e:?}"),
+        })?;
+    }
+    Ok(n)
+}
+
+/// Drains pending notifications of `listener` without blocking.
+pub fn drain_events(listener: &Listener<Ipc>) {
+    let _ = listener.try_wait(|_| {});
+}
+
+/// Waits on `listener` for at most `timeout` (notifications are consumed).
+pub fn wait_event(listener: &Listener<Ipc>, timeout: Duration) {
+    let _ = listener.timed_wait(|_| {}, timeout);
+}
+
+/// Lockstep receive: waits for the first sample with `seq_of(sample) >= want` (older ones are
+/// counted and discarded), spinning on the subscriber for `spin_ns`, then blocking on the
+/// event in slices of at most 10 ms (so stop requests are seen). Returns `Ok(None)` on a stop
+/// request and `Err(())` after `timeout_ns` without it (the caller knows what timed out).
+#[allow(clippy::result_unit_err)]
+pub fn receive_seq<T: Payload>(
+    sub: &Sub<T>,
+    listener: &Listener<Ipc>,
+    want: u64,
+    seq_of: impl Fn(&T) -> u64,
+    tracker: &mut crate::SeqTracker,
+    spin_ns: u64,
+    timeout_ns: u64,
+) -> Result<Option<T>, ()> {
+    let start = crate::clock::monotonic_ns();
+    let mut take = || -> Option<T> {
+        while let Ok(Some(sample)) = sub.receive() {
+            let s = seq_of(&sample);
+            tracker.observe(s);
+            if s >= want {
+                return Some(*sample);
+            }
+        }
+        None
+    };
+    loop {
+        if let Some(v) = take() {
+            return Ok(Some(v));
+        }
+        let now = crate::clock::monotonic_ns();
+        if now.saturating_sub(start) < spin_ns {
+            // Yielding rather than a pure spin: the peer we wait for may need this core.
+            std::thread::yield_now();
+            continue;
+        }
+        if crate::signal::stop_requested() {
+            return Ok(None);
+        }
+        if now.saturating_sub(start) >= timeout_ns {
+            return Err(());
+        }
+        wait_event(listener, Duration::from_millis(10));
+    }
+}
+
+/// Waits on `listener` until a notification arrives or the monotonic time `t_ns` (nanosecond
+/// resolution: `ppoll` on the listener's socket, hrtimer based). iceoryx2's own
+/// `Listener::timed_wait` uses `SO_RCVTIMEO`, whose resolution is a scheduler tick (up to
+/// 4 ms), and epoll's is 1 ms: both too coarse inside a 1 ms period. Pending notifications are
+/// consumed. Returns early on a signal.
+pub fn wait_event_until_ns(listener: &Listener<Ipc>, t_ns: u64) {
+    use iceoryx2::prelude::FileDescriptorBased;
+    let now = crate::clock::monotonic_ns();
+    if now >= t_ns {
+        drain_events(listener);
+        return;
+    }
+    let left = t_ns - now;
+    // SAFETY: the fd stays valid for the listener's lifetime; we only poll it.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: (left / 1_000_000_000) as libc::time_t,
+        tv_nsec: (left % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: valid pollfd array of length 1, valid timespec, null sigmask.
+    unsafe {
+        libc::ppoll(&mut pfd, 1, &ts, core::ptr::null());
+    }
+    drain_events(listener);
+}
