@@ -1,0 +1,144 @@
+//! `recorder`: record a run to MCAP, report on a log, recover a log cut short.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use clap::{Parser, Subcommand};
+
+/// Writes every topic of a delta-rt run to MCAP; reports on and recovers logs.
+#[derive(Debug, Parser)]
+#[command(name = "recorder", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Record every topic of a running stack (the supervisor starts this).
+    Record {
+        /// The resolved configuration of the run (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        /// Instance name (prefix of the services); overrides the configuration's.
+        #[arg(long)]
+        instance: Option<String>,
+        /// Output MCAP file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Metrics and timing of a log: RMSE, counts and gaps, misses, faults, percentiles.
+    Report {
+        /// The MCAP log.
+        file: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Write SVG figures (errors, zoom, estimated mass, torques, latency) into DIR.
+        #[arg(long, value_name = "DIR")]
+        plots: Option<PathBuf>,
+    },
+    /// Rebuild a log cut short by a crash: every complete chunk is kept.
+    Recover {
+        /// The damaged log.
+        input: PathBuf,
+        /// The rebuilt log (must not be the input).
+        output: PathBuf,
+    },
+}
+
+fn report(file: PathBuf, json: bool, plots: Option<PathBuf>) -> anyhow::Result<()> {
+    let contents = recorder::reader::read_log(&file)?;
+    let rep = recorder::report::build_report(&file.display().to_string(), &contents);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        print!("{}", recorder::report::render_text(&rep));
+    }
+    if let Some(dir) = plots {
+        let limit = recorder::report::torque_limit_nm(&contents);
+        let written = recorder::plots::write_plots(&dir, &contents, limit)?;
+        for p in written {
+            eprintln!("wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+fn recover(input: PathBuf, output: PathBuf) -> anyhow::Result<()> {
+    let s = recorder::recover::recover(&input, &output)?;
+    println!(
+        "recovered {} messages spanning {:.3} s into {}{}",
+        s.messages,
+        s.span_s(),
+        output.display(),
+        if s.input_was_complete {
+            " (the input was complete)"
+        } else {
+            ""
+        }
+    );
+    for (topic, n) in &s.per_topic {
+        println!("  {topic:<28}{n:>10}");
+    }
+    if let Some(why) = &s.stopped_because {
+        println!("reading stopped at the cut: {why}");
+    }
+    Ok(())
+}
+
+fn record(config: PathBuf, instance: Option<String>, out: PathBuf) -> anyhow::Result<()> {
+    let mut cfg = delta_core::config::StackConfig::from_file(&config)
+        .with_context(|| format!("loading {}", config.display()))?;
+    if let Some(i) = instance {
+        cfg.run.instance = i;
+        cfg.validate()?;
+    }
+    let s = recorder::record::run(&cfg, &config, &out)?;
+    eprintln!(
+        "recorder: {} messages written to {} ({})",
+        s.messages_written,
+        out.display(),
+        s.stopped_because
+    );
+    eprintln!("recorder: topic                       received      lost");
+    for i in 0..s.topics.len() {
+        eprintln!(
+            "recorder:   {:<28}{:>10}{:>10}",
+            s.topics[i], s.received[i], s.lost[i]
+        );
+    }
+    let lost: u64 = s.lost.iter().sum();
+    if lost > 0 {
+        eprintln!("recorder: {lost} samples lost (seq gaps), see /delta/recorder in the log");
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Record {
+            config,
+            instance,
+            out,
+        } => record(config, instance, out),
+        Command::Report { file, json, plots } => report(file, json, plots),
+        Command::Recover { input, output } => recover(input, output),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("recorder: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

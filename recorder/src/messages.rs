@@ -1,0 +1,657 @@
+//! The JSON records of the project's own topics, as they are written to the log.
+//!
+//! These structs are the log contract: the recorder converts each IPC payload into one of
+//! them, serialises it with `serde_json`, and `report` reads them back with the same structs.
+//! Every field carries its unit in its name; every record carries `seq` (the control cycle it
+//! belongs to). Times (`t_*_ns`) are nanoseconds of the monotonic clock (`CLOCK_MONOTONIC`,
+//! or virtual time in lockstep mode), as the payloads carry them.
+//!
+//! Each record type also describes its fields ([`LogRecord::FIELDS`]), from which the
+//! `jsonschema` of its channel is built ([`crate::schema::record_schema`]); a unit test checks
+//! that the serialised keys and the schema's properties are the same.
+
+use serde::{Deserialize, Serialize, de::DeserializeOwned};
+
+/// The JSON type of one field, for the channel's schema.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FieldKind {
+    /// Unsigned integer (`u64`, `u32`).
+    Integer,
+    /// Floating point number.
+    Number,
+    /// `[x, y, z]` or `[joint 1, joint 2, joint 3]`, numbers.
+    Vec3,
+    /// `true` / `false`.
+    Bool,
+    /// Text.
+    Text,
+    /// Array of unsigned integers.
+    IntegerArray,
+    /// Array of strings.
+    TextArray,
+}
+
+/// One field of a record: its JSON name (with its unit), type and meaning.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Field {
+    /// JSON key.
+    pub name: &'static str,
+    /// JSON type.
+    pub kind: FieldKind,
+    /// What the value means, with its unit.
+    pub description: &'static str,
+}
+
+const fn f(name: &'static str, kind: FieldKind, description: &'static str) -> Field {
+    Field {
+        name,
+        kind,
+        description,
+    }
+}
+
+use FieldKind::{Bool, Integer, Number, Text, Vec3};
+
+/// `serde_json` writes a non-finite number as `null`; read it back as NaN, so that a log of a
+/// run whose controller produced NaN (a fault) still reads.
+fn nullable_f64<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// As [`nullable_f64`], for `[f64; 3]`.
+fn nullable_vec3<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
+    let v = <[Option<f64>; 3]>::deserialize(d)?;
+    Ok(v.map(|x| x.unwrap_or(f64::NAN)))
+}
+
+/// A record written to one of the project's own topics.
+pub trait LogRecord: Serialize + DeserializeOwned {
+    /// MCAP topic (channel) name.
+    const TOPIC: &'static str;
+    /// Position of the topic in [`RECORD_TOPICS`].
+    const INDEX: usize;
+    /// Name of the channel's schema (`delta.<Name>`).
+    const SCHEMA_NAME: &'static str;
+    /// What the topic carries.
+    const DESCRIPTION: &'static str;
+    /// The fields, in serialisation order.
+    const FIELDS: &'static [Field];
+    /// The record's `seq` (the MCAP sequence).
+    fn seq(&self) -> u64;
+    /// The control cycle the record belongs to (lockstep log times derive from it).
+    fn cycle(&self) -> u64;
+    /// The time at which its data was valid, ns (the MCAP publish time).
+    fn publish_time_ns(&self) -> u64;
+}
+
+/// Topic of the sensor samples (plant -> controller).
+pub const TOPIC_SENSOR: &str = "/delta/sensor";
+/// Topic of the controller's torque commands (controller -> gate).
+pub const TOPIC_TORQUE_CMD: &str = "/delta/torque_cmd";
+/// Topic of the gated torques (gate -> plant): what is applied.
+pub const TOPIC_TORQUE: &str = "/delta/torque";
+/// Topic of the controller's internal state and timing.
+pub const TOPIC_CONTROLLER_STATE: &str = "/delta/controller_state";
+/// Topic of the supervisor's state and counters.
+pub const TOPIC_SUPERVISOR_STATE: &str = "/delta/supervisor_state";
+/// Topic of the stack's events (faults, phase changes).
+pub const TOPIC_EVENTS: &str = "/delta/events";
+/// Topic of the recorder's own counters (received and lost samples per topic).
+pub const TOPIC_RECORDER: &str = "/delta/recorder";
+/// `foxglove.FrameTransforms`: base, rear arms, plate.
+pub const TOPIC_TF: &str = "/tf";
+/// `foxglove.SceneUpdate`: the links, drawn as lines.
+pub const TOPIC_SCENE: &str = "/delta/scene";
+/// `foxglove.Log`: the events as log lines.
+pub const TOPIC_LOG: &str = "/delta/log";
+
+/// The topics of the project's own records, in [`LogRecord::INDEX`] order.
+pub const RECORD_TOPICS: [&str; 7] = [
+    TOPIC_SENSOR,
+    TOPIC_TORQUE_CMD,
+    TOPIC_TORQUE,
+    TOPIC_CONTROLLER_STATE,
+    TOPIC_SUPERVISOR_STATE,
+    TOPIC_EVENTS,
+    TOPIC_RECORDER,
+];
+
+/// The stack's topics whose samples carry a `seq` that increases by one per cycle, so that
+/// gaps mean lost samples.
+pub const CYCLIC_TOPICS: [&str; 5] = [
+    TOPIC_SENSOR,
+    TOPIC_TORQUE_CMD,
+    TOPIC_TORQUE,
+    TOPIC_CONTROLLER_STATE,
+    TOPIC_SUPERVISOR_STATE,
+];
+
+/// One measurement of the robot (`/delta/sensor`), from `delta_ipc::SensorSample`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SensorRecord {
+    /// Control cycle.
+    pub seq: u64,
+    /// When the angles were sampled, ns.
+    pub t_sample_ns: u64,
+    /// When the sample was published, ns (monotonic).
+    pub t_publish_ns: u64,
+    /// Measured joint angles (quantised, noisy), rad.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub q_rad: [f64; 3],
+    /// Torque applied at the end of the previous period, N m.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub tau_applied_nm: [f64; 3],
+    /// `seq` of the gated torque in effect at the sampling instant (2^64 - 1: none).
+    pub tau_applied_seq: u64,
+    /// The plant's watchdog has turned the torque off.
+    pub watchdog_tripped: bool,
+    /// Gated torques the plant saw lost on the way (seq gaps), total.
+    pub torque_gaps: u64,
+}
+
+impl LogRecord for SensorRecord {
+    const TOPIC: &'static str = TOPIC_SENSOR;
+    const INDEX: usize = 0;
+    const SCHEMA_NAME: &'static str = "delta.SensorSample";
+    const DESCRIPTION: &'static str = "Joint measurement published by the plant or driver";
+    const FIELDS: &'static [Field] = &[
+        f("seq", Integer, "Control cycle"),
+        f("t_sample_ns", Integer, "Sampling time, ns"),
+        f("t_publish_ns", Integer, "Publication time, ns (monotonic)"),
+        f("q_rad", Vec3, "Measured joint angles, rad"),
+        f(
+            "tau_applied_nm",
+            Vec3,
+            "Torque applied during the last period, N m",
+        ),
+        f(
+            "tau_applied_seq",
+            Integer,
+            "seq of the torque in effect (2^64-1: none)",
+        ),
+        f(
+            "watchdog_tripped",
+            Bool,
+            "The plant's watchdog turned the torque off",
+        ),
+        f(
+            "torque_gaps",
+            Integer,
+            "Gated torques lost on the way, total",
+        ),
+    ];
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn cycle(&self) -> u64 {
+        self.seq
+    }
+    fn publish_time_ns(&self) -> u64 {
+        self.t_sample_ns
+    }
+}
+
+/// The controller's command (`/delta/torque_cmd`), before the gate; `delta_ipc::TorqueCmd`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct TorqueCmdRecord {
+    /// Control cycle.
+    pub seq: u64,
+    /// Sampling time of the sensor sample it answers, ns.
+    pub t_sample_ns: u64,
+    /// When the controller had the sensor sample, ns (monotonic).
+    pub t_sensor_recv_ns: u64,
+    /// When the controller woke up for this cycle, ns (monotonic).
+    pub t_wake_ns: u64,
+    /// When the command was published, ns (monotonic).
+    pub t_publish_ns: u64,
+    /// Commanded torque (not limited), N m.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub tau_nm: [f64; 3],
+    /// Sensor sample k did not arrive in time; the last one was reused.
+    pub sensor_stale: bool,
+    /// The control law failed; the torque is zero.
+    pub law_error: bool,
+}
+
+impl LogRecord for TorqueCmdRecord {
+    const TOPIC: &'static str = TOPIC_TORQUE_CMD;
+    const INDEX: usize = 1;
+    const SCHEMA_NAME: &'static str = "delta.TorqueCmd";
+    const DESCRIPTION: &'static str = "Torque commanded by the controller, before the gate";
+    const FIELDS: &'static [Field] = &[
+        f("seq", Integer, "Control cycle"),
+        f(
+            "t_sample_ns",
+            Integer,
+            "Sampling time of the answered sensor sample, ns",
+        ),
+        f(
+            "t_sensor_recv_ns",
+            Integer,
+            "Sensor sample received, ns (monotonic)",
+        ),
+        f("t_wake_ns", Integer, "Controller wake-up, ns (monotonic)"),
+        f("t_publish_ns", Integer, "Command published, ns (monotonic)"),
+        f("tau_nm", Vec3, "Commanded torque, N m"),
+        f(
+            "sensor_stale",
+            Bool,
+            "The sensor sample was late; the last one was reused",
+        ),
+        f("law_error", Bool, "The control law failed"),
+    ];
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn cycle(&self) -> u64 {
+        self.seq
+    }
+    fn publish_time_ns(&self) -> u64 {
+        self.t_sample_ns
+    }
+}
+
+/// The gate's output (`/delta/torque`): the torque sent to the plant; `delta_ipc::GatedTorque`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct GatedTorqueRecord {
+    /// Control cycle.
+    pub seq: u64,
+    /// Sampling time of the sensor sample it answers, ns.
+    pub t_sample_ns: u64,
+    /// When the controller published command k, ns (monotonic; 0 in safe stop).
+    pub t_cmd_publish_ns: u64,
+    /// When the gate received command k, ns (monotonic).
+    pub t_gate_recv_ns: u64,
+    /// When the gated torque was published, ns (monotonic).
+    pub t_gate_publish_ns: u64,
+    /// Torque sent to the plant, N m.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub tau_nm: [f64; 3],
+    /// `normal`, `safe-stop` or `off`.
+    pub mode: String,
+    /// `pass`, `clamped`, `fault` or `n/a`.
+    pub verdict: String,
+    /// The command was beyond the limit and was clamped.
+    pub clamped: bool,
+    /// The gate's per-joint limit, N m (constant over a run; logged so that Foxglove can
+    /// plot the limit next to the torques).
+    #[serde(deserialize_with = "nullable_f64")]
+    pub limit_nm: f64,
+    /// Minus the gate's limit, N m (the lower limit line).
+    #[serde(deserialize_with = "nullable_f64")]
+    pub neg_limit_nm: f64,
+}
+
+impl LogRecord for GatedTorqueRecord {
+    const TOPIC: &'static str = TOPIC_TORQUE;
+    const INDEX: usize = 2;
+    const SCHEMA_NAME: &'static str = "delta.GatedTorque";
+    const DESCRIPTION: &'static str = "Torque the gate sends to the plant (applied torque)";
+    const FIELDS: &'static [Field] = &[
+        f("seq", Integer, "Control cycle"),
+        f(
+            "t_sample_ns",
+            Integer,
+            "Sampling time of the answered sensor sample, ns",
+        ),
+        f(
+            "t_cmd_publish_ns",
+            Integer,
+            "Command published by the controller, ns",
+        ),
+        f(
+            "t_gate_recv_ns",
+            Integer,
+            "Command received by the gate, ns",
+        ),
+        f("t_gate_publish_ns", Integer, "Gated torque published, ns"),
+        f("tau_nm", Vec3, "Torque sent to the plant, N m"),
+        f("mode", Text, "normal, safe-stop or off"),
+        f("verdict", Text, "pass, clamped, fault or n/a"),
+        f("clamped", Bool, "The command was clamped to the limit"),
+        f(
+            "limit_nm",
+            Number,
+            "Per-joint torque limit of the gate, N m",
+        ),
+        f("neg_limit_nm", Number, "Minus the torque limit, N m"),
+    ];
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn cycle(&self) -> u64 {
+        self.seq
+    }
+    fn publish_time_ns(&self) -> u64 {
+        self.t_sample_ns
+    }
+}
+
+/// The controller's state (`/delta/controller_state`): reference, errors, law internals,
+/// timing; `delta_ipc::ControllerState` plus the errors in mm and deg for plots.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ControllerStateRecord {
+    /// Control cycle.
+    pub seq: u64,
+    /// Sampling time of the sensor sample used, ns.
+    pub t_sample_ns: u64,
+    /// Reference joint angles `qd`, rad.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub qd_rad: [f64; 3],
+    /// Reference joint rates `qd_dot`, rad/s.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub qd_dot_radps: [f64; 3],
+    /// Measured joint angles, rad.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub q_meas_rad: [f64; 3],
+    /// Estimated joint velocities, rad/s.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub qdot_est_radps: [f64; 3],
+    /// Reference plate position `Xd`, m.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub xd_m: [f64; 3],
+    /// Plate position from FK of the measured angles, m.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub x_meas_m: [f64; 3],
+    /// Cartesian tracking error `Xd - FK(q)`, m (the RMSE_T input, eq. 24).
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub e_x_m: [f64; 3],
+    /// Joint tracking error `qd - q`, rad (the RMSE_J input, eq. 25).
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub e_q_rad: [f64; 3],
+    /// Cartesian tracking error, mm (for plots).
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub e_x_mm: [f64; 3],
+    /// Joint tracking error, deg (for plots).
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub e_q_deg: [f64; 3],
+    /// Sliding variable `s = e_dot + lambda e`, rad/s.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub s_radps: [f64; 3],
+    /// Super-twisting integral term `w`, N m.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub w_nm: [f64; 3],
+    /// Estimated parameters `[I_arm (kg m^2), m_tp (kg), m_req (kg m)]`.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub theta_hat: [f64; 3],
+    /// Estimated plate mass `m_tp`, kg (eq. 16; Fig. 7 and 11).
+    #[serde(deserialize_with = "nullable_f64")]
+    pub m_tp_hat_kg: f64,
+    /// Commanded torque, N m.
+    #[serde(deserialize_with = "nullable_vec3")]
+    pub tau_cmd_nm: [f64; 3],
+    /// Wake-up latency: actual minus planned wake-up, ns (0 in lockstep).
+    pub wake_latency_ns: u64,
+    /// Time spent computing the law, ns.
+    pub compute_ns: u64,
+    /// The sensor sample was late; the last one was reused.
+    pub sensor_stale: bool,
+    /// The control law failed.
+    pub law_error: bool,
+    /// Sensor samples the controller saw lost (seq gaps), total.
+    pub sensor_gaps: u64,
+}
+
+impl LogRecord for ControllerStateRecord {
+    const TOPIC: &'static str = TOPIC_CONTROLLER_STATE;
+    const INDEX: usize = 3;
+    const SCHEMA_NAME: &'static str = "delta.ControllerState";
+    const DESCRIPTION: &'static str = "Controller reference, errors, law internals and timing";
+    const FIELDS: &'static [Field] = &[
+        f("seq", Integer, "Control cycle"),
+        f(
+            "t_sample_ns",
+            Integer,
+            "Sampling time of the sensor sample used, ns",
+        ),
+        f("qd_rad", Vec3, "Reference joint angles, rad"),
+        f("qd_dot_radps", Vec3, "Reference joint rates, rad/s"),
+        f("q_meas_rad", Vec3, "Measured joint angles, rad"),
+        f("qdot_est_radps", Vec3, "Estimated joint velocities, rad/s"),
+        f("xd_m", Vec3, "Reference plate position, m"),
+        f(
+            "x_meas_m",
+            Vec3,
+            "Plate position from FK of the measured angles, m",
+        ),
+        f("e_x_m", Vec3, "Cartesian tracking error Xd - FK(q), m"),
+        f("e_q_rad", Vec3, "Joint tracking error qd - q, rad"),
+        f("e_x_mm", Vec3, "Cartesian tracking error, mm"),
+        f("e_q_deg", Vec3, "Joint tracking error, deg"),
+        f("s_radps", Vec3, "Sliding variable s, rad/s"),
+        f("w_nm", Vec3, "Super-twisting integral term w, N m"),
+        f(
+            "theta_hat",
+            Vec3,
+            "Estimated parameters [I_arm kg m^2, m_tp kg, m_req kg m]",
+        ),
+        f("m_tp_hat_kg", Number, "Estimated plate mass m_tp, kg"),
+        f("tau_cmd_nm", Vec3, "Commanded torque, N m"),
+        f("wake_latency_ns", Integer, "Wake-up latency, ns"),
+        f("compute_ns", Integer, "Compute time of the law, ns"),
+        f(
+            "sensor_stale",
+            Bool,
+            "The sensor sample was late; the last one was reused",
+        ),
+        f("law_error", Bool, "The control law failed"),
+        f(
+            "sensor_gaps",
+            Integer,
+            "Sensor samples lost on the way, total",
+        ),
+    ];
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn cycle(&self) -> u64 {
+        self.seq
+    }
+    fn publish_time_ns(&self) -> u64 {
+        self.t_sample_ns
+    }
+}
+
+/// The supervisor's state (`/delta/supervisor_state`), once per cycle;
+/// `delta_ipc::SupervisorState`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SupervisorStateRecord {
+    /// Control cycle.
+    pub seq: u64,
+    /// When the state was published, ns (monotonic).
+    pub t_ns: u64,
+    /// `starting`, `running`, `safe-stop`, `torque-off` or `finished`.
+    pub state: String,
+    /// Latched fault reason code (0: none).
+    pub fault_reason: u64,
+    /// Name of the latched fault reason, empty if none.
+    pub fault_reason_name: String,
+    /// Cycle the fault was latched in (2^64 - 1: none).
+    pub fault_cycle: u64,
+    /// Cycles whose command arrived after the deadline, total.
+    pub deadline_late_total: u64,
+    /// Cycles whose command never arrived, total.
+    pub deadline_missed_total: u64,
+    /// Current streak of late or missed cycles.
+    pub consecutive_misses: u64,
+    /// Largest |tau| forwarded so far, N m.
+    #[serde(deserialize_with = "nullable_f64")]
+    pub max_abs_tau_nm: f64,
+    /// Cycles gated so far.
+    pub cycles_gated: u64,
+    /// Cycles clamped by the gate so far.
+    pub cycles_clamped: u64,
+    /// Commands the supervisor saw lost on the way (seq gaps), total.
+    pub cmd_gaps: u64,
+}
+
+impl LogRecord for SupervisorStateRecord {
+    const TOPIC: &'static str = TOPIC_SUPERVISOR_STATE;
+    const INDEX: usize = 4;
+    const SCHEMA_NAME: &'static str = "delta.SupervisorState";
+    const DESCRIPTION: &'static str = "Supervisor state and counters";
+    const FIELDS: &'static [Field] = &[
+        f("seq", Integer, "Control cycle"),
+        f("t_ns", Integer, "Publication time, ns (monotonic)"),
+        f(
+            "state",
+            Text,
+            "starting, running, safe-stop, torque-off or finished",
+        ),
+        f(
+            "fault_reason",
+            Integer,
+            "Latched fault reason code, 0 if none",
+        ),
+        f(
+            "fault_reason_name",
+            Text,
+            "Latched fault reason, empty if none",
+        ),
+        f(
+            "fault_cycle",
+            Integer,
+            "Cycle of the latched fault (2^64-1: none)",
+        ),
+        f(
+            "deadline_late_total",
+            Integer,
+            "Commands after the deadline, total",
+        ),
+        f(
+            "deadline_missed_total",
+            Integer,
+            "Commands that never came, total",
+        ),
+        f(
+            "consecutive_misses",
+            Integer,
+            "Current streak of late or missed cycles",
+        ),
+        f(
+            "max_abs_tau_nm",
+            Number,
+            "Largest |tau| forwarded so far, N m",
+        ),
+        f("cycles_gated", Integer, "Cycles gated so far"),
+        f("cycles_clamped", Integer, "Cycles clamped so far"),
+        f("cmd_gaps", Integer, "Commands lost on the way, total"),
+    ];
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn cycle(&self) -> u64 {
+        self.seq
+    }
+    fn publish_time_ns(&self) -> u64 {
+        self.t_ns
+    }
+}
+
+/// One event of the stack (`/delta/events`); `delta_ipc::Event`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct EventRecord {
+    /// Running number of the event.
+    pub seq: u64,
+    /// Control cycle the event belongs to.
+    pub cycle: u64,
+    /// When it happened, ns (monotonic).
+    pub t_ns: u64,
+    /// Kind: `run-started`, `run-finished`, `fault-latched`, `safe-stop-started`,
+    /// `torque-off`, `clamped`, `deadline-miss`, `stop-requested`.
+    pub kind: String,
+    /// Reason code (0: none).
+    pub reason: u64,
+    /// Name of the reason, empty if none or unknown.
+    pub reason_name: String,
+    /// Joint concerned (1 to 3), 0 if none.
+    pub joint: u64,
+    /// A value that goes with the event (a torque in N m, a lateness in us, ...).
+    #[serde(deserialize_with = "nullable_f64")]
+    pub value: f64,
+    /// Human-readable text.
+    pub message: String,
+    /// The event is a latched fault.
+    pub is_fault: bool,
+}
+
+impl LogRecord for EventRecord {
+    const TOPIC: &'static str = TOPIC_EVENTS;
+    const INDEX: usize = 5;
+    const SCHEMA_NAME: &'static str = "delta.Event";
+    const DESCRIPTION: &'static str = "Events of the stack (faults, phase changes)";
+    const FIELDS: &'static [Field] = &[
+        f("seq", Integer, "Running number of the event"),
+        f("cycle", Integer, "Control cycle of the event"),
+        f("t_ns", Integer, "Time of the event, ns (monotonic)"),
+        f("kind", Text, "Kind of event"),
+        f("reason", Integer, "Reason code, 0 if none"),
+        f("reason_name", Text, "Reason, empty if none"),
+        f("joint", Integer, "Joint concerned (1 to 3), 0 if none"),
+        f("value", Number, "Value that goes with the event"),
+        f("message", Text, "Human-readable text"),
+        f("is_fault", Bool, "The event is a latched fault"),
+    ];
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn cycle(&self) -> u64 {
+        self.cycle
+    }
+    fn publish_time_ns(&self) -> u64 {
+        self.t_ns
+    }
+}
+
+/// Per-topic counters of the recorder (`/delta/recorder`), written periodically and at the
+/// end, so that even a cut file says what was lost.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct RecorderStatsRecord {
+    /// Number of this stats record.
+    pub seq: u64,
+    /// When the counters were read, ns (monotonic).
+    pub t_ns: u64,
+    /// Last control cycle seen.
+    pub cycle: u64,
+    /// Topic names, in the order of the counters below.
+    pub topics: Vec<String>,
+    /// Samples received per topic.
+    pub received: Vec<u64>,
+    /// Samples lost per topic (gaps in `seq`).
+    pub lost: Vec<u64>,
+    /// This is the recorder's last record.
+    pub final_stats: bool,
+}
+
+impl LogRecord for RecorderStatsRecord {
+    const TOPIC: &'static str = TOPIC_RECORDER;
+    const INDEX: usize = 6;
+    const SCHEMA_NAME: &'static str = "delta.RecorderStats";
+    const DESCRIPTION: &'static str = "Recorder counters: samples received and lost per topic";
+    const FIELDS: &'static [Field] = &[
+        f("seq", Integer, "Number of this stats record"),
+        f("t_ns", Integer, "Time the counters were read, ns"),
+        f("cycle", Integer, "Last control cycle seen"),
+        f("topics", FieldKind::TextArray, "Topic names (array)"),
+        f(
+            "received",
+            FieldKind::IntegerArray,
+            "Samples received per topic (array)",
+        ),
+        f(
+            "lost",
+            FieldKind::IntegerArray,
+            "Samples lost per topic (array)",
+        ),
+        f("final_stats", Bool, "Last record of the recorder"),
+    ];
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn cycle(&self) -> u64 {
+        self.cycle
+    }
+    fn publish_time_ns(&self) -> u64 {
+        self.t_ns
+    }
+}

@@ -1,0 +1,600 @@
+//! `recorder report --plots DIR`: SVG figures like the paper's Fig. 5-12, written by hand
+//! (no plotting library, no system libraries).
+//!
+//! - `cartesian_errors.svg`: e_x, e_y, e_z (mm) against time (Fig. 5 / 9);
+//! - `cartesian_errors_zoom.svg`: the same within [5.5, 6.5] s (Fig. 6 / 10);
+//! - `estimated_mass.svg`: the estimated plate mass m_tp (kg) (Fig. 7 / 11);
+//! - `torques.svg`: applied torques (N m) against the +/- limit (Fig. 8 / 12);
+//! - `latency_histogram.svg`: wake-up latency and sensor-to-torque latency (us).
+//!
+//! Long series are reduced to the minimum and maximum per horizontal pixel, so the envelope
+//! (and every spike) survives and the file stays small.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use crate::reader::LogContents;
+
+/// Errors of writing the figures.
+#[derive(Debug, Error)]
+pub enum PlotError {
+    /// The directory or a file could not be written.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// Path.
+        path: String,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+}
+
+const WIDTH: f64 = 960.0;
+const HEIGHT: f64 = 540.0;
+const LEFT: f64 = 90.0;
+const RIGHT: f64 = 30.0;
+const TOP: f64 = 50.0;
+const BOTTOM: f64 = 70.0;
+const COLORS: [&str; 4] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"];
+
+/// One line of a figure.
+#[derive(Debug, Clone)]
+pub struct Series {
+    /// Legend.
+    pub name: String,
+    /// Points `(x, y)`.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A horizontal reference line (a limit).
+#[derive(Debug, Clone)]
+pub struct HLine {
+    /// Value on the y axis.
+    pub y: f64,
+    /// Legend.
+    pub name: String,
+}
+
+/// A line figure.
+#[derive(Debug, Clone)]
+pub struct LineFigure {
+    /// Title.
+    pub title: String,
+    /// Label of the x axis, with its unit.
+    pub x_label: String,
+    /// Label of the y axis, with its unit.
+    pub y_label: String,
+    /// The lines.
+    pub series: Vec<Series>,
+    /// Dashed reference lines.
+    pub hlines: Vec<HLine>,
+    /// Shown x range; the data's range if `None`.
+    pub x_range: Option<(f64, f64)>,
+}
+
+/// "Nice" tick positions covering `[lo, hi]`.
+pub fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
+    if !(lo.is_finite() && hi.is_finite()) || hi <= lo {
+        return vec![lo];
+    }
+    let raw = (hi - lo) / target.max(1) as f64;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let first = (lo / step).ceil() * step;
+    let mut v = Vec::new();
+    let mut t = first;
+    while t <= hi + step * 1e-9 && v.len() < 100 {
+        v.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
+        t += step;
+    }
+    v
+}
+
+fn fmt_tick(v: f64) -> String {
+    let s = format!("{v:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" { "0".into() } else { s.into() }
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// Keeps the first, minimum, maximum and last point of each of `buckets` x intervals.
+pub fn decimate(points: &[(f64, f64)], x0: f64, x1: f64, buckets: usize) -> Vec<(f64, f64)> {
+    if points.len() <= 4 * buckets || x1 <= x0 {
+        return points
+            .iter()
+            .copied()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .collect();
+    }
+    let mut out = Vec::with_capacity(4 * buckets);
+    let mut current: Option<(usize, [(f64, f64); 4])> = None;
+    let flush = |b: Option<(usize, [(f64, f64); 4])>, out: &mut Vec<(f64, f64)>| {
+        if let Some((_, [first, min, max, last])) = b {
+            let mut pts = [first, min, max, last];
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for p in pts {
+                if out.last() != Some(&p) {
+                    out.push(p);
+                }
+            }
+        }
+    };
+    for &(x, y) in points {
+        if !(x.is_finite() && y.is_finite()) {
+            continue;
+        }
+        let b = (((x - x0) / (x1 - x0)) * buckets as f64).floor().max(0.0) as usize;
+        match &mut current {
+            Some((cb, acc)) if *cb == b => {
+                if y < acc[1].1 {
+                    acc[1] = (x, y);
+                }
+                if y > acc[2].1 {
+                    acc[2] = (x, y);
+                }
+                acc[3] = (x, y);
+            }
+            _ => {
+                flush(current.take(), &mut out);
+                current = Some((b, [(x, y); 4]));
+            }
+        }
+    }
+    flush(current, &mut out);
+    out
+}
+
+fn frame(
+    s: &mut String,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) {
+    let pw = WIDTH - LEFT - RIGHT;
+    let ph = HEIGHT - TOP - BOTTOM;
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}" font-family="sans-serif" font-size="13">"#
+    );
+    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="28" text-anchor="middle" font-size="16">{}</text>"#,
+        WIDTH / 2.0,
+        escape(title)
+    );
+    let sx = |x: f64| LEFT + (x - x0) / (x1 - x0) * pw;
+    let sy = |y: f64| TOP + ph - (y - y0) / (y1 - y0) * ph;
+    for t in ticks(x0, x1, 10) {
+        let x = sx(t);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{x:.1}" y1="{TOP}" x2="{x:.1}" y2="{:.1}" stroke="#e0e0e0"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
+            TOP + ph,
+            TOP + ph + 18.0,
+            fmt_tick(t)
+        );
+    }
+    for t in ticks(y0, y1, 8) {
+        let y = sy(t);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{LEFT}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e0e0e0"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##,
+            LEFT + pw,
+            LEFT - 6.0,
+            y + 4.0,
+            fmt_tick(t)
+        );
+    }
+    let _ = writeln!(
+        s,
+        r#"<rect x="{LEFT}" y="{TOP}" width="{pw}" height="{ph}" fill="none" stroke="black"/>"#
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
+        LEFT + pw / 2.0,
+        HEIGHT - 20.0,
+        escape(x_label)
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="22" y="{:.1}" text-anchor="middle" transform="rotate(-90 22 {:.1})">{}</text>"#,
+        TOP + ph / 2.0,
+        TOP + ph / 2.0,
+        escape(y_label)
+    );
+}
+
+fn legend(s: &mut String, entries: &[(String, &str, bool)]) {
+    for (i, (name, color, dashed)) in entries.iter().enumerate() {
+        let y = TOP + 16.0 + 18.0 * i as f64;
+        let x = WIDTH - RIGHT - 190.0;
+        let dash = if *dashed {
+            r#" stroke-dasharray="6 4""#
+        } else {
+            ""
+        };
+        let _ = writeln!(
+            s,
+            r#"<line x1="{x}" y1="{y}" x2="{}" y2="{y}" stroke="{color}" stroke-width="2"{dash}/><text x="{}" y="{}">{}</text>"#,
+            x + 24.0,
+            x + 30.0,
+            y + 4.0,
+            escape(name)
+        );
+    }
+}
+
+/// Renders a line figure as SVG text.
+pub fn render_lines(fig: &LineFigure) -> String {
+    let all = fig.series.iter().flat_map(|s| s.points.iter());
+    let (mut x0, mut x1) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, _) in all.clone() {
+        if x.is_finite() {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+        }
+    }
+    if let Some(r) = fig.x_range {
+        (x0, x1) = r;
+    }
+    if !(x0.is_finite() && x1.is_finite()) || x1 <= x0 {
+        (x0, x1) = (0.0, 1.0);
+    }
+    let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in all {
+        if y.is_finite() && x >= x0 && x <= x1 {
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    }
+    for h in &fig.hlines {
+        y0 = y0.min(h.y);
+        y1 = y1.max(h.y);
+    }
+    if !(y0.is_finite() && y1.is_finite()) {
+        (y0, y1) = (-1.0, 1.0);
+    }
+    if y1 - y0 < 1e-12 {
+        (y0, y1) = (y0 - 1.0, y1 + 1.0);
+    }
+    let pad = 0.05 * (y1 - y0);
+    let (y0, y1) = (y0 - pad, y1 + pad);
+    let mut s = String::new();
+    frame(
+        &mut s,
+        &fig.title,
+        &fig.x_label,
+        &fig.y_label,
+        (x0, x1),
+        (y0, y1),
+    );
+    let pw = WIDTH - LEFT - RIGHT;
+    let ph = HEIGHT - TOP - BOTTOM;
+    let sx = |x: f64| LEFT + (x - x0) / (x1 - x0) * pw;
+    let sy = |y: f64| TOP + ph - (y - y0) / (y1 - y0) * ph;
+    let _ = writeln!(
+        s,
+        r#"<clipPath id="plot"><rect x="{LEFT}" y="{TOP}" width="{pw}" height="{ph}"/></clipPath><g clip-path="url(#plot)">"#
+    );
+    let mut entries = Vec::new();
+    for (i, series) in fig.series.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        let inside: Vec<(f64, f64)> = series
+            .points
+            .iter()
+            .copied()
+            .filter(|&(x, _)| x >= x0 && x <= x1)
+            .collect();
+        let pts = decimate(&inside, x0, x1, pw as usize);
+        let mut d = String::with_capacity(pts.len() * 16);
+        for (x, y) in pts {
+            let _ = write!(d, "{:.1},{:.1} ", sx(x), sy(y));
+        }
+        let _ = writeln!(
+            s,
+            r#"<polyline fill="none" stroke="{color}" stroke-width="1.2" points="{d}"/>"#
+        );
+        entries.push((series.name.clone(), color, false));
+    }
+    for h in &fig.hlines {
+        let y = sy(h.y);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{LEFT}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#000000" stroke-width="1.5" stroke-dasharray="6 4"/>"##,
+            LEFT + pw
+        );
+    }
+    if let Some(h) = fig.hlines.first() {
+        entries.push((h.name.clone(), "#000000", true));
+    }
+    let _ = writeln!(s, "</g>");
+    legend(&mut s, &entries);
+    let _ = writeln!(s, "</svg>");
+    s
+}
+
+/// Renders a histogram of values (us) as SVG: `bins` equal bins from 0 to the 99.9th
+/// percentile, plus an overflow bin; counts on a log scale.
+pub fn render_histogram(title: &str, x_label: &str, sets: &[(String, Vec<f64>)]) -> String {
+    let bins = 60usize;
+    let mut all: Vec<f64> = sets
+        .iter()
+        .flat_map(|(_, v)| v.iter().copied())
+        .filter(|v| v.is_finite())
+        .collect();
+    all.sort_by(f64::total_cmp);
+    let hi = if all.is_empty() {
+        1.0
+    } else {
+        let idx = ((0.999 * all.len() as f64).ceil() as usize).clamp(1, all.len()) - 1;
+        all[idx].max(all[0] + 1e-3)
+    };
+    let lo = all.first().copied().unwrap_or(0.0).min(0.0);
+    let width = (hi - lo) / bins as f64;
+    let mut counts: Vec<Vec<u64>> = Vec::new();
+    let mut max_count = 1u64;
+    for (_, v) in sets {
+        let mut c = vec![0u64; bins + 1];
+        for &x in v.iter().filter(|x| x.is_finite()) {
+            let b = (((x - lo) / width).floor().max(0.0) as usize).min(bins);
+            c[b] += 1;
+        }
+        max_count = max_count.max(c.iter().copied().max().unwrap_or(0));
+        counts.push(c);
+    }
+    let y1 = (max_count as f64).log10().ceil().max(1.0);
+    let mut s = String::new();
+    let x1 = lo + width * (bins + 1) as f64;
+    frame(
+        &mut s,
+        title,
+        &format!("{x_label} (last bin: above the 99.9th percentile)"),
+        "count (log10)",
+        (lo, x1),
+        (0.0, y1),
+    );
+    let pw = WIDTH - LEFT - RIGHT;
+    let ph = HEIGHT - TOP - BOTTOM;
+    let sx = |x: f64| LEFT + (x - lo) / (x1 - lo) * pw;
+    let sy = |y: f64| TOP + ph - y / y1 * ph;
+    let mut entries = Vec::new();
+    for (k, c) in counts.iter().enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        for (b, &n) in c.iter().enumerate() {
+            if n == 0 {
+                continue;
+            }
+            let h = ((n as f64).log10() + 0.05).min(y1);
+            let xa = sx(lo + width * b as f64);
+            let xb = sx(lo + width * (b + 1) as f64);
+            let _ = writeln!(
+                s,
+                r#"<rect x="{xa:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{color}" fill-opacity="0.5" stroke="{color}"/>"#,
+                sy(h),
+                (xb - xa).max(0.5),
+                sy(0.0) - sy(h)
+            );
+        }
+        entries.push((sets[k].0.clone(), color, false));
+    }
+    legend(&mut s, &entries);
+    let _ = writeln!(s, "</svg>");
+    s
+}
+
+fn write_file(dir: &Path, name: &str, text: &str) -> Result<PathBuf, PlotError> {
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|source| PlotError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    Ok(path)
+}
+
+/// Writes the figures of a log into `dir` (created if needed); returns their paths.
+pub fn write_plots(
+    dir: &Path,
+    c: &LogContents,
+    torque_limit_nm: f64,
+) -> Result<Vec<PathBuf>, PlotError> {
+    std::fs::create_dir_all(dir).map_err(|source| PlotError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    let t0 = c
+        .controller_state
+        .iter()
+        .map(|r| r.t_sample_ns)
+        .chain(c.torque.iter().map(|r| r.t_sample_ns))
+        .min()
+        .unwrap_or(0);
+    let t = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
+    let axis = ["x", "y", "z"];
+    let err_series = || -> Vec<Series> {
+        (0..3)
+            .map(|i| Series {
+                name: format!("e_{}", axis[i]),
+                points: c
+                    .controller_state
+                    .iter()
+                    .map(|r| (t(r.t_sample_ns), r.e_x_mm[i]))
+                    .collect(),
+            })
+            .collect()
+    };
+    let mut out = Vec::new();
+    out.push(write_file(
+        dir,
+        "cartesian_errors.svg",
+        &render_lines(&LineFigure {
+            title: "Cartesian tracking errors (cf. paper Fig. 5 / 9)".into(),
+            x_label: "time (s)".into(),
+            y_label: "tracking error (mm)".into(),
+            series: err_series(),
+            hlines: vec![],
+            x_range: None,
+        }),
+    )?);
+    let span = c.controller_state.last().map_or(0.0, |r| t(r.t_sample_ns));
+    let zoom_title = if span >= 6.5 {
+        "Cartesian tracking errors, zoom [5.5, 6.5] s (cf. Fig. 6 / 10)".to_owned()
+    } else {
+        format!("Cartesian tracking errors, zoom [5.5, 6.5] s: the run lasts only {span:.2} s")
+    };
+    out.push(write_file(
+        dir,
+        "cartesian_errors_zoom.svg",
+        &render_lines(&LineFigure {
+            title: zoom_title,
+            x_label: "time (s)".into(),
+            y_label: "tracking error (mm)".into(),
+            series: err_series(),
+            hlines: vec![],
+            x_range: Some((5.5, 6.5)),
+        }),
+    )?);
+    out.push(write_file(
+        dir,
+        "estimated_mass.svg",
+        &render_lines(&LineFigure {
+            title: "Estimated moving-platform mass (cf. Fig. 7 / 11)".into(),
+            x_label: "time (s)".into(),
+            y_label: "estimated m_tp (kg)".into(),
+            series: vec![Series {
+                name: "m_tp estimate".into(),
+                points: c
+                    .controller_state
+                    .iter()
+                    .map(|r| (t(r.t_sample_ns), r.m_tp_hat_kg))
+                    .collect(),
+            }],
+            hlines: vec![],
+            x_range: None,
+        }),
+    )?);
+    out.push(write_file(
+        dir,
+        "torques.svg",
+        &render_lines(&LineFigure {
+            title: "Applied torques (cf. Fig. 8 / 12)".into(),
+            x_label: "time (s)".into(),
+            y_label: "torque (N m)".into(),
+            series: (0..3)
+                .map(|i| Series {
+                    name: format!("tau_{}", i + 1),
+                    points: c
+                        .torque
+                        .iter()
+                        .map(|r| (t(r.t_sample_ns), r.tau_nm[i]))
+                        .collect(),
+                })
+                .collect(),
+            hlines: vec![
+                HLine {
+                    y: torque_limit_nm,
+                    name: format!("+/- {torque_limit_nm} N m limit"),
+                },
+                HLine {
+                    y: -torque_limit_nm,
+                    name: String::new(),
+                },
+            ],
+            x_range: None,
+        }),
+    )?);
+    let wake: Vec<f64> = c
+        .controller_state
+        .iter()
+        .map(|r| r.wake_latency_ns as f64 / 1000.0)
+        .collect();
+    // Lockstep sample times are virtual: measure from the sensor's publication instead (as
+    // the report's `loop_latency_us`).
+    let lockstep = c
+        .metadata
+        .get(crate::writer::METADATA_RUN)
+        .and_then(|m| m.get("clock"))
+        .is_some_and(|v| v == "lockstep");
+    let sensor_pub: std::collections::HashMap<u64, u64> =
+        c.sensor.iter().map(|s| (s.seq, s.t_publish_ns)).collect();
+    let e2e: Vec<f64> = c
+        .torque
+        .iter()
+        .filter_map(|r| {
+            let from = if lockstep {
+                *sensor_pub.get(&r.seq)?
+            } else {
+                r.t_sample_ns
+            };
+            Some((r.t_gate_publish_ns as f64 - from as f64) / 1000.0)
+        })
+        .collect();
+    out.push(write_file(
+        dir,
+        "latency_histogram.svg",
+        &render_histogram(
+            "Latency histogram",
+            "latency (us)",
+            &[
+                ("controller wake-up latency".into(), wake),
+                ("sensor sample to applied torque".into(), e2e),
+            ],
+        ),
+    )?);
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn when_range_is_0_to_1_expect_ticks_every_tenth() {
+        let t = ticks(0.0, 1.0, 10);
+        assert_eq!(t.len(), 11);
+        assert!((t[3] - 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn when_series_is_long_expect_decimated_keeping_extremes() {
+        let pts: Vec<(f64, f64)> = (0..100_000)
+            .map(|i| (i as f64, if i == 54_321 { 100.0 } else { 0.0 }))
+            .collect();
+        let d = decimate(&pts, 0.0, 100_000.0, 500);
+        assert!(d.len() <= 4 * 500);
+        assert!(d.iter().any(|p| p.1 == 100.0));
+    }
+
+    #[test]
+    fn when_figure_is_rendered_expect_labels_in_svg() {
+        let svg = render_lines(&LineFigure {
+            title: "t".into(),
+            x_label: "time (s)".into(),
+            y_label: "torque (N m)".into(),
+            series: vec![Series {
+                name: "a".into(),
+                points: vec![(0.0, 1.0), (1.0, 2.0)],
+            }],
+            hlines: vec![HLine {
+                y: 23.0,
+                name: "limit".into(),
+            }],
+            x_range: None,
+        });
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        assert!(svg.contains("time (s)") && svg.contains("torque (N m)"));
+    }
+}

@@ -1,0 +1,517 @@
+//! `recorder record`: the process the supervisor starts for every run.
+//!
+//! One iceoryx2 node (`<instance>.recorder`) with a subscriber on every topic
+//! (`delta_ipc::open_recorder_ports`, buffers of `recorder.buffer_samples`). A paced loop:
+//! drain every subscriber, convert each payload into its log record, write it; when nothing
+//! was pending, sleep until the next tick of an absolute 2 ms grid (`clock_nanosleep`, no
+//! drift; see [`TICK_NS`]). The recorder never publishes, so it never holds the real-time loop:
+//!
+//! - realtime mode: the publishers discard a sample for a full subscriber (`DiscardData`);
+//!   every sample lost that way shows up as a `seq` gap, counted per topic
+//!   ([`delta_ipc::SeqTracker`]), written to `/delta/recorder` every second and to the
+//!   `delta.recorder` metadata at the end, and printed on exit.
+//! - lockstep mode: the publishers retry until delivered (`RetryUntilDelivered`), so a full
+//!   recorder buffer holds the stack back and nothing is lost.
+//!
+//! The run ends for the recorder when the supervisor reports `finished`, `torque-off` or an
+//! event `run-finished` (then it drains for a short grace period, or until every publisher
+//! is gone), or on SIGINT/SIGTERM; the file is always finished properly.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use delta_core::Vector3;
+use delta_core::config::{ClockMode, StackConfig};
+use delta_core::kinematics::DeltaKinematics;
+use delta_ipc::services::{drain, publisher_count};
+use delta_ipc::{
+    ControllerState, Event, EventKind, GatedTorque, IpcError, Role, SensorSample, SeqTracker,
+    StackNode, SupervisorMode, SupervisorState, TorqueCmd, TorqueMode,
+};
+use thiserror::Error;
+
+use crate::foxglove::RobotGeometry;
+use crate::machine;
+use crate::messages::{
+    CYCLIC_TOPICS, ControllerStateRecord, EventRecord, GatedTorqueRecord, RecorderStatsRecord,
+    SensorRecord, SupervisorStateRecord, TOPIC_EVENTS, TorqueCmdRecord,
+};
+use crate::writer::{
+    LogClock, LogWriter, METADATA_CONTROLLER_RT, METADATA_MACHINE, METADATA_RECORDER, METADATA_RUN,
+    WriterError,
+};
+
+/// After the supervisor says the run ended, keep draining this long for samples in flight.
+const END_GRACE: Duration = Duration::from_millis(300);
+/// Period of the recorder's paced loop when nothing is pending, ns. The subscriber buffers
+/// hold `recorder.buffer_samples` (2 s at 1 kHz by default), so 2 ms is far from coarse; it
+/// halves the idle wake-ups of a 1 ms grid (measured: about 1.2 % instead of 2.4 % of a core).
+const TICK_NS: u64 = 2_000_000;
+/// `/delta/recorder` counters are written this often.
+const STATS_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Errors of the recording process.
+#[derive(Debug, Error)]
+pub enum RecordError {
+    /// The log could not be written.
+    #[error(transparent)]
+    Write(#[from] WriterError),
+    /// The IPC services could not be opened.
+    #[error("IPC: {0}")]
+    Ipc(#[from] IpcError),
+}
+
+/// What the recorder kept and lost, per topic.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecordSummary {
+    /// Topic names (the stack's topics, in [`TOPICS`] order).
+    pub topics: Vec<String>,
+    /// Samples received per topic.
+    pub received: Vec<u64>,
+    /// Samples lost per topic (seq gaps).
+    pub lost: Vec<u64>,
+    /// Messages written to the file (all channels).
+    pub messages_written: u64,
+    /// Why the recorder stopped.
+    pub stopped_because: &'static str,
+}
+
+/// The stack's topics the recorder tracks, in counter order: the cyclic ones, then events.
+pub const TOPICS: [&str; 6] = [
+    CYCLIC_TOPICS[0],
+    CYCLIC_TOPICS[1],
+    CYCLIC_TOPICS[2],
+    CYCLIC_TOPICS[3],
+    CYCLIC_TOPICS[4],
+    TOPIC_EVENTS,
+];
+
+fn mode_name(code: u32) -> &'static str {
+    match TorqueMode::from_code(code) {
+        TorqueMode::Normal => "normal",
+        TorqueMode::SafeStop => "safe-stop",
+        TorqueMode::Off => "off",
+    }
+}
+
+fn verdict_name(code: u32) -> &'static str {
+    match code {
+        0 => "pass",
+        1 => "clamped",
+        2 => "fault",
+        _ => "n/a",
+    }
+}
+
+fn supervisor_mode(code: u32) -> Option<SupervisorMode> {
+    Some(match code {
+        0 => SupervisorMode::Starting,
+        1 => SupervisorMode::Running,
+        2 => SupervisorMode::SafeStop,
+        3 => SupervisorMode::TorqueOff,
+        4 => SupervisorMode::Finished,
+        _ => return None,
+    })
+}
+
+/// Name of a fault reason code (`delta_core::gate::FaultReason`), empty for 0.
+pub fn reason_name(code: u32) -> String {
+    if code == 0 {
+        return String::new();
+    }
+    delta_core::gate::FaultReason::from_code(code)
+        .map_or_else(|| format!("code {code}"), |r| r.as_str().to_owned())
+}
+
+/// `/delta/sensor` record of a payload.
+pub fn sensor_record(s: &SensorSample) -> SensorRecord {
+    SensorRecord {
+        seq: s.seq,
+        t_sample_ns: s.t_sample_ns,
+        t_publish_ns: s.t_publish_ns,
+        q_rad: s.q_rad,
+        tau_applied_nm: s.tau_applied_nm,
+        tau_applied_seq: s.tau_applied_seq,
+        watchdog_tripped: s.flags & delta_ipc::SENSOR_FLAG_WATCHDOG != 0,
+        torque_gaps: u64::from(s.torque_gaps),
+    }
+}
+
+/// `/delta/torque_cmd` record of a payload.
+pub fn torque_cmd_record(t: &TorqueCmd) -> TorqueCmdRecord {
+    TorqueCmdRecord {
+        seq: t.seq,
+        t_sample_ns: t.t_sample_ns,
+        t_sensor_recv_ns: t.t_sensor_recv_ns,
+        t_wake_ns: t.t_wake_ns,
+        t_publish_ns: t.t_publish_ns,
+        tau_nm: t.tau_nm,
+        sensor_stale: t.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
+        law_error: t.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
+    }
+}
+
+/// `/delta/torque` record of a payload; `limit_nm` is the gate's limit of the run.
+pub fn torque_record(t: &GatedTorque, limit_nm: f64) -> GatedTorqueRecord {
+    GatedTorqueRecord {
+        seq: t.seq,
+        t_sample_ns: t.t_sample_ns,
+        t_cmd_publish_ns: t.t_cmd_publish_ns,
+        t_gate_recv_ns: t.t_gate_recv_ns,
+        t_gate_publish_ns: t.t_gate_publish_ns,
+        tau_nm: t.tau_nm,
+        mode: mode_name(t.mode).into(),
+        verdict: verdict_name(t.verdict).into(),
+        clamped: t.verdict == 1,
+        limit_nm,
+        neg_limit_nm: -limit_nm,
+    }
+}
+
+/// `/delta/controller_state` record of a payload.
+pub fn controller_state_record(c: &ControllerState) -> ControllerStateRecord {
+    ControllerStateRecord {
+        seq: c.seq,
+        t_sample_ns: c.t_sample_ns,
+        qd_rad: c.qd_rad,
+        qd_dot_radps: c.qd_dot_radps,
+        q_meas_rad: c.q_meas_rad,
+        qdot_est_radps: c.qdot_est_radps,
+        xd_m: c.xd_m,
+        x_meas_m: c.x_meas_m,
+        e_x_m: c.e_x_m,
+        e_q_rad: c.e_q_rad,
+        e_x_mm: c.e_x_m.map(|e| e * 1000.0),
+        e_q_deg: c.e_q_rad.map(f64::to_degrees),
+        s_radps: c.s,
+        w_nm: c.w,
+        theta_hat: c.theta_hat,
+        m_tp_hat_kg: c.theta_hat[delta_core::params::THETA_M_TP],
+        tau_cmd_nm: c.tau_cmd_nm,
+        wake_latency_ns: c.wake_latency_ns,
+        compute_ns: c.compute_ns,
+        sensor_stale: c.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
+        law_error: c.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
+        sensor_gaps: u64::from(c.sensor_gaps),
+    }
+}
+
+/// `/delta/supervisor_state` record of a payload.
+pub fn supervisor_state_record(s: &SupervisorState) -> SupervisorStateRecord {
+    SupervisorStateRecord {
+        seq: s.seq,
+        t_ns: s.t_ns,
+        state: supervisor_mode(s.state).map_or_else(
+            || format!("unknown ({})", s.state),
+            |m| m.as_str().to_owned(),
+        ),
+        fault_reason: u64::from(s.fault_reason),
+        fault_reason_name: reason_name(s.fault_reason),
+        fault_cycle: s.fault_cycle,
+        deadline_late_total: s.deadline_late_total,
+        deadline_missed_total: s.deadline_missed_total,
+        consecutive_misses: s.consecutive_misses,
+        max_abs_tau_nm: s.max_abs_tau_nm,
+        cycles_gated: s.cycles_gated,
+        cycles_clamped: s.cycles_clamped,
+        cmd_gaps: s.cmd_gaps,
+    }
+}
+
+/// `/delta/events` record of a payload.
+pub fn event_record(e: &Event) -> EventRecord {
+    let kind = EventKind::from_code(e.kind);
+    EventRecord {
+        seq: e.seq,
+        cycle: e.cycle,
+        t_ns: e.t_ns,
+        kind: kind.map_or_else(
+            || format!("unknown ({})", e.kind),
+            |k| k.as_str().to_owned(),
+        ),
+        reason: u64::from(e.reason),
+        reason_name: reason_name(e.reason),
+        joint: if e.joint < 3 {
+            u64::from(e.joint) + 1
+        } else {
+            0
+        },
+        value: e.value,
+        message: e.message_str().to_owned(),
+        is_fault: kind == Some(EventKind::FaultLatched),
+    }
+}
+
+/// The robot's geometry for measured angles `q_rad`, from the kinematics (`None` where FK
+/// has no solution or the angles are not finite).
+pub fn geometry_of(kin: &DeltaKinematics, q_rad: &[f64; 3]) -> Option<RobotGeometry> {
+    let q = Vector3::from(*q_rad);
+    if !q.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let x = kin.forward(&q).ok()?;
+    Some(RobotGeometry {
+        base_joints_m: kin.base_joint_positions(),
+        elbows_m: kin.elbow_positions(&q),
+        plate_joints_m: kin.plate_joint_positions(&x),
+        plate_m: x,
+    })
+}
+
+/// The `delta.run` metadata: configuration and what the run is.
+pub fn run_metadata(cfg: &StackConfig, config_path: &Path) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert("instance".into(), cfg.run.instance.clone());
+    m.insert("controller".into(), cfg.run.controller.as_str().into());
+    m.insert("scenario".into(), cfg.run.scenario.as_str().into());
+    m.insert("clock".into(), cfg.run.clock.as_str().into());
+    m.insert("duration_s".into(), cfg.run.duration_s.to_string());
+    m.insert("period_ns".into(), cfg.run.period_ns.to_string());
+    m.insert("cycles".into(), cfg.cycles().to_string());
+    m.insert(
+        "gains".into(),
+        match cfg.run.controller {
+            delta_core::config::ControllerKind::StSmc => format!("{:?}", cfg.control.st_smc),
+            delta_core::config::ControllerKind::FfStSmc => {
+                format!("{:?}", cfg.control.ff_st_smc)
+            }
+            delta_core::config::ControllerKind::AffStSmc => {
+                format!("{:?}", cfg.control.aff_st_smc)
+            }
+        },
+    );
+    m.insert("lambda_per_s".into(), cfg.control.lambda_per_s.to_string());
+    m.insert(
+        "velocity_estimator".into(),
+        format!("{:?}", cfg.control.velocity),
+    );
+    m.insert(
+        "torque_limit_nm".into(),
+        cfg.safety.torque_limit_nm.to_string(),
+    );
+    m.insert(
+        "controller_rt_requested".into(),
+        format!(
+            "SCHED_FIFO priority {} core {:?} mlockall {}",
+            cfg.realtime.controller_priority,
+            cfg.realtime.controller_core,
+            cfg.realtime.lock_memory
+        ),
+    );
+    m.insert("config_path".into(), config_path.display().to_string());
+    m.insert("config_toml".into(), cfg.to_toml_string());
+    m
+}
+
+/// Keeps the recorder off the controller's core (best effort; returns whether it did).
+fn avoid_controller_core(cfg: &StackConfig) -> bool {
+    let Some(ctrl) = cfg.realtime.controller_core else {
+        return false;
+    };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cores < 2 || ctrl >= cores {
+        return false;
+    }
+    // SAFETY: a zeroed cpu_set_t is valid; CPU_SET writes within it; sched_setaffinity reads it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for c in (0..cores).filter(|&c| c != ctrl) {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// Pid of the live node `<instance>.controller`, from iceoryx2's node list.
+fn controller_pid(instance: &str) -> Option<u32> {
+    use iceoryx2::node::NodeView as _;
+    use iceoryx2::prelude::*;
+    let want = format!("{instance}.controller");
+    let mut pid = None;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = &state
+            && let Some(d) = view.details()
+            && d.name().as_str() == want
+        {
+            pid = u32::try_from(d.process_id().value()).ok();
+        }
+        CallbackProgression::Continue
+    });
+    pid
+}
+
+struct Counters {
+    trackers: [SeqTracker; 6],
+    last_cycle: u64,
+    stats_seq: u64,
+}
+
+impl Counters {
+    fn stats(&self, final_stats: bool) -> RecorderStatsRecord {
+        RecorderStatsRecord {
+            seq: self.stats_seq,
+            t_ns: delta_ipc::clock::monotonic_ns(),
+            cycle: self.last_cycle,
+            topics: TOPICS.iter().map(|t| (*t).to_owned()).collect(),
+            received: self.trackers.iter().map(|t| t.received).collect(),
+            lost: self.trackers.iter().map(|t| t.dropped).collect(),
+            final_stats,
+        }
+    }
+}
+
+/// Records the stack `cfg.run.instance` into `out` until the run ends.
+pub fn run(
+    cfg: &StackConfig,
+    config_path: &Path,
+    out: &Path,
+) -> Result<RecordSummary, RecordError> {
+    delta_ipc::signal::install_stop_handler();
+    let pinned = avoid_controller_core(cfg);
+    let clock = match cfg.run.clock {
+        ClockMode::Realtime => LogClock::monotonic_now(),
+        ClockMode::Lockstep => LogClock::virtual_from_now(cfg.run.period_ns),
+    };
+    let mut w = LogWriter::create(out, &cfg.recorder, clock)?;
+    w.write_metadata(METADATA_RUN, run_metadata(cfg, config_path))?;
+    w.write_metadata(METADATA_MACHINE, machine::machine_facts())?;
+    w.flush()?;
+
+    let node = StackNode::new(cfg, Role::Recorder)?;
+    let ports = delta_ipc::open_recorder_ports(&node, cfg)?;
+    tracing::info!(
+        instance = %cfg.run.instance,
+        out = %out.display(),
+        off_controller_core = pinned,
+        "recording"
+    );
+
+    let kin = DeltaKinematics::new(&cfg.robot);
+    let limit_nm = cfg.safety.torque_limit_nm;
+    let decimation = u64::from(cfg.recorder.scene_decimation.max(1));
+    let tick_ns = TICK_NS;
+    let mut counters = Counters {
+        trackers: [SeqTracker::expecting(0); 6],
+        last_cycle: 0,
+        stats_seq: 0,
+    };
+    let mut next_tick = delta_ipc::clock::monotonic_ns();
+    let mut last_stats = Instant::now();
+    let mut ended_at: Option<Instant> = None;
+    let mut error: Option<WriterError> = None;
+    let mut rt_written = false;
+    let stopped_because;
+
+    loop {
+        let mut n = 0usize;
+        macro_rules! record {
+            ($sub:expr, $i:expr, |$v:ident| $body:expr) => {
+                n += drain(&$sub.subscriber, |$v| {
+                    counters.trackers[$i].observe($v.seq);
+                    if error.is_none()
+                        && let Err(e) = $body
+                    {
+                        error = Some(e);
+                    }
+                });
+            };
+        }
+        record!(ports.sensor, 0, |s| {
+            let r = w.write_record(&sensor_record(&s));
+            if r.is_ok()
+                && s.seq % decimation == 0
+                && let Some(g) = geometry_of(&kin, &s.q_rad)
+            {
+                w.write_pose(s.seq, s.t_sample_ns, &g)
+            } else {
+                r
+            }
+        });
+        record!(ports.torque_cmd, 1, |t| w
+            .write_record(&torque_cmd_record(&t)));
+        record!(ports.torque, 2, |t| w
+            .write_record(&torque_record(&t, limit_nm)));
+        record!(ports.controller_state, 3, |c| {
+            counters.last_cycle = counters.last_cycle.max(c.seq);
+            w.write_record(&controller_state_record(&c))
+        });
+        // The controller has set up its real-time settings before its first state: read what
+        // it actually obtained from /proc, once.
+        if !rt_written && counters.trackers[3].received > 0 {
+            rt_written = true;
+            match controller_pid(&cfg.run.instance) {
+                Some(pid) => {
+                    w.write_metadata(METADATA_CONTROLLER_RT, machine::sched_metadata(pid))?
+                }
+                None => tracing::warn!("controller node not found: its scheduling is not logged"),
+            }
+        }
+        record!(ports.supervisor_state, 4, |s| {
+            if ended_at.is_none()
+                && matches!(
+                    supervisor_mode(s.state),
+                    Some(SupervisorMode::Finished | SupervisorMode::TorqueOff)
+                )
+            {
+                ended_at = Some(Instant::now());
+            }
+            w.write_record(&supervisor_state_record(&s))
+        });
+        record!(ports.events, 5, |e| {
+            if ended_at.is_none() && EventKind::from_code(e.kind) == Some(EventKind::RunFinished) {
+                ended_at = Some(Instant::now());
+            }
+            w.write_event(&event_record(&e))
+        });
+        if let Some(e) = error.take() {
+            return Err(e.into());
+        }
+
+        let now = Instant::now();
+        if now.duration_since(last_stats) >= STATS_INTERVAL {
+            w.write_record(&counters.stats(false))?;
+            counters.stats_seq += 1;
+            last_stats = now;
+        }
+        w.maybe_flush(now)?;
+
+        if n == 0 {
+            if let Some(t) = ended_at {
+                let publishers_gone = publisher_count(&ports.sensor.service) == 0
+                    && publisher_count(&ports.torque.service) == 0
+                    && publisher_count(&ports.controller_state.service) == 0;
+                if publishers_gone || now.duration_since(t) >= END_GRACE {
+                    stopped_because = "the run ended";
+                    break;
+                }
+            }
+            if delta_ipc::signal::stop_requested() {
+                stopped_because = "stop requested (SIGINT/SIGTERM)";
+                break;
+            }
+            let mono = delta_ipc::clock::monotonic_ns();
+            next_tick = next_tick.saturating_add(tick_ns).max(mono);
+            delta_ipc::clock::sleep_until_ns(next_tick);
+        }
+    }
+
+    let stats = counters.stats(true);
+    w.write_record(&stats)?;
+    let mut meta = BTreeMap::new();
+    for (i, topic) in TOPICS.iter().enumerate() {
+        meta.insert(format!("{topic}.received"), stats.received[i].to_string());
+        meta.insert(format!("{topic}.lost"), stats.lost[i].to_string());
+    }
+    meta.insert("stopped_because".into(), stopped_because.into());
+    w.write_metadata(METADATA_RECORDER, meta)?;
+    let messages_written = w.counts().total;
+    w.finish()?;
+    Ok(RecordSummary {
+        topics: stats.topics,
+        received: stats.received,
+        lost: stats.lost,
+        messages_written,
+        stopped_because,
+    })
+}

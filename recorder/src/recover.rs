@@ -1,0 +1,173 @@
+//! `recorder recover IN OUT`: rebuilds a log cut short by a crash.
+//!
+//! Reads IN as far as it goes (`MessageStream` with `IgnoreEndMagic`: every complete chunk),
+//! copies its metadata records and messages (schemas and channels follow the messages) into a
+//! fresh, finished MCAP file at OUT, and adds a `delta.recovered` metadata record saying what
+//! was saved. The writer uses the same options as the recorder (zstd, no extra threads).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use mcap::records::Metadata;
+use mcap::{Compression, MessageStream, WriteOptions};
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::reader::{self, ReadError};
+
+/// Name of the metadata record that `recover` adds.
+pub const METADATA_RECOVERED: &str = "delta.recovered";
+
+/// Errors of recovering a log.
+#[derive(Debug, Error)]
+pub enum RecoverError {
+    /// The input cannot be read at all (missing, empty, not MCAP).
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// The input and output are the same file.
+    #[error("the output {0} is the input: choose another path")]
+    SamePath(String),
+    /// The output could not be created.
+    #[error("cannot create {path}: {source}")]
+    Create {
+        /// Path.
+        path: String,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// Writing the output failed.
+    #[error("writing the recovered log failed: {0}")]
+    Write(#[from] mcap::McapError),
+    /// Not a single message could be saved.
+    #[error("nothing to recover from {path}: no complete chunk ({reason})")]
+    Nothing {
+        /// Path.
+        path: String,
+        /// Why the reader stopped.
+        reason: String,
+    },
+}
+
+/// What `recover` saved.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct RecoverSummary {
+    /// Messages copied.
+    pub messages: u64,
+    /// Earliest log time saved, ns since the Unix epoch.
+    pub first_log_time_ns: u64,
+    /// Latest log time saved, ns since the Unix epoch.
+    pub last_log_time_ns: u64,
+    /// Messages per topic.
+    pub per_topic: BTreeMap<String, u64>,
+    /// The input was already complete.
+    pub input_was_complete: bool,
+    /// Why reading the input stopped (none if it ended properly).
+    pub stopped_because: Option<String>,
+}
+
+impl RecoverSummary {
+    /// Span of the saved log times, s.
+    pub fn span_s(&self) -> f64 {
+        self.last_log_time_ns.saturating_sub(self.first_log_time_ns) as f64 * 1e-9
+    }
+}
+
+/// Rebuilds `input` into `output`.
+pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverError> {
+    let bytes = reader::load_bytes(input)?;
+    if let (Ok(a), Ok(b)) = (input.canonicalize(), output.canonicalize())
+        && a == b
+    {
+        return Err(RecoverError::SamePath(output.display().to_string()));
+    }
+    let input_was_complete = reader::ends_properly(&bytes);
+    let metadata = reader::read_metadata(&bytes);
+
+    let file = File::create(output).map_err(|source| RecoverError::Create {
+        path: output.display().to_string(),
+        source,
+    })?;
+    let mut out = WriteOptions::new()
+        .compression(Some(Compression::Zstd))
+        .compression_threads(0)
+        .library(concat!(
+            "delta-rt recorder recover ",
+            env!("CARGO_PKG_VERSION")
+        ))
+        .create(BufWriter::new(file))?;
+    for (name, entries) in &metadata {
+        out.write_metadata(&Metadata {
+            name: name.clone(),
+            metadata: entries.clone(),
+        })?;
+    }
+
+    let mut summary = RecoverSummary {
+        messages: 0,
+        first_log_time_ns: u64::MAX,
+        last_log_time_ns: 0,
+        per_topic: BTreeMap::new(),
+        input_was_complete,
+        stopped_because: None,
+    };
+    let stream =
+        MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| RecoverError::Nothing {
+                path: input.display().to_string(),
+                reason: e.to_string(),
+            })?;
+    for msg in stream {
+        match msg {
+            Ok(m) => {
+                out.write(&m)?;
+                summary.messages += 1;
+                summary.first_log_time_ns = summary.first_log_time_ns.min(m.log_time);
+                summary.last_log_time_ns = summary.last_log_time_ns.max(m.log_time);
+                *summary
+                    .per_topic
+                    .entry(m.channel.topic.clone())
+                    .or_default() += 1;
+            }
+            Err(e) => {
+                summary.stopped_because = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    if summary.messages == 0 {
+        drop(out);
+        let _ = std::fs::remove_file(output);
+        return Err(RecoverError::Nothing {
+            path: input.display().to_string(),
+            reason: summary
+                .stopped_because
+                .unwrap_or_else(|| "the file holds no message".into()),
+        });
+    }
+    let mut note = BTreeMap::new();
+    note.insert("source".into(), input.display().to_string());
+    note.insert("messages".into(), summary.messages.to_string());
+    note.insert(
+        "first_log_time_ns".into(),
+        summary.first_log_time_ns.to_string(),
+    );
+    note.insert(
+        "last_log_time_ns".into(),
+        summary.last_log_time_ns.to_string(),
+    );
+    note.insert(
+        "stopped_because".into(),
+        summary
+            .stopped_because
+            .clone()
+            .unwrap_or_else(|| "input was complete".into()),
+    );
+    out.write_metadata(&Metadata {
+        name: METADATA_RECOVERED.into(),
+        metadata: note,
+    })?;
+    out.finish()?;
+    Ok(summary)
+}

@@ -1,0 +1,521 @@
+//! `recorder report`: what a run did, from its log alone.
+//!
+//! RMSE_T (mm) and RMSE_J (deg) are the paper's eq. 24-25 over every `/delta/controller_state`
+//! record's `e_x_m` / `e_q_rad`; per-topic counts and `seq` gaps; deadline misses, faults,
+//! the largest applied torque and the saturated cycles; timing percentiles: wake-up latency,
+//! compute time, each IPC hop from the per-stage time stamps, and sensor sample to applied
+//! torque.
+
+use std::collections::{BTreeMap, HashMap};
+
+use delta_core::metrics::TrackingMetrics;
+use serde::Serialize;
+
+use crate::messages::{CYCLIC_TOPICS, RECORD_TOPICS};
+use crate::reader::LogContents;
+use crate::writer::{METADATA_CONTROLLER_RT, METADATA_MACHINE, METADATA_RUN};
+
+/// Percentiles of one timing quantity, us.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Percentiles {
+    /// Number of samples.
+    pub samples: u64,
+    /// Median, us.
+    pub p50: f64,
+    /// 99th percentile, us.
+    pub p99: f64,
+    /// 99.9th percentile, us.
+    pub p999: f64,
+    /// Largest, us.
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// Nearest-rank percentiles of durations in ns, reported in us; `None` without samples.
+    pub fn from_ns(values_ns: &mut [i64]) -> Option<Self> {
+        if values_ns.is_empty() {
+            return None;
+        }
+        values_ns.sort_unstable();
+        let n = values_ns.len();
+        let rank = |p: f64| {
+            let idx = ((p * n as f64).ceil() as usize).clamp(1, n) - 1;
+            values_ns[idx] as f64 / 1000.0
+        };
+        Some(Self {
+            samples: n as u64,
+            p50: rank(0.50),
+            p99: rank(0.99),
+            p999: rank(0.999),
+            max: values_ns[n - 1] as f64 / 1000.0,
+        })
+    }
+}
+
+/// Count and lost samples of one topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct TopicStats {
+    /// Messages in the log.
+    pub count: u64,
+    /// Missing `seq` values between the first and the last message (cyclic topics only;
+    /// `null` for topics whose `seq` is not one per cycle).
+    pub gaps: Option<u64>,
+}
+
+/// A latched fault of the run (the shape of `supervisor run --json`'s `faults`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct FaultEntry {
+    /// Wire code (`delta_core::gate::FaultReason::code`).
+    pub code: u32,
+    /// Name of the reason.
+    pub reason: String,
+    /// Cycle it was latched in.
+    pub cycle: u64,
+    /// Details.
+    pub message: String,
+}
+
+/// The report of one log; `--json` prints it as one object.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    /// The log file.
+    pub file: String,
+    /// The file ended properly.
+    pub complete: bool,
+    /// Controller (from the metadata).
+    pub controller: Option<String>,
+    /// Scenario (from the metadata).
+    pub scenario: Option<String>,
+    /// Clock mode (from the metadata).
+    pub clock: Option<String>,
+    /// Git revision of the stack that wrote the log.
+    pub git_revision: Option<String>,
+    /// Control cycles (controller_state records).
+    pub cycles: u64,
+    /// Span of the samples' own times, s.
+    pub duration_s: f64,
+    /// RMSE_T of eq. 24, mm (`null` without controller_state records).
+    pub rmse_t_mm: Option<f64>,
+    /// RMSE_J of eq. 25, deg.
+    pub rmse_j_deg: Option<f64>,
+    /// Largest |applied torque| (`/delta/torque`) over all joints, N m.
+    pub max_abs_torque_nm: Option<f64>,
+    /// Largest |commanded torque| (`/delta/torque_cmd`) over all joints, N m.
+    pub max_abs_torque_cmd_nm: Option<f64>,
+    /// Cycles whose command was clamped by the gate.
+    pub saturated_cycles: u64,
+    /// Deadline misses: commands late or never arrived (the supervisor's final counters).
+    pub deadline_misses: u64,
+    /// Cycles whose command arrived after the deadline.
+    pub cycles_late: u64,
+    /// Cycles whose command never arrived.
+    pub cycles_missed: u64,
+    /// Samples lost between the stack's processes (their own seq-gap counters): `sensor`
+    /// as seen by the controller, `torque_cmd` by the supervisor, `torque` by the plant.
+    pub stack_lost: BTreeMap<String, u64>,
+    /// The latched faults (`fault-latched` events).
+    pub faults: Vec<FaultEntry>,
+    /// Final supervisor state (`finished`, `torque-off`, ...), if logged.
+    pub final_state: Option<String>,
+    /// Last estimate `[I_arm, m_tp, m_req]`, if logged.
+    pub theta_hat_final: Option<[f64; 3]>,
+    /// Wake-up latency of the controller.
+    pub wake_latency_us: Option<Percentiles>,
+    /// Compute time of the control law.
+    pub compute_us: Option<Percentiles>,
+    /// IPC hop sensor publication -> controller reception.
+    pub ipc_sensor_to_controller_us: Option<Percentiles>,
+    /// IPC hop torque_cmd publication -> gate reception.
+    pub ipc_controller_to_gate_us: Option<Percentiles>,
+    /// Gate: reception of torque_cmd -> publication of the gated torque.
+    pub gate_us: Option<Percentiles>,
+    /// Sensor sample time -> gated (applied) torque published (lockstep: sensor published ->
+    /// gated torque published), as `supervisor run --json`'s `loop_latency_us`.
+    pub loop_latency_us: Option<Percentiles>,
+    /// Messages and gaps per topic.
+    pub topics: BTreeMap<String, TopicStats>,
+    /// Samples the recorder could not keep, per topic (its final counters).
+    pub recorder_lost: BTreeMap<String, u64>,
+    /// Real-time settings the controller obtained (from the metadata), if logged.
+    pub controller_realtime: BTreeMap<String, String>,
+    /// Kernel and PREEMPT_RT (from the metadata).
+    pub machine: BTreeMap<String, String>,
+}
+
+/// Missing `seq` values in a sequence meant to increase by one per message.
+pub fn seq_gaps(seqs: impl IntoIterator<Item = u64>) -> u64 {
+    let mut gaps = 0u64;
+    let mut last: Option<u64> = None;
+    for s in seqs {
+        if let Some(l) = last
+            && s > l
+        {
+            gaps += s - l - 1;
+        }
+        last = Some(last.map_or(s, |l| l.max(s)));
+    }
+    gaps
+}
+
+/// RMSE_T (mm) and RMSE_J (deg) of eq. 24-25 over the controller's errors, with
+/// `delta_core::metrics::TrackingMetrics` (the same code as the run's own summary).
+pub fn tracking_rmse(c: &LogContents) -> Option<(f64, f64)> {
+    let mut m = TrackingMetrics::new();
+    for r in &c.controller_state {
+        m.add_arrays(&r.e_x_m, &r.e_q_rad);
+    }
+    Some((m.rmse_t_mm()?, m.rmse_j_deg()?))
+}
+
+fn max_abs(v: impl Iterator<Item = [f64; 3]>) -> Option<f64> {
+    v.flat_map(|t| t.into_iter())
+        .map(f64::abs)
+        .fold(None, |m: Option<f64>, x| {
+            // A non-finite torque is the largest of all.
+            Some(match m {
+                None => x,
+                Some(m) if x.is_nan() || m.is_nan() => f64::NAN,
+                Some(m) => m.max(x),
+            })
+        })
+}
+
+fn diff(a: u64, b: u64) -> i64 {
+    (a as i128 - b as i128).clamp(i64::MIN as i128, i64::MAX as i128) as i64
+}
+
+/// Builds the report of a decoded log.
+pub fn build_report(file: &str, c: &LogContents) -> Report {
+    let run = c.metadata.get(METADATA_RUN);
+    let get = |k: &str| run.and_then(|m| m.get(k)).cloned();
+    let machine = c
+        .metadata
+        .get(METADATA_MACHINE)
+        .cloned()
+        .unwrap_or_default();
+
+    let mut topics = BTreeMap::new();
+    for topic in RECORD_TOPICS.iter().chain(
+        [
+            crate::messages::TOPIC_TF,
+            crate::messages::TOPIC_SCENE,
+            crate::messages::TOPIC_LOG,
+        ]
+        .iter(),
+    ) {
+        let count = c.counts.get(*topic).copied().unwrap_or(0);
+        let gaps = if CYCLIC_TOPICS.contains(topic) {
+            Some(match *topic {
+                crate::messages::TOPIC_SENSOR => seq_gaps(c.sensor.iter().map(|r| r.seq)),
+                crate::messages::TOPIC_TORQUE_CMD => seq_gaps(c.torque_cmd.iter().map(|r| r.seq)),
+                crate::messages::TOPIC_TORQUE => seq_gaps(c.torque.iter().map(|r| r.seq)),
+                crate::messages::TOPIC_CONTROLLER_STATE => {
+                    seq_gaps(c.controller_state.iter().map(|r| r.seq))
+                }
+                _ => seq_gaps(c.supervisor_state.iter().map(|r| r.seq)),
+            })
+        } else {
+            None
+        };
+        topics.insert((*topic).to_owned(), TopicStats { count, gaps });
+    }
+
+    let (rmse_t_mm, rmse_j_deg) = match tracking_rmse(c) {
+        Some((t, j)) => (Some(t), Some(j)),
+        None => (None, None),
+    };
+
+    let last_sup = c.supervisor_state.iter().max_by_key(|s| s.seq);
+    let deadline_late = last_sup.map_or(0, |s| s.deadline_late_total);
+    let deadline_missed = last_sup.map_or(0, |s| s.deadline_missed_total);
+    let clamped = c.torque.iter().filter(|t| t.clamped).count() as u64;
+    let saturated_cycles = last_sup.map_or(clamped, |s| s.cycles_clamped.max(clamped));
+    let fault_events: Vec<FaultEntry> = c
+        .events
+        .iter()
+        .filter(|e| e.is_fault)
+        .map(|e| FaultEntry {
+            code: u32::try_from(e.reason).unwrap_or(u32::MAX),
+            reason: e.reason_name.clone(),
+            cycle: e.cycle,
+            message: e.message.clone(),
+        })
+        .collect();
+    let mut stack_lost = BTreeMap::new();
+    if let Some(r) = c.controller_state.iter().max_by_key(|r| r.seq) {
+        stack_lost.insert("sensor (at the controller)".to_owned(), r.sensor_gaps);
+    }
+    if let Some(s) = last_sup {
+        stack_lost.insert("torque_cmd (at the supervisor)".to_owned(), s.cmd_gaps);
+    }
+    if let Some(s) = c.sensor.iter().max_by_key(|s| s.seq) {
+        stack_lost.insert("torque (at the plant)".to_owned(), s.torque_gaps);
+    }
+    let lockstep = get("clock").as_deref() == Some("lockstep");
+
+    // Timing.
+    let mut wake: Vec<i64> = c
+        .controller_state
+        .iter()
+        .map(|r| r.wake_latency_ns as i64)
+        .collect();
+    let mut compute: Vec<i64> = c
+        .controller_state
+        .iter()
+        .map(|r| r.compute_ns as i64)
+        .collect();
+    let sensor_pub: HashMap<u64, u64> = c.sensor.iter().map(|s| (s.seq, s.t_publish_ns)).collect();
+    let mut hop1: Vec<i64> = c
+        .torque_cmd
+        .iter()
+        .filter_map(|t| sensor_pub.get(&t.seq).map(|&p| diff(t.t_sensor_recv_ns, p)))
+        .collect();
+    let mut hop2: Vec<i64> = c
+        .torque
+        .iter()
+        .filter(|t| t.t_cmd_publish_ns != 0)
+        .map(|t| diff(t.t_gate_recv_ns, t.t_cmd_publish_ns))
+        .collect();
+    let mut gate: Vec<i64> = c
+        .torque
+        .iter()
+        .filter(|t| t.t_gate_recv_ns != 0)
+        .map(|t| diff(t.t_gate_publish_ns, t.t_gate_recv_ns))
+        .collect();
+    // Lockstep sample times are virtual: measure from the sensor's publication instead.
+    let mut e2e: Vec<i64> = c
+        .torque
+        .iter()
+        .filter_map(|t| {
+            if lockstep {
+                sensor_pub
+                    .get(&t.seq)
+                    .map(|&p| diff(t.t_gate_publish_ns, p))
+            } else {
+                Some(diff(t.t_gate_publish_ns, t.t_sample_ns))
+            }
+        })
+        .collect();
+
+    let duration_s = match (
+        c.controller_state.iter().map(|r| r.t_sample_ns).min(),
+        c.controller_state.iter().map(|r| r.t_sample_ns).max(),
+    ) {
+        (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+        _ => 0.0,
+    };
+
+    let recorder_lost = c
+        .recorder_stats
+        .iter()
+        .max_by_key(|s| (s.final_stats, s.seq))
+        .map(|s| {
+            s.topics
+                .iter()
+                .cloned()
+                .zip(s.lost.iter().copied())
+                .collect()
+        })
+        .unwrap_or_default();
+
+    Report {
+        file: file.to_owned(),
+        complete: c.complete,
+        controller: get("controller"),
+        scenario: get("scenario"),
+        clock: get("clock"),
+        git_revision: machine.get("git_revision").cloned(),
+        cycles: c.controller_state.len() as u64,
+        duration_s,
+        rmse_t_mm,
+        rmse_j_deg,
+        max_abs_torque_nm: max_abs(c.torque.iter().map(|t| t.tau_nm)),
+        max_abs_torque_cmd_nm: max_abs(c.torque_cmd.iter().map(|t| t.tau_nm)),
+        saturated_cycles,
+        deadline_misses: deadline_late + deadline_missed,
+        cycles_late: deadline_late,
+        cycles_missed: deadline_missed,
+        stack_lost,
+        faults: fault_events,
+        final_state: last_sup.map(|s| s.state.clone()),
+        theta_hat_final: c
+            .controller_state
+            .iter()
+            .max_by_key(|r| r.seq)
+            .map(|r| r.theta_hat),
+        wake_latency_us: Percentiles::from_ns(&mut wake),
+        compute_us: Percentiles::from_ns(&mut compute),
+        ipc_sensor_to_controller_us: Percentiles::from_ns(&mut hop1),
+        ipc_controller_to_gate_us: Percentiles::from_ns(&mut hop2),
+        gate_us: Percentiles::from_ns(&mut gate),
+        loop_latency_us: Percentiles::from_ns(&mut e2e),
+        topics,
+        recorder_lost,
+        controller_realtime: c
+            .metadata
+            .get(METADATA_CONTROLLER_RT)
+            .cloned()
+            .unwrap_or_default(),
+        machine: machine
+            .into_iter()
+            .filter(|(k, _)| k == "kernel_release" || k == "preempt_rt" || k == "cpu_model")
+            .collect(),
+    }
+}
+
+/// The gate's torque limit of the run (from the configuration in the metadata), N m; the
+/// robot's actuator limit of the defaults if the log has no configuration.
+pub fn torque_limit_nm(c: &LogContents) -> f64 {
+    c.metadata
+        .get(METADATA_RUN)
+        .and_then(|m| m.get("config_toml"))
+        .and_then(|t| delta_core::config::StackConfig::from_toml_str(t, None).ok())
+        .map_or_else(
+            || delta_core::config::SafetyConfig::default().torque_limit_nm,
+            |c| c.safety.torque_limit_nm,
+        )
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "n/a".into(), |x| format!("{x:.digits$}"))
+}
+
+/// The report as text for people.
+pub fn render_text(r: &Report) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let na = |o: &Option<String>| o.clone().unwrap_or_else(|| "?".into());
+    let _ = writeln!(
+        s,
+        "log            {}{}",
+        r.file,
+        if r.complete { "" } else { " (cut short)" }
+    );
+    let _ = writeln!(
+        s,
+        "run            {} / {} / {} clock, {} cycles, {:.3} s, git {}",
+        na(&r.controller),
+        na(&r.scenario),
+        na(&r.clock),
+        r.cycles,
+        r.duration_s,
+        na(&r.git_revision)
+    );
+    let _ = writeln!(
+        s,
+        "tracking       RMSE_T {} mm, RMSE_J {} deg",
+        opt(r.rmse_t_mm, 4),
+        opt(r.rmse_j_deg, 4)
+    );
+    let _ = writeln!(
+        s,
+        "torque         max |applied| {} N m, max |commanded| {} N m, saturated cycles {}",
+        opt(r.max_abs_torque_nm, 3),
+        opt(r.max_abs_torque_cmd_nm, 3),
+        r.saturated_cycles
+    );
+    let _ = writeln!(
+        s,
+        "safety         deadline misses {} (late {}, never came {}), faults {}",
+        r.deadline_misses,
+        r.cycles_late,
+        r.cycles_missed,
+        r.faults.len()
+    );
+    for f in &r.faults {
+        let _ = writeln!(
+            s,
+            "  fault at cycle {}: {} (code {}) {}",
+            f.cycle, f.reason, f.code, f.message
+        );
+    }
+    if let Some(state) = &r.final_state {
+        let _ = writeln!(s, "final state    {state}");
+    }
+    let _ = writeln!(
+        s,
+        "timing (us)         count       p50       p99     p99.9       max"
+    );
+    for (name, p) in [
+        ("wake latency", &r.wake_latency_us),
+        ("compute", &r.compute_us),
+        ("sensor->ctrl", &r.ipc_sensor_to_controller_us),
+        ("ctrl->gate", &r.ipc_controller_to_gate_us),
+        ("gate", &r.gate_us),
+        ("loop (->torque)", &r.loop_latency_us),
+    ] {
+        match p {
+            Some(p) => {
+                let _ = writeln!(
+                    s,
+                    "  {name:<16}{:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+                    p.samples, p.p50, p.p99, p.p999, p.max
+                );
+            }
+            None => {
+                let _ = writeln!(s, "  {name:<16}      n/a");
+            }
+        }
+    }
+    let _ = writeln!(s, "topics              count      gaps");
+    for (name, t) in &r.topics {
+        let gaps = t.gaps.map_or_else(|| "-".into(), |g| g.to_string());
+        let _ = writeln!(s, "  {name:<24}{:>9} {:>9}", t.count, gaps);
+    }
+    if !r.stack_lost.is_empty() {
+        let lost: Vec<String> = r
+            .stack_lost
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect();
+        let _ = writeln!(s, "stack lost     {}", lost.join(", "));
+    }
+    if !r.recorder_lost.is_empty() {
+        let lost: Vec<String> = r
+            .recorder_lost
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect();
+        let _ = writeln!(s, "recorder lost  {}", lost.join(", "));
+    }
+    if !r.controller_realtime.is_empty() {
+        let rt: Vec<String> = r
+            .controller_realtime
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        let _ = writeln!(s, "controller rt  {}", rt.join(" "));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn when_seq_skips_values_expect_gaps_counted() {
+        assert_eq!(seq_gaps([0, 1, 2, 3]), 0);
+        assert_eq!(seq_gaps([0, 1, 4, 5, 9]), 2 + 3);
+        assert_eq!(seq_gaps([5, 3, 6]), 0);
+        assert_eq!(seq_gaps(std::iter::empty()), 0);
+    }
+
+    #[test]
+    fn when_percentiles_of_1_to_1000_expect_nearest_rank() {
+        let mut v: Vec<i64> = (1..=1000).map(|x| x * 1000).collect();
+        let p = Percentiles::from_ns(&mut v).unwrap();
+        assert_eq!((p.p50, p.p99, p.p999, p.max), (500.0, 990.0, 999.0, 1000.0));
+        assert!(Percentiles::from_ns(&mut []).is_none());
+    }
+
+    #[test]
+    fn when_a_torque_is_nan_expect_max_abs_nan() {
+        assert!(
+            max_abs([[1.0, f64::NAN, 2.0]].into_iter())
+                .unwrap()
+                .is_nan()
+        );
+        assert_eq!(max_abs([[1.0, -5.0, 2.0]].into_iter()), Some(5.0));
+    }
+}
