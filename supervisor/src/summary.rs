@@ -1,0 +1,248 @@
+//! The end-of-run summary: what `supervisor run` prints (text or one JSON object).
+//!
+//! RMSE figures come from `delta_core::metrics::TrackingMetrics` over the controller's
+//! `e_x_m` / `e_q_rad` (the same accumulator the in-process simulation uses, in the same cycle
+//! order, so a lockstep run gives the simulation's figures). Latency percentiles come from
+//! preallocated hdrhistograms (no allocation while recording).
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+/// Highest latency a histogram tracks, ns (10 s); larger values are saturated to it.
+pub const MAX_TRACKED_NS: u64 = 10_000_000_000;
+
+/// A latency histogram in ns.
+#[derive(Debug, Clone)]
+pub struct LatencyHist {
+    hist: Option<Histogram<u64>>,
+}
+
+impl LatencyHist {
+    /// 1 ns .. 10 s, 3 significant digits, allocated once here.
+    pub fn new() -> Self {
+        Self {
+            hist: Histogram::<u64>::new_with_bounds(1, MAX_TRACKED_NS, 3).ok(),
+        }
+    }
+
+    /// Records one value (saturating; no allocation).
+    pub fn record_ns(&mut self, v_ns: u64) {
+        if let Some(h) = self.hist.as_mut() {
+            h.saturating_record(v_ns.clamp(1, MAX_TRACKED_NS));
+        }
+    }
+
+    /// Number of values recorded.
+    pub fn len(&self) -> u64 {
+        self.hist.as_ref().map_or(0, |h| h.len())
+    }
+
+    /// True when nothing was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Percentiles in microseconds (`None` when empty).
+    pub fn percentiles_us(&self) -> Option<Percentiles> {
+        let h = self.hist.as_ref()?;
+        if h.is_empty() {
+            return None;
+        }
+        let us = |v: u64| v as f64 / 1000.0;
+        Some(Percentiles {
+            p50: us(h.value_at_quantile(0.5)),
+            p99: us(h.value_at_quantile(0.99)),
+            p999: us(h.value_at_quantile(0.999)),
+            max: us(h.max()),
+            samples: h.len(),
+        })
+    }
+}
+
+impl Default for LatencyHist {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Latency percentiles, us.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Percentiles {
+    /// Median, us.
+    pub p50: f64,
+    /// 99th percentile, us.
+    pub p99: f64,
+    /// 99.9th percentile, us.
+    pub p999: f64,
+    /// Maximum, us.
+    pub max: f64,
+    /// Values recorded.
+    pub samples: u64,
+}
+
+/// A latched fault, as reported.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FaultRecord {
+    /// Wire code.
+    pub code: u32,
+    /// Name.
+    pub reason: String,
+    /// Cycle it was latched in.
+    pub cycle: u64,
+    /// Details.
+    pub message: String,
+}
+
+/// Samples lost on the way, per receiver (seq gaps), counted by the supervisor.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Drops {
+    /// `torque_cmd` samples missing at the gate.
+    pub torque_cmd: u64,
+    /// `controller_state` samples missing at the supervisor.
+    pub controller_state: u64,
+    /// `sensor` samples missing at the supervisor.
+    pub sensor: u64,
+}
+
+/// The summary of one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    /// Control law.
+    pub controller: String,
+    /// Scenario.
+    pub scenario: String,
+    /// Clock mode.
+    pub clock: String,
+    /// Instance name.
+    pub instance: String,
+    /// Cycles of the run (duration / period).
+    pub cycles: u64,
+    /// Cycles whose command reached the gate within the deadline.
+    pub cycles_completed: u64,
+    /// Cycles whose command arrived after the deadline (still gated and forwarded).
+    pub cycles_late: u64,
+    /// Cycles whose command never arrived (or not before the run ended).
+    pub cycles_missed: u64,
+    /// RMSE of the Cartesian error, mm (paper eq. 24); `null` without samples.
+    pub rmse_t_mm: Option<f64>,
+    /// RMSE of the joint error, deg (paper eq. 25).
+    pub rmse_j_deg: Option<f64>,
+    /// Controller states that entered the RMSE.
+    pub metric_samples: u64,
+    /// Largest |tau| forwarded to the plant, N m.
+    pub max_abs_torque_nm: f64,
+    /// Cycles clamped by the gate.
+    pub saturated_cycles: u64,
+    /// late + missed.
+    pub deadline_misses: u64,
+    /// Final supervisor state.
+    pub final_state: String,
+    /// Latched faults (at most one per run: the first latches).
+    pub faults: Vec<FaultRecord>,
+    /// Last estimate `[I_arm, m_tp, m_req]`.
+    pub theta_hat_final: [f64; 3],
+    /// Wall time of the run (from the start of cycle 0 to the end), s.
+    pub wall_s: f64,
+    /// Robot time simulated per wall second.
+    pub speed_x_realtime: f64,
+    /// Controller wake-up latency (realtime), us.
+    pub wake_latency_us: Option<Percentiles>,
+    /// Sensor sampling -> gated torque published, us (lockstep: sensor published -> gated
+    /// torque published, the IPC round trip).
+    pub loop_latency_us: Option<Percentiles>,
+    /// Seq gaps per receiver.
+    pub drops: Drops,
+    /// Cycles the controller flagged a stale sensor sample.
+    pub stale_sensor_cycles: u64,
+    /// Real-time settings the supervisor's gate thread obtained.
+    pub rt_supervisor: String,
+    /// Exit code the supervisor returns.
+    pub exit_code: i32,
+}
+
+impl RunSummary {
+    /// The human-readable summary.
+    pub fn to_text(&self) -> String {
+        let f = |v: Option<f64>, d: usize| v.map_or("n/a".to_string(), |x| format!("{x:.d$}"));
+        let p = |v: &Option<Percentiles>| {
+            v.map_or("n/a".to_string(), |p| {
+                format!(
+                    "p50 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1} us ({} samples)",
+                    p.p50, p.p99, p.p999, p.max, p.samples
+                )
+            })
+        };
+        let mut s = String::new();
+        s += &format!(
+            "delta-rt run: {} / {} / {} clock, instance {}\n",
+            self.controller, self.scenario, self.clock, self.instance
+        );
+        s += &format!(
+            "  cycles           {} (completed {}, late {}, missed {})\n",
+            self.cycles, self.cycles_completed, self.cycles_late, self.cycles_missed
+        );
+        s += &format!(
+            "  RMSE_T           {} mm   RMSE_J {} deg   ({} samples)\n",
+            f(self.rmse_t_mm, 4),
+            f(self.rmse_j_deg, 4),
+            self.metric_samples
+        );
+        s += &format!(
+            "  max |tau|        {:.3} N m   clamped cycles {}\n",
+            self.max_abs_torque_nm, self.saturated_cycles
+        );
+        s += &format!(
+            "  theta_hat final  [{:.5}, {:.5}, {:.5}]\n",
+            self.theta_hat_final[0], self.theta_hat_final[1], self.theta_hat_final[2]
+        );
+        s += &format!("  wake latency     {}\n", p(&self.wake_latency_us));
+        s += &format!("  loop latency     {}\n", p(&self.loop_latency_us));
+        s += &format!(
+            "  drops            torque_cmd {}, controller_state {}, sensor {}; stale sensor cycles {}\n",
+            self.drops.torque_cmd,
+            self.drops.controller_state,
+            self.drops.sensor,
+            self.stale_sensor_cycles
+        );
+        s += &format!(
+            "  wall             {:.3} s ({:.1}x real time)   gate rt: {}\n",
+            self.wall_s, self.speed_x_realtime, self.rt_supervisor
+        );
+        s += &format!("  final state      {}\n", self.final_state);
+        for fault in &self.faults {
+            s += &format!(
+                "  FAULT            {} (code {:#x}) at cycle {}: {}\n",
+                fault.reason, fault.code, fault.cycle, fault.message
+            );
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn when_histogram_is_empty_expect_no_percentiles() {
+        assert!(LatencyHist::new().percentiles_us().is_none());
+    }
+
+    #[test]
+    fn when_values_are_recorded_expect_percentiles_in_us() {
+        let mut sut = LatencyHist::new();
+        for v in 1..=1000u64 {
+            sut.record_ns(v * 1000);
+        }
+        let p = sut.percentiles_us().unwrap();
+        assert!((p.p50 - 500.0).abs() < 1.0, "{p:?}");
+        assert!((p.max - 1000.0).abs() < 1.0, "{p:?}");
+    }
+
+    #[test]
+    fn when_value_is_huge_expect_it_saturated_not_lost() {
+        let mut sut = LatencyHist::new();
+        sut.record_ns(u64::MAX);
+        assert_eq!(sut.len(), 1);
+    }
+}

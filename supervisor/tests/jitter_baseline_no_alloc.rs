@@ -1,0 +1,94 @@
+//! The baseline's measuring loop allocates nothing once constructed.
+//!
+//! A counting global allocator counts allocations made on the armed thread only (other test
+//! threads do not disturb the count).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use supervisor::jitter_baseline::{LatencyRecorder, SleepLoop};
+
+struct Counting;
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+fn note() {
+    // try_with: the allocator may run while thread-locals are being torn down.
+    let _ = ARMED.try_with(|a| {
+        if a.get() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn count_allocations(f: impl FnOnce()) -> u64 {
+    COUNT.with(|c| c.set(0));
+    ARMED.with(|a| a.set(true));
+    f();
+    ARMED.with(|a| a.set(false));
+    COUNT.with(|c| c.get())
+}
+
+#[test]
+fn when_sleep_loop_runs_expect_zero_allocations() {
+    let Ok(mut sut) = SleepLoop::new(100_000) else {
+        panic!("cannot build the loop");
+    };
+    let mut result = Ok(());
+    let n = count_allocations(|| result = sut.run_cycles(500));
+    assert_eq!(result, Ok(()));
+    assert_eq!(sut.recorder().count(), 500);
+    assert_eq!(n, 0);
+}
+
+#[test]
+fn when_recorder_records_any_value_expect_zero_allocations() {
+    let Ok(mut sut) = LatencyRecorder::new(1_000_000) else {
+        panic!("cannot build the recorder");
+    };
+    let n = count_allocations(|| {
+        for v in [0, 1, 999, 100_001, 1_000_001, u64::MAX] {
+            sut.record(v);
+        }
+    });
+    assert_eq!(n, 0);
+    assert_eq!(sut.summary().max_ns, u64::MAX);
+}
+
+#[test]
+fn when_counting_allocator_is_armed_expect_it_sees_an_allocation() {
+    let n = count_allocations(|| {
+        let v = std::hint::black_box(vec![1u8; 64]);
+        drop(v);
+    });
+    assert_eq!(n, 1);
+}
