@@ -1,0 +1,157 @@
+//! The recorder in a real stack: a lockstep run's log holds every cycle, `recorder report`
+//! agrees with the run's own summary, and a recorder killed with -9 leaves a file that
+//! `recorder recover` repairs. Asserts on logs and exit codes, never on timings.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Duration;
+
+use delta_tests::{Supervisor, bin, children_of, eventually, run, unique_instance};
+use serde_json::Value;
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(tag: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("delta-rec-e2e-{}-{tag}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).expect("temp dir");
+        Self(p)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn report_json(path: &std::path::Path) -> Value {
+    let out = Command::new(bin("recorder"))
+        .arg("report")
+        .arg("--json")
+        .arg(path)
+        .output()
+        .expect("run recorder report");
+    assert!(
+        out.status.success(),
+        "report failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+#[test]
+fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_summary() {
+    let dir = TempDir::new("lockstep");
+    let log = dir.0.join("run.mcap");
+    let instance = unique_instance("rec");
+    let sut = run(&[
+        "run",
+        "--clock",
+        "lockstep",
+        "--duration-s",
+        "2",
+        "--instance",
+        &instance,
+        "--record",
+        log.to_str().expect("utf-8 path"),
+        "--json",
+    ]);
+    assert_eq!(sut.code, 0, "stderr: {}", sut.stderr);
+    let summary = sut.json.expect("one JSON summary");
+    let cycles = summary["cycles"].as_u64().expect("cycles");
+    assert_eq!(cycles, 2000);
+
+    let rep = report_json(&log);
+    assert_eq!(rep["complete"], true);
+    assert_eq!(rep["cycles"], cycles);
+    for topic in [
+        "/delta/sensor",
+        "/delta/torque_cmd",
+        "/delta/torque",
+        "/delta/controller_state",
+    ] {
+        assert_eq!(rep["topics"][topic]["count"], cycles, "{topic}: {rep}");
+        assert_eq!(rep["topics"][topic]["gaps"], 0, "{topic}");
+    }
+    assert_eq!(rep["topics"]["/delta/supervisor_state"]["gaps"], 0);
+    for (topic, lost) in rep["recorder_lost"].as_object().expect("recorder_lost") {
+        assert_eq!(lost, 0, "{topic}");
+    }
+    for key in ["rmse_t_mm", "rmse_j_deg"] {
+        let a = summary[key].as_f64().expect(key);
+        let b = rep[key].as_f64().expect(key);
+        assert!(
+            (a - b).abs() <= 1e-12 * a.abs().max(1.0),
+            "{key}: {a} vs {b}"
+        );
+    }
+    assert_eq!(rep["deadline_misses"], summary["deadline_misses"]);
+    assert_eq!(rep["saturated_cycles"], summary["saturated_cycles"]);
+    assert_eq!(rep["final_state"], summary["final_state"]);
+}
+
+fn is_recorder(pid: u32) -> bool {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|c| String::from_utf8_lossy(&c).contains("record"))
+        .unwrap_or(false)
+        && std::fs::read_to_string(format!("/proc/{pid}/comm"))
+            .map(|c| c.trim() == "recorder")
+            .unwrap_or(false)
+}
+
+#[test]
+fn when_recorder_is_killed_mid_run_expect_recover_to_repair_the_log() {
+    let dir = TempDir::new("kill9");
+    let log = dir.0.join("run.mcap");
+    let instance = unique_instance("reck");
+    let sup = Supervisor::spawn(&[
+        "run",
+        "--clock",
+        "lockstep",
+        "--duration-s",
+        "120",
+        "--instance",
+        &instance,
+        "--record",
+        log.to_str().expect("utf-8 path"),
+        "--json",
+    ]);
+    let mut recorder_pid = None;
+    assert!(eventually(Duration::from_secs(20), || {
+        recorder_pid = children_of(sup.pid()).into_iter().find(|&p| is_recorder(p));
+        recorder_pid.is_some()
+    }));
+    // Wait for some complete chunks on disk, then kill the recorder without warning.
+    assert!(eventually(Duration::from_secs(30), || {
+        std::fs::metadata(&log).is_ok_and(|m| m.len() > 1_000_000)
+    }));
+    let pid = recorder_pid.expect("recorder pid");
+    // SAFETY: plain kill(2) on a child of the supervisor this test started.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    let _ = sup.wait();
+
+    let fixed = dir.0.join("fixed.mcap");
+    let out = Command::new(bin("recorder"))
+        .arg("recover")
+        .arg(&log)
+        .arg(&fixed)
+        .output()
+        .expect("run recorder recover");
+    assert!(
+        out.status.success(),
+        "recover failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("recovered"));
+    let rep = report_json(&fixed);
+    assert_eq!(rep["complete"], true);
+    let n = rep["topics"]["/delta/controller_state"]["count"]
+        .as_u64()
+        .expect("count");
+    assert!(n > 0);
+    assert_eq!(rep["topics"]["/delta/controller_state"]["gaps"], 0);
+}

@@ -1,0 +1,226 @@
+//! Multi-process tests: the real binaries, unique instance names, results and exit codes
+//! (never timings).
+
+use std::time::Duration;
+
+use delta_tests::{Supervisor, alive, children_of, eventually, run, unique_instance};
+use serde_json::Value;
+
+fn num(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+fn lockstep(instance: &str, controller: &str, duration: &str) -> delta_tests::RunResult {
+    run(&[
+        "run",
+        "--clock",
+        "lockstep",
+        "--controller",
+        controller,
+        "--duration-s",
+        duration,
+        "--instance",
+        instance,
+        "--json",
+    ])
+}
+
+#[test]
+fn when_lockstep_run_ends_expect_every_cycle_completed_and_bounded_tracking() {
+    let sut = lockstep(&unique_instance("ls"), "aff-st-smc", "1");
+    assert_eq!(sut.code, 0, "stderr: {}", sut.stderr);
+    let j = sut.json.expect("one JSON object");
+    assert_eq!(j["cycles"], 1000);
+    assert_eq!(j["cycles_completed"], 1000);
+    assert_eq!(j["deadline_misses"], 0);
+    assert_eq!(j["final_state"], "finished");
+    assert!(num(&j, "rmse_t_mm") < 1.0, "{j}");
+    assert!(num(&j, "max_abs_torque_nm") <= 23.0);
+    for key in [
+        "controller",
+        "scenario",
+        "clock",
+        "rmse_j_deg",
+        "saturated_cycles",
+        "faults",
+        "theta_hat_final",
+        "wall_s",
+        "wake_latency_us",
+        "loop_latency_us",
+    ] {
+        assert!(j.get(key).is_some(), "{key} missing");
+    }
+}
+
+#[test]
+fn when_lockstep_runs_twice_expect_identical_results_bit_for_bit() {
+    let a = lockstep(&unique_instance("det-a"), "aff-st-smc", "1");
+    let b = lockstep(&unique_instance("det-b"), "aff-st-smc", "1");
+    assert_eq!(a.code, 0, "{}", a.stderr);
+    assert_eq!(b.code, 0, "{}", b.stderr);
+    let (a, b) = (a.json.unwrap(), b.json.unwrap());
+    for key in [
+        "cycles",
+        "cycles_completed",
+        "rmse_t_mm",
+        "rmse_j_deg",
+        "max_abs_torque_nm",
+        "saturated_cycles",
+        "theta_hat_final",
+        "final_state",
+    ] {
+        assert_eq!(a[key], b[key], "{key} differs");
+    }
+}
+
+#[test]
+fn when_lockstep_run_is_compared_with_simulate_expect_the_same_figures() {
+    let sut = lockstep(&unique_instance("sim"), "ff-st-smc", "1");
+    assert_eq!(sut.code, 0, "{}", sut.stderr);
+    let j = sut.json.unwrap();
+    let mut cfg = delta_core::config::StackConfig::default();
+    cfg.run.controller = delta_core::config::ControllerKind::FfStSmc;
+    cfg.run.duration_s = 1.0;
+    let sim = delta_core::sim::simulate(&cfg).expect("simulate");
+    assert_eq!(num(&j, "rmse_t_mm").to_bits(), sim.rmse_t_mm.to_bits());
+    assert_eq!(num(&j, "rmse_j_deg").to_bits(), sim.rmse_j_deg.to_bits());
+    assert_eq!(
+        num(&j, "max_abs_torque_nm").to_bits(),
+        sim.max_abs_torque_nm.to_bits()
+    );
+}
+
+#[test]
+fn when_two_instances_run_side_by_side_expect_no_cross_talk() {
+    let i1 = unique_instance("side-a");
+    let i2 = unique_instance("side-b");
+    let t1 = std::thread::spawn(move || lockstep(&i1, "st-smc", "1"));
+    let t2 = std::thread::spawn(move || lockstep(&i2, "aff-st-smc", "1"));
+    let (a, b) = (t1.join().unwrap(), t2.join().unwrap());
+    assert_eq!(a.code, 0, "{}", a.stderr);
+    assert_eq!(b.code, 0, "{}", b.stderr);
+    let (a, b) = (a.json.unwrap(), b.json.unwrap());
+    assert_eq!(a["cycles_completed"], 1000);
+    assert_eq!(b["cycles_completed"], 1000);
+    assert_eq!(a["drops"]["torque_cmd"], 0);
+    assert_eq!(b["drops"]["torque_cmd"], 0);
+    // Each equals a run of its own controller alone.
+    let alone = lockstep(&unique_instance("alone"), "st-smc", "1")
+        .json
+        .unwrap();
+    assert_eq!(a["rmse_t_mm"], alone["rmse_t_mm"]);
+    assert_ne!(a["rmse_t_mm"], b["rmse_t_mm"]);
+}
+
+#[test]
+fn when_realtime_run_ends_expect_every_cycle_accounted_for_and_limit_kept() {
+    let sut = run(&[
+        "run",
+        "--duration-s",
+        "2",
+        "--instance",
+        &unique_instance("rt"),
+        "--json",
+    ]);
+    let j = sut
+        .json
+        .unwrap_or_else(|| panic!("no JSON; stderr: {}", sut.stderr));
+    let cycles = j["cycles"].as_u64().unwrap();
+    let done = j["cycles_completed"].as_u64().unwrap();
+    let late = j["cycles_late"].as_u64().unwrap();
+    let missed = j["cycles_missed"].as_u64().unwrap();
+    assert_eq!(cycles, 2000);
+    assert_eq!(done + late + missed, cycles, "{j}");
+    assert_eq!(j["deadline_misses"].as_u64().unwrap(), late + missed);
+    assert!(num(&j, "max_abs_torque_nm") <= 23.0);
+    // A clean run exits 0; a run that hit the consecutive-miss fault exits non-zero and
+    // says so: both are honest outcomes on a shared VM.
+    if j["faults"].as_array().unwrap().is_empty() {
+        assert_eq!(sut.code, 0, "{}", sut.stderr);
+    } else {
+        assert_ne!(sut.code, 0);
+    }
+}
+
+#[test]
+fn when_sigint_arrives_expect_stack_stopped_and_no_process_left() {
+    // Lockstep with a long duration: still running when the signal comes, whatever the
+    // machine's speed (a realtime run could end on a fault first).
+    let sut = Supervisor::spawn(&[
+        "run",
+        "--clock",
+        "lockstep",
+        "--duration-s",
+        "3600",
+        "--instance",
+        &unique_instance("int"),
+        "--json",
+    ]);
+    let pid = sut.pid();
+    assert!(eventually(Duration::from_secs(20), || children_of(pid)
+        .len()
+        >= 2));
+    let kids = children_of(pid);
+    std::thread::sleep(Duration::from_millis(500)); // the loops run
+    // SAFETY: kill(2) on our own child.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGINT);
+    }
+    let out = sut.wait();
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    assert_eq!(j["faults"][0]["reason"], "stop-requested");
+    for k in kids {
+        assert!(
+            eventually(Duration::from_secs(5), || !alive(k)),
+            "child {k} left"
+        );
+    }
+}
+
+#[test]
+fn when_cli_value_is_bad_expect_exit_2_and_nothing_started() {
+    let sut = run(&[
+        "run",
+        "--duration-s",
+        "-3",
+        "--instance",
+        &unique_instance("bad"),
+    ]);
+    assert_eq!(sut.code, 2, "{}", sut.stderr);
+    let sut = run(&["run", "--controller", "pid"]);
+    assert_eq!(sut.code, 2);
+    let sut = run(&["run", "--instance", "a/b"]);
+    assert_eq!(sut.code, 2);
+}
+
+#[test]
+fn when_compare_runs_expect_figures_equal_to_simulate() {
+    let inst = unique_instance("cmp");
+    let sut = run(&[
+        "compare",
+        "--scenario",
+        "nominal",
+        "--duration-s",
+        "0.5",
+        "--instance",
+        &inst,
+        "--json",
+    ]);
+    assert_eq!(sut.code, 0, "{} {}", sut.stdout, sut.stderr);
+    let j = sut.json.unwrap();
+    assert_eq!(j["scenario"], "nominal");
+    assert_eq!(j["rows"].as_array().unwrap().len(), 3);
+    assert_eq!(j["all_match_sim"], true);
+    for r in j["rows"].as_array().unwrap() {
+        assert!(r["rmse_t_mm"].as_f64().is_some());
+        assert!(r["max_abs_torque_nm"].as_f64().is_some());
+    }
+}
