@@ -9,7 +9,9 @@
 //! - [`report`]: `recorder report` (RMSE, counts and gaps, faults, timing percentiles).
 //! - [`plots`]: `recorder report --plots` (SVG figures like the paper's Fig. 5-12).
 //! - [`recover`]: `recorder recover` (rebuilds a log cut short by a crash).
+//! - [`fault`]: test-only fault injection (a stall).
 
+pub mod fault;
 pub mod foxglove;
 pub mod machine;
 pub mod messages;

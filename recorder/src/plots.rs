@@ -101,6 +101,16 @@ fn fmt_tick(v: f64) -> String {
     if s == "-0" { "0".into() } else { s.into() }
 }
 
+/// Tick label of a log10 count axis: the count itself at the decades (1, 10, 100...), no
+/// label between them.
+fn log_count_tick(v: f64) -> String {
+    if (v - v.round()).abs() < 1e-9 && (0.0..=15.0).contains(&v) {
+        format!("{}", 10u64.pow(v.round() as u32))
+    } else {
+        String::new()
+    }
+}
+
 fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
@@ -161,6 +171,7 @@ fn frame(
     y_label: &str,
     (x0, x1): (f64, f64),
     (y0, y1): (f64, f64),
+    y_tick: fn(f64) -> String,
 ) {
     let pw = WIDTH - LEFT - RIGHT;
     let ph = HEIGHT - TOP - BOTTOM;
@@ -195,7 +206,7 @@ fn frame(
             LEFT + pw,
             LEFT - 6.0,
             y + 4.0,
-            fmt_tick(t)
+            y_tick(t)
         );
     }
     let _ = writeln!(
@@ -219,9 +230,27 @@ fn frame(
 }
 
 fn legend(s: &mut String, entries: &[(String, &str, bool)]) {
-    for (i, (name, color, dashed)) in entries.iter().enumerate() {
+    // Sized to the longest label (about 7.5 px per character at 13 px), inside the frame, on
+    // a white box so that it never hides behind (or is crossed by) the data.
+    let chars = entries
+        .iter()
+        .map(|(n, _, _)| n.chars().count())
+        .max()
+        .unwrap_or(0);
+    let box_w = 30.0 + 7.5 * chars as f64 + 12.0;
+    let x = WIDTH - RIGHT - box_w - 8.0;
+    let shown = entries.iter().filter(|(n, _, _)| !n.is_empty()).count();
+    if shown > 0 {
+        let _ = writeln!(
+            s,
+            r##"<rect x="{:.1}" y="{:.1}" width="{box_w:.1}" height="{:.1}" fill="white" fill-opacity="0.9" stroke="#b0b0b0"/>"##,
+            x - 6.0,
+            TOP + 4.0,
+            18.0 * shown as f64 + 6.0
+        );
+    }
+    for (i, (name, color, dashed)) in entries.iter().filter(|(n, _, _)| !n.is_empty()).enumerate() {
         let y = TOP + 16.0 + 18.0 * i as f64;
-        let x = WIDTH - RIGHT - 190.0;
         let dash = if *dashed {
             r#" stroke-dasharray="6 4""#
         } else {
@@ -281,6 +310,7 @@ pub fn render_lines(fig: &LineFigure) -> String {
         &fig.y_label,
         (x0, x1),
         (y0, y1),
+        fmt_tick,
     );
     let pw = WIDTH - LEFT - RIGHT;
     let ph = HEIGHT - TOP - BOTTOM;
@@ -363,9 +393,10 @@ pub fn render_histogram(title: &str, x_label: &str, sets: &[(String, Vec<f64>)])
         &mut s,
         title,
         &format!("{x_label} (last bin: above the 99.9th percentile)"),
-        "count (log10)",
+        "count (log scale)",
         (lo, x1),
         (0.0, y1),
+        log_count_tick,
     );
     let pw = WIDTH - LEFT - RIGHT;
     let ph = HEIGHT - TOP - BOTTOM;
@@ -423,6 +454,17 @@ pub fn write_plots(
         .min()
         .unwrap_or(0);
     let t = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
+    // Tracking figures stop at the latched fault, as the RMSE does (after it the robot is
+    // stopping, not tracking); the titles say so.
+    let end = crate::report::metric_end_cycle(c);
+    let fault_t = c
+        .events
+        .iter()
+        .filter(|e| e.is_fault)
+        .min_by_key(|e| e.cycle)
+        .and_then(|e| c.controller_state.iter().find(|r| r.seq >= e.cycle))
+        .map(|r| t(r.t_sample_ns));
+    let until = fault_t.map_or(String::new(), |f| format!(", until the fault at {f:.2} s"));
     let axis = ["x", "y", "z"];
     let err_series = || -> Vec<Series> {
         (0..3)
@@ -431,6 +473,7 @@ pub fn write_plots(
                 points: c
                     .controller_state
                     .iter()
+                    .filter(|r| r.seq < end)
                     .map(|r| (t(r.t_sample_ns), r.e_x_mm[i]))
                     .collect(),
             })
@@ -441,7 +484,7 @@ pub fn write_plots(
         dir,
         "cartesian_errors.svg",
         &render_lines(&LineFigure {
-            title: "Cartesian tracking errors (cf. paper Fig. 5 / 9)".into(),
+            title: format!("Cartesian tracking errors (cf. paper Fig. 5 / 9){until}"),
             x_label: "time (s)".into(),
             y_label: "tracking error (mm)".into(),
             series: err_series(),
@@ -471,7 +514,7 @@ pub fn write_plots(
         dir,
         "estimated_mass.svg",
         &render_lines(&LineFigure {
-            title: "Estimated moving-platform mass (cf. Fig. 7 / 11)".into(),
+            title: format!("Estimated moving-platform mass (cf. Fig. 7 / 11){until}"),
             x_label: "time (s)".into(),
             y_label: "estimated m_tp (kg)".into(),
             series: vec![Series {
@@ -479,6 +522,7 @@ pub fn write_plots(
                 points: c
                     .controller_state
                     .iter()
+                    .filter(|r| r.seq < end)
                     .map(|r| (t(r.t_sample_ns), r.m_tp_hat_kg))
                     .collect(),
             }],
@@ -490,7 +534,10 @@ pub fn write_plots(
         dir,
         "torques.svg",
         &render_lines(&LineFigure {
-            title: "Applied torques (cf. Fig. 8 / 12)".into(),
+            title: format!(
+                "Applied torques (cf. Fig. 8 / 12){}",
+                fault_t.map_or(String::new(), |f| format!(", fault at {f:.2} s"))
+            ),
             x_label: "time (s)".into(),
             y_label: "torque (N m)".into(),
             series: (0..3)

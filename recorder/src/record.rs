@@ -401,6 +401,7 @@ pub fn run(
     let mut ended_at: Option<Instant> = None;
     let mut error: Option<WriterError> = None;
     let mut rt_written = false;
+    let mut faults = crate::fault::RecorderFaults::new(&cfg.fault_injection);
     let stopped_because;
 
     loop {
@@ -467,6 +468,7 @@ pub fn run(
         if let Some(e) = error.take() {
             return Err(e.into());
         }
+        faults.after_drain(counters.last_cycle);
 
         let now = Instant::now();
         if now.duration_since(last_stats) >= STATS_INTERVAL {

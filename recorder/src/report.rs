@@ -98,6 +98,8 @@ pub struct Report {
     pub rmse_t_mm: Option<f64>,
     /// RMSE_J of eq. 25, deg.
     pub rmse_j_deg: Option<f64>,
+    /// Controller states the RMSE counts (those before the latched fault, if any).
+    pub metric_samples: u64,
     /// Largest |applied torque| (`/delta/torque`) over all joints, N m.
     pub max_abs_torque_nm: Option<f64>,
     /// Largest |commanded torque| (`/delta/torque_cmd`) over all joints, N m.
@@ -157,11 +159,38 @@ pub fn seq_gaps(seqs: impl IntoIterator<Item = u64>) -> u64 {
     gaps
 }
 
-/// RMSE_T (mm) and RMSE_J (deg) of eq. 24-25 over the controller's errors, with
-/// `delta_core::metrics::TrackingMetrics` (the same code as the run's own summary).
+/// The last control cycle the run's metrics count, exclusive: the cycle of the first
+/// latched fault (what follows is the robot stopping, not tracking), else the run's
+/// `cycles` (from the `delta.run` metadata), else no limit. The supervisor's summary uses
+/// the same rule, so the report's RMSE equals the summary's whenever both saw the same
+/// controller states.
+pub fn metric_end_cycle(c: &LogContents) -> u64 {
+    let fault = c
+        .events
+        .iter()
+        .filter(|e| e.is_fault)
+        .map(|e| e.cycle)
+        .min();
+    let cycles = c
+        .metadata
+        .get(METADATA_RUN)
+        .and_then(|m| m.get("cycles"))
+        .and_then(|v| v.parse::<u64>().ok());
+    match (fault, cycles) {
+        (Some(f), Some(n)) => f.min(n),
+        (Some(f), None) => f,
+        (None, Some(n)) => n,
+        (None, None) => u64::MAX,
+    }
+}
+
+/// RMSE_T (mm) and RMSE_J (deg) of eq. 24-25 over the controller's errors of the cycles
+/// before [`metric_end_cycle`], with `delta_core::metrics::TrackingMetrics` (the same code
+/// as the run's own summary).
 pub fn tracking_rmse(c: &LogContents) -> Option<(f64, f64)> {
+    let end = metric_end_cycle(c);
     let mut m = TrackingMetrics::new();
-    for r in &c.controller_state {
+    for r in c.controller_state.iter().filter(|r| r.seq < end) {
         m.add_arrays(&r.e_x_m, &r.e_q_rad);
     }
     Some((m.rmse_t_mm()?, m.rmse_j_deg()?))
@@ -220,6 +249,12 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         topics.insert((*topic).to_owned(), TopicStats { count, gaps });
     }
 
+    let metric_end = metric_end_cycle(c);
+    let metric_samples = c
+        .controller_state
+        .iter()
+        .filter(|r| r.seq < metric_end)
+        .count() as u64;
     let (rmse_t_mm, rmse_j_deg) = match tracking_rmse(c) {
         Some((t, j)) => (Some(t), Some(j)),
         None => (None, None),
@@ -329,6 +364,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         duration_s,
         rmse_t_mm,
         rmse_j_deg,
+        metric_samples,
         max_abs_torque_nm: max_abs(c.torque.iter().map(|t| t.tau_nm)),
         max_abs_torque_cmd_nm: max_abs(c.torque_cmd.iter().map(|t| t.tau_nm)),
         saturated_cycles,
@@ -341,6 +377,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         theta_hat_final: c
             .controller_state
             .iter()
+            .filter(|r| r.seq < metric_end)
             .max_by_key(|r| r.seq)
             .map(|r| r.theta_hat),
         wake_latency_us: Percentiles::from_ns(&mut wake),

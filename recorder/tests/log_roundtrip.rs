@@ -89,6 +89,8 @@ fn when_report_is_built_expect_rmse_counts_and_faults_of_the_run() {
     assert_eq!(sut.topics[TOPIC_EVENTS].gaps, None);
     assert_eq!(sut.faults.len(), 1);
     assert_eq!(sut.faults[0].cycle, 1500);
+    // The RMSE counts the cycles before the fault, as the supervisor's summary does.
+    assert_eq!(sut.metric_samples, 1500);
     assert_eq!(sut.saturated_cycles, 1);
     assert_eq!(sut.deadline_misses, 2);
     assert_eq!(sut.max_abs_torque_nm, Some(23.0));

@@ -155,3 +155,57 @@ fn when_recorder_is_killed_mid_run_expect_recover_to_repair_the_log() {
     assert!(n > 0);
     assert_eq!(rep["topics"]["/delta/controller_state"]["gaps"], 0);
 }
+
+#[test]
+fn when_run_names_no_record_path_expect_a_log_under_runs_named_by_date_controller_scenario() {
+    let dir = TempDir::new("default");
+    let out = Command::new(bin("supervisor"))
+        .current_dir(&dir.0)
+        .args(["run", "--clock", "lockstep", "--duration-s", "0.2"])
+        .args(["--controller", "st-smc", "--instance"])
+        .arg(unique_instance("recdef"))
+        .arg("--json")
+        .output()
+        .expect("run supervisor");
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let logs: Vec<PathBuf> = std::fs::read_dir(dir.0.join("runs"))
+        .expect("runs/ created")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    assert_eq!(logs.len(), 1, "{logs:?}");
+    let name = logs[0].file_name().and_then(|n| n.to_str()).unwrap_or("");
+    assert!(name.ends_with("-st-smc-nominal.mcap"), "{name}");
+    let rep = report_json(&logs[0]);
+    assert_eq!(rep["topics"]["/delta/controller_state"]["count"], 200);
+}
+
+#[test]
+fn when_run_says_no_record_expect_no_log_written() {
+    let dir = TempDir::new("norecord");
+    let out = Command::new(bin("supervisor"))
+        .current_dir(&dir.0)
+        .args([
+            "run",
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            "0.1",
+            "--no-record",
+        ])
+        .arg("--instance")
+        .arg(unique_instance("recno"))
+        .output()
+        .expect("run supervisor");
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!dir.0.join("runs").exists());
+}

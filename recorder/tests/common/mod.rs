@@ -120,12 +120,17 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
     })
     .unwrap();
     let (mut sx, mut sq) = (0.0, 0.0);
+    let mut metric_n = 0u64;
     for k in 0..s.cycles {
         let t = 5_000_000_000 + k * PERIOD_NS;
         let (ex, eq) = errors(k);
-        sx += ex.iter().map(|e| e * e).sum::<f64>();
-        sq += eq.iter().map(|e| e * e).sum::<f64>();
         let faulted = s.fault_at.is_some_and(|f| k >= f);
+        // The RMSE counts the cycles before the latched fault (as the supervisor's summary).
+        if !faulted {
+            sx += ex.iter().map(|e| e * e).sum::<f64>();
+            sq += eq.iter().map(|e| e * e).sum::<f64>();
+            metric_n += 1;
+        }
         let tau = [
             5.0 * (k as f64 * 1e-3).sin(),
             -3.0,
@@ -231,7 +236,7 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
     })
     .unwrap();
     w.finish().unwrap();
-    let n = s.cycles as f64;
+    let n = metric_n.max(1) as f64;
     ((sx / n).sqrt() * 1000.0, (sq / n).sqrt().to_degrees())
 }
 
