@@ -9,6 +9,7 @@
 //! Neither loop allocates, logs or waits on a non-real-time peer once it runs; what happened
 //! is returned as a [`LoopReport`] and logged by `main` after the loop.
 
+pub mod fault;
 pub mod lockstep;
 pub mod publish;
 pub mod rt_loop;
@@ -58,4 +59,7 @@ pub struct LoopReport {
     pub sensor_gaps: u64,
     /// The loop ended on a stop request.
     pub stopped: bool,
+    /// Allocations counted on the loop thread after start-up (`None`: not counted; see
+    /// `delta_ipc::alloc_count`).
+    pub loop_allocations: Option<u64>,
 }

@@ -21,12 +21,14 @@ pub fn run_lockstep(
     peers: Peers,
 ) -> Result<LoopReport, ControllerError> {
     let mut core = ControllerCore::new(cfg)?;
+    let mut faults = crate::fault::ControllerFaults::new(&cfg.fault_injection);
     let connect = core::time::Duration::from_millis(delta_ipc::CONNECT_TIMEOUT_MS);
     ports.torque_cmd.wait_for_subscribers(peers, connect)?;
     ports.state.wait_for_subscribers(peers, connect)?;
 
     let mut report = LoopReport::default();
     let mut tracker = SeqTracker::expecting(0);
+    delta_ipc::alloc_count::arm();
     for k in 0..cfg.cycles() {
         let got = receive_seq(
             &ports.sensor.subscriber,
@@ -68,9 +70,12 @@ pub fn run_lockstep(
             stamps.flags |= CMD_FLAG_LAW_ERROR;
             report.law_errors += 1;
         }
-        publish_cycle(ports, k, &sample.q_rad, step.as_ref().ok(), &stamps)?;
+        faults.before_publish(k);
+        let step = faults.poison(k, step.as_ref().ok());
+        publish_cycle(ports, k, &sample.q_rad, step, &stamps)?;
         report.cycles_done += 1;
     }
+    report.loop_allocations = delta_ipc::alloc_count::disarm();
     report.sensor_gaps = tracker.dropped;
     Ok(report)
 }

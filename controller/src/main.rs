@@ -10,6 +10,10 @@ use delta_core::config::{ClockMode, StackConfig};
 use delta_ipc::rt::{RtRequest, setup_realtime};
 use delta_ipc::{Peers, Role, StackNode, open_controller_ports};
 
+/// Counts the loop's allocations (`delta_ipc::alloc_count`).
+#[global_allocator]
+static ALLOC: delta_ipc::alloc_count::CountingAlloc = delta_ipc::alloc_count::CountingAlloc;
+
 /// The delta-rt controller process (normally started by `supervisor run`).
 #[derive(Debug, Parser)]
 #[command(version, about)]
@@ -92,6 +96,15 @@ fn run(args: &Args, cfg: &StackConfig) -> anyhow::Result<()> {
             report
         }
     };
+    let child_report = delta_ipc::child_report::ChildReport {
+        role: Role::Controller.as_str().into(),
+        cycles: report.cycles_done,
+        loop_allocations: report.loop_allocations,
+        stages: Default::default(),
+    };
+    if let Err(e) = child_report.write(&args.config, Role::Controller) {
+        tracing::warn!("controller: cannot write the end-of-run report: {e}");
+    }
     tracing::info!(
         "controller done: {} cycles, {} stale, {} skipped, {} law errors, {} sensor gaps{}",
         report.cycles_done,

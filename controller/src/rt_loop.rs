@@ -28,6 +28,7 @@ pub fn run_realtime(
     t0_ns: u64,
 ) -> Result<LoopReport, ControllerError> {
     let mut core = ControllerCore::new(cfg)?;
+    let mut faults = crate::fault::ControllerFaults::new(&cfg.fault_injection);
     let connect = core::time::Duration::from_millis(delta_ipc::CONNECT_TIMEOUT_MS);
     ports.torque_cmd.wait_for_subscribers(peers, connect)?;
     ports.state.wait_for_subscribers(peers, connect)?;
@@ -43,6 +44,7 @@ pub fn run_realtime(
     let mut last: Option<SensorSample> = None;
     let mut last_step: Option<ControllerStep> = None;
     let mut k: u64 = 0;
+    delta_ipc::alloc_count::arm();
     while k < cycles {
         let mut planned = t0_ns + k * period_ns + phase_ns;
         if sleep_then_spin_until_ns(planned, spin_ns) == SleepOutcome::StopRequested {
@@ -130,10 +132,18 @@ pub fn run_realtime(
             flags,
             sensor_gaps: tracker.dropped.min(u32::MAX as u64) as u32,
         };
-        publish_cycle(ports, k, &sample.q_rad, step.ok(), &stamps)?;
+        faults.before_publish(k);
+        publish_cycle(
+            ports,
+            k,
+            &sample.q_rad,
+            faults.poison(k, step.ok()),
+            &stamps,
+        )?;
         report.cycles_done += 1;
         k += 1;
     }
+    report.loop_allocations = delta_ipc::alloc_count::disarm();
     report.sensor_gaps = tracker.dropped;
     Ok(report)
 }

@@ -339,6 +339,8 @@ pub struct SafetyConfig {
     pub max_consecutive_misses: u32,
     /// No `torque_cmd` for this long: the controller is declared silent, ms.
     pub controller_timeout_ms: u64,
+    /// No sensor sample for this long (realtime): the plant is declared dead, ms.
+    pub sensor_timeout_ms: u64,
     /// Reaction to a latched fault.
     pub safe_stop: SafeStopConfig,
 }
@@ -403,6 +405,118 @@ pub struct StackConfig {
     pub realtime: RealtimeConfig,
     /// Logging.
     pub recorder: RecorderConfig,
+    /// Test-only fault injection (all off by default; `supervisor run` refuses a config that
+    /// enables any fault unless given `--allow-fault-injection`).
+    pub fault_injection: FaultInjectionConfig,
+}
+
+/// Faults injected on purpose, to prove the stack's reactions (docs/SAFETY.md). Every fault is
+/// off by default (`None`); a cycle number `k` arms it at control cycle k. These are test
+/// features: `supervisor run` refuses a configuration with any of them set unless it is given
+/// `--allow-fault-injection`, so a production configuration cannot enable one by mistake.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FaultInjectionConfig {
+    /// The controller sleeps `controller_stall_ms` before publishing command k (realtime: the
+    /// command is late and the cycles slept through are missed).
+    pub controller_stall_at_cycle: Option<u64>,
+    /// Length of the controller's stall, ms (1 to 60000).
+    pub controller_stall_ms: u64,
+    /// The controller sends NaN on joint 0 in command k.
+    pub controller_nan_at_cycle: Option<u64>,
+    /// The controller sends +infinity on joint 1 in command k.
+    pub controller_inf_at_cycle: Option<u64>,
+    /// The controller sends `controller_huge_torque_nm` on joint 2 in command k.
+    pub controller_huge_torque_at_cycle: Option<u64>,
+    /// The huge torque, N m (finite, above the gate's limit plus tolerance to be a fault).
+    pub controller_huge_torque_nm: f64,
+    /// The controller exits with `controller_exit_code` instead of publishing command k.
+    pub controller_exit_at_cycle: Option<u64>,
+    /// Exit code of the injected exit (1 to 255).
+    pub controller_exit_code: u8,
+    /// The controller calls `std::process::abort()` (SIGABRT) instead of publishing command k.
+    pub controller_abort_at_cycle: Option<u64>,
+    /// The plant stops publishing sensor samples from cycle k on (it keeps running and
+    /// applying torques: a driver whose feedback died).
+    pub plant_stop_publishing_at_cycle: Option<u64>,
+    /// The recorder stalls for `recorder_stall_ms` once it has seen controller state k.
+    pub recorder_stall_at_cycle: Option<u64>,
+    /// Length of the recorder's stall, ms (1 to 60000).
+    pub recorder_stall_ms: u64,
+}
+
+impl Default for FaultInjectionConfig {
+    fn default() -> Self {
+        Self {
+            controller_stall_at_cycle: None,
+            controller_stall_ms: 10,
+            controller_nan_at_cycle: None,
+            controller_inf_at_cycle: None,
+            controller_huge_torque_at_cycle: None,
+            controller_huge_torque_nm: 1e6,
+            controller_exit_at_cycle: None,
+            controller_exit_code: 3,
+            controller_abort_at_cycle: None,
+            plant_stop_publishing_at_cycle: None,
+            recorder_stall_at_cycle: None,
+            recorder_stall_ms: 500,
+        }
+    }
+}
+
+impl FaultInjectionConfig {
+    /// True if any fault is armed.
+    pub fn any_enabled(&self) -> bool {
+        !self.enabled_names().is_empty()
+    }
+
+    /// The names of the armed faults (for messages).
+    pub fn enabled_names(&self) -> Vec<&'static str> {
+        [
+            ("controller_stall_at_cycle", self.controller_stall_at_cycle),
+            ("controller_nan_at_cycle", self.controller_nan_at_cycle),
+            ("controller_inf_at_cycle", self.controller_inf_at_cycle),
+            (
+                "controller_huge_torque_at_cycle",
+                self.controller_huge_torque_at_cycle,
+            ),
+            ("controller_exit_at_cycle", self.controller_exit_at_cycle),
+            ("controller_abort_at_cycle", self.controller_abort_at_cycle),
+            (
+                "plant_stop_publishing_at_cycle",
+                self.plant_stop_publishing_at_cycle,
+            ),
+            ("recorder_stall_at_cycle", self.recorder_stall_at_cycle),
+        ]
+        .into_iter()
+        .filter_map(|(n, v)| v.map(|_| n))
+        .collect()
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        for (name, ms) in [
+            (
+                "fault_injection.controller_stall_ms",
+                self.controller_stall_ms,
+            ),
+            ("fault_injection.recorder_stall_ms", self.recorder_stall_ms),
+        ] {
+            if !(1..=60_000).contains(&ms) {
+                return bad(format!("{name} must be 1 to 60000, got {ms}"));
+            }
+        }
+        let h = self.controller_huge_torque_nm;
+        if !(h.is_finite() && h > 0.0) {
+            return bad(format!(
+                "fault_injection.controller_huge_torque_nm must be a finite number > 0, got {h}"
+            ));
+        }
+        if self.controller_exit_code == 0 {
+            return bad("fault_injection.controller_exit_code must be 1 to 255".into());
+        }
+        Ok(())
+    }
 }
 
 impl StackConfig {
@@ -614,6 +728,9 @@ impl StackConfig {
         if s.controller_timeout_ms == 0 {
             return bad("safety.controller_timeout_ms must be at least 1".into());
         }
+        if s.sensor_timeout_ms == 0 {
+            return bad("safety.sensor_timeout_ms must be at least 1".into());
+        }
         if let SafeStopConfig::GravityDamping {
             duration_ms,
             damping_nms_per_rad,
@@ -662,6 +779,7 @@ impl StackConfig {
         if rec.scene_decimation == 0 {
             return bad("recorder.scene_decimation must be at least 1".into());
         }
+        self.fault_injection.validate()?;
         Ok(())
     }
 }
@@ -780,6 +898,7 @@ impl Default for SafetyConfig {
             deadline_us: 500,
             max_consecutive_misses: 20,
             controller_timeout_ms: 50,
+            sensor_timeout_ms: 50,
             safe_stop: SafeStopConfig::GravityDamping {
                 duration_ms: 500,
                 damping_nms_per_rad: 0.5,
@@ -867,6 +986,32 @@ mod tests {
         assert_eq!(sut.run.duration_s, 2.0);
         assert_eq!(sut.plant, PlantConfig::default());
         assert_eq!(sut.cycles(), 2000);
+    }
+
+    #[test]
+    fn when_no_fault_is_set_expect_fault_injection_disabled() {
+        assert!(!StackConfig::default().fault_injection.any_enabled());
+        let sut =
+            StackConfig::from_toml_str("[fault_injection]\ncontroller_nan_at_cycle = 5\n", None)
+                .unwrap();
+        assert_eq!(
+            sut.fault_injection.enabled_names(),
+            vec!["controller_nan_at_cycle"]
+        );
+    }
+
+    #[test]
+    fn when_fault_injection_value_is_bad_expect_error_naming_it() {
+        for text in [
+            "[fault_injection]\ncontroller_stall_ms = 0\n",
+            "[fault_injection]\ncontroller_huge_torque_nm = inf\n",
+            "[fault_injection]\ncontroller_exit_code = 0\n",
+            "[fault_injection]\nrecorder_stall_ms = 100000\n",
+        ] {
+            let err = StackConfig::from_toml_str(text, None).unwrap_err();
+            assert!(err.to_string().contains("fault_injection."), "{err}");
+        }
+        assert!(StackConfig::from_toml_str("[fault_injection]\nbogus = 1\n", None).is_err());
     }
 
     #[test]

@@ -56,6 +56,8 @@
 //! See [`services`] for the buffer, overflow and backpressure choices, [`rt`] for the
 //! real-time set-up, [`clock`] for time, [`signal`] for SIGINT/SIGTERM.
 
+pub mod alloc_count;
+pub mod child_report;
 pub mod clock;
 pub mod payload;
 pub mod ports;
@@ -63,6 +65,7 @@ pub mod rt;
 pub mod seq;
 pub mod services;
 pub mod signal;
+pub mod timing;
 
 pub use payload::*;
 pub use ports::{

@@ -227,9 +227,10 @@ pub fn event_name(instance: &str, topic: Topic) -> String {
     format!("{instance}/{}/ready", topic.as_str())
 }
 
-/// Largest subscriber buffer a service allows (the recorder's, or 16).
+/// Largest subscriber buffer a service allows (the recorder's, and at least the
+/// supervisor's 256 controller states).
 pub fn max_buffer_size(cfg: &StackConfig) -> usize {
-    (cfg.recorder.buffer_samples as usize).max(16)
+    (cfg.recorder.buffer_samples as usize).max(256)
 }
 
 /// The subscriber buffer of `role` on `topic`, samples.
@@ -237,6 +238,9 @@ pub fn buffer_for(cfg: &StackConfig, role: Role, topic: Topic) -> usize {
     match (role, topic) {
         (Role::Recorder, _) => max_buffer_size(cfg),
         (Role::Controller, Topic::Sensor) => 2,
+        // The supervisor's summary (RMSE) is computed from every controller state: keep a
+        // quarter of a second, so a stall of the supervisor itself loses none of them.
+        (Role::Supervisor, Topic::ControllerState) => 256,
         (_, _) => 8,
     }
 }

@@ -6,7 +6,8 @@
 //! with the previous torque up to that instant (`Plant::advance`), then holds the new one (zero-
 //! order hold with the real transport delay). At `t_{k+1}` (absolute sleep for the exact
 //! instant) the rest of the period is integrated and `Plant::end_period` called. The watchdog
-//! turns the torque off after `plant.watchdog_periods` periods without a fresh torque.
+//! turns the torque off when no fresh torque was published for `plant.watchdog_periods`
+//! periods (time-based on the publication time, see [`crate::Watchdog`]).
 //! A wake-up late by more than a period integrates the lost time with the held torque (the
 //! robot does not stop while the simulator stalls) and skips the samples that were due.
 
@@ -39,11 +40,14 @@ pub fn run_realtime(
     let cycles = cfg.cycles();
     let mut report = PlantReport::default();
     let mut tracker = SeqTracker::expecting(0);
-    let mut watchdog = Watchdog::new(cfg.plant.watchdog_periods);
+    let mut watchdog = Watchdog::new(cfg.plant.watchdog_periods, cfg.run.period_ns, t0_ns);
+    let faults = crate::fault::PlantFaults::new(&cfg.fault_injection);
     let mut tau = Vector3::zeros();
     let mut applied_seq = NO_SEQ;
 
+    report.timing = delta_ipc::timing::PlantTiming::new(period_ns);
     let mut k: u64 = 0;
+    delta_ipc::alloc_count::arm();
     while k < cycles {
         let t_k = t0_ns + k * period_ns;
         if sleep_until_ns(t_k) == SleepOutcome::StopRequested {
@@ -59,39 +63,43 @@ pub fn run_realtime(
         }
         let q = plant.measure();
         let applied = plant.applied_torque_nm();
-        publish(
-            &ports.sensor.publisher,
-            Some(&ports.sensor_ready.port),
-            SensorSample {
-                seq: k,
-                t_sample_ns: t_k,
-                t_publish_ns: monotonic_ns(),
-                q_rad: [q[0], q[1], q[2]],
-                tau_applied_nm: [applied[0], applied[1], applied[2]],
-                tau_applied_seq: applied_seq,
-                flags,
-                torque_gaps: tracker.dropped.min(u32::MAX as u64) as u32,
-            },
-        )?;
+        if faults.publishes(k) {
+            publish(
+                &ports.sensor.publisher,
+                Some(&ports.sensor_ready.port),
+                SensorSample {
+                    seq: k,
+                    t_sample_ns: t_k,
+                    t_publish_ns: monotonic_ns(),
+                    q_rad: [q[0], q[1], q[2]],
+                    tau_applied_nm: [applied[0], applied[1], applied[2]],
+                    tau_applied_seq: applied_seq,
+                    flags,
+                    torque_gaps: tracker.dropped.min(u32::MAX as u64) as u32,
+                },
+            )?;
+        }
 
         // Apply torques as they arrive until the end of the period.
         let t_next = t_k + period_ns;
         let mut t_done = t_k; // plant time integrated so far in this period
-        let mut fresh = false;
         loop {
             while let Ok(Some(g)) = ports.torque.subscriber.receive() {
                 tracker.observe(g.seq);
                 if applied_seq != NO_SEQ && g.seq <= applied_seq {
                     continue; // stale or repeated
                 }
-                let now = monotonic_ns().clamp(t_done, t_next);
+                let t_recv = monotonic_ns();
+                report
+                    .timing
+                    .on_torque(g.t_gate_publish_ns, g.t_sample_ns, t_recv);
+                let now = t_recv.clamp(t_done, t_next);
                 if now > t_done {
                     plant.advance(&tau, (now - t_done) as f64 * 1e-9)?;
                     t_done = now;
                 }
                 applied_seq = g.seq;
-                fresh = true;
-                watchdog.fed();
+                watchdog.fed(g.t_gate_publish_ns);
                 report.torques_applied += 1;
                 if !watchdog.tripped() {
                     tau = torque_of(&g);
@@ -113,7 +121,7 @@ pub fn run_realtime(
             report.saturated_cycles += 1;
         }
         report.cycles += 1;
-        if watchdog.end_period(fresh) {
+        if watchdog.check(t_next) {
             if report.watchdog_tripped_at.is_none() {
                 report.watchdog_tripped_at = Some(k);
             }
@@ -125,8 +133,8 @@ pub fn run_realtime(
         let now = monotonic_ns();
         if now >= t0_ns + (k + 1) * period_ns && k < cycles {
             let behind = (now - (t0_ns + k * period_ns)) / period_ns;
-            // The periods the plant itself slept through do not count against the watchdog:
-            // torques sent meanwhile wait in its buffer and are seen in the next period.
+            // The watchdog is not evaluated here: torques sent while the plant slept wait in
+            // its buffer and feed it (by their publication time) in the next period.
             for _ in 0..behind.min(cycles - k) {
                 plant.step(&tau)?;
                 report.cycles += 1;
@@ -134,6 +142,7 @@ pub fn run_realtime(
             }
         }
     }
+    report.loop_allocations = delta_ipc::alloc_count::disarm();
     report.torque_gaps = tracker.dropped;
     Ok(report)
 }

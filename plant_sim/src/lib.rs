@@ -10,6 +10,7 @@
 //! alive.
 
 pub mod driver;
+pub mod fault;
 pub mod lockstep;
 
 use delta_core::plant::PlantError;
@@ -43,7 +44,7 @@ pub enum PlantSimError {
 }
 
 /// What a run did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default)]
 pub struct PlantReport {
     /// Periods simulated.
     pub cycles: u64,
@@ -57,39 +58,46 @@ pub struct PlantReport {
     pub saturated_cycles: u64,
     /// Stopped on a request.
     pub stopped: bool,
+    /// Allocations counted on the loop thread after start-up (`None`: not counted; see
+    /// `delta_ipc::alloc_count`).
+    pub loop_allocations: Option<u64>,
+    /// Arrival of gated torques (preallocated histograms, see `delta_ipc::timing`).
+    pub timing: delta_ipc::timing::PlantTiming,
 }
 
-/// The plant's watchdog: counts periods without a fresh gated torque.
+/// The plant's watchdog: no fresh gated torque *sent* within `watchdog_periods` periods turns
+/// the torque off (latched for the rest of the run).
+///
+/// It is time-based on the supervisor's publication time of each torque, not a count of the
+/// plant's own periods: torques published while the plant itself stalled wait in its buffer
+/// and feed it when it wakes (a stalled simulator does not blame the supervisor), and a plant
+/// that is late in every period still trips when the torques really stop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Watchdog {
-    limit_periods: u32,
-    quiet_periods: u32,
+    limit_ns: u64,
+    last_fed_ns: u64,
     tripped: bool,
 }
 
 impl Watchdog {
-    /// Trips after `limit_periods` periods without a fresh torque.
-    pub fn new(limit_periods: u32) -> Self {
+    /// Trips when no torque was published for `limit_periods` periods of `period_ns`, counted
+    /// from `start_ns` until the first torque.
+    pub fn new(limit_periods: u32, period_ns: u64, start_ns: u64) -> Self {
         Self {
-            limit_periods: limit_periods.max(1),
-            quiet_periods: 0,
+            limit_ns: u64::from(limit_periods.max(1)) * period_ns,
+            last_fed_ns: start_ns,
             tripped: false,
         }
     }
 
-    /// A fresh gated torque arrived.
-    pub fn fed(&mut self) {
-        self.quiet_periods = 0;
+    /// A fresh gated torque arrived; `t_published_ns` is when the supervisor published it.
+    pub fn fed(&mut self, t_published_ns: u64) {
+        self.last_fed_ns = self.last_fed_ns.max(t_published_ns);
     }
 
-    /// A period ended; returns true if the watchdog is (now or already) tripped. Latched.
-    pub fn end_period(&mut self, fresh_this_period: bool) -> bool {
-        if fresh_this_period {
-            self.quiet_periods = 0;
-        } else {
-            self.quiet_periods = self.quiet_periods.saturating_add(1);
-        }
-        if self.quiet_periods >= self.limit_periods {
+    /// Evaluates the watchdog at `now_ns`; returns true if it is (now or already) tripped.
+    pub fn check(&mut self, now_ns: u64) -> bool {
+        if now_ns.saturating_sub(self.last_fed_ns) > self.limit_ns {
             self.tripped = true;
         }
         self.tripped
@@ -107,11 +115,30 @@ mod tests {
 
     #[test]
     fn when_torques_stop_for_the_limit_expect_trip_latched() {
-        let mut sut = Watchdog::new(3);
-        assert!(!sut.end_period(true));
-        assert!(!sut.end_period(false));
-        assert!(!sut.end_period(false));
-        assert!(sut.end_period(false));
-        assert!(sut.end_period(true), "latched");
+        const P: u64 = 1_000_000;
+        let mut sut = Watchdog::new(3, P, 0);
+        sut.fed(P);
+        assert!(!sut.check(2 * P));
+        assert!(!sut.check(4 * P), "exactly the limit is not beyond it");
+        assert!(sut.check(4 * P + 1));
+        sut.fed(5 * P);
+        assert!(sut.check(5 * P), "latched");
+    }
+
+    #[test]
+    fn when_torques_published_during_a_plant_stall_arrive_late_expect_no_trip() {
+        const P: u64 = 1_000_000;
+        let mut sut = Watchdog::new(3, P, 0);
+        // The plant slept 10 periods; on waking it drains torques sent meanwhile.
+        sut.fed(9 * P);
+        assert!(!sut.check(10 * P));
+    }
+
+    #[test]
+    fn when_no_torque_ever_arrives_expect_trip_after_the_limit_from_start() {
+        const P: u64 = 1_000_000;
+        let mut sut = Watchdog::new(3, P, 100 * P);
+        assert!(!sut.check(102 * P));
+        assert!(sut.check(104 * P));
     }
 }

@@ -36,6 +36,8 @@ pub fn run_lockstep(
     let mut report = PlantReport::default();
     let mut tracker = SeqTracker::expecting(0);
     let mut applied_seq = NO_SEQ;
+    report.timing = delta_ipc::timing::PlantTiming::new(period_ns);
+    delta_ipc::alloc_count::arm();
     for k in 0..cfg.cycles() {
         let q = plant.measure();
         let sample = SensorSample {
@@ -55,6 +57,7 @@ pub fn run_lockstep(
             },
             torque_gaps: tracker.dropped.min(u32::MAX as u64) as u32,
         };
+        let t_sample_publish_ns = sample.t_publish_ns;
         publish(
             &ports.sensor.publisher,
             Some(&ports.sensor_ready.port),
@@ -82,6 +85,9 @@ pub fn run_lockstep(
                 });
             }
         };
+        report
+            .timing
+            .on_torque(g.t_gate_publish_ns, t_sample_publish_ns, monotonic_ns());
         plant.step(&torque_of(&g))?;
         applied_seq = g.seq;
         report.torques_applied += 1;
@@ -90,6 +96,7 @@ pub fn run_lockstep(
         }
         report.cycles += 1;
     }
+    report.loop_allocations = delta_ipc::alloc_count::disarm();
     report.torque_gaps = tracker.dropped;
     Ok(report)
 }

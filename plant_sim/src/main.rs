@@ -10,6 +10,10 @@ use delta_core::config::{ClockMode, StackConfig};
 use delta_ipc::rt::{RtRequest, setup_realtime};
 use delta_ipc::{Peers, Role, StackNode, open_plant_ports};
 
+/// Counts the loop's allocations (`delta_ipc::alloc_count`).
+#[global_allocator]
+static ALLOC: delta_ipc::alloc_count::CountingAlloc = delta_ipc::alloc_count::CountingAlloc;
+
 /// The delta-rt simulated robot (plant) process (normally started by `supervisor run`).
 #[derive(Debug, Parser)]
 #[command(version, about)]
@@ -92,6 +96,25 @@ fn run(args: &Args, cfg: &StackConfig) -> anyhow::Result<()> {
             report
         }
     };
+    let mut stages = std::collections::BTreeMap::new();
+    let t = &report.timing;
+    for (name, h) in [
+        ("hop_supervisor_plant", &t.hop_supervisor_plant),
+        ("sample_to_applied", &t.sample_to_applied),
+    ] {
+        if let Some(s) = h.stats() {
+            stages.insert(name.to_string(), s);
+        }
+    }
+    let child_report = delta_ipc::child_report::ChildReport {
+        role: Role::Plant.as_str().into(),
+        cycles: report.cycles,
+        loop_allocations: report.loop_allocations,
+        stages,
+    };
+    if let Err(e) = child_report.write(&args.config, Role::Plant) {
+        tracing::warn!("plant_sim: cannot write the end-of-run report: {e}");
+    }
     tracing::info!(
         "plant done: {} periods, {} torques applied, {} torque gaps, {} saturated, watchdog {}{}",
         report.cycles,

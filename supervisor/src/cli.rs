@@ -28,6 +28,9 @@ pub enum Command {
     Doctor(crate::doctor::ArgsDoctor),
     /// Control-quality study (gains, velocity estimates, orderings) in process.
     Study(crate::study::ArgsStudy),
+    /// Run the realtime stack and print the jitter / latency of every stage (optionally
+    /// beside a bare-loop baseline of the machine).
+    BenchJitter(crate::bench_jitter::ArgsBenchJitter),
 }
 
 /// `--clock`.
@@ -122,12 +125,17 @@ pub struct RunArgs {
     /// Print exactly one JSON object instead of the text summary.
     #[arg(long)]
     pub json: bool,
-    /// Record every topic to this MCAP file (starts the recorder).
+    /// Record every topic to this MCAP file [default:
+    /// runs/<YYYYmmdd-HHMMSS>-<controller>-<scenario>.mcap].
     #[arg(long, value_name = "PATH", conflicts_with = "no_record")]
     pub record: Option<PathBuf>,
-    /// Do not record (the default while the recorder is not wired in by default).
+    /// Do not record (no recorder process).
     #[arg(long)]
     pub no_record: bool,
+    /// Allow a configuration whose `[fault_injection]` arms faults (a test feature; without
+    /// this flag such a configuration is refused with exit code 2).
+    #[arg(long)]
+    pub allow_fault_injection: bool,
 }
 
 /// `supervisor compare`.

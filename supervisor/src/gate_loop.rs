@@ -99,6 +99,10 @@ pub struct GateOutcome {
     pub wall_ns: u64,
     /// Stopped by SIGINT/SIGTERM.
     pub stopped: bool,
+    /// Per-stage timing (`crate::timing`).
+    pub timing: crate::timing::StackTiming,
+    /// Allocations counted on the gate loop's thread after start-up (`None`: not counted).
+    pub loop_allocations: Option<u64>,
 }
 
 struct Gatekeeper<'a> {
@@ -118,6 +122,10 @@ struct Gatekeeper<'a> {
     prev_sensor: Option<SensorSample>,
     safe_stop_end: u64,
     clamp_run: bool,
+    /// Realtime start time (detection cycles of faults); `None` in lockstep.
+    t0_ns: Option<u64>,
+    /// Last time a new sensor sample arrived (realtime plant-silence check), ns.
+    last_sensor_ns: u64,
 }
 
 impl<'a> Gatekeeper<'a> {
@@ -145,6 +153,8 @@ impl<'a> Gatekeeper<'a> {
                 stale_cycles: 0,
                 wall_ns: 0,
                 stopped: false,
+                timing: crate::timing::StackTiming::new(cfg.run.period_ns),
+                loop_allocations: None,
             },
             cmd_tracker: SeqTracker::expecting(0),
             state_tracker: SeqTracker::expecting(0),
@@ -156,6 +166,8 @@ impl<'a> Gatekeeper<'a> {
             prev_sensor: None,
             safe_stop_end: 0,
             clamp_run: false,
+            t0_ns: None,
+            last_sensor_ns: 0,
         }
     }
 
@@ -224,10 +236,14 @@ impl<'a> Gatekeeper<'a> {
             value,
             &msg,
         );
+        let detected_cycle = self.t0_ns.map_or(cycle, |t0| {
+            monotonic_ns().saturating_sub(t0) / self.cfg.run.period_ns
+        });
         self.out.fault = Some(FaultRecord {
             code: reason.code(),
             reason: reason.as_str().to_string(),
             cycle,
+            detected_cycle,
             message: msg,
         });
         let period_ns = self.cfg.run.period_ns;
@@ -278,6 +294,7 @@ impl<'a> Gatekeeper<'a> {
                 if realtime {
                     self.out.wake_hist.record_ns(s.wake_latency_ns);
                 }
+                self.out.timing.on_state(&s, realtime);
                 if s.flags & CMD_FLAG_SENSOR_STALE != 0 {
                     self.out.stale_cycles += 1;
                 }
@@ -290,6 +307,7 @@ impl<'a> Gatekeeper<'a> {
         let mut got = false;
         while let Ok(Some(s)) = self.ports.sensor.subscriber.receive() {
             self.sensor_tracker.observe(s.seq);
+            self.out.timing.on_sensor(&s);
             self.prev_sensor = self.last_sensor;
             self.last_sensor = Some(*s);
             got = true;
@@ -482,6 +500,8 @@ pub fn run_realtime(
     t0_ns: u64,
 ) -> Result<GateOutcome, GateLoopError> {
     let mut gk = Gatekeeper::new(cfg, ports);
+    gk.t0_ns = Some(t0_ns);
+    gk.last_sensor_ns = t0_ns;
     let period_ns = cfg.run.period_ns;
     let deadline_ns = cfg.safety.deadline_us * 1000;
     let timeout_ns = cfg.safety.controller_timeout_ms * 1_000_000;
@@ -506,6 +526,7 @@ pub fn run_realtime(
     gk.event(0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "realtime");
     let mut last_cmd_ns = t0_ns;
     let mut last_watch_ns = 0u64;
+    delta_ipc::alloc_count::arm();
     loop {
         let mut deadline_fired = false;
         let _ = ws.wait_and_process_once_with_timeout(
@@ -521,6 +542,9 @@ pub fn run_realtime(
         delta_ipc::services::drain_events(&ports.sensor_ready.port);
         let now = monotonic_ns();
         let new_sensor = gk.drain_sensor();
+        if new_sensor {
+            gk.last_sensor_ns = now;
+        }
 
         // Commands.
         while let Ok(Some(c)) = ports.torque_cmd.subscriber.receive() {
@@ -534,6 +558,7 @@ pub fn run_realtime(
             let skipped = cmd.seq - gk.next_cycle;
             gk.out.missed += skipped;
             gk.consecutive += skipped;
+            gk.out.timing.on_cmd(&cmd, t_recv, Some(deadline_ns));
             let late = t_recv.saturating_sub(cmd.t_sample_ns) > deadline_ns;
             if late {
                 gk.out.late += 1;
@@ -596,6 +621,19 @@ pub fn run_realtime(
                         gk.consecutive + overdue
                     ),
                 );
+            } else if now.saturating_sub(gk.last_sensor_ns)
+                > cfg.safety.sensor_timeout_ms * 1_000_000
+                && gk.next_cycle < cycles
+            {
+                let ms = now.saturating_sub(gk.last_sensor_ns) / 1_000_000;
+                let c = gk.next_cycle;
+                gk.latch(
+                    c,
+                    FaultReason::PlantDead,
+                    NO_JOINT,
+                    ms as f64,
+                    format!("no sensor sample for {ms} ms: the plant stopped publishing"),
+                );
             } else if (deadline_fired || now.saturating_sub(last_cmd_ns) > timeout_ns)
                 && now > t0_ns + timeout_ns
                 && gk.next_cycle < cycles
@@ -613,7 +651,7 @@ pub fn run_realtime(
             }
         }
 
-        if now.saturating_sub(last_watch_ns) >= 5_000_000 {
+        if now.saturating_sub(last_watch_ns) >= 1_000_000 {
             last_watch_ns = now;
             if let Some(death) = watch.poll()
                 && gk.next_cycle < cycles
@@ -665,6 +703,7 @@ pub fn run_realtime(
             }
         }
     }
+    gk.out.loop_allocations = delta_ipc::alloc_count::disarm();
     gk.collect_remaining_states(Duration::from_millis(20));
     Ok(gk.finish(t0_ns))
 }
@@ -686,6 +725,7 @@ pub fn run_lockstep(
     let mut k = 0u64;
     let slice_ns = 50_000_000;
     let mut waited_ns = 0u64;
+    delta_ipc::alloc_count::arm();
     while k < cycles {
         gk.drain_sensor();
         match gk.mode {
@@ -706,6 +746,7 @@ pub fn run_lockstep(
                         waited_ns = 0;
                         let t_recv = monotonic_ns();
                         gk.drain_sensor();
+                        gk.out.timing.on_cmd(&cmd, t_recv, None);
                         gk.out.missed += cmd.seq.saturating_sub(k);
                         gk.out.completed += 1;
                         gk.next_cycle = cmd.seq + 1;
@@ -778,7 +819,7 @@ pub fn run_lockstep(
             }
             _ => break,
         }
-        if k.is_multiple_of(64)
+        if (k.is_multiple_of(64) || waited_ns > 0)
             && let Some(death) = watch.poll()
             && k < cycles
         {
@@ -803,6 +844,7 @@ pub fn run_lockstep(
             );
         }
     }
+    gk.out.loop_allocations = delta_ipc::alloc_count::disarm();
     gk.collect_remaining_states(Duration::from_millis(2000));
     Ok(gk.finish(t_start))
 }

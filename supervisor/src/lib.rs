@@ -6,6 +6,8 @@
 //! - [`launcher`]: spawning and watching the children (PR_SET_PDEATHSIG, SIGTERM then SIGKILL).
 //! - [`summary`]: the end-of-run summary (text / JSON) and latency histograms.
 //! - [`compare`]: `supervisor compare` (the paper's Tables III/IV through the processes).
+//! - [`preflight`]: refusals before anything starts (fault injection, instance in use).
+pub mod bench_jitter;
 pub mod cli;
 pub mod compare;
 pub mod doctor;
@@ -13,6 +15,9 @@ pub mod gate_loop;
 pub mod jitter_baseline;
 pub mod launcher;
 pub mod model_cmd;
+pub mod preflight;
+pub mod record_path;
 pub mod run;
 pub mod study;
 pub mod summary;
+pub mod timing;

@@ -7,6 +7,10 @@ use clap::Parser;
 use supervisor::cli::{Cli, Command, load_config, run_config};
 use supervisor::run::{RunOptions, run_stack};
 
+/// Counts the gate loop's allocations (`delta_ipc::alloc_count`).
+#[global_allocator]
+static ALLOC: delta_ipc::alloc_count::CountingAlloc = delta_ipc::alloc_count::CountingAlloc;
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -34,12 +38,23 @@ fn dispatch(cli: Cli) -> i32 {
                     return 2;
                 }
             };
-            let opts = RunOptions {
-                record: if args.no_record {
-                    None
-                } else {
-                    args.record.clone()
+            let record = match (args.no_record, &args.record) {
+                (true, _) => None,
+                (false, Some(p)) => Some(p.clone()),
+                (false, None) => match supervisor::record_path::default_record_path(&cfg) {
+                    Ok(p) => Some(p),
+                    Err(e) => {
+                        eprintln!("supervisor run: cannot create the directory runs/: {e}");
+                        return 1;
+                    }
                 },
+            };
+            if let Some(p) = &record {
+                eprintln!("supervisor run: recording to {}", p.display());
+            }
+            let opts = RunOptions {
+                record,
+                allow_fault_injection: args.allow_fault_injection,
             };
             match run_stack(&cfg, &opts) {
                 Ok(s) => {
@@ -55,6 +70,10 @@ fn dispatch(cli: Cli) -> i32 {
                         print!("{}", s.to_text());
                     }
                     s.exit_code
+                }
+                Err(e @ supervisor::run::RunError::Preflight(_)) => {
+                    eprintln!("supervisor run: {e}");
+                    2
                 }
                 Err(e) => {
                     eprintln!("supervisor run: {e}");
@@ -77,6 +96,10 @@ fn dispatch(cli: Cli) -> i32 {
                 cfg.run.duration_s = d;
             }
             if let Err(e) = cfg.validate() {
+                eprintln!("supervisor compare: {e}");
+                return 2;
+            }
+            if let Err(e) = supervisor::preflight::check_fault_injection(&cfg, false) {
                 eprintln!("supervisor compare: {e}");
                 return 2;
             }
@@ -121,6 +144,7 @@ fn dispatch(cli: Cli) -> i32 {
                 }
             }
         }
+        Command::BenchJitter(args) => supervisor::bench_jitter::run(&args),
         Command::Doctor(args) => {
             let cfg = delta_core::config::StackConfig::default();
             match supervisor::doctor::run(&args, &cfg) {

@@ -13,6 +13,7 @@ use crate::launcher::{
     ChildArgs, LaunchError, Stack, spawn_controller, spawn_plant, spawn_recorder, write_config,
 };
 use crate::summary::RunSummary;
+use delta_ipc::child_report::ChildReport;
 
 /// How far in the future T0 is set in realtime mode, so the children are up by then, ns.
 pub const START_MARGIN_NS: u64 = 1_000_000_000;
@@ -35,6 +36,9 @@ pub enum RunError {
     /// A required real-time setting could not be obtained.
     #[error(transparent)]
     Rt(#[from] delta_ipc::rt::RtError),
+    /// Refused before anything started (exit code 2).
+    #[error(transparent)]
+    Preflight(#[from] crate::preflight::PreflightError),
     /// A child process ended before the run started (its stderr says why).
     #[error("a process of the stack failed to start: {0}")]
     ChildFailed(String),
@@ -45,14 +49,19 @@ pub enum RunError {
 pub struct RunOptions {
     /// Record to this MCAP file.
     pub record: Option<PathBuf>,
+    /// Run a configuration that arms `[fault_injection]` faults (test feature).
+    pub allow_fault_injection: bool,
 }
 
 /// Runs the stack described by `cfg` and returns its summary.
 pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, RunError> {
+    crate::preflight::check_fault_injection(cfg, opts.allow_fault_injection)?;
+    crate::preflight::check_instance_free(&cfg.run.instance)?;
     delta_ipc::signal::install_stop_handler();
     let node = StackNode::new(cfg, Role::Supervisor)?;
     let ports = open_supervisor_ports(&node, cfg)?;
     let config_path = write_config(cfg)?;
+    let stack_config_path = config_path.clone();
     let mut stack = Stack::new(config_path.clone(), &cfg.run.instance);
 
     let realtime = cfg.run.clock == ClockMode::Realtime;
@@ -136,6 +145,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                     code: 0,
                     reason: format!("{}-failed", p.role.as_str()),
                     cycle: outcome.cycles,
+                    detected_cycle: outcome.cycles,
                     message: format!(
                         "{} ended with {}",
                         p.role.as_str(),
@@ -146,6 +156,14 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         }
     }
     let wall_s = outcome.wall_ns as f64 * 1e-9;
+    let controller_report = ChildReport::take(&stack_config_path, Role::Controller);
+    let plant_report = ChildReport::take(&stack_config_path, Role::Plant);
+    let timing = outcome.timing.report(plant_report.as_ref());
+    let loop_allocations = crate::timing::LoopAllocations {
+        controller: controller_report.and_then(|r| r.loop_allocations),
+        plant: plant_report.and_then(|r| r.loop_allocations),
+        supervisor: outcome.loop_allocations,
+    };
     Ok(RunSummary {
         controller: cfg.run.controller.as_str().into(),
         scenario: cfg.run.scenario.as_str().into(),
@@ -176,5 +194,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         stale_sensor_cycles: outcome.stale_cycles,
         rt_supervisor: rt_desc,
         exit_code,
+        timing,
+        loop_allocations,
     })
 }

@@ -89,6 +89,10 @@ pub struct FaultRecord {
     pub reason: String,
     /// Cycle it was latched in.
     pub cycle: u64,
+    /// Cycle in which the supervisor detected it: realtime, the wall-clock cycle
+    /// `(t_detect - T0) / period` (minus `cycle`: the reaction delay in cycles); lockstep, the
+    /// same as `cycle`.
+    pub detected_cycle: u64,
     /// Details.
     pub message: String,
 }
@@ -158,6 +162,10 @@ pub struct RunSummary {
     pub rt_supervisor: String,
     /// Exit code the supervisor returns.
     pub exit_code: i32,
+    /// Per-stage timing, us (`crate::timing`).
+    pub timing: crate::timing::TimingReport,
+    /// Allocations counted in each process's loop after start-up.
+    pub loop_allocations: crate::timing::LoopAllocations,
 }
 
 impl RunSummary {
@@ -207,6 +215,15 @@ impl RunSummary {
         s += &format!(
             "  wall             {:.3} s ({:.1}x real time)   gate rt: {}\n",
             self.wall_s, self.speed_x_realtime, self.rt_supervisor
+        );
+        s += "  timing\n";
+        s += &self.timing.to_text();
+        let a = |v: Option<u64>| v.map_or("not counted".to_string(), |n| n.to_string());
+        s += &format!(
+            "  loop allocations controller {}, plant {}, supervisor {}\n",
+            a(self.loop_allocations.controller),
+            a(self.loop_allocations.plant),
+            a(self.loop_allocations.supervisor)
         );
         s += &format!("  final state      {}\n", self.final_state);
         for fault in &self.faults {

@@ -89,10 +89,15 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
-    /// Starts `supervisor ARGS` with stdout captured.
+    /// Starts `supervisor ARGS` with stdout captured. A `run` that names neither
+    /// `--record PATH` nor `--no-record` gets `--no-record`, so tests never leave a log under
+    /// `runs/` (the default of `supervisor run`).
     pub fn spawn(args: &[&str]) -> Self {
+        let unrecorded = args.first() == Some(&"run")
+            && !args.iter().any(|a| *a == "--record" || *a == "--no-record");
         let child = Command::new(bin("supervisor"))
             .args(args)
+            .args(unrecorded.then_some("--no-record"))
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
