@@ -5,56 +5,48 @@
 //! order, so a lockstep run gives the simulation's figures). Latency percentiles come from
 //! preallocated hdrhistograms (no allocation while recording).
 
-use hdrhistogram::Histogram;
+use delta_ipc::timing::StageHist;
 use serde::Serialize;
 
-/// Highest latency a histogram tracks, ns (10 s); larger values are saturated to it.
-pub const MAX_TRACKED_NS: u64 = 10_000_000_000;
-
-/// A latency histogram in ns.
+/// A latency histogram in ns: the stack's one preallocated stage histogram
+/// ([`delta_ipc::timing::StageHist`]), viewed as the summary's `{p50, p99, p999, max}`.
 #[derive(Debug, Clone)]
 pub struct LatencyHist {
-    hist: Option<Histogram<u64>>,
+    hist: StageHist,
 }
 
 impl LatencyHist {
     /// 1 ns .. 10 s, 3 significant digits, allocated once here.
     pub fn new() -> Self {
         Self {
-            hist: Histogram::<u64>::new_with_bounds(1, MAX_TRACKED_NS, 3).ok(),
+            // No "over the period" count is reported from this view.
+            hist: StageHist::new(u64::MAX),
         }
     }
 
     /// Records one value (saturating; no allocation).
     pub fn record_ns(&mut self, v_ns: u64) {
-        if let Some(h) = self.hist.as_mut() {
-            h.saturating_record(v_ns.clamp(1, MAX_TRACKED_NS));
-        }
+        self.hist.record_ns(v_ns);
     }
 
     /// Number of values recorded.
     pub fn len(&self) -> u64 {
-        self.hist.as_ref().map_or(0, |h| h.len())
+        self.hist.len()
     }
 
     /// True when nothing was recorded.
     pub fn is_empty(&self) -> bool {
-        self.len() == 0
+        self.hist.is_empty()
     }
 
     /// Percentiles in microseconds (`None` when empty).
     pub fn percentiles_us(&self) -> Option<Percentiles> {
-        let h = self.hist.as_ref()?;
-        if h.is_empty() {
-            return None;
-        }
-        let us = |v: u64| v as f64 / 1000.0;
-        Some(Percentiles {
-            p50: us(h.value_at_quantile(0.5)),
-            p99: us(h.value_at_quantile(0.99)),
-            p999: us(h.value_at_quantile(0.999)),
-            max: us(h.max()),
-            samples: h.len(),
+        self.hist.stats().map(|s| Percentiles {
+            p50: s.p50_us,
+            p99: s.p99_us,
+            p999: s.p999_us,
+            max: s.max_us,
+            samples: s.samples,
         })
     }
 }
