@@ -257,6 +257,16 @@ pub struct ControlConfig {
     pub ff_st_smc: FfStSmcGains,
     /// AFF-ST-SMC.
     pub aff_st_smc: AffStSmcConfig,
+    /// Largest integration step of the laws' integral states (the super-twisting `w`, ST-SMC's
+    /// `k2 int sign(s)`, the AFF-ST-SMC estimate), in control periods (at least 1). After a
+    /// gap of `n` periods (the controller stalled, samples were lost) the states advance by
+    /// `min(n, this) * period`; the velocity estimate always divides by the real elapsed time.
+    /// The default, 1, keeps the discrete law's forward-Euler step at one period whatever the
+    /// gap: a gap's error comes from the torque held while the controller was away, not from a
+    /// perturbation or a parameter error, and integrating the post-gap `s` over the whole gap
+    /// winds the states up (docs/CONTROL_STUDY.md, "After a controller stall"). Without gaps
+    /// the value changes nothing.
+    pub max_integration_step_periods: u32,
 }
 
 /// How the simulated robot differs from the controller's nominal model (MODEL.md, "The plant
@@ -629,6 +639,9 @@ impl StackConfig {
             }
             _ => {}
         }
+        if self.control.max_integration_step_periods == 0 {
+            return bad("control.max_integration_step_periods must be at least 1".into());
+        }
         finite_nonneg("control.st_smc.k1", self.control.st_smc.k1)?;
         finite_nonneg("control.st_smc.k2", self.control.st_smc.k2)?;
         for (name, g) in [
@@ -810,6 +823,7 @@ impl Default for ControlConfig {
             st_smc: StSmcGains::default(),
             ff_st_smc: FfStSmcGains::default(),
             aff_st_smc: AffStSmcConfig::default(),
+            max_integration_step_periods: 1,
         }
     }
 }

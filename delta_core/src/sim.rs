@@ -80,6 +80,31 @@ pub struct SimOptions {
     /// the first command is held for the first `d` periods. Models what the realtime stack's
     /// sensor-to-actuator latency does to high-gain feedback.
     pub torque_delay_cycles: u32,
+    /// A controller stall to emulate (a study and test experiment; `None` by default): the
+    /// controller does not step for `cycles` periods from cycle `at_cycle` on, and the plant
+    /// holds the last applied torque for them, as the realtime stack does when the controller
+    /// process is descheduled (docs/CONTROL_STUDY.md, "After a controller stall").
+    pub controller_stall: Option<ControllerStall>,
+}
+
+/// A controller stall emulated by [`simulate_with`]: cycles `at_cycle .. at_cycle + cycles`
+/// have no controller step (no measurement is read, no metrics are taken, no trace sample is
+/// kept), the plant holds the torque applied in the last period before them (zero before the
+/// first command) and the torque-delay queue is frozen; the next step is
+/// `core.step(at_cycle + cycles, ..)`, which sees a gap of `cycles + 1` periods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ControllerStall {
+    /// First cycle without a controller step.
+    pub at_cycle: u64,
+    /// Number of periods without a controller step.
+    pub cycles: u32,
+}
+
+impl ControllerStall {
+    /// True if cycle `k` falls inside the stall.
+    pub fn covers(&self, k: u64) -> bool {
+        k >= self.at_cycle && k - self.at_cycle < u64::from(self.cycles)
+    }
 }
 
 impl Default for SimOptions {
@@ -89,6 +114,7 @@ impl Default for SimOptions {
             transient_s: DEFAULT_TRANSIENT_S,
             trace_decimation: None,
             torque_delay_cycles: 0,
+            controller_stall: None,
         }
     }
 }
@@ -106,6 +132,8 @@ pub struct TraceSample {
     pub e_x_m: Vector3<f64>,
     /// Applied (gated) torque, N m.
     pub tau_nm: Vector3<f64>,
+    /// Commanded torque, before the gate, N m.
+    pub tau_cmd_nm: Vector3<f64>,
     /// Sliding variable, rad/s.
     pub s: Vector3<f64>,
     /// Parameters used by the law.
@@ -178,7 +206,16 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
         .trace_decimation
         .map(|d| Vec::with_capacity((cycles / u64::from(d.max(1)) + 1) as usize));
 
+    // The torque applied in the last period, held through an emulated controller stall.
+    let mut held_nm = Vector3::zeros();
+
     for k in 0..cycles {
+        if opts.controller_stall.is_some_and(|s| s.covers(k)) {
+            plant
+                .step(&held_nm)
+                .map_err(|source| SimError::Plant { cycle: k, source })?;
+            continue;
+        }
         let y = plant.measure();
         let st = core
             .step(k, &y)
@@ -204,6 +241,7 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
         plant
             .step(&applied)
             .map_err(|source| SimError::Plant { cycle: k, source })?;
+        held_nm = applied;
 
         all.add(&st.e_x_m, &st.e_q_rad);
         if k >= transient_cycles {
@@ -224,6 +262,7 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
                 qd_rad: st.qd_rad,
                 e_x_m: st.e_x_m,
                 tau_nm: g.tau_nm,
+                tau_cmd_nm: st.tau_cmd_nm,
                 s: st.s,
                 theta_hat: st.theta_hat,
             });

@@ -93,6 +93,7 @@ fn run_one_delayed(
         transient_s: args.transient_s,
         trace_decimation: None,
         torque_delay_cycles,
+        ..SimOptions::default()
     };
     let outcome = match c.validate() {
         Ok(()) => simulate_with(&c, &opts).map_err(|e| e.to_string()),

@@ -51,6 +51,8 @@ pub struct ControllerCore {
     law: ControlLaw,
     lambda_per_s: f64,
     period_s: f64,
+    /// `control.max_integration_step_periods`, at least 1.
+    max_integration_step_periods: u64,
     last_k: Option<u64>,
 }
 
@@ -72,6 +74,11 @@ impl ControllerCore {
         if !(lambda_per_s.is_finite() && lambda_per_s > 0.0) {
             return Err(ControlError::InvalidConfig("control.lambda_per_s"));
         }
+        if cfg.control.max_integration_step_periods == 0 {
+            return Err(ControlError::InvalidConfig(
+                "control.max_integration_step_periods",
+            ));
+        }
         let kin = DeltaKinematics::new(&cfg.robot);
         let model = DeltaModel::new(&cfg.robot);
         let trajectory = Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)?;
@@ -84,6 +91,7 @@ impl ControllerCore {
             law,
             lambda_per_s,
             period_s,
+            max_integration_step_periods: u64::from(cfg.control.max_integration_step_periods),
             last_k: None,
         })
     }
@@ -104,8 +112,12 @@ impl ControllerCore {
     }
 
     /// One control cycle for sample `k` (taken at `t = k * period`): reference at `t`,
-    /// errors, shared velocity estimate, law. `k` must increase from call to call; a gap
-    /// (lost samples) is handled by using `dt = (k - k_prev) * period`. On error the
+    /// errors, shared velocity estimate, law. `k` must increase from call to call. After a gap
+    /// (lost samples, a stalled controller) the velocity estimate uses the elapsed time
+    /// `(k - k_prev) * period`, and the law's integral states advance by
+    /// `min(k - k_prev, control.max_integration_step_periods) * period` (the default cap, one
+    /// period, keeps the discrete law's step whatever the gap; docs/CONTROL_STUDY.md, "After a
+    /// controller stall"). Without a gap both are exactly one period. On error the
     /// controller's state is unchanged except for the estimator, and the caller should stop.
     pub fn step(
         &mut self,
@@ -115,11 +127,14 @@ impl ControllerCore {
         if !all_finite(q_meas_rad) {
             return Err(ControlError::NonFiniteMeasurement);
         }
-        let dt_s = match self.last_k {
+        let gap_periods = match self.last_k {
             Some(last) if k <= last => return Err(ControlError::OutOfOrder { k, last }),
-            Some(last) => (k - last) as f64 * self.period_s,
-            None => self.period_s,
+            Some(last) => k - last,
+            None => 1,
         };
+        let dt_s = gap_periods as f64 * self.period_s;
+        let integration_dt_s =
+            gap_periods.min(self.max_integration_step_periods) as f64 * self.period_s;
         let t_s = k as f64 * self.period_s;
         let reference = self.trajectory.joint(t_s)?;
         let x_meas_m = self.kin.forward(q_meas_rad)?;
@@ -136,7 +151,7 @@ impl ControllerCore {
             e_dot_radps,
             s_radps,
             lambda_per_s: self.lambda_per_s,
-            dt_s,
+            dt_s: integration_dt_s,
         };
         let out = self.law.step(&self.model, &input)?;
         self.last_k = Some(k);

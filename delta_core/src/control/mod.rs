@@ -79,7 +79,8 @@ pub struct LawInput {
     pub s_radps: Vector3<f64>,
     /// `lambda`, 1/s.
     pub lambda_per_s: f64,
-    /// Time since the previous step, s (the period, or a multiple after a lost sample).
+    /// Integration step of the law's integral states, s: the period, or after a gap of `n`
+    /// periods `min(n, control.max_integration_step_periods)` periods ([`ControllerCore::step`]).
     pub dt_s: f64,
 }
 
