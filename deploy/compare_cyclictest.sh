@@ -52,10 +52,10 @@ over = lambda t: sum(n for us, n in hist.items() if us > t) + overflow
 ct = dict(min=ct_min, p50=pct(.5), p99=pct(.99), p999=pct(.999), p9999=pct(.9999), max=ct_max,
           o100=over(100), o500=over(500), oper=over(period_us), n=total)
 b = json.load(open(f"{out}/baseline.json"))
-l = b["latency"]
-bl = dict(min=l["min_ns"]/1e3, p50=l["p50_ns"]/1e3, p99=l["p99_ns"]/1e3, p999=l["p999_ns"]/1e3,
-          p9999=l["p9999_ns"]/1e3, max=l["max_ns"]/1e3, o100=l["over_100us"], o500=l["over_500us"],
-          oper=l["over_period"], n=l["count"])
+l = b["latency_cyclictest"]  # us; cyclictest's definition of a late wake-up
+bl = dict(min=l["min_us"], p50=l["p50_us"], p99=l["p99_us"], p999=l["p999_us"],
+          p9999=l["p9999_us"], max=l["max_us"], o100=l["over_100us"], o500=l["over_500us"],
+          oper=l["over_period"], n=l["samples"])
 keys = ["min", "p50", "p99", "p999", "p9999", "max"]
 print("| tool | samples | min | p50 | p99 | p99.9 | p99.99 | max | >100 us | >500 us | >period |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")

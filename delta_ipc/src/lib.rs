@@ -57,6 +57,7 @@
 //! real-time set-up, [`clock`] for time, [`signal`] for SIGINT/SIGTERM.
 
 pub mod alloc_count;
+pub mod child;
 pub mod child_report;
 pub mod clock;
 pub mod payload;

@@ -33,6 +33,10 @@ struct Args {
     /// Do not hold /dev/cpu_dma_latency at 0 (cyclictest --latency=-1 has no equivalent).
     #[arg(long)]
     no_dma_latency: bool,
+    /// Sleep-then-spin: sleep until this long before each wake-up, then spin, us (0: plain
+    /// sleep, as cyclictest; the stack's controller uses realtime.spin_before_wake_us).
+    #[arg(long, default_value_t = 0)]
+    spin_before_wake_us: u64,
     /// Fail instead of warning when a real-time setting is refused.
     #[arg(long)]
     require: bool,
@@ -51,6 +55,7 @@ fn main() {
         lock_memory: !args.no_mlock,
         hold_dma_latency: !args.no_dma_latency,
         require: args.require,
+        spin_before_wake_ns: args.spin_before_wake_us.saturating_mul(1000),
     };
     match run_baseline(&cfg) {
         Ok(report) => {

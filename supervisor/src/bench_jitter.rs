@@ -1,15 +1,22 @@
 //! `supervisor bench-jitter [--duration-s N] [--baseline] [--json]`: runs the realtime stack
 //! for N seconds (no recorder) and prints min / p50 / p99 / p99.9 / p99.99 / max of every
 //! timing stage (`crate::timing`), with the cycles over 100 us, 500 us and the period. With
-//! `--baseline` it first measures the machine itself (`crate::jitter_baseline`: a bare
-//! absolute-time sleep loop at the controller's priority and core, dma latency held at 0,
-//! like `cyclictest -m -p 80 -i 1000 -a 1 -t 1`) and prints the ratio of the stack's wake-up
-//! latency to it (the target: p99.9 within 1.2x).
+//! `--baseline` it first measures the machine itself (`crate::jitter_baseline`) with two bare
+//! loops at the controller's period, priority and core, dma latency held at 0, one after the
+//! other:
+//! 1. plain: an absolute-time sleep loop, like `cyclictest -m -p 80 -i 1000 -a 1 -t 1`;
+//! 2. same method: the controller's own wake-up, sleep-then-spin
+//!    (`realtime.spin_before_wake_us`; with 0 the stack sleeps plainly and loop 1 serves);
+//!
+//! and prints two ratios of the stack's wake-up latency (the same definition in the bare loops
+//! and the controller): stack / same-method loop, what the stack adds to its own wake-up
+//! method (the fair overhead figure, the target: p99.9 within 1.2x), and
+//! stack / plain loop, the comparison with cyclictest.
 
 use serde::Serialize;
 
 use crate::cli::ConfigArgs;
-use crate::jitter_baseline::{BaselineConfig, BaselineReport, run_baseline};
+use crate::jitter_baseline::{BaselineConfig, BaselineReport, LatencyRatio, run_baseline};
 use crate::run::{RunOptions, run_stack};
 use crate::summary::RunSummary;
 use delta_core::config::ClockMode;
@@ -20,7 +27,8 @@ pub struct ArgsBenchJitter {
     /// Seconds of realtime stack (and of baseline, with --baseline).
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     pub duration_s: f64,
-    /// First measure the bare machine (cyclictest-like loop) and print the ratio.
+    /// First measure the bare machine (a cyclictest-like loop and one with the stack's
+    /// wake-up method) and print the ratios.
     #[arg(long)]
     pub baseline: bool,
     /// Print one JSON object.
@@ -31,40 +39,41 @@ pub struct ArgsBenchJitter {
     pub config: ConfigArgs,
 }
 
-/// Ratio of the stack's controller wake-up latency to the baseline's (`None`: baseline 0).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct WakeRatio {
-    /// p50 ratio.
-    pub p50: Option<f64>,
-    /// p99 ratio.
-    pub p99: Option<f64>,
-    /// p99.9 ratio (target <= 1.2).
-    pub p999: Option<f64>,
-    /// max ratio.
-    pub max: Option<f64>,
-}
-
 /// What `bench-jitter --json` prints.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchJitterReport {
-    /// The bare-loop baseline (with --baseline).
-    pub baseline: Option<BaselineReport>,
+    /// The bare loop with a plain absolute sleep, cyclictest's method (with --baseline).
+    pub baseline_plain: Option<BaselineReport>,
+    /// The bare loop with the stack's wake-up method, sleep-then-spin (with --baseline; the
+    /// plain loop itself when the stack sleeps plainly).
+    pub baseline_same_method: Option<BaselineReport>,
     /// The stack's run.
     pub run: RunSummary,
-    /// Stack wake-up latency / baseline (with --baseline).
-    pub wake_ratio: Option<WakeRatio>,
+    /// Stack wake-up latency / same-method bare loop: the stack's overhead (target: p99.9
+    /// <= 1.2; with --baseline).
+    pub ratio_to_same_method: Option<LatencyRatio>,
+    /// Stack wake-up latency / plain bare loop: the comparison with cyclictest (with
+    /// --baseline).
+    pub ratio_to_plain: Option<LatencyRatio>,
 }
 
-fn ratio(stack: &RunSummary, base: &BaselineReport) -> Option<WakeRatio> {
-    let w = stack.timing.wake_latency_us?;
-    let b = &base.latency;
-    let r = |a_us: f64, b_ns: u64| (b_ns > 0).then(|| a_us * 1000.0 / b_ns as f64);
-    Some(WakeRatio {
-        p50: r(w.p50_us, b.p50_ns),
-        p99: r(w.p99_us, b.p99_ns),
-        p999: r(w.p999_us, b.p999_ns),
-        max: r(w.max_us, b.max_ns),
-    })
+/// The stack's wake-up latency / the baseline's (`None`: no wake-up latency in the run).
+fn ratio(stack: &RunSummary, base: &BaselineReport) -> Option<LatencyRatio> {
+    Some(LatencyRatio::of(
+        &stack.timing.wake_latency_us?,
+        &base.latency,
+    ))
+}
+
+/// Runs the two bare loops of `--baseline`: (plain, same method).
+fn run_baselines(
+    same: &BaselineConfig,
+) -> Result<(BaselineReport, BaselineReport), crate::jitter_baseline::BaselineError> {
+    let plain = run_baseline(&same.plain())?;
+    if same.spin_before_wake_ns == 0 {
+        return Ok((plain.clone(), plain));
+    }
+    Ok((plain, run_baseline(same)?))
 }
 
 /// Runs the command; returns the exit code (0 ok, 1 run failed, 2 bad arguments).
@@ -82,18 +91,18 @@ pub fn run(args: &ArgsBenchJitter) -> i32 {
         eprintln!("supervisor bench-jitter: {e}");
         return 2;
     }
-    let baseline = if args.baseline {
+    let (baseline_plain, baseline_same_method) = if args.baseline {
         let mut b = BaselineConfig::from_stack(&cfg, args.duration_s);
         b.hold_dma_latency = true;
-        match run_baseline(&b) {
-            Ok(r) => Some(r),
+        match run_baselines(&b) {
+            Ok((plain, same)) => (Some(plain), Some(same)),
             Err(e) => {
                 eprintln!("supervisor bench-jitter: baseline failed: {e}");
                 return 1;
             }
         }
     } else {
-        None
+        (None, None)
     };
     let run = match run_stack(&cfg, &RunOptions::default()) {
         Ok(s) => s,
@@ -102,12 +111,15 @@ pub fn run(args: &ArgsBenchJitter) -> i32 {
             return 1;
         }
     };
-    let wake_ratio = baseline.as_ref().and_then(|b| ratio(&run, b));
+    let ratio_to_same_method = baseline_same_method.as_ref().and_then(|b| ratio(&run, b));
+    let ratio_to_plain = baseline_plain.as_ref().and_then(|b| ratio(&run, b));
     let code = if run.exit_code == 0 { 0 } else { 1 };
     let report = BenchJitterReport {
-        baseline,
+        baseline_plain,
+        baseline_same_method,
         run,
-        wake_ratio,
+        ratio_to_same_method,
+        ratio_to_plain,
     };
     if args.json {
         match serde_json::to_string(&report) {
@@ -126,24 +138,70 @@ pub fn run(args: &ArgsBenchJitter) -> i32 {
 /// The text report.
 pub fn render_text(r: &BenchJitterReport) -> String {
     let mut s = String::new();
-    if let Some(b) = &r.baseline {
+    if let Some(b) = &r.baseline_plain {
         s += &b.render_text();
+    }
+    if let Some(b) = &r.baseline_same_method {
+        if b.config.spin_before_wake_ns == 0 {
+            s += "(the stack wakes by a plain sleep too: the loop above is its same-method baseline)\n";
+        } else {
+            s += &b.render_text();
+        }
     }
     s += &format!(
         "stack (realtime, {} cycles, late {}, missed {}, {:.1} s):\n",
         r.run.cycles, r.run.cycles_late, r.run.cycles_missed, r.run.wall_s
     );
     s += &r.run.timing.to_text();
-    if let Some(w) = &r.wake_ratio {
-        let f = |v: Option<f64>| v.map_or("n/a".to_string(), |x| format!("{x:.2}"));
+    if let Some(w) = &r.ratio_to_same_method {
         s += &format!(
-            "wake latency stack / baseline: p50 {}  p99 {}  p99.9 {} (target <= 1.2)  max {}\n",
-            f(w.p50),
-            f(w.p99),
-            f(w.p999),
-            f(w.max)
+            "wake latency stack / same-method bare loop (the stack's overhead): {}\n",
+            w.line()
+        );
+    }
+    if let Some(w) = &r.ratio_to_plain {
+        s += &format!(
+            "wake latency stack / plain bare loop (vs cyclictest's method):     {}\n",
+            w.line()
         );
     }
     s += "compare with: cyclictest -m -p 80 -i 1000 -a 1 -t 1 -D <N> -q (see docs/BENCHMARKS.md)\n";
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn short(spin_before_wake_ns: u64) -> BaselineConfig {
+        BaselineConfig {
+            period_ns: 500_000,
+            duration_s: 0.01,
+            core: None,
+            lock_memory: false,
+            hold_dma_latency: false,
+            spin_before_wake_ns,
+            ..BaselineConfig::default()
+        }
+    }
+
+    #[test]
+    fn when_stack_sleeps_then_spins_expect_plain_and_same_method_loops() {
+        let Ok((plain, same)) = run_baselines(&short(50_000)) else {
+            panic!("baseline failed");
+        };
+        assert_eq!(plain.config.spin_before_wake_ns, 0);
+        assert_eq!(same.config.spin_before_wake_ns, 50_000);
+        assert_eq!((plain.latency.samples, same.latency.samples), (20, 20));
+        assert!(same.render_text().contains("sleep-then-spin 50 us"));
+        assert!(plain.render_text().contains("compare with: cyclictest"));
+    }
+
+    #[test]
+    fn when_stack_sleeps_plainly_expect_one_loop_for_both() {
+        let Ok((plain, same)) = run_baselines(&short(0)) else {
+            panic!("baseline failed");
+        };
+        assert_eq!(plain, same);
+    }
 }

@@ -1,22 +1,35 @@
-//! The machine's own wake-up latency, measured the way `cyclictest` does.
+//! The machine's own wake-up latency: bare loops measured the way `cyclictest` does.
 //!
-//! `supervisor bench-jitter --baseline` first runs this bare loop, then the stack, and
-//! reports the ratio of the controller's wake-up latency to it: the baseline is what the
-//! kernel and the hardware give any program, the ratio is what the stack adds.
+//! `supervisor bench-jitter --baseline` first runs two bare loops, then the stack, and reports
+//! the ratios of the controller's wake-up latency to them: the baselines are what the kernel
+//! and the hardware give any program, the ratios are what the stack adds.
 //!
-//! The measurement mirrors `cyclictest -m -p P -i PERIOD_US -a CORE -t 1` (rt-tests'
-//! `timerthread` in clock_nanosleep mode):
+//! Two wake-up methods ([`BaselineConfig::spin_before_wake_ns`]):
+//! - plain (`0`): `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, planned)`, as
+//!   `cyclictest -m -p P -i PERIOD_US -a CORE -t 1` (rt-tests' `timerthread` in
+//!   clock_nanosleep mode);
+//! - sleep-then-spin (`> 0`): sleep until `spin` before the planned time, then spin on the
+//!   clock until it, the controller's own method (`realtime.spin_before_wake_us`,
+//!   [`delta_ipc::clock::sleep_then_spin_until_ns`], the very function the controller calls).
+//!
+//! Set-up as cyclictest's:
 //! - memory locked (`mlockall(MCL_CURRENT | MCL_FUTURE)`, `-m`);
 //! - `/dev/cpu_dma_latency` opened and held at 0 for the whole run (cyclictest's default);
-//! - one thread pinned to `CORE` (`-a`) under SCHED_FIFO priority `P` (`-p`);
-//! - `next = now + period`; then each cycle `clock_nanosleep(CLOCK_MONOTONIC,
-//!   TIMER_ABSTIME, next)`, `now = clock_gettime(CLOCK_MONOTONIC)`, latency `now - next`,
-//!   `next += period`, and, like cyclictest, periods already past are skipped (counted here
-//!   as `missed_periods`) instead of being caught up with back-to-back wake-ups.
+//! - one thread pinned to `CORE` (`-a`) under SCHED_FIFO priority `P` (`-p`).
 //!
-//! Latencies go into a preallocated [`hdrhistogram::Histogram`] (1 ns .. 10 s, 3 significant
-//! digits) through [`LatencyRecorder`], which also keeps the exact min, max and the counts
-//! over 100 us, 500 us and the period. Nothing in the loop allocates, formats or logs
+//! The wake-up latency is defined exactly as in the controller (`controller/src/rt_loop.rs`):
+//! `planned = start + k period`; after the sleep(-then-spin) `t_wake = clock_gettime(
+//! CLOCK_MONOTONIC)`; a wake-up one or more whole periods late skips the periods already
+//! past (counted in `missed_periods`, the controller's skipped cycles) and is measured from
+//! the last planned time that has passed; latency `t_wake - planned`. So a bare loop's
+//! `latency` and the stack's `wake_latency` are the same figure. cyclictest measures a late
+//! wake-up from the time it slept for instead (`now - next`, then skips): that figure is
+//! kept too, as `latency_cyclictest`, to compare with cyclictest itself; the two differ only
+//! when a wake-up is more than a period late.
+//!
+//! Latencies go into preallocated [`StageHist`]s (1 ns .. 10 s, 3 significant digits, the
+//! stack's own timing histogram) and are reported as [`StageStats`] (us), the type of every
+//! stage of the stack. Nothing in the loop allocates, formats or logs
 //! (`supervisor/tests/jitter_baseline_no_alloc.rs` proves it with a counting allocator).
 //!
 //! Where a real-time setting is refused (no root, no capability, no device), the run goes on
@@ -26,18 +39,10 @@
 use std::io::Write as _;
 
 use delta_core::config::StackConfig;
-use hdrhistogram::Histogram;
+use delta_ipc::clock::{SleepOutcome, monotonic_ns, sleep_then_spin_until_ns};
+use delta_ipc::timing::{StageHist, StageStats};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
-
-/// Highest latency the histogram resolves, ns (10 s); larger values are recorded as 10 s
-/// (the exact maximum is kept apart).
-pub const MAX_TRACKABLE_NS: u64 = 10_000_000_000;
-
-/// The thresholds counted besides the period, ns.
-pub const OVER_100US_NS: u64 = 100_000;
-/// See [`OVER_100US_NS`].
-pub const OVER_500US_NS: u64 = 500_000;
 
 /// A real-time set-up step that can be refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -76,6 +81,9 @@ pub enum BaselineError {
     /// The period is 0 or longer than 1 s.
     #[error("period must be between 1 ns and 1 s, got {0} ns")]
     InvalidPeriod(u64),
+    /// The spin before the wake-up is not shorter than the period.
+    #[error("spin before the wake-up must be shorter than the period, got {0} ns")]
+    InvalidSpin(u64),
     /// The duration is not a positive finite number of seconds, or is shorter than a period.
     #[error("duration must be finite, positive and at least one period")]
     InvalidDuration,
@@ -85,12 +93,9 @@ pub enum BaselineError {
     /// The histogram could not be created.
     #[error("cannot create the latency histogram")]
     Histogram,
-    /// `clock_gettime` failed.
-    #[error("clock_gettime(CLOCK_MONOTONIC) failed (errno {0})")]
-    Clock(i32),
-    /// `clock_nanosleep` failed with something other than EINTR.
-    #[error("clock_nanosleep failed (errno {0})")]
-    Sleep(i32),
+    /// A stop was requested (SIGINT/SIGTERM) during the measurement.
+    #[error("stopped on request before the measurement was complete")]
+    Stopped,
     /// A real-time setting was refused and `require` is set.
     #[error("{step} refused (errno {errno}) and realtime.require is set")]
     SetupRefused {
@@ -104,62 +109,8 @@ pub enum BaselineError {
     Thread,
 }
 
-/// Percentiles and threshold counts of a latency distribution, ns.
-///
-/// Percentiles come from the HDR histogram (within 0.1 %, never above the exact maximum);
-/// `min_ns`, `max_ns` and the counts are exact. An empty distribution is all zeros.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct LatencySummary {
-    /// Number of samples.
-    pub count: u64,
-    /// Smallest sample, ns.
-    pub min_ns: u64,
-    /// Median, ns.
-    pub p50_ns: u64,
-    /// 99th percentile, ns.
-    pub p99_ns: u64,
-    /// 99.9th percentile, ns.
-    pub p999_ns: u64,
-    /// 99.99th percentile, ns.
-    pub p9999_ns: u64,
-    /// Largest sample, ns.
-    pub max_ns: u64,
-    /// Mean, ns.
-    pub mean_ns: f64,
-    /// Samples over 100 us.
-    pub over_100us: u64,
-    /// Samples over 500 us.
-    pub over_500us: u64,
-    /// Samples over one period.
-    pub over_period: u64,
-    /// The period the last count refers to, ns.
-    pub period_ns: u64,
-}
-
-impl LatencySummary {
-    /// One line in microseconds: `min / p50 / p99 / p99.9 / p99.99 / max`, then the counts.
-    pub fn line_us(&self) -> String {
-        let us = |ns: u64| ns as f64 / 1000.0;
-        format!(
-            "min {:.1} / p50 {:.1} / p99 {:.1} / p99.9 {:.1} / p99.99 {:.1} / max {:.1} us; \
-             {} samples, {} > 100 us, {} > 500 us, {} > period ({} us)",
-            us(self.min_ns),
-            us(self.p50_ns),
-            us(self.p99_ns),
-            us(self.p999_ns),
-            us(self.p9999_ns),
-            us(self.max_ns),
-            self.count,
-            self.over_100us,
-            self.over_500us,
-            self.over_period,
-            self.period_ns / 1000
-        )
-    }
-}
-
-/// Ratios of one distribution to a baseline (`stack / baseline`); `None` where the baseline
-/// is 0 (no ratio, rather than infinity or NaN).
+/// Ratios of one distribution to a baseline (`measured / baseline`); `None` where the
+/// baseline is 0 (no ratio, rather than infinity or NaN).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct LatencyRatio {
     /// Ratio of the medians.
@@ -174,156 +125,26 @@ pub struct LatencyRatio {
 
 impl LatencyRatio {
     /// `measured / baseline`, percentile by percentile.
-    pub fn of(measured: &LatencySummary, baseline: &LatencySummary) -> Self {
-        let r = |a: u64, b: u64| (b > 0).then(|| a as f64 / b as f64);
+    pub fn of(measured: &StageStats, baseline: &StageStats) -> Self {
+        let r = |a: f64, b: f64| (b > 0.0 && a.is_finite()).then(|| a / b);
         Self {
-            p50: r(measured.p50_ns, baseline.p50_ns),
-            p99: r(measured.p99_ns, baseline.p99_ns),
-            p999: r(measured.p999_ns, baseline.p999_ns),
-            max: r(measured.max_ns, baseline.max_ns),
+            p50: r(measured.p50_us, baseline.p50_us),
+            p99: r(measured.p99_us, baseline.p99_us),
+            p999: r(measured.p999_us, baseline.p999_us),
+            max: r(measured.max_us, baseline.max_us),
         }
     }
-}
 
-/// A preallocated latency histogram with exact extremes and threshold counters.
-/// [`record`](Self::record) never allocates; reuse it for every per-cycle figure.
-#[derive(Debug, Clone)]
-pub struct LatencyRecorder {
-    hist: Histogram<u64>,
-    period_ns: u64,
-    count: u64,
-    min_ns: u64,
-    max_ns: u64,
-    over_100us: u64,
-    over_500us: u64,
-    over_period: u64,
-}
-
-impl LatencyRecorder {
-    /// A recorder for 1 ns .. [`MAX_TRACKABLE_NS`], counting samples over `period_ns`.
-    /// All its memory is allocated and touched here.
-    pub fn new(period_ns: u64) -> Result<Self, BaselineError> {
-        let hist = Histogram::<u64>::new_with_bounds(1, MAX_TRACKABLE_NS, 3)
-            .map_err(|_| BaselineError::Histogram)?;
-        let mut sut = Self {
-            hist,
-            period_ns,
-            count: 0,
-            min_ns: 0,
-            max_ns: 0,
-            over_100us: 0,
-            over_500us: 0,
-            over_period: 0,
-        };
-        // Writes every counter once, so no page fault waits in the loop for a fresh page.
-        sut.reset();
-        Ok(sut)
-    }
-
-    /// Records one sample, ns. No allocation; values beyond the histogram saturate there
-    /// but stay exact in the maximum.
-    #[inline]
-    pub fn record(&mut self, latency_ns: u64) {
-        self.hist.saturating_record(latency_ns);
-        if self.count == 0 || latency_ns < self.min_ns {
-            self.min_ns = latency_ns;
-        }
-        if latency_ns > self.max_ns {
-            self.max_ns = latency_ns;
-        }
-        self.count += 1;
-        self.over_100us += u64::from(latency_ns > OVER_100US_NS);
-        self.over_500us += u64::from(latency_ns > OVER_500US_NS);
-        self.over_period += u64::from(latency_ns > self.period_ns);
-    }
-
-    /// Forgets every sample (keeps the memory).
-    pub fn reset(&mut self) {
-        self.hist.reset();
-        self.count = 0;
-        self.min_ns = 0;
-        self.max_ns = 0;
-        self.over_100us = 0;
-        self.over_500us = 0;
-        self.over_period = 0;
-    }
-
-    /// Number of samples recorded.
-    pub fn count(&self) -> u64 {
-        self.count
-    }
-
-    /// The underlying histogram (for logs that keep the whole distribution).
-    pub fn histogram(&self) -> &Histogram<u64> {
-        &self.hist
-    }
-
-    /// Percentiles and counts of what was recorded.
-    pub fn summary(&self) -> LatencySummary {
-        if self.count == 0 {
-            return LatencySummary {
-                period_ns: self.period_ns,
-                ..LatencySummary::default()
-            };
-        }
-        let q = |p: f64| self.hist.value_at_quantile(p).min(self.max_ns);
-        LatencySummary {
-            count: self.count,
-            min_ns: self.min_ns,
-            p50_ns: q(0.5),
-            p99_ns: q(0.99),
-            p999_ns: q(0.999),
-            p9999_ns: q(0.9999),
-            max_ns: self.max_ns,
-            mean_ns: self.hist.mean(),
-            over_100us: self.over_100us,
-            over_500us: self.over_500us,
-            over_period: self.over_period,
-            period_ns: self.period_ns,
-        }
-    }
-}
-
-/// The monotonic clock, ns.
-#[inline]
-pub fn monotonic_now_ns() -> Result<u64, BaselineError> {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes into it.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return Err(BaselineError::Clock(last_errno()));
-    }
-    // The monotonic clock is never negative.
-    Ok((ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64))
-}
-
-/// Sleeps until the monotonic clock reads `t_ns` (absolute, retried on EINTR).
-#[inline]
-pub fn sleep_until_ns(t_ns: u64) -> Result<(), BaselineError> {
-    let ts = libc::timespec {
-        tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: `ts` is a valid timespec; with TIMER_ABSTIME the remainder is unused (null).
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        match rc {
-            0 => return Ok(()),
-            libc::EINTR => continue,
-            e => return Err(BaselineError::Sleep(e)),
-        }
+    /// One line: `p50 x  p99 x  p99.9 x (target <= 1.2)  max x` (`n/a`: no ratio).
+    pub fn line(&self) -> String {
+        let f = |v: Option<f64>| v.map_or("n/a".to_string(), |x| format!("{x:.2}"));
+        format!(
+            "p50 {}  p99 {}  p99.9 {} (target <= 1.2)  max {}",
+            f(self.p50),
+            f(self.p99),
+            f(self.p999),
+            f(self.max)
+        )
     }
 }
 
@@ -331,53 +152,75 @@ fn last_errno() -> i32 {
     std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
 }
 
-/// The bare loop: absolute-time sleeps at a fixed period, wake-up latency recorded.
+/// A bare loop: absolute-time wake-ups at a fixed period (plain sleep, or sleep-then-spin
+/// as the controller), wake-up latency recorded as the controller defines it.
 #[derive(Debug, Clone)]
 pub struct SleepLoop {
     period_ns: u64,
-    recorder: LatencyRecorder,
+    spin_ns: u64,
+    latency: StageHist,
+    latency_cyclictest: StageHist,
     missed_periods: u64,
 }
 
 impl SleepLoop {
-    /// A loop at `period_ns` (1 ns .. 1 s) with its histogram preallocated.
-    pub fn new(period_ns: u64) -> Result<Self, BaselineError> {
+    /// A loop at `period_ns` (1 ns .. 1 s) that sleeps until `spin_before_wake_ns` before each
+    /// wake-up time and spins from there (0: plain sleep; must be shorter than the period),
+    /// with its histograms preallocated.
+    pub fn new(period_ns: u64, spin_before_wake_ns: u64) -> Result<Self, BaselineError> {
         if period_ns == 0 || period_ns > 1_000_000_000 {
             return Err(BaselineError::InvalidPeriod(period_ns));
         }
+        if spin_before_wake_ns >= period_ns {
+            return Err(BaselineError::InvalidSpin(spin_before_wake_ns));
+        }
         Ok(Self {
             period_ns,
-            recorder: LatencyRecorder::new(period_ns)?,
+            spin_ns: spin_before_wake_ns,
+            latency: StageHist::new(period_ns),
+            latency_cyclictest: StageHist::new(period_ns),
             missed_periods: 0,
         })
     }
 
     /// Runs `cycles` wake-ups on the calling thread. Allocation-free; the first wake-up is
-    /// one period after the call, like cyclictest's.
+    /// one period after the call, like cyclictest's. Stops with [`BaselineError::Stopped`]
+    /// when SIGINT/SIGTERM is received ([`delta_ipc::signal`]).
     pub fn run_cycles(&mut self, cycles: u64) -> Result<(), BaselineError> {
         let period = self.period_ns;
-        let mut next_ns = monotonic_now_ns()?.saturating_add(period);
+        let mut planned = monotonic_ns().saturating_add(period);
         for _ in 0..cycles {
-            sleep_until_ns(next_ns)?;
-            let now_ns = monotonic_now_ns()?;
-            self.recorder.record(now_ns.saturating_sub(next_ns));
-            next_ns = next_ns.saturating_add(period);
-            // As cyclictest: a wake-up later than the next deadline skips the periods
-            // already past instead of running them back to back.
-            while now_ns > next_ns {
-                next_ns = next_ns.saturating_add(period);
-                self.missed_periods += 1;
+            if sleep_then_spin_until_ns(planned, self.spin_ns) == SleepOutcome::StopRequested {
+                return Err(BaselineError::Stopped);
             }
+            let t_wake = monotonic_ns();
+            self.latency_cyclictest
+                .record_ns(t_wake.saturating_sub(planned));
+            // As the controller: a wake-up a whole period late or more skips the periods
+            // already past and runs the last one that has begun.
+            if t_wake >= planned.saturating_add(period) {
+                let behind = (t_wake - planned) / period;
+                self.missed_periods += behind;
+                planned = planned.saturating_add(behind.saturating_mul(period));
+            }
+            self.latency.record_ns(t_wake.saturating_sub(planned));
+            planned = planned.saturating_add(period);
         }
         Ok(())
     }
 
-    /// The latencies recorded so far.
-    pub fn recorder(&self) -> &LatencyRecorder {
-        &self.recorder
+    /// Wake-up latencies recorded so far, as the controller defines them.
+    pub fn latency(&self) -> &StageHist {
+        &self.latency
     }
 
-    /// Periods skipped because a wake-up came later than the next deadline.
+    /// Wake-up latencies recorded so far, as cyclictest defines them (a late wake-up from
+    /// the time slept for, however late).
+    pub fn latency_cyclictest(&self) -> &StageHist {
+        &self.latency_cyclictest
+    }
+
+    /// Periods skipped because a wake-up came a whole period late or more.
     pub fn missed_periods(&self) -> u64 {
         self.missed_periods
     }
@@ -418,6 +261,11 @@ pub struct BaselineConfig {
     pub hold_dma_latency: bool,
     /// Stop instead of warning when a setting is refused.
     pub require: bool,
+    /// Wake-up method: sleep until this long before each wake-up time, then spin on the
+    /// clock, ns (0: a plain absolute sleep, as cyclictest; the stack's controller uses
+    /// `realtime.spin_before_wake_us`). Shorter than the period.
+    #[serde(default)]
+    pub spin_before_wake_ns: u64,
 }
 
 impl Default for BaselineConfig {
@@ -431,12 +279,14 @@ impl Default for BaselineConfig {
             lock_memory: true,
             hold_dma_latency: true,
             require: false,
+            spin_before_wake_ns: 0,
         }
     }
 }
 
 impl BaselineConfig {
-    /// The baseline of the stack's controller: its period, core, priority and settings.
+    /// The baseline of the stack's controller: its period, core, priority, settings and
+    /// wake-up method (`realtime.spin_before_wake_us`).
     pub fn from_stack(cfg: &StackConfig, duration_s: f64) -> Self {
         Self {
             period_ns: cfg.run.period_ns,
@@ -446,6 +296,27 @@ impl BaselineConfig {
             lock_memory: cfg.realtime.lock_memory,
             hold_dma_latency: cfg.realtime.hold_dma_latency,
             require: cfg.realtime.require,
+            spin_before_wake_ns: cfg.realtime.spin_before_wake_us.saturating_mul(1000),
+        }
+    }
+
+    /// The same loop with a plain absolute sleep (cyclictest's method).
+    pub fn plain(&self) -> Self {
+        Self {
+            spin_before_wake_ns: 0,
+            ..self.clone()
+        }
+    }
+
+    /// The wake-up method, for reports: `plain sleep` or `sleep-then-spin N us`.
+    pub fn method(&self) -> String {
+        if self.spin_before_wake_ns == 0 {
+            "plain sleep".into()
+        } else {
+            format!(
+                "sleep-then-spin {} us",
+                self.spin_before_wake_ns as f64 / 1000.0
+            )
         }
     }
 
@@ -453,6 +324,9 @@ impl BaselineConfig {
     pub fn cycles(&self) -> Result<u64, BaselineError> {
         if self.period_ns == 0 || self.period_ns > 1_000_000_000 {
             return Err(BaselineError::InvalidPeriod(self.period_ns));
+        }
+        if self.spin_before_wake_ns >= self.period_ns {
+            return Err(BaselineError::InvalidSpin(self.spin_before_wake_ns));
         }
         if !(1..=99).contains(&self.priority) {
             return Err(BaselineError::InvalidPriority(self.priority));
@@ -467,7 +341,8 @@ impl BaselineConfig {
         Ok(cycles)
     }
 
-    /// The equivalent cyclictest command line (for the report and the docs).
+    /// The equivalent cyclictest command line (for the report and the docs; cyclictest has
+    /// no sleep-then-spin, so it is the equivalent of the plain loop).
     pub fn cyclictest_command(&self) -> String {
         let mut s = String::from("cyclictest");
         if self.lock_memory {
@@ -506,9 +381,13 @@ pub struct BaselineReport {
     pub config: BaselineConfig,
     /// What was obtained.
     pub obtained: Obtained,
-    /// Wake-up latency (`now - deadline` after each absolute sleep).
-    pub latency: LatencySummary,
-    /// Periods skipped because a wake-up came later than the next deadline.
+    /// Wake-up latency as the controller defines it (the stack's `wake_latency`, see the
+    /// module docs), us.
+    pub latency: StageStats,
+    /// Wake-up latency as cyclictest defines it (a wake-up more than a period late counts
+    /// from the time slept for), us; equal to `latency` when no wake-up was that late.
+    pub latency_cyclictest: StageStats,
+    /// Periods skipped because a wake-up came a whole period late or more.
     pub missed_periods: u64,
     /// Wall time of the loop, s.
     pub wall_s: f64,
@@ -520,11 +399,18 @@ impl BaselineReport {
     /// Human-readable report.
     pub fn render_text(&self) -> String {
         let mut out = format!(
-            "baseline (bare clock_nanosleep loop, period {} us, {:.1} s): {}\n",
+            "baseline (bare loop, {}, period {} us, {:.1} s): {}\n",
+            self.config.method(),
             self.config.period_ns / 1000,
             self.wall_s,
-            self.latency.line_us()
+            self.latency.line()
         );
+        if self.latency_cyclictest != self.latency {
+            out.push_str(&format!(
+                "  as cyclictest counts late wake-ups: {}\n",
+                self.latency_cyclictest.line()
+            ));
+        }
         out.push_str(&format!(
             "  obtained: core {}, priority {}, memory {}, dma latency {}; {} periods skipped\n",
             self.obtained
@@ -546,10 +432,12 @@ impl BaselineReport {
             },
             self.missed_periods
         ));
-        out.push_str(&format!(
-            "  compare with: {}\n",
-            self.config.cyclictest_command()
-        ));
+        if self.config.spin_before_wake_ns == 0 {
+            out.push_str(&format!(
+                "  compare with: {}\n",
+                self.config.cyclictest_command()
+            ));
+        }
         for w in &self.warnings {
             out.push_str(&format!("  warning: {w}\n"));
         }
@@ -617,7 +505,7 @@ pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineErro
         None
     };
 
-    let mut sleep_loop = SleepLoop::new(cfg.period_ns)?;
+    let mut sleep_loop = SleepLoop::new(cfg.period_ns, cfg.spin_before_wake_ns)?;
     let core = cfg.core;
     let priority = cfg.priority;
     let require = cfg.require;
@@ -652,9 +540,9 @@ pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineErro
                     &mut warnings,
                 )?,
             }
-            let t0 = monotonic_now_ns()?;
+            let t0 = monotonic_ns();
             sleep_loop.run_cycles(cycles)?;
-            let t1 = monotonic_now_ns()?;
+            let t1 = monotonic_ns();
             Ok((sleep_loop, obtained, warnings, t1.saturating_sub(t0)))
         })
         .map_err(|_| BaselineError::Thread)?;
@@ -667,7 +555,14 @@ pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineErro
     Ok(BaselineReport {
         config: cfg.clone(),
         obtained,
-        latency: sleep_loop.recorder().summary(),
+        latency: sleep_loop
+            .latency()
+            .stats()
+            .ok_or(BaselineError::Histogram)?,
+        latency_cyclictest: sleep_loop
+            .latency_cyclictest()
+            .stats()
+            .ok_or(BaselineError::Histogram)?,
         missed_periods: sleep_loop.missed_periods(),
         wall_s: wall_ns as f64 / 1e9,
         warnings,
@@ -696,60 +591,41 @@ fn set_fifo(priority: u8) -> Result<(), i32> {
 mod tests {
     use super::*;
 
-    #[test]
-    fn when_nothing_recorded_expect_zero_summary_without_nan() {
-        let sut = LatencyRecorder::new(1_000_000);
-        let s = sut.map(|r| r.summary());
-        assert_eq!(
-            s,
-            Ok(LatencySummary {
-                period_ns: 1_000_000,
-                ..LatencySummary::default()
-            })
-        );
-    }
-
-    #[test]
-    fn when_samples_recorded_expect_exact_extremes_and_threshold_counts() {
-        let Ok(mut sut) = LatencyRecorder::new(1_000_000) else {
-            panic!("histogram");
-        };
-        for v in [5_000, 20_000, 150_000, 600_000, 2_000_000] {
-            sut.record(v);
+    fn stats(p50_us: f64, p99_us: f64) -> StageStats {
+        StageStats {
+            min_us: 0.0,
+            p50_us,
+            p99_us,
+            p999_us: p99_us,
+            p9999_us: p99_us,
+            max_us: p99_us,
+            samples: 1,
+            over_100us: 0,
+            over_500us: 0,
+            over_period: 0,
         }
-        let s = sut.summary();
-        assert_eq!(s.count, 5);
-        assert_eq!(s.min_ns, 5_000);
-        assert_eq!(s.max_ns, 2_000_000);
-        assert_eq!((s.over_100us, s.over_500us, s.over_period), (3, 2, 1));
-        assert!(s.p50_ns >= 150_000 && s.p50_ns <= 150_200);
-        assert!(s.p9999_ns <= s.max_ns);
-    }
-
-    #[test]
-    fn when_latency_exceeds_histogram_expect_exact_max_kept() {
-        let Ok(mut sut) = LatencyRecorder::new(1_000_000) else {
-            panic!("histogram");
-        };
-        sut.record(MAX_TRACKABLE_NS * 3);
-        assert_eq!(sut.summary().max_ns, MAX_TRACKABLE_NS * 3);
     }
 
     #[test]
     fn when_baseline_is_zero_expect_no_ratio() {
-        let base = LatencySummary {
-            p50_ns: 10,
-            p99_ns: 0,
-            ..LatencySummary::default()
-        };
-        let m = LatencySummary {
-            p50_ns: 12,
-            p99_ns: 5,
-            ..LatencySummary::default()
-        };
-        let sut = LatencyRatio::of(&m, &base);
+        let sut = LatencyRatio::of(&stats(12.0, 5.0), &stats(10.0, 0.0));
         assert_eq!(sut.p50, Some(1.2));
         assert_eq!(sut.p99, None);
+        assert_eq!(sut.max, None);
+        assert!(sut.line().contains("p99 n/a"), "{}", sut.line());
+    }
+
+    #[test]
+    fn when_spin_is_not_shorter_than_period_expect_invalid_spin() {
+        assert_eq!(
+            SleepLoop::new(100_000, 100_000).map(|_| ()),
+            Err(BaselineError::InvalidSpin(100_000))
+        );
+        let c = BaselineConfig {
+            spin_before_wake_ns: 2_000_000,
+            ..BaselineConfig::default()
+        };
+        assert_eq!(c.cycles(), Err(BaselineError::InvalidSpin(2_000_000)));
     }
 
     #[test]
@@ -787,6 +663,12 @@ mod tests {
         assert_eq!(sut.core, cfg.realtime.controller_core);
         assert_eq!(sut.priority, cfg.realtime.controller_priority);
         assert_eq!(
+            sut.spin_before_wake_ns,
+            cfg.realtime.spin_before_wake_us * 1000
+        );
+        assert_eq!(sut.plain().spin_before_wake_ns, 0);
+        assert_eq!(sut.plain().period_ns, sut.period_ns);
+        assert_eq!(
             BaselineConfig::default().cyclictest_command(),
             "cyclictest -m -p 80 -i 1000 -a 1 -t 1 -D 10 -q"
         );
@@ -794,11 +676,33 @@ mod tests {
 
     #[test]
     fn when_loop_runs_expect_one_sample_per_cycle() {
-        let Ok(mut sut) = SleepLoop::new(200_000) else {
+        for spin_ns in [0, 50_000] {
+            let Ok(mut sut) = SleepLoop::new(200_000, spin_ns) else {
+                panic!("loop");
+            };
+            assert_eq!(sut.run_cycles(20), Ok(()));
+            assert_eq!(sut.latency().len(), 20);
+            assert_eq!(sut.latency_cyclictest().len(), 20);
+        }
+    }
+
+    #[test]
+    fn when_loop_runs_expect_controller_latency_within_a_period_and_cyclictest_not_below() {
+        let Ok(mut sut) = SleepLoop::new(100_000, 20_000) else {
             panic!("loop");
         };
-        assert_eq!(sut.run_cycles(20), Ok(()));
-        assert_eq!(sut.recorder().count(), 20);
+        assert_eq!(sut.run_cycles(50), Ok(()));
+        let (Some(c), Some(ct)) = (sut.latency().stats(), sut.latency_cyclictest().stats()) else {
+            panic!("no stats");
+        };
+        // The controller's definition never reaches a period; cyclictest's is never smaller.
+        assert_eq!(c.over_period, 0);
+        assert!(ct.max_us >= c.max_us, "{c:?} {ct:?}");
+        println!(
+            "sleep-then-spin 20 us, 100 us period: {} ({} periods skipped)",
+            c.line(),
+            sut.missed_periods()
+        );
     }
 
     #[test]
@@ -813,7 +717,8 @@ mod tests {
         let Ok(sut) = run_baseline(&cfg) else {
             panic!("baseline failed");
         };
-        assert_eq!(sut.latency.count, 40);
+        assert_eq!(sut.latency.samples, 40);
+        assert_eq!(sut.latency_cyclictest.samples, 40);
         // Every refused setting is reported as a warning.
         let refused = usize::from(sut.obtained.priority.is_none())
             + usize::from(sut.obtained.core.is_none())

@@ -6,7 +6,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use supervisor::jitter_baseline::{LatencyRecorder, SleepLoop};
+use delta_ipc::timing::StageHist;
+use supervisor::jitter_baseline::SleepLoop;
 
 struct Counting;
 
@@ -60,28 +61,29 @@ fn count_allocations(f: impl FnOnce()) -> u64 {
 
 #[test]
 fn when_sleep_loop_runs_expect_zero_allocations() {
-    let Ok(mut sut) = SleepLoop::new(100_000) else {
-        panic!("cannot build the loop");
-    };
-    let mut result = Ok(());
-    let n = count_allocations(|| result = sut.run_cycles(500));
-    assert_eq!(result, Ok(()));
-    assert_eq!(sut.recorder().count(), 500);
-    assert_eq!(n, 0);
+    // Plain sleep (cyclictest's method) and sleep-then-spin (the controller's).
+    for spin_ns in [0, 20_000] {
+        let Ok(mut sut) = SleepLoop::new(100_000, spin_ns) else {
+            panic!("cannot build the loop");
+        };
+        let mut result = Ok(());
+        let n = count_allocations(|| result = sut.run_cycles(500));
+        assert_eq!(result, Ok(()));
+        assert_eq!(sut.latency().len(), 500);
+        assert_eq!(n, 0, "spin {spin_ns} ns");
+    }
 }
 
 #[test]
-fn when_recorder_records_any_value_expect_zero_allocations() {
-    let Ok(mut sut) = LatencyRecorder::new(1_000_000) else {
-        panic!("cannot build the recorder");
-    };
+fn when_histogram_records_any_value_expect_zero_allocations() {
+    let mut sut = StageHist::new(1_000_000);
     let n = count_allocations(|| {
         for v in [0, 1, 999, 100_001, 1_000_001, u64::MAX] {
-            sut.record(v);
+            sut.record_ns(v);
         }
     });
     assert_eq!(n, 0);
-    assert_eq!(sut.summary().max_ns, u64::MAX);
+    assert_eq!(sut.len(), 6);
 }
 
 #[test]
