@@ -59,7 +59,8 @@ pub struct LoopReport {
     pub sensor_gaps: u64,
     /// The loop ended on a stop request.
     pub stopped: bool,
-    /// Allocations counted on the loop thread after start-up (`None`: not counted; see
+    /// Allocations on the loop thread in the steady state, from cycle
+    /// `delta_ipc::alloc_count::WARM_UP_CYCLES` on (`None`: not counted; see
     /// `delta_ipc::alloc_count`).
     pub loop_allocations: Option<u64>,
 }

@@ -30,6 +30,7 @@ pub fn run_lockstep(
     let mut tracker = SeqTracker::expecting(0);
     delta_ipc::alloc_count::arm();
     for k in 0..cfg.cycles() {
+        delta_ipc::alloc_count::warm_up(k);
         let got = receive_seq(
             &ports.sensor.subscriber,
             &ports.sensor_ready.port,
@@ -75,7 +76,7 @@ pub fn run_lockstep(
         publish_cycle(ports, k, &sample.q_rad, step, &stamps)?;
         report.cycles_done += 1;
     }
-    report.loop_allocations = delta_ipc::alloc_count::disarm();
+    report.loop_allocations = delta_ipc::alloc_count::disarm_steady();
     report.sensor_gaps = tracker.dropped;
     Ok(report)
 }

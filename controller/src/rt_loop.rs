@@ -46,6 +46,7 @@ pub fn run_realtime(
     let mut k: u64 = 0;
     delta_ipc::alloc_count::arm();
     while k < cycles {
+        delta_ipc::alloc_count::warm_up(k);
         let mut planned = t0_ns + k * period_ns + phase_ns;
         if sleep_then_spin_until_ns(planned, spin_ns) == SleepOutcome::StopRequested {
             report.stopped = true;
@@ -143,7 +144,7 @@ pub fn run_realtime(
         report.cycles_done += 1;
         k += 1;
     }
-    report.loop_allocations = delta_ipc::alloc_count::disarm();
+    report.loop_allocations = delta_ipc::alloc_count::disarm_steady();
     report.sensor_gaps = tracker.dropped;
     Ok(report)
 }

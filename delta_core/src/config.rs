@@ -363,10 +363,18 @@ pub struct RealtimeConfig {
     pub controller_core: Option<usize>,
     /// SCHED_FIFO priority of the controller (1-99).
     pub controller_priority: u8,
-    /// Core of the supervisor's gate and the plant; `None` leaves them free.
-    pub io_core: Option<usize>,
-    /// SCHED_FIFO priority of the gate and the plant (1-99), below the controller's.
-    pub io_priority: u8,
+    /// Core of the supervisor's gate; `None` leaves it free. By default the controller's
+    /// core: the controller's notification then wakes the gate without a cross-core wake-up
+    /// (on a kernel without full preemption those wait for the other core's kernel code).
+    pub supervisor_core: Option<usize>,
+    /// SCHED_FIFO priority of the supervisor's gate (1-99). Above the controller's and the
+    /// plant's: the monitor preempts what it monitors (a runaway controller cannot starve the
+    /// gate on their shared core), and the event-driven gate works a few us per cycle.
+    pub supervisor_priority: u8,
+    /// Core of the plant simulator / hardware driver (and housekeeping); `None`: free.
+    pub plant_core: Option<usize>,
+    /// SCHED_FIFO priority of the plant simulator / driver (1-99), below the supervisor's.
+    pub plant_priority: u8,
     /// Lock all memory (`mlockall`) in the real-time processes.
     pub lock_memory: bool,
     /// Hold `/dev/cpu_dma_latency` at 0 while running.
@@ -375,8 +383,13 @@ pub struct RealtimeConfig {
     pub phase_offset_us: u64,
     /// After waking, the controller polls for sensor sample k for at most this long, us.
     pub sensor_wait_us: u64,
-    /// Sleep until this long before the wake-up time, then spin, us (0: plain sleep).
+    /// The controller's wake-up and the plant's sampling instant: sleep until this long
+    /// before the time, then spin on the clock, us (0: plain sleep). PLATFORM.md: 50 us of
+    /// spin takes the median wake-up error from ~24 us to ~0.1 us for ~5 % of a core.
     pub spin_before_wake_us: u64,
+    /// After publishing sample k the plant busy-polls for gated torque k for at most this long,
+    /// then waits on the `torque/ready` event for the rest of the period, us (0: event only).
+    pub plant_torque_spin_us: u64,
     /// Fail instead of warning when a real-time setting cannot be obtained.
     pub require: bool,
 }
@@ -393,6 +406,11 @@ pub struct RecorderConfig {
     pub buffer_samples: u64,
     /// Publish `/tf` and `/delta/scene` every this many cycles (1 = every cycle).
     pub scene_decimation: u32,
+    /// A recorder death latches `recorder-dead` and stops the robot (safe stop). When false
+    /// (the default) the run goes on without a log: the control loop never depends on the
+    /// recorder; the run still ends with exit code 1 and `recorder-failed` in its summary, and
+    /// `recorder recover` restores the log up to the death.
+    pub required: bool,
 }
 
 /// The whole configuration of a run.
@@ -759,11 +777,20 @@ impl StackConfig {
         let r = &self.realtime;
         for (name, prio) in [
             ("realtime.controller_priority", r.controller_priority),
-            ("realtime.io_priority", r.io_priority),
+            ("realtime.supervisor_priority", r.supervisor_priority),
+            ("realtime.plant_priority", r.plant_priority),
         ] {
             if !(1..=99).contains(&prio) {
                 return bad(format!("{name} must be 1 to 99, got {prio}"));
             }
+        }
+        if r.supervisor_priority <= r.controller_priority.max(r.plant_priority) {
+            return bad(format!(
+                "realtime.supervisor_priority ({}) must be above realtime.controller_priority \
+                 ({}) and realtime.plant_priority ({}): the gate must preempt the processes it \
+                 monitors",
+                r.supervisor_priority, r.controller_priority, r.plant_priority
+            ));
         }
         if r.phase_offset_us * 1000 >= self.run.period_ns {
             return bad("realtime.phase_offset_us must be shorter than the period".into());
@@ -776,6 +803,9 @@ impl StackConfig {
         }
         if r.spin_before_wake_us * 1000 >= self.run.period_ns {
             return bad("realtime.spin_before_wake_us must be shorter than the period".into());
+        }
+        if r.plant_torque_spin_us * 1000 >= self.run.period_ns {
+            return bad("realtime.plant_torque_spin_us must be shorter than the period".into());
         }
 
         // recorder
@@ -926,13 +956,16 @@ impl Default for RealtimeConfig {
         Self {
             controller_core: Some(1),
             controller_priority: 80,
-            io_core: Some(0),
-            io_priority: 70,
+            supervisor_core: Some(1),
+            supervisor_priority: 85,
+            plant_core: Some(0),
+            plant_priority: 70,
             lock_memory: true,
             hold_dma_latency: true,
             phase_offset_us: 0,
             sensor_wait_us: 300,
-            spin_before_wake_us: 0,
+            spin_before_wake_us: 50,
+            plant_torque_spin_us: 150,
             require: false,
         }
     }
@@ -945,6 +978,7 @@ impl Default for RecorderConfig {
             flush_interval_ms: 500,
             buffer_samples: 2048,
             scene_decimation: 10,
+            required: false,
         }
     }
 }

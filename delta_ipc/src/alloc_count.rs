@@ -11,7 +11,7 @@
 //! only allocations (`alloc`, `alloc_zeroed`, `realloc`) made *by that thread while armed* are
 //! counted, so start-up, logging after the run and other threads do not pollute the figure.
 //!
-//! While armed, the thread also keeps up to 32 freed blocks of at most 4 KiB and hands
+//! While armed, the thread also keeps up to 512 freed blocks of at most 4 KiB and hands
 //! them out again for the same layout (a tiny pool): iceoryx2 0.10 boxes a small shared state
 //! for every loaned sample (`ChunkMutSharedState`, one per `send_copy`), which would otherwise
 //! be one `malloc` + `free` per publication. [`count`] is what reached the system allocator
@@ -37,8 +37,11 @@ static INSTALLED: AtomicBool = AtomicBool::new(false);
 static COUNT: AtomicU64 = AtomicU64::new(0);
 static RECYCLED: AtomicU64 = AtomicU64::new(0);
 
-/// Blocks an armed thread keeps for reuse instead of freeing them.
-const CACHE_SLOTS: usize = 32;
+/// Blocks an armed thread keeps for reuse instead of freeing them. iceoryx2 frees its
+/// per-sample states in bursts when a subscriber with a deep buffer (the recorder's) releases
+/// many samples at once: 32 slots were measured too few for that (2 allocations per cycle in
+/// the supervisor with a recorder attached), 512 enough.
+const CACHE_SLOTS: usize = 512;
 /// Largest block kept for reuse, bytes.
 const CACHE_MAX_BYTES: usize = 4096;
 
@@ -47,24 +50,30 @@ type Slot = (usize, usize, usize);
 
 thread_local! {
     static ARMED: Cell<bool> = const { Cell::new(false) };
-    static CACHE: Cell<[Slot; CACHE_SLOTS]> = const { Cell::new([(0, 0, 0); CACHE_SLOTS]) };
+    /// A stack of kept blocks: `CACHE[..TOP]` are in use.
+    static CACHE: [Cell<Slot>; CACHE_SLOTS] = const { [const { Cell::new((0, 0, 0)) }; CACHE_SLOTS] };
+    static TOP: Cell<usize> = const { Cell::new(0) };
 }
 
 fn armed() -> bool {
     ARMED.try_with(Cell::get).unwrap_or(false)
 }
 
-/// Takes a cached block of exactly `layout` (armed threads only).
+/// Takes a cached block of exactly `layout` (armed threads only): searched from the most
+/// recently kept one down (one step in the usual case: one layout dominates).
 fn take_cached(layout: Layout) -> Option<*mut u8> {
+    let top = TOP.try_with(Cell::get).ok()?;
     CACHE
         .try_with(|c| {
-            let mut slots = c.get();
-            let i = slots
-                .iter()
-                .position(|&(a, sz, al)| a != 0 && sz == layout.size() && al == layout.align())?;
-            let addr = slots[i].0;
-            slots[i] = (0, 0, 0);
-            c.set(slots);
+            let i = (0..top).rev().find(|&i| {
+                let (a, sz, al) = c[i].get();
+                a != 0 && sz == layout.size() && al == layout.align()
+            })?;
+            let addr = c[i].get().0;
+            // Move the top entry into the hole.
+            c[i].set(c[top - 1].get());
+            c[top - 1].set((0, 0, 0));
+            let _ = TOP.try_with(|t| t.set(top - 1));
             Some(addr as *mut u8)
         })
         .ok()
@@ -76,19 +85,35 @@ fn keep_cached(ptr: *mut u8, layout: Layout) -> bool {
     if layout.size() > CACHE_MAX_BYTES {
         return false;
     }
+    let Ok(top) = TOP.try_with(Cell::get) else {
+        return false;
+    };
+    if top >= CACHE_SLOTS {
+        return false;
+    }
     CACHE
         .try_with(|c| {
-            let mut slots = c.get();
-            match slots.iter().position(|&(a, _, _)| a == 0) {
-                Some(i) => {
-                    slots[i] = (ptr as usize, layout.size(), layout.align());
-                    c.set(slots);
-                    true
-                }
-                None => false,
-            }
+            c[top].set((ptr as usize, layout.size(), layout.align()));
+            let _ = TOP.try_with(|t| t.set(top + 1));
+            true
         })
         .unwrap_or(false)
+}
+
+/// Hands every kept block back to `System` (`disarm`).
+fn flush_cache() {
+    let top = TOP.try_with(|t| t.replace(0)).unwrap_or(0);
+    let _ = CACHE.try_with(|c| {
+        for slot in c.iter().take(top) {
+            let (addr, size, align) = slot.replace((0, 0, 0));
+            if addr != 0
+                && let Ok(layout) = Layout::from_size_align(size, align)
+            {
+                // SAFETY: the block came from `System` with this layout and is no longer used.
+                unsafe { System.dealloc(addr as *mut u8, layout) };
+            }
+        }
+    });
 }
 
 #[inline]
@@ -154,11 +179,38 @@ pub fn installed() -> bool {
     INSTALLED.load(Ordering::Relaxed)
 }
 
+/// Cycles of a loop's warm-up: [`warm_up`] marks the steady state from this cycle on. The
+/// first cycles fill the recycling pool (one block per sample in flight) and touch lazily
+/// initialised state once; from then on a loop must not allocate at all.
+pub const WARM_UP_CYCLES: u64 = 100;
+
+/// [`COUNT`] when the warm-up ended; `u64::MAX`: not yet.
+static WARM_BASE: AtomicU64 = AtomicU64::new(u64::MAX);
+
 /// Starts counting the calling thread's allocations (the counters are reset).
 pub fn arm() {
     COUNT.store(0, Ordering::Relaxed);
     RECYCLED.store(0, Ordering::Relaxed);
+    WARM_BASE.store(u64::MAX, Ordering::Relaxed);
     let _ = ARMED.try_with(|a| a.set(true));
+}
+
+/// Called by a loop with its cycle index `k`: at the first call with
+/// `k >= WARM_UP_CYCLES` the steady state starts (the count so far is the warm-up's).
+/// One relaxed atomic load per call.
+pub fn warm_up(k: u64) {
+    if k >= WARM_UP_CYCLES && WARM_BASE.load(Ordering::Relaxed) == u64::MAX {
+        WARM_BASE.store(COUNT.load(Ordering::Relaxed), Ordering::Relaxed);
+    }
+}
+
+/// [`disarm`], returning only the allocations of the steady state (after [`warm_up`]
+/// marked it). `None`: not counted (the allocator is not installed, or the loop ended before
+/// its warm-up did), so "0 allocations" is never claimed without having been counted.
+pub fn disarm_steady() -> Option<u64> {
+    let total = disarm()?;
+    let base = WARM_BASE.load(Ordering::Relaxed);
+    (base != u64::MAX).then(|| total.saturating_sub(base))
 }
 
 /// Stops counting on the calling thread and frees the blocks it kept for reuse; returns the
@@ -166,15 +218,7 @@ pub fn arm() {
 /// allocator is not installed in this binary.
 pub fn disarm() -> Option<u64> {
     let _ = ARMED.try_with(|a| a.set(false));
-    let slots = CACHE.try_with(|c| c.replace([(0, 0, 0); CACHE_SLOTS])).ok();
-    for (addr, size, align) in slots.into_iter().flatten() {
-        if addr != 0
-            && let Ok(layout) = Layout::from_size_align(size, align)
-        {
-            // SAFETY: the block came from `System` with this layout and is no longer used.
-            unsafe { System.dealloc(addr as *mut u8, layout) };
-        }
-    }
+    flush_cache();
     installed().then(|| COUNT.load(Ordering::Relaxed))
 }
 
@@ -211,6 +255,20 @@ mod tests {
             CountingAlloc.dealloc(p, layout);
         }
         assert_eq!(disarm(), Some(1));
+
+        // Steady state: only what comes after the warm-up counts; none before it is claimed.
+        arm();
+        // SAFETY: as above.
+        unsafe {
+            let p = CountingAlloc.alloc(layout);
+            CountingAlloc.dealloc(p, layout);
+        }
+        warm_up(WARM_UP_CYCLES - 1);
+        assert_eq!(WARM_BASE.load(Ordering::Relaxed), u64::MAX);
+        warm_up(WARM_UP_CYCLES);
+        assert_eq!(disarm_steady(), Some(0));
+        arm();
+        assert_eq!(disarm_steady(), None, "never warmed up: not counted");
 
         // Freed while armed, allocated again with the same layout: served by the pool.
         arm();

@@ -47,9 +47,11 @@
 //! - realtime: the plant samples at T0 + k period and publishes sensor k; the controller wakes
 //!   at T0 + k period + phase offset, polls for sensor k for at most `sensor_wait_us` (reuses
 //!   the last sample and flags `sensor stale` if it did not come), publishes torque_cmd k and
-//!   controller_state k; the supervisor gates torque_cmd k on its event, checks the deadline
-//!   (arrival - t_sample_ns > `deadline_us`: late), publishes torque k; the plant applies it
-//!   when it arrives (zero-order hold, real transport delay).
+//!   controller_state k; the supervisor gates torque_cmd k on its event (same core as the
+//!   controller, higher priority), checks the deadline (arrival - t_sample_ns >
+//!   `deadline_us`: late), publishes torque k; the plant, polling for it, applies it when it
+//!   arrives (zero-order hold, real transport delay). The schedule of each process within
+//!   the cycle: docs/ARCHITECTURE.md, "The realtime cycle".
 //! - lockstep: the same messages; each process waits for its peer (bounded spin, then the
 //!   event), nobody sleeps, nothing is dropped (blocking delivery).
 //!

@@ -603,33 +603,53 @@ pub fn receive_seq<T: Payload>(
     }
 }
 
-/// Waits on `listener` until a notification arrives or the monotonic time `t_ns` (nanosecond
-/// resolution: `ppoll` on the listener's socket, hrtimer based). iceoryx2's own
-/// `Listener::timed_wait` uses `SO_RCVTIMEO`, whose resolution is a scheduler tick (up to
-/// 4 ms), and epoll's is 1 ms: both too coarse inside a 1 ms period. Pending notifications are
-/// consumed. Returns early on a signal.
+/// Waits on `listener` until a notification arrives or the monotonic time `t_ns`; see
+/// [`wait_any_event_until_ns`].
 pub fn wait_event_until_ns(listener: &Listener<Ipc>, t_ns: u64) {
+    wait_any_event_until_ns(&[listener], t_ns);
+}
+
+/// Most listeners [`wait_any_event_until_ns`] waits on at once.
+pub const MAX_WAIT_LISTENERS: usize = 4;
+
+/// [`poll_events_until_ns`], then consumes the pending notifications of every listener.
+pub fn wait_any_event_until_ns(listeners: &[&Listener<Ipc>], t_ns: u64) {
+    poll_events_until_ns(listeners, t_ns);
+    for l in listeners {
+        drain_events(l);
+    }
+}
+
+/// Waits until a notification arrives on any of `listeners` (at most
+/// [`MAX_WAIT_LISTENERS`]) or the monotonic time `t_ns`, with nanosecond resolution: `ppoll`
+/// on the listeners' sockets, hrtimer based. iceoryx2's own `Listener::timed_wait` uses
+/// `SO_RCVTIMEO`, whose resolution is a scheduler tick (up to 4 ms), and epoll's is 1 ms: both
+/// too coarse inside a 1 ms period. Allocation-free (unlike a `WaitSet` wait). Returns early
+/// on a signal. The notifications are NOT consumed: a caller on the latency path reads its
+/// samples first and drains ([`drain_events`]) after, one system call later.
+pub fn poll_events_until_ns(listeners: &[&Listener<Ipc>], t_ns: u64) {
     use iceoryx2::prelude::FileDescriptorBased;
     let now = crate::clock::monotonic_ns();
-    if now >= t_ns {
-        drain_events(listener);
-        return;
+    if now < t_ns && !listeners.is_empty() {
+        let left = t_ns - now;
+        let mut pfds = [libc::pollfd {
+            fd: -1,
+            events: 0,
+            revents: 0,
+        }; MAX_WAIT_LISTENERS];
+        let n = listeners.len().min(MAX_WAIT_LISTENERS);
+        for (pfd, l) in pfds.iter_mut().zip(listeners.iter()) {
+            // SAFETY: the fd stays valid for the listener's lifetime; we only poll it.
+            pfd.fd = unsafe { l.file_descriptor().native_handle() };
+            pfd.events = libc::POLLIN;
+        }
+        let ts = libc::timespec {
+            tv_sec: (left / 1_000_000_000) as libc::time_t,
+            tv_nsec: (left % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: valid pollfd array of length >= n, valid timespec, null sigmask.
+        unsafe {
+            libc::ppoll(pfds.as_mut_ptr(), n as libc::nfds_t, &ts, core::ptr::null());
+        }
     }
-    let left = t_ns - now;
-    // SAFETY: the fd stays valid for the listener's lifetime; we only poll it.
-    let fd = unsafe { listener.file_descriptor().native_handle() };
-    let mut pfd = libc::pollfd {
-        fd,
-        events: libc::POLLIN,
-        revents: 0,
-    };
-    let ts = libc::timespec {
-        tv_sec: (left / 1_000_000_000) as libc::time_t,
-        tv_nsec: (left % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: valid pollfd array of length 1, valid timespec, null sigmask.
-    unsafe {
-        libc::ppoll(&mut pfd, 1, &ts, core::ptr::null());
-    }
-    drain_events(listener);
 }

@@ -1,22 +1,28 @@
 //! Realtime: sample at T0 + k period, apply gated torques when they arrive.
 //!
-//! Period k: sleep (absolute) until `t_k = T0 + k period`; measure and publish sensor k;
-//! then, until `t_{k+1}`, wait on the `torque/ready` event (timeout: the time left in the
-//! period); each fresh gated torque is applied from its arrival time on: the plant is advanced
-//! with the previous torque up to that instant (`Plant::advance`), then holds the new one (zero-
-//! order hold with the real transport delay). At `t_{k+1}` (absolute sleep for the exact
-//! instant) the rest of the period is integrated and `Plant::end_period` called. The watchdog
-//! turns the torque off when no fresh torque was published for `plant.watchdog_periods`
-//! periods (time-based on the publication time, see [`crate::Watchdog`]).
-//! A wake-up late by more than a period integrates the lost time with the held torque (the
-//! robot does not stop while the simulator stalls) and skips the samples that were due.
+//! Period k: sleep-then-spin (`realtime.spin_before_wake_us`) until `t_k = T0 + k period`;
+//! measure and publish sensor k; then busy-poll the `torque` subscriber for gated torque k for
+//! at most `realtime.plant_torque_spin_us` (the gate runs on the controller's core by default,
+//! or preempts this poll on a shared core: it has the higher priority), then wait on the `torque/ready` event until
+//! [`INTEGRATION_MARGIN_NS`] + `spin_before_wake_us` before `t_{k+1}`. Each fresh gated torque
+//! is applied from its arrival time on: the plant is advanced with the previous torque up to
+//! that instant (`Plant::advance`), then holds the new one (zero-order hold with the real
+//! transport delay). Once torque k is applied (or the wait is over) the rest of the period is
+//! integrated ahead of `t_{k+1}` and `Plant::end_period` called; a torque arriving after that
+//! is applied from its arrival in the next period. So the plant sleeps once per period, like
+//! the controller, and its sampling instant gets the sleep-then-spin precision.
+//! The watchdog turns the torque off when no fresh torque was published for
+//! `plant.watchdog_periods` periods (time-based on the publication time, see
+//! [`crate::Watchdog`]). A wake-up late by more than a period integrates the lost time with the
+//! held torque (the robot does not stop while the simulator stalls) and skips the samples that
+//! were due. The thread sleeps in every period (the RT throttle, PLATFORM.md).
 
 use core::time::Duration;
 
 use delta_core::Vector3;
 use delta_core::config::StackConfig;
 use delta_core::plant::Plant;
-use delta_ipc::clock::{SleepOutcome, monotonic_ns, sleep_until_ns};
+use delta_ipc::clock::{SleepOutcome, monotonic_ns, sleep_then_spin_until_ns};
 use delta_ipc::services::{Peers, publish, wait_event_until_ns};
 use delta_ipc::{
     NO_SEQ, PlantPorts, SENSOR_FLAG_NO_TORQUE_YET, SENSOR_FLAG_WATCHDOG, SensorSample, SeqTracker,
@@ -24,6 +30,11 @@ use delta_ipc::{
 
 use crate::lockstep::torque_of;
 use crate::{PlantReport, PlantSimError, Watchdog};
+
+/// The plant stops waiting for torque k this long before the sleep-then-spin to the next
+/// sampling instant begins, so that integrating the rest of the period never makes the next
+/// sample late, ns.
+pub const INTEGRATION_MARGIN_NS: u64 = 50_000;
 
 /// Runs `0..cfg.cycles()` periods against the wall clock from `t0_ns`.
 pub fn run_realtime(
@@ -45,12 +56,16 @@ pub fn run_realtime(
     let mut tau = Vector3::zeros();
     let mut applied_seq = NO_SEQ;
 
+    let wake_spin_ns = cfg.realtime.spin_before_wake_us * 1000;
+    let torque_spin_ns = cfg.realtime.plant_torque_spin_us * 1000;
+
     report.timing = delta_ipc::timing::PlantTiming::new(period_ns);
     let mut k: u64 = 0;
     delta_ipc::alloc_count::arm();
     while k < cycles {
+        delta_ipc::alloc_count::warm_up(k);
         let t_k = t0_ns + k * period_ns;
-        if sleep_until_ns(t_k) == SleepOutcome::StopRequested {
+        if sleep_then_spin_until_ns(t_k, wake_spin_ns) == SleepOutcome::StopRequested {
             report.stopped = true;
             break;
         }
@@ -82,6 +97,10 @@ pub fn run_realtime(
 
         // Apply torques as they arrive until the end of the period.
         let t_next = t_k + period_ns;
+        let t_wait_end = t_next
+            .saturating_sub(wake_spin_ns + INTEGRATION_MARGIN_NS)
+            .max(t_k);
+        let spin_end = monotonic_ns() + torque_spin_ns;
         let mut t_done = t_k; // plant time integrated so far in this period
         loop {
             while let Ok(Some(g)) = ports.torque.subscriber.receive() {
@@ -106,13 +125,18 @@ pub fn run_realtime(
                 }
             }
             let now = monotonic_ns();
-            if now >= t_next || delta_ipc::signal::stop_requested() {
+            let waiting_for_k = applied_seq == NO_SEQ || applied_seq < k;
+            if !waiting_for_k || now >= t_wait_end || delta_ipc::signal::stop_requested() {
+                // Torque k is applied (one gated torque per sample; anything later is applied
+                // in the next period from its arrival), or it is too late for this period.
                 break;
             }
-            wait_event_until_ns(&ports.torque_ready.port, t_next);
+            if now < spin_end {
+                core::hint::spin_loop();
+                continue;
+            }
+            wait_event_until_ns(&ports.torque_ready.port, t_wait_end);
         }
-        // The exact end of the period (the event wait's timeout is coarse).
-        let _ = sleep_until_ns(t_next);
         if t_next > t_done {
             plant.advance(&tau, (t_next - t_done) as f64 * 1e-9)?;
         }
@@ -142,7 +166,7 @@ pub fn run_realtime(
             }
         }
     }
-    report.loop_allocations = delta_ipc::alloc_count::disarm();
+    report.loop_allocations = delta_ipc::alloc_count::disarm_steady();
     report.torque_gaps = tracker.dropped;
     Ok(report)
 }

@@ -58,7 +58,8 @@ pub struct PlantReport {
     pub saturated_cycles: u64,
     /// Stopped on a request.
     pub stopped: bool,
-    /// Allocations counted on the loop thread after start-up (`None`: not counted; see
+    /// Allocations on the loop thread in the steady state, from cycle
+    /// `delta_ipc::alloc_count::WARM_UP_CYCLES` on (`None`: not counted; see
     /// `delta_ipc::alloc_count`).
     pub loop_allocations: Option<u64>,
     /// Arrival of gated torques (preallocated histograms, see `delta_ipc::timing`).

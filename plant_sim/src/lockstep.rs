@@ -39,6 +39,7 @@ pub fn run_lockstep(
     report.timing = delta_ipc::timing::PlantTiming::new(period_ns);
     delta_ipc::alloc_count::arm();
     for k in 0..cfg.cycles() {
+        delta_ipc::alloc_count::warm_up(k);
         let q = plant.measure();
         let sample = SensorSample {
             seq: k,
@@ -96,7 +97,7 @@ pub fn run_lockstep(
         }
         report.cycles += 1;
     }
-    report.loop_allocations = delta_ipc::alloc_count::disarm();
+    report.loop_allocations = delta_ipc::alloc_count::disarm_steady();
     report.torque_gaps = tracker.dropped;
     Ok(report)
 }

@@ -107,8 +107,8 @@ impl Summary {
 pub struct Targets {
     /// Core the controller is pinned to.
     pub controller_core: Option<usize>,
-    /// SCHED_FIFO priority the controller asks for (the highest of the stack).
-    pub controller_priority: u8,
+    /// The highest SCHED_FIFO priority of the stack (the supervisor's gate by default).
+    pub highest_priority: u8,
     /// Whether the processes call `mlockall`.
     pub lock_memory: bool,
 }
@@ -118,7 +118,10 @@ impl Targets {
     pub fn from_realtime(rt: &RealtimeConfig) -> Self {
         Self {
             controller_core: rt.controller_core,
-            controller_priority: rt.controller_priority.max(rt.io_priority),
+            highest_priority: rt
+                .controller_priority
+                .max(rt.supervisor_priority)
+                .max(rt.plant_priority),
             lock_memory: rt.lock_memory,
         }
     }
@@ -165,7 +168,7 @@ pub fn run(args: &ArgsDoctor, cfg: &StackConfig) -> anyhow::Result<i32> {
             "ready": ready,
             "summary": summary,
             "controller_core": targets.controller_core,
-            "controller_priority": targets.controller_priority,
+            "highest_priority": targets.highest_priority,
             "checks": found,
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
@@ -183,8 +186,8 @@ pub fn render_text(checks: &[Check], targets: &Targets, ready: bool) -> String {
         .map_or_else(|| "none".to_owned(), |c| c.to_string());
     let _ = writeln!(
         out,
-        "delta-rt doctor: controller core {core}, SCHED_FIFO priority {}",
-        targets.controller_priority
+        "delta-rt doctor: controller core {core}, highest SCHED_FIFO priority {}",
+        targets.highest_priority
     );
     for c in checks {
         let _ = writeln!(out, "{}  {:<22} {}", c.status.label(), c.id, c.found);
@@ -248,7 +251,7 @@ pub fn checks_for(targets: &Targets) -> Vec<Check> {
             read("/proc/sys/kernel/sched_rt_period_us").ok().as_deref(),
         ),
         eval_rtprio(
-            targets.controller_priority,
+            targets.highest_priority,
             getrlimit(libc::RLIMIT_RTPRIO),
             cap_eff,
         ),
@@ -1684,7 +1687,7 @@ mod tests {
             targets.map_err(|e| e.to_string()),
             Ok(Targets {
                 controller_core: Some(1),
-                controller_priority: 80,
+                highest_priority: 85,
                 lock_memory: true,
             })
         );
@@ -1710,7 +1713,7 @@ mod tests {
             &sut,
             &Targets {
                 controller_core: Some(1),
-                controller_priority: 80,
+                highest_priority: 85,
                 lock_memory: true,
             },
             false,

@@ -3,9 +3,13 @@
 //! faults, performs the safe stop, publishes `supervisor_state` and `events`, and gathers the
 //! run's metrics from `controller_state`.
 //!
-//! realtime: event-driven (an iceoryx2 WaitSet on `torque_cmd/ready` with a deadline of
-//! `safety.controller_timeout_ms` for the silent-controller case, and on `sensor/ready` which
-//! drives the safe stop). Cycle k is *completed* if its command reaches the gate within
+//! realtime: event-driven, allocation-free: `ppoll` on the `torque_cmd/ready` listener (and,
+//! in a safe stop, on `sensor/ready`, which drives it) until the instant the next cycle's
+//! deadline passes: `delta_ipc::services::poll_events_until_ns`. The gate
+//! runs at `realtime.supervisor_priority`, above the plant on their shared core, so the
+//! controller's notification preempts the plant's torque polling at once. Process deaths come
+//! from the watcher thread (`crate::watcher`) through a channel. Cycle k is *completed* if its
+//! command reaches the gate within
 //! `deadline_us` after `t_sample_ns(k)`, *late* if it arrives after (it is still gated and
 //! forwarded: the plant's zero-order hold makes a late torque better than none), *missed* if
 //! it never arrives. `safety.max_consecutive_misses` late-or-missed cycles in a row latch
@@ -26,13 +30,12 @@ use delta_core::dynamics::DeltaModel;
 use delta_core::gate::{FaultReason, Gate, GateVerdict, safe_stop_torque};
 use delta_core::metrics::TrackingMetrics;
 use delta_ipc::clock::monotonic_ns;
-use delta_ipc::services::{Ipc, publish, receive_seq};
+use delta_ipc::services::{publish, receive_seq};
 use delta_ipc::{
     CMD_FLAG_LAW_ERROR, CMD_FLAG_SENSOR_STALE, ControllerState, Event, EventKind, GateVerdictCode,
     GatedTorque, NO_JOINT, NO_SEQ, SENSOR_FLAG_WATCHDOG, SensorSample, SeqTracker, SupervisorMode,
     SupervisorPorts, SupervisorState, TorqueCmd, TorqueMode,
 };
-use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use thiserror::Error;
 
 use crate::summary::{Drops, FaultRecord, LatencyHist};
@@ -43,9 +46,6 @@ pub enum GateLoopError {
     /// IPC failed.
     #[error(transparent)]
     Ipc(#[from] delta_ipc::IpcError),
-    /// The WaitSet could not be built.
-    #[error("cannot build the gate's WaitSet: {0}")]
-    WaitSet(String),
 }
 
 /// A process of the stack that ended.
@@ -55,6 +55,8 @@ pub struct ProcessDeath {
     pub reason: FaultReason,
     /// How (exit status).
     pub detail: String,
+    /// It exited with status 0: its loop ran to its end (or it was asked to stop).
+    pub finished: bool,
 }
 
 /// Something the gate loop asks about the other processes, every few ms (the launcher's
@@ -101,8 +103,11 @@ pub struct GateOutcome {
     pub stopped: bool,
     /// Per-stage timing (`crate::timing`).
     pub timing: crate::timing::StackTiming,
-    /// Allocations counted on the gate loop's thread after start-up (`None`: not counted).
+    /// Allocations on the gate loop's thread in the steady state, from cycle
+    /// `delta_ipc::alloc_count::WARM_UP_CYCLES` on (`None`: not counted).
     pub loop_allocations: Option<u64>,
+    /// The cycle at which the recorder was found dead, if it died (`recorder.required` off).
+    pub recorder_lost_at: Option<u64>,
 }
 
 struct Gatekeeper<'a> {
@@ -155,6 +160,7 @@ impl<'a> Gatekeeper<'a> {
                 stopped: false,
                 timing: crate::timing::StackTiming::new(cfg.run.period_ns),
                 loop_allocations: None,
+                recorder_lost_at: None,
             },
             cmd_tracker: SeqTracker::expecting(0),
             state_tracker: SeqTracker::expecting(0),
@@ -279,6 +285,28 @@ impl<'a> Gatekeeper<'a> {
             }
         }
         self.publish_state(cycle);
+    }
+
+    /// A process of the stack died. The recorder's death does not touch the control loop
+    /// unless `recorder.required` (the run then ends with `recorder-failed`, see `run`).
+    fn on_death(&mut self, cycle: u64, death: ProcessDeath) {
+        if death.reason == FaultReason::RecorderDead && !self.cfg.recorder.required {
+            self.out.recorder_lost_at = self.out.recorder_lost_at.or(Some(cycle));
+            return;
+        }
+        // A child that finished its last cycle exits 0 while the gate may still be waiting
+        // for a late command of the last cycles: that is the end of the run, not a death.
+        // (A clean exit before that is a death; the sensor and command timeouts would
+        // catch it too.)
+        let last_cycle = self.out.cycles.saturating_sub(1);
+        let at_end = match self.t0_ns {
+            Some(t0) => monotonic_ns() >= t0 + last_cycle * self.cfg.run.period_ns,
+            None => cycle >= last_cycle,
+        };
+        if death.finished && at_end {
+            return;
+        }
+        self.latch(cycle, death.reason, NO_JOINT, 0.0, death.detail);
     }
 
     fn drain_states(&mut self) {
@@ -508,48 +536,37 @@ pub fn run_realtime(
     let cycles = cfg.cycles();
     let end_ns = t0_ns + cycles * period_ns + deadline_ns + 20_000_000;
 
-    let ws = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .map_err(|e| GateLoopError::WaitSet(format!("{e:?}")))?;
-    let cmd_guard = ws
-        .attach_deadline(
-            &ports.torque_cmd_ready.port,
-            Duration::from_millis(cfg.safety.controller_timeout_ms),
-        )
-        .map_err(|e| GateLoopError::WaitSet(format!("{e:?}")))?;
-    let _sensor_guard = ws
-        .attach_notification(&ports.sensor_ready.port)
-        .map_err(|e| GateLoopError::WaitSet(format!("{e:?}")))?;
-
     gk.mode = SupervisorMode::Running;
     gk.event(0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "realtime");
     let mut last_cmd_ns = t0_ns;
-    let mut last_watch_ns = 0u64;
+    let mut wake_by_ns = t0_ns;
     delta_ipc::alloc_count::arm();
     loop {
-        let mut deadline_fired = false;
-        let _ = ws.wait_and_process_once_with_timeout(
-            |id| {
-                if id.has_missed_deadline(&cmd_guard) {
-                    deadline_fired = true;
-                }
-                CallbackProgression::Continue
-            },
-            Duration::from_millis(2),
-        );
-        delta_ipc::services::drain_events(&ports.torque_cmd_ready.port);
-        delta_ipc::services::drain_events(&ports.sensor_ready.port);
-        let now = monotonic_ns();
-        let new_sensor = gk.drain_sensor();
-        if new_sensor {
-            gk.last_sensor_ns = now;
+        delta_ipc::alloc_count::warm_up(gk.next_cycle);
+        let running = gk.mode == SupervisorMode::Running;
+        if running {
+            // Commands wake us; the notifications are drained after the command is gated
+            // (below), and the sensor's are only drained (its samples are read when a
+            // command comes, or when the deadline passes).
+            delta_ipc::services::poll_events_until_ns(&[&ports.torque_cmd_ready.port], wake_by_ns);
+        } else {
+            // Safe stop: every sensor sample is answered.
+            delta_ipc::services::wait_any_event_until_ns(
+                &[&ports.sensor_ready.port, &ports.torque_cmd_ready.port],
+                wake_by_ns,
+            );
         }
-
-        // Commands.
+        let now = monotonic_ns();
+        // Commands first (the latency path), then everything else.
+        let mut new_sensor = false;
         while let Ok(Some(c)) = ports.torque_cmd.subscriber.receive() {
             let cmd: TorqueCmd = *c;
             let t_recv = monotonic_ns();
+            if !new_sensor {
+                // The sample the command answers (the plant's flags are checked before it
+                // is gated).
+                new_sensor = gk.drain_sensor();
+            }
             gk.cmd_tracker.observe(cmd.seq);
             if cmd.seq < gk.next_cycle || cmd.seq >= cycles {
                 continue;
@@ -599,6 +616,14 @@ pub fn run_realtime(
                 gk.publish_state(cmd.seq);
             }
         }
+        if running {
+            delta_ipc::services::drain_events(&ports.torque_cmd_ready.port);
+            delta_ipc::services::drain_events(&ports.sensor_ready.port);
+        }
+        new_sensor |= gk.drain_sensor();
+        if new_sensor {
+            gk.last_sensor_ns = now;
+        }
         gk.drain_states();
 
         if gk.mode == SupervisorMode::Running {
@@ -634,7 +659,7 @@ pub fn run_realtime(
                     ms as f64,
                     format!("no sensor sample for {ms} ms: the plant stopped publishing"),
                 );
-            } else if (deadline_fired || now.saturating_sub(last_cmd_ns) > timeout_ns)
+            } else if now.saturating_sub(last_cmd_ns) > timeout_ns
                 && now > t0_ns + timeout_ns
                 && gk.next_cycle < cycles
             {
@@ -651,14 +676,11 @@ pub fn run_realtime(
             }
         }
 
-        if now.saturating_sub(last_watch_ns) >= 1_000_000 {
-            last_watch_ns = now;
-            if let Some(death) = watch.poll()
-                && gk.next_cycle < cycles
-            {
-                let c = gk.next_cycle;
-                gk.latch(c, death.reason, NO_JOINT, 0.0, death.detail);
-            }
+        if let Some(death) = watch.poll()
+            && gk.next_cycle < cycles
+        {
+            let c = gk.next_cycle;
+            gk.on_death(c, death);
         }
         if delta_ipc::signal::stop_requested() {
             let c = gk.next_cycle;
@@ -702,11 +724,26 @@ pub fn run_realtime(
                 }
             }
         }
+        // Next wake-up: when the first cycle not yet overdue passes its deadline (a command
+        // usually comes first), and at least every `WAKE_AT_LEAST_EVERY_NS`.
+        let now = monotonic_ns();
+        let first_open = if now > t0_ns + deadline_ns {
+            ((now - t0_ns - deadline_ns) / period_ns + 1).max(gk.next_cycle)
+        } else {
+            gk.next_cycle
+        };
+        let next_deadline = t0_ns + first_open * period_ns + deadline_ns + 1;
+        wake_by_ns = next_deadline.min(now + WAKE_AT_LEAST_EVERY_NS);
     }
-    gk.out.loop_allocations = delta_ipc::alloc_count::disarm();
+    gk.out.loop_allocations = delta_ipc::alloc_count::disarm_steady();
     gk.collect_remaining_states(Duration::from_millis(20));
     Ok(gk.finish(t0_ns))
 }
+
+/// The realtime gate wakes at least this often, ns (watcher reports, stop requests). Longer
+/// than a period plus the deadline: in a running loop the next deadline comes first, so no
+/// timer of the gate fires while the controller works on the same core.
+pub const WAKE_AT_LEAST_EVERY_NS: u64 = 2_000_000;
 
 /// Spin before blocking on the event in lockstep, ns.
 pub const LOCKSTEP_SPIN_NS: u64 = 200_000;
@@ -727,6 +764,7 @@ pub fn run_lockstep(
     let mut waited_ns = 0u64;
     delta_ipc::alloc_count::arm();
     while k < cycles {
+        delta_ipc::alloc_count::warm_up(k);
         gk.drain_sensor();
         match gk.mode {
             SupervisorMode::Running => {
@@ -819,11 +857,10 @@ pub fn run_lockstep(
             }
             _ => break,
         }
-        if (k.is_multiple_of(64) || waited_ns > 0)
-            && let Some(death) = watch.poll()
+        if let Some(death) = watch.poll()
             && k < cycles
         {
-            gk.latch(k, death.reason, NO_JOINT, 0.0, death.detail);
+            gk.on_death(k, death);
         }
         if delta_ipc::signal::stop_requested() && gk.out.fault.is_none() {
             gk.out.stopped = true;
@@ -844,7 +881,7 @@ pub fn run_lockstep(
             );
         }
     }
-    gk.out.loop_allocations = delta_ipc::alloc_count::disarm();
+    gk.out.loop_allocations = delta_ipc::alloc_count::disarm_steady();
     gk.collect_remaining_states(Duration::from_millis(2000));
     Ok(gk.finish(t_start))
 }

@@ -280,14 +280,16 @@ impl Watch for Stack {
                 return Some(ProcessDeath {
                     reason,
                     detail: format!("{} exited: {st}", p.role.as_str()),
+                    finished: st.success(),
                 });
             }
         }
         // iceoryx2's view: a node of this instance that is dead (e.g. a process not started
-        // by us, killed with -9). Checked at most every 100 ms.
+        // by us, killed with -9). Checked at most every `NODE_CHECK_INTERVAL_MS` (it allocates
+        // and lists files: `crate::watcher` calls this off the real-time thread).
         let due = self
             .last_node_check
-            .is_none_or(|t| t.elapsed() >= Duration::from_millis(100));
+            .is_none_or(|t| t.elapsed() >= Duration::from_millis(NODE_CHECK_INTERVAL_MS));
         if due {
             self.last_node_check = Some(Instant::now());
             if let Some(role) = dead_node_of(&self.instance) {
@@ -299,12 +301,16 @@ impl Watch for Stack {
                 return Some(ProcessDeath {
                     reason,
                     detail: format!("the {} node of this instance is dead", role.as_str()),
+                    finished: false,
                 });
             }
         }
         None
     }
 }
+
+/// How often [`Stack`]'s [`Watch::poll`] lists iceoryx2's nodes for dead ones, ms.
+pub const NODE_CHECK_INTERVAL_MS: u64 = 10;
 
 /// The role of a dead iceoryx2 node of `instance`, if any.
 fn dead_node_of(instance: &str) -> Option<Role> {

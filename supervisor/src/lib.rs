@@ -7,6 +7,7 @@
 //! - [`summary`]: the end-of-run summary (text / JSON) and latency histograms.
 //! - [`compare`]: `supervisor compare` (the paper's Tables III/IV through the processes).
 //! - [`preflight`]: refusals before anything starts (fault injection, instance in use).
+//! - [`watcher`]: the non-real-time thread that watches the processes for the gate.
 pub mod bench_jitter;
 pub mod cli;
 pub mod compare;
@@ -21,3 +22,4 @@ pub mod run;
 pub mod study;
 pub mod summary;
 pub mod timing;
+pub mod watcher;

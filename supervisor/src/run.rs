@@ -39,6 +39,9 @@ pub enum RunError {
     /// Refused before anything started (exit code 2).
     #[error(transparent)]
     Preflight(#[from] crate::preflight::PreflightError),
+    /// The process watcher thread could not be started.
+    #[error("cannot start the process watcher thread: {0}")]
+    Watcher(std::io::Error),
     /// A child process ended before the run started (its stderr says why).
     #[error("a process of the stack failed to start: {0}")]
     ChildFailed(String),
@@ -102,24 +105,36 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         return Err(RunError::ChildFailed(detail));
     }
 
-    let (outcome, rt_desc) = match t0_ns {
-        Some(t0) => {
-            let r = &cfg.realtime;
-            let obtained = setup_realtime(&RtRequest {
-                core: r.io_core,
-                fifo_priority: Some(r.io_priority),
-                lock_memory: r.lock_memory,
-                hold_dma_latency: false,
-                require: r.require,
-            })?;
-            let o = gate_loop::run_realtime(cfg, &ports, &mut stack, t0)?;
-            (o, obtained.describe())
-        }
-        None => (
-            gate_loop::run_lockstep(cfg, &ports, &mut stack)?,
-            "lockstep (none requested)".to_string(),
-        ),
+    // The processes are watched from an ordinary thread (`crate::watcher`), created before
+    // this thread takes SCHED_FIFO and its core; the gate only reads what it reports.
+    let watcher_core = if realtime {
+        cfg.realtime.plant_core
+    } else {
+        None
     };
+    let gated =
+        crate::watcher::with_watcher(&mut stack, watcher_core, |watch| -> Result<_, RunError> {
+            Ok(match t0_ns {
+                Some(t0) => {
+                    let r = &cfg.realtime;
+                    let obtained = setup_realtime(&RtRequest {
+                        core: r.supervisor_core,
+                        fifo_priority: Some(r.supervisor_priority),
+                        lock_memory: r.lock_memory,
+                        hold_dma_latency: false,
+                        require: r.require,
+                    })?;
+                    let o = gate_loop::run_realtime(cfg, &ports, watch, t0)?;
+                    (o, obtained.describe())
+                }
+                None => (
+                    gate_loop::run_lockstep(cfg, &ports, watch)?,
+                    "lockstep (none requested)".to_string(),
+                ),
+            })
+        })
+        .map_err(RunError::Watcher)?;
+    let (outcome, rt_desc) = gated?;
 
     // Let the children finish by themselves; stop them if they do not.
     let clean_exit = if outcome.fault.is_none() {
@@ -141,11 +156,17 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     if outcome.fault.is_none() && !children_ok {
         for p in &stack.procs {
             if p.exited.as_deref() != Some("exit status: 0") {
+                // The recorder's death does not stop the robot (`recorder.required` off): the
+                // run goes on, and the summary says from which cycle on the log is missing.
+                let lost_at = match p.role {
+                    Role::Recorder => outcome.recorder_lost_at,
+                    _ => None,
+                };
                 faults.push(crate::summary::FaultRecord {
                     code: 0,
                     reason: format!("{}-failed", p.role.as_str()),
-                    cycle: outcome.cycles,
-                    detected_cycle: outcome.cycles,
+                    cycle: lost_at.unwrap_or(outcome.cycles),
+                    detected_cycle: lost_at.unwrap_or(outcome.cycles),
                     message: format!(
                         "{} ended with {}",
                         p.role.as_str(),

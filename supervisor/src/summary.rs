@@ -212,10 +212,11 @@ impl RunSummary {
         s += &self.timing.to_text();
         let a = |v: Option<u64>| v.map_or("not counted".to_string(), |n| n.to_string());
         s += &format!(
-            "  loop allocations controller {}, plant {}, supervisor {}\n",
+            "  loop allocations controller {}, plant {}, supervisor {} (from cycle {} on)\n",
             a(self.loop_allocations.controller),
             a(self.loop_allocations.plant),
-            a(self.loop_allocations.supervisor)
+            a(self.loop_allocations.supervisor),
+            delta_ipc::alloc_count::WARM_UP_CYCLES
         );
         s += &format!("  final state      {}\n", self.final_state);
         for fault in &self.faults {

@@ -1,17 +1,20 @@
 //! Allocation-free proof of the real processes: each binary installs
-//! `delta_ipc::alloc_count::CountingAlloc`, arms it after start-up and reports what its loop
-//! thread allocated (`loop_allocations` in the `--json` summary). A count that does not grow
-//! with the number of cycles means zero allocations per cycle after start-up (the first cycle
-//! may fill the allocator's small reuse pool). The supervisor's count is printed, not asserted:
-//! its watch (iceoryx2 node list) and realtime WaitSet still allocate (see docs/BENCHMARKS.md).
+//! `delta_ipc::alloc_count::CountingAlloc`; each loop thread (controller, plant, supervisor's
+//! gate) arms it before its first cycle and reports what it allocated in the steady state,
+//! from cycle `delta_ipc::alloc_count::WARM_UP_CYCLES` on (`loop_allocations` in the `--json`
+//! summary). The steady state must be exactly 0 in every process, in both clocks.
+//!
+//! A latched fault is an exceptional path that may allocate once (its message): a realtime
+//! run that the loaded VM faults on its own is repeated (at most 3 attempts, each printed);
+//! the test fails if no attempt ran clean.
 
 use delta_tests::{run, unique_instance};
 use serde_json::Value;
 
-/// Largest start-up allowance: far below one allocation per cycle for runs of 1000+ cycles.
-const WARM_UP_ALLOWANCE: u64 = 64;
+const ROLES: [&str; 3] = ["controller", "plant", "supervisor"];
 
-fn allocations(clock: &str, duration: &str, tag: &str) -> Value {
+/// One run's `--json` summary.
+fn summary(clock: &str, duration: &str, tag: &str) -> Value {
     let sut = run(&[
         "run",
         "--clock",
@@ -23,53 +26,45 @@ fn allocations(clock: &str, duration: &str, tag: &str) -> Value {
         "--no-record",
         "--json",
     ]);
-    // Realtime on a loaded VM may latch a deadline fault (exit 1): the counts still hold.
-    let ok = if clock == "lockstep" {
-        sut.code == 0
-    } else {
-        sut.code <= 1
-    };
-    assert!(ok, "exit {}: stderr: {}", sut.code, sut.stderr);
+    assert!(sut.code <= 1, "exit {}: stderr: {}", sut.code, sut.stderr);
     let j = sut.json.expect("one JSON object");
-    println!("{clock} {duration} s final state {}", j["final_state"]);
     println!(
-        "{clock} {duration} s loop_allocations: {}",
-        j["loop_allocations"]
+        "{clock} {duration} s: exit {}, final state {}, loop_allocations {}",
+        sut.code, j["final_state"], j["loop_allocations"]
     );
-    j["loop_allocations"].clone()
+    j
 }
 
-fn count(v: &Value, role: &str) -> u64 {
-    v[role]
+fn steady_allocations(j: &Value, role: &str) -> u64 {
+    j["loop_allocations"][role]
         .as_u64()
-        .unwrap_or_else(|| panic!("{role}: allocations not counted in {v}"))
+        .unwrap_or_else(|| panic!("{role}: allocations not counted in {j}"))
 }
 
 #[test]
-fn when_lockstep_runs_longer_expect_only_start_up_allocations_in_controller_and_plant() {
-    // A handful of allocations (1-50, seen in either process) happen once, around the first
-    // cycles; one per cycle would be thousands in the 4 000-cycle run. Comparing the two
-    // runs' counts with each other was noise; each stays under the start-up allowance.
-    let short = allocations("lockstep", "1", "na-ls1");
-    let long = allocations("lockstep", "4", "na-ls4");
-    for role in ["controller", "plant"] {
-        assert!(
-            count(&short, role) <= WARM_UP_ALLOWANCE,
-            "{role}: 1 s {short}"
-        );
-        assert!(
-            count(&long, role) <= WARM_UP_ALLOWANCE,
-            "{role} allocates per cycle: 1 s {short}, 4 s {long}"
-        );
+fn when_lockstep_runs_expect_zero_steady_state_allocations_in_every_process() {
+    let j = summary("lockstep", "4", "na-ls4");
+    assert_eq!(j["final_state"], "finished", "{j}");
+    for role in ROLES {
+        assert_eq!(steady_allocations(&j, role), 0, "{role}: {j}");
     }
-    let _ = count(&long, "supervisor");
 }
 
 #[test]
-fn when_realtime_runs_expect_only_start_up_allocations_in_controller_and_plant() {
-    let v = allocations("realtime", "1", "na-rt");
-    for role in ["controller", "plant"] {
-        assert!(count(&v, role) <= WARM_UP_ALLOWANCE, "{role}: {v}");
+fn when_realtime_runs_clean_expect_zero_steady_state_allocations_in_every_process() {
+    for attempt in 1..=3 {
+        let j = summary("realtime", "2", &format!("na-rt{attempt}"));
+        if j["final_state"] != "finished" {
+            println!(
+                "attempt {attempt}: the machine faulted the run ({}); again",
+                j["faults"]
+            );
+            continue;
+        }
+        for role in ROLES {
+            assert_eq!(steady_allocations(&j, role), 0, "{role}: {j}");
+        }
+        return;
     }
-    let _ = count(&v, "supervisor");
+    panic!("no realtime run of 3 finished without a fault: nothing was checked");
 }
