@@ -31,6 +31,10 @@ pub enum Command {
     /// Run the realtime stack and print the jitter / latency of every stage (optionally
     /// beside a bare-loop baseline of the machine).
     BenchJitter(crate::bench_jitter::ArgsBenchJitter),
+    /// One IPC hop of the stack against a raw iceoryx2 ping-pong (busy and event wake-up).
+    BenchIpc(crate::bench_ipc::ArgsBenchIpc),
+    /// Lockstep throughput of the multi-process stack (robot s per wall s) vs in-process.
+    BenchLockstep(crate::bench_lockstep::ArgsBenchLockstep),
 }
 
 /// `--clock`.

@@ -8,7 +8,9 @@
 //! - [`compare`]: `supervisor compare` (the paper's Tables III/IV through the processes).
 //! - [`preflight`]: refusals before anything starts (fault injection, instance in use).
 //! - [`watcher`]: the non-real-time thread that watches the processes for the gate.
+pub mod bench_ipc;
 pub mod bench_jitter;
+pub mod bench_lockstep;
 pub mod cli;
 pub mod compare;
 pub mod doctor;

@@ -145,6 +145,8 @@ fn dispatch(cli: Cli) -> i32 {
             }
         }
         Command::BenchJitter(args) => supervisor::bench_jitter::run(&args),
+        Command::BenchIpc(args) => supervisor::bench_ipc::run(&args),
+        Command::BenchLockstep(args) => supervisor::bench_lockstep::run(&args),
         Command::Doctor(args) => {
             let cfg = delta_core::config::StackConfig::default();
             match supervisor::doctor::run(&args, &cfg) {
