@@ -75,6 +75,18 @@ fn dispatch(cli: Cli) -> i32 {
                     eprintln!("supervisor run: {e}");
                     2
                 }
+                // Refused while opening its own ports, before any child is started: a
+                // process of another layout or configuration holds a service of the instance.
+                Err(
+                    e @ supervisor::run::RunError::Ipc(
+                        delta_ipc::IpcError::IncompatibleTypes { .. }
+                        | delta_ipc::IpcError::IncompatibleSettings { .. }
+                        | delta_ipc::IpcError::InvalidInstance(_),
+                    ),
+                ) => {
+                    eprintln!("supervisor run: {e}");
+                    2
+                }
                 Err(e) => {
                     eprintln!("supervisor run: {e}");
                     1

@@ -1,26 +1,45 @@
 //! Helpers for the multi-process tests: find the built binaries, give every test a unique
-//! instance name, run the supervisor and parse its JSON, kill what is left on drop.
+//! instance name, run the supervisor and parse its JSON, kill what is left on drop, and the
+//! scaffolding the fault and bad-input tests share (temporary config files, fault summaries,
+//! measured delays, bounded retries of realtime runs).
+//!
+//! # The binaries are release builds
 //!
 //! Cargo does not build another package's binaries for a test, so the first call to
-//! [`bin_dir`] in a test process runs `cargo build --bins` for the four process crates (into
-//! the same target directory and profile as the test; a no-op when they are up to date).
-//! `cargo test --workspace` therefore never runs against stale binaries. Set
-//! `$DELTA_BIN_DIR` to use binaries from elsewhere (nothing is built then).
+//! [`bin_dir`] in a test process runs
+//! `cargo build --release --bins -p supervisor -p controller -p plant_sim -p recorder` into the
+//! test's own target directory (`<target>/release/`; a no-op when they are up to date). It
+//! builds **release** binaries whatever the test's profile: the realtime tests measure a 1 ms
+//! loop, and debug code on a loaded machine misses its deadlines for its own reasons, which
+//! made the realtime fault tests inconclusive. The build runs once per test process
+//! (a [`OnceLock`]); `cargo test --workspace` therefore never runs against stale binaries.
+//! Set `$DELTA_BIN_DIR` to use binaries from elsewhere (nothing is built then).
+//!
+//! The test-only binaries of this package (`foreign_peer`) are built by cargo itself for the
+//! integration tests (`env!("CARGO_BIN_EXE_foreign_peer")`), in the test's profile.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
+
+use serde_json::Value;
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 /// The process binaries the tests spawn.
 pub const STACK_BINARIES: [&str; 4] = ["supervisor", "controller", "plant_sim", "recorder"];
 
+/// Torque limit of the gate and the actuators (`safety.torque_limit_nm` default), N m.
+pub const LIMIT_NM: f64 = 23.0;
+
+/// Most runs a realtime fault test makes before it fails ([`conclusive`]).
+pub const MAX_ATTEMPTS: u32 = 3;
+
 static BUILT: OnceLock<PathBuf> = OnceLock::new();
 
-/// The directory holding the stack's binaries, built (once per test process) if needed.
+/// The directory holding the stack's (release) binaries, built once per test process.
 pub fn bin_dir() -> PathBuf {
     if let Ok(d) = std::env::var("DELTA_BIN_DIR") {
         return PathBuf::from(d);
@@ -28,24 +47,20 @@ pub fn bin_dir() -> PathBuf {
     BUILT.get_or_init(build_binaries).clone()
 }
 
-/// Builds the process binaries in the test's own target directory and profile.
+/// Builds the process binaries, release profile, in the test's own target directory.
 fn build_binaries() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
-    // target/<profile>/deps/<test>-<hash>
-    let profile_dir = exe
+    // <target>/<profile>/deps/<test>-<hash>
+    let target_dir = exe
         .parent()
-        .and_then(|d| d.parent())
+        .and_then(Path::parent)
+        .and_then(Path::parent)
         .map(PathBuf::from)
-        .expect("target/<profile> directory");
-    let target_dir = profile_dir.parent().expect("target directory").to_owned();
-    let profile = profile_dir
-        .file_name()
-        .and_then(|n| n.to_str())
-        .expect("profile name")
-        .to_owned();
+        .expect("target directory");
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
     cmd.arg("build")
+        .arg("--release")
         .arg("--bins")
         .arg("--manifest-path")
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../Cargo.toml"))
@@ -54,17 +69,18 @@ fn build_binaries() -> PathBuf {
     for b in STACK_BINARIES {
         cmd.arg("-p").arg(b);
     }
-    if profile == "release" {
-        cmd.arg("--release");
-    }
+    eprintln!(
+        "delta_tests: building the release binaries of {STACK_BINARIES:?} into {}",
+        target_dir.join("release").display()
+    );
     let status = cmd
         .status()
         .expect("run cargo build for the stack binaries");
     assert!(status.success(), "building the stack binaries failed");
-    profile_dir
+    target_dir.join("release")
 }
 
-/// Path of a binary; panics with the fix when it has not been built.
+/// Path of a stack binary; panics when it has not been built.
 pub fn bin(name: &str) -> PathBuf {
     let p = bin_dir().join(name);
     assert!(
@@ -81,11 +97,66 @@ pub fn unique_instance(tag: &str) -> String {
     format!("t{}-{}-{}", std::process::id(), n, tag)
 }
 
-/// A running supervisor, killed (with its process group's children via PDEATHSIG) on drop.
+/// A file under the temporary directory, unique to this test process, removed on drop.
+#[derive(Debug)]
+pub struct TempFile(PathBuf);
+
+impl TempFile {
+    /// `<tmp>/delta-tests-<pid>-<n>-<tag>.<ext>` (not created).
+    pub fn new(tag: &str, ext: &str) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::SeqCst);
+        let name = format!("delta-tests-{}-{n}-{tag}.{ext}", std::process::id());
+        let p = std::env::temp_dir().join(name);
+        let _ = std::fs::remove_file(&p);
+        Self(p)
+    }
+
+    /// The path.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    /// The path as a string (temporary paths are UTF-8 here).
+    pub fn path_str(&self) -> String {
+        self.0.display().to_string()
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Writes a TOML configuration `text` to a temporary file.
+pub fn config_file(tag: &str, text: &str) -> TempFile {
+    let f = TempFile::new(tag, "toml");
+    std::fs::write(f.path(), text).expect("write config");
+    f
+}
+
+/// One realtime stack at a time per test process: the tests of one binary run on parallel
+/// threads, and two realtime stacks pinned to the same cores at the same SCHED_FIFO
+/// priorities would take each other's cycles (their polling windows exclude each other), so
+/// a test would measure the other test, not its fault. Lockstep runs do not take it.
+static REALTIME_TURN: Mutex<()> = Mutex::new(());
+
+/// True when `supervisor ARGS` runs the realtime stack (the default clock).
+fn runs_realtime(args: &[&str]) -> bool {
+    let stack = matches!(args.first(), Some(&"run") | Some(&"bench-jitter"));
+    let lockstep = args
+        .windows(2)
+        .any(|w| w[0] == "--clock" && w[1] == "lockstep");
+    stack && !lockstep
+}
+
+/// A running supervisor, killed (with its children via PDEATHSIG) on drop.
 #[derive(Debug)]
 pub struct Supervisor {
     /// The process.
     pub child: Option<Child>,
+    /// Held while a realtime stack runs ([`REALTIME_TURN`]).
+    _turn: Option<MutexGuard<'static, ()>>,
 }
 
 impl Supervisor {
@@ -95,6 +166,9 @@ impl Supervisor {
     pub fn spawn(args: &[&str]) -> Self {
         let unrecorded = args.first() == Some(&"run")
             && !args.iter().any(|a| *a == "--record" || *a == "--no-record");
+        // A panicking test poisons the lock; the next one may still run.
+        let turn =
+            runs_realtime(args).then(|| REALTIME_TURN.lock().unwrap_or_else(|e| e.into_inner()));
         let child = Command::new(bin("supervisor"))
             .args(args)
             .args(unrecorded.then_some("--no-record"))
@@ -103,7 +177,10 @@ impl Supervisor {
             .stderr(Stdio::piped())
             .spawn()
             .expect("spawn supervisor");
-        Self { child: Some(child) }
+        Self {
+            child: Some(child),
+            _turn: turn,
+        }
     }
 
     /// Pid of the supervisor.
@@ -115,6 +192,11 @@ impl Supervisor {
     pub fn wait(mut self) -> Output {
         let c = self.child.take().expect("child");
         c.wait_with_output().expect("wait supervisor")
+    }
+
+    /// Waits for the end and parses the output.
+    pub fn wait_result(self) -> RunResult {
+        RunResult::from_output(&self.wait())
     }
 }
 
@@ -133,23 +215,183 @@ pub struct RunResult {
     /// Exit code (-1 if killed by a signal).
     pub code: i32,
     /// The JSON summary.
-    pub json: Option<serde_json::Value>,
+    pub json: Option<Value>,
     /// stderr text.
     pub stderr: String,
     /// stdout text.
     pub stdout: String,
 }
 
+impl RunResult {
+    /// Parses a finished process's output.
+    pub fn from_output(out: &Output) -> Self {
+        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+        Self {
+            code: out.status.code().unwrap_or(-1),
+            json: serde_json::from_str(stdout.trim()).ok(),
+            stderr: String::from_utf8_lossy(&out.stderr).to_string(),
+            stdout,
+        }
+    }
+
+    /// The JSON summary; panics with stdout and stderr when there is none.
+    pub fn summary(&self) -> &Value {
+        self.json.as_ref().unwrap_or_else(|| {
+            panic!(
+                "no JSON summary (exit {}); stdout: {} stderr: {}",
+                self.code, self.stdout, self.stderr
+            )
+        })
+    }
+}
+
 /// Runs `supervisor ARGS` to the end.
 pub fn run(args: &[&str]) -> RunResult {
-    let out = Supervisor::spawn(args).wait();
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    RunResult {
-        code: out.status.code().unwrap_or(-1),
-        json: serde_json::from_str(stdout.trim()).ok(),
-        stderr: String::from_utf8_lossy(&out.stderr).to_string(),
-        stdout,
+    Supervisor::spawn(args).wait_result()
+}
+
+/// `supervisor run --allow-fault-injection --config <config> --instance <unique> --json
+/// EXTRA`: returns the result and the instance name.
+pub fn run_with_config(tag: &str, config: &str, extra: &[&str]) -> (RunResult, String) {
+    let inst = unique_instance(tag);
+    let cfg = config_file(tag, config);
+    let cfg_s = cfg.path_str();
+    let mut args = vec![
+        "run",
+        "--allow-fault-injection",
+        "--config",
+        &cfg_s,
+        "--instance",
+        &inst,
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    (run(&args), inst)
+}
+
+/// `supervisor run --config <config> --instance <instance> --json EXTRA`, not waited for.
+/// The config file lives as long as the returned guard (the supervisor reads it at start).
+pub fn spawn_with_config(instance: &str, config: &str, extra: &[&str]) -> (Supervisor, TempFile) {
+    let cfg = config_file(instance, config);
+    let cfg_s = cfg.path_str();
+    let mut args = vec![
+        "run",
+        "--allow-fault-injection",
+        "--config",
+        &cfg_s,
+        "--instance",
+        instance,
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    (Supervisor::spawn(&args), cfg)
+}
+
+/// A number of a JSON object; panics naming the key when missing.
+pub fn num(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+/// The first fault of a summary (`Value::Null` when none).
+pub fn first_fault(j: &Value) -> &Value {
+    &j["faults"][0]
+}
+
+/// The reasons of every fault of a summary, in order.
+pub fn fault_reasons(j: &Value) -> Vec<String> {
+    j["faults"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|f| f["reason"].as_str().map(str::to_owned))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Asserts the largest applied torque of the run is finite and within [`LIMIT_NM`].
+pub fn assert_torque_kept(j: &Value) {
+    let m = num(j, "max_abs_torque_nm");
+    assert!(
+        m.is_finite() && m <= LIMIT_NM,
+        "max applied torque {m} N m: {j}"
+    );
+}
+
+/// `detected_cycle - cycle` of a fault: the measured reaction delay, cycles.
+pub fn delay_cycles(fault: &Value) -> i64 {
+    fault["detected_cycle"].as_i64().unwrap_or(-1) - fault["cycle"].as_i64().unwrap_or(0)
+}
+
+/// Prints the measured reaction to a fault, one line starting with `FAULT <label>:`.
+pub fn report_fault(label: &str, j: &Value) {
+    let f = first_fault(j);
+    println!(
+        "FAULT {label}: {} latched for cycle {}, detected in cycle {}: delay {} cycles; final \
+         state {}; max applied torque {:.3} N m; message: {}",
+        f["reason"],
+        f["cycle"],
+        f["detected_cycle"],
+        delay_cycles(f),
+        j["final_state"],
+        j["max_abs_torque_nm"].as_f64().unwrap_or(f64::NAN),
+        f["message"]
+    );
+}
+
+/// What one attempt of a realtime fault test found.
+#[derive(Debug)]
+pub enum Attempt<T> {
+    /// The run got to the injected fault: its reaction was checked.
+    Conclusive(T),
+    /// The machine pre-empted the check (the run faulted on its own before the injection),
+    /// with what happened.
+    Preempted(String),
+}
+
+/// Runs `attempt` (given the attempt number, from 1) until one is [`Attempt::Conclusive`],
+/// at most [`MAX_ATTEMPTS`] times, printing each; **panics** when no attempt got to the
+/// injected fault, so a test never passes without checking its reaction.
+pub fn conclusive<T>(label: &str, mut attempt: impl FnMut(u32) -> Attempt<T>) -> T {
+    let mut why = Vec::new();
+    for n in 1..=MAX_ATTEMPTS {
+        match attempt(n) {
+            Attempt::Conclusive(t) => {
+                println!("ATTEMPT {label} {n}/{MAX_ATTEMPTS}: got to the injected fault");
+                return t;
+            }
+            Attempt::Preempted(w) => {
+                println!("ATTEMPT {label} {n}/{MAX_ATTEMPTS}: pre-empted by the machine: {w}");
+                why.push(w);
+            }
+        }
     }
+    panic!("{label}: none of {MAX_ATTEMPTS} attempts got to the injected fault: {why:#?}")
+}
+
+/// `Some(why)` when the run latched a fault before cycle `k` (the injection) whose reason is
+/// not in `expected`: the machine pre-empted the check. A fault at or after `k` is the
+/// reaction under test and is left to the caller's assertions.
+pub fn preempted_before(j: &Value, k: u64, expected: &[&str]) -> Option<String> {
+    let f = first_fault(j);
+    let reason = f["reason"].as_str()?;
+    let cycle = f["cycle"].as_u64().unwrap_or(0);
+    (cycle < k && !expected.contains(&reason))
+        .then(|| format!("{reason} latched for cycle {cycle} < {k}: {}", j["faults"]))
+}
+
+/// `Some(why)` when the run's first fault is not one of `expected` (for faults provoked from
+/// outside at a wall-clock time, e.g. a kill: any other first fault came before it).
+pub fn preempted_by_other(j: &Value, expected: &[&str]) -> Option<String> {
+    let reason = first_fault(j)["reason"].as_str()?;
+    (!expected.contains(&reason)).then(|| {
+        format!(
+            "{reason} latched before the provoked fault: {}",
+            j["faults"]
+        )
+    })
 }
 
 /// Pids of the direct children of `pid` (from /proc).
@@ -175,6 +417,41 @@ pub fn children_of(pid: u32) -> Vec<u32> {
     out
 }
 
+/// The pid of the child of `parent` whose executable is `name`.
+pub fn child_named(parent: u32, name: &str) -> Option<u32> {
+    children_of(parent).into_iter().find(|p| {
+        std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == name)
+    })
+}
+
+/// Live processes whose command line mentions `instance` (a stack left behind).
+pub fn stack_processes(instance: &str) -> Vec<u32> {
+    let mut out = Vec::new();
+    let Ok(rd) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in rd.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if let Ok(c) = std::fs::read(format!("/proc/{pid}/cmdline"))
+            && String::from_utf8_lossy(&c).contains(instance)
+            && alive(pid)
+        {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+/// Sends signal `sig` to `pid` (a process the test started, or one of its children).
+pub fn send_signal(pid: u32, sig: i32) {
+    // SAFETY: kill(2) has no memory-safety preconditions.
+    unsafe {
+        libc::kill(pid as libc::pid_t, sig);
+    }
+}
+
 /// True while `/proc/<pid>` exists and is not a zombie.
 pub fn alive(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
@@ -196,4 +473,21 @@ pub fn eventually(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
         std::thread::sleep(Duration::from_millis(10));
     }
     f()
+}
+
+/// `recorder report --json PATH`, parsed; panics with stderr when it fails.
+pub fn recorder_report(path: &Path) -> Value {
+    let out = Command::new(bin("recorder"))
+        .arg("report")
+        .arg("--json")
+        .arg(path)
+        .output()
+        .expect("run recorder report");
+    assert!(
+        out.status.success(),
+        "recorder report {} failed: {}",
+        path.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object from recorder report")
 }

@@ -1,42 +1,17 @@
 //! Bad input: each case gives a clear error on stderr and a non-zero exit before anything
 //! moves, and leaves nothing running.
 
-use std::path::PathBuf;
 use std::time::Duration;
 
-use delta_tests::{Supervisor, alive, children_of, eventually, run, unique_instance};
-
-fn config_file(tag: &str, text: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("delta-bad-{}-{tag}.toml", std::process::id()));
-    std::fs::write(&p, text).expect("write config");
-    p
-}
-
-/// Processes whose command line mentions `instance`.
-fn stack_processes(instance: &str) -> Vec<u32> {
-    let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        if let Ok(c) = std::fs::read(format!("/proc/{pid}/cmdline"))
-            && String::from_utf8_lossy(&c).contains(instance)
-            && alive(pid)
-        {
-            out.push(pid);
-        }
-    }
-    out
-}
+use delta_tests::{
+    Supervisor, alive, children_of, config_file, eventually, run, stack_processes, unique_instance,
+};
 
 /// Runs `supervisor run --config <text> --instance I` and checks the refusal.
 fn refused_config(tag: &str, text: &str, must_mention: &str) {
     let inst = unique_instance(tag);
     let cfg = config_file(tag, text);
-    let cfg_s = cfg.display().to_string();
+    let cfg_s = cfg.path_str();
     let sut = run(&[
         "run",
         "--clock",
@@ -47,7 +22,7 @@ fn refused_config(tag: &str, text: &str, must_mention: &str) {
         &inst,
         "--json",
     ]);
-    let _ = std::fs::remove_file(&cfg);
+    drop(cfg);
     assert_eq!(sut.code, 2, "{tag}: {}", sut.stderr);
     assert!(
         sut.stderr.contains(must_mention),
@@ -165,10 +140,7 @@ fn when_a_second_stack_uses_a_running_instance_expect_exit_2_and_first_unharmed(
     let after = stack_processes(&inst);
     assert_eq!(before.len(), after.len(), "{before:?} vs {after:?}");
 
-    // SAFETY: kill(2) on our own child.
-    unsafe {
-        libc::kill(pid as libc::pid_t, libc::SIGINT);
-    }
+    delta_tests::send_signal(pid, libc::SIGINT);
     let out = first.wait();
     assert_eq!(out.status.code(), Some(130));
     assert!(eventually(Duration::from_secs(5), || stack_processes(

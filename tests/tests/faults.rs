@@ -1,171 +1,86 @@
-//! Fault injection through the real processes: each test provokes one fault, asserts on the
-//! reaction (final state, fault reason and cycle, torque limit kept) and PRINTS the measured
-//! reaction delay (never asserts a timing: this shared VM stalls). Run with `--nocapture` to
-//! see the figures: `cargo test -p delta_tests --test faults -- --nocapture --test-threads 1`.
+//! Fault injection through the real (release) processes: each test provokes one fault,
+//! asserts on the reaction (final state, fault reason and cycle, torque limit kept) and PRINTS
+//! the measured reaction delay (never asserts a timing: this shared VM stalls). Run with
+//! `--nocapture` to see the figures:
+//! `cargo test -p delta_tests --test faults -- --nocapture --test-threads 1 | grep -E 'FAULT|ATTEMPT'`.
+//!
+//! Realtime tests inject early (cycle 300, or a few hundred ms after T0), relax only the
+//! monitors that are not under test, and run through [`conclusive`]: a run that the machine
+//! faulted on its own before the injected fault is retried (at most
+//! [`delta_tests::MAX_ATTEMPTS`], each attempt printed), and the test FAILS when no attempt got
+//! to the injected fault. A fault latched at or after the injection that is not the expected
+//! reaction fails the test.
 
 use std::io::Read;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use delta_tests::{Supervisor, alive, bin, children_of, eventually, run, unique_instance};
+use delta_tests::{
+    Attempt, RunResult, Supervisor, TempFile, alive, assert_torque_kept, bin, child_named,
+    children_of, conclusive, eventually, fault_reasons, first_fault, preempted_before,
+    preempted_by_other, recorder_report, report_fault, run, run_with_config, send_signal,
+    spawn_with_config, stack_processes, unique_instance,
+};
 use serde_json::Value;
 
-/// Torque limit of the gate and the actuators, N m.
-const LIMIT_NM: f64 = 23.0;
+/// The cycle at which realtime faults are injected: early, so the machine has little time to
+/// fault the run on its own first (T0 is 1 s after the start; cycle 300 is 0.3 s later).
+const K: u64 = 300;
 
-/// Realtime monitors relaxed for a debug build on a loaded 2-core VM (a 500 us deadline is
-/// missed in most cycles there), so that the fault under test, not the machine, is what
-/// latches. Each test that measures the miss monitor sets its own values.
+/// The supervisor's timing monitors relaxed as far as the plant's default watchdog (30
+/// periods) allows (deadline 5 ms, 200 ms controller silence; the run of misses stays 20, as
+/// `plant.watchdog_periods` must exceed it), for the test whose subject is the watchdog.
+const RELAXED_GATE: &str = "[safety]\ndeadline_us = 5000\ncontroller_timeout_ms = 200\n";
+
+/// The supervisor's timing monitors relaxed (deadline 5 ms, 100 consecutive misses, 200 ms
+/// controller silence) and the plant's torque watchdog too (200 periods), for the tests whose
+/// subject is none of them: on a loaded 2-core VM the 500 us default deadline is missed in
+/// bursts.
 const RELAXED: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 100\n\
                        controller_timeout_ms = 200\n[plant]\nwatchdog_periods = 200\n";
 
-/// Writes a config file for `tag` and returns its path.
-fn config_file(tag: &str, text: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("delta-faults-{}-{tag}.toml", std::process::id()));
-    std::fs::write(&p, text).expect("write config");
-    p
-}
+/// The miss monitor under test in the two stall tests: the default deadline (500 us), a run
+/// of 50 consecutive misses latches; the controller-silence timeout and the plant's watchdog
+/// (not under test) relaxed beyond the 100 ms stall.
+const STALL_MONITORS: &str = "[safety]\nmax_consecutive_misses = 50\ncontroller_timeout_ms = 500\n\
+                              [plant]\nwatchdog_periods = 200\n";
 
-fn num(v: &Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("{key} missing in {v}"))
-}
-
-/// `supervisor run --allow-fault-injection --config FILE --instance I --json ARGS`.
-fn run_with(tag: &str, config: &str, extra: &[&str]) -> (delta_tests::RunResult, String) {
-    let inst = unique_instance(tag);
-    let cfg = config_file(tag, config);
-    let cfg_s = cfg.display().to_string();
-    let mut args = vec![
-        "run",
-        "--allow-fault-injection",
-        "--config",
-        &cfg_s,
-        "--instance",
-        &inst,
-        "--json",
-    ];
+/// Spawns a realtime stack with `config` and waits until its controller and plant run, then
+/// until `settle` after T0 (1 s after the start, `run::START_MARGIN_NS`).
+fn spawn_rt(
+    instance: &str,
+    duration: &str,
+    config: &str,
+    settle: Duration,
+    extra: &[&str],
+) -> (Supervisor, TempFile) {
+    let mut args = vec!["--duration-s", duration];
     args.extend_from_slice(extra);
-    let r = run(&args);
-    let _ = std::fs::remove_file(&cfg);
-    (r, inst)
-}
-
-fn summary(r: &delta_tests::RunResult) -> Value {
-    r.json
-        .clone()
-        .unwrap_or_else(|| panic!("no JSON; stdout: {} stderr: {}", r.stdout, r.stderr))
-}
-
-/// The first fault of a summary.
-fn first_fault(j: &Value) -> &Value {
-    &j["faults"][0]
-}
-
-fn assert_torque_kept(j: &Value) {
-    let m = num(j, "max_abs_torque_nm");
-    assert!(
-        m.is_finite() && m <= LIMIT_NM,
-        "max applied torque {m} N m: {j}"
-    );
-}
-
-/// Processes whose command line mentions `instance` (a stack left behind).
-fn stack_processes(instance: &str) -> Vec<u32> {
-    let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for e in rd.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        if let Ok(c) = std::fs::read(format!("/proc/{pid}/cmdline"))
-            && String::from_utf8_lossy(&c).contains(instance)
-            && alive(pid)
-        {
-            out.push(pid);
-        }
-    }
-    out
-}
-
-/// The pid of the child of `sup` whose executable is `name`.
-fn child_named(sup: u32, name: &str) -> Option<u32> {
-    children_of(sup).into_iter().find(|p| {
-        std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == name)
-    })
-}
-
-fn kill(pid: u32, sig: i32) {
-    // SAFETY: kill(2) on a pid of a process this test started (or its child).
-    unsafe {
-        libc::kill(pid as libc::pid_t, sig);
-    }
-}
-
-/// Spawns a realtime stack and waits until its controller and plant run, plus `settle`.
-fn spawn_rt(instance: &str, duration: &str, config: &str, settle: Duration) -> Supervisor {
-    let cfg = config_file(instance, config);
-    let cfg_s = cfg.display().to_string();
-    let sup = Supervisor::spawn(&[
-        "run",
-        "--config",
-        &cfg_s,
-        "--duration-s",
-        duration,
-        "--instance",
-        instance,
-        "--json",
-    ]);
+    let (mut sup, cfg) = spawn_with_config(instance, config, &args);
     let pid = sup.pid();
-    assert!(
-        eventually(Duration::from_secs(20), || {
-            child_named(pid, "controller").is_some() && child_named(pid, "plant_sim").is_some()
-        }),
-        "the stack did not start"
-    );
-    // T0 is 1 s after the start (run::START_MARGIN_NS), then the loops run.
-    std::thread::sleep(Duration::from_millis(1000) + settle);
-    sup
-}
-
-fn wait_json(sup: Supervisor) -> (i32, Value, String) {
-    let out = sup.wait();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    let j: Value = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|_| panic!("no JSON summary; stderr: {stderr}"));
-    (out.status.code().unwrap_or(-1), j, stderr)
-}
-
-/// True (and says so) when a realtime run latched a fault of its own before the injected one:
-/// a debug build on this loaded 2-core VM sometimes destabilises (stale sensor samples, then
-/// a torque-limit fault). Such a run proves nothing about the injected fault; the torque limit
-/// is still checked by the caller.
-fn environment_fault_first(j: &Value, expected: &[&str]) -> bool {
-    let reason = j["faults"][0]["reason"].as_str().unwrap_or("");
-    if expected.contains(&reason) {
-        return false;
+    let mut ended = false;
+    let started = eventually(Duration::from_secs(20), || {
+        ended = sup
+            .child
+            .as_mut()
+            .is_some_and(|c| matches!(c.try_wait(), Ok(Some(_))));
+        ended
+            || (child_named(pid, "controller").is_some() && child_named(pid, "plant_sim").is_some())
+    });
+    if ended || !started {
+        let r = sup.wait_result();
+        panic!("the stack did not start: exit {}: {}", r.code, r.stderr);
     }
-    println!(
-        "INCONCLUSIVE: the run latched {reason:?} before the injected fault (machine load): {}",
-        j["faults"]
-    );
-    true
-}
-
-fn delay_cycles(fault: &Value) -> i64 {
-    fault["detected_cycle"].as_i64().unwrap_or(-1) - fault["cycle"].as_i64().unwrap_or(0)
+    std::thread::sleep(Duration::from_millis(1000) + settle);
+    (sup, cfg)
 }
 
 #[test]
 fn when_fault_injection_is_not_allowed_expect_refusal_exit_2() {
-    let cfg = config_file(
+    let cfg = delta_tests::config_file(
         "refuse",
         "[fault_injection]\ncontroller_nan_at_cycle = 10\n",
     );
-    let cfg_s = cfg.display().to_string();
+    let cfg_s = cfg.path_str();
     let inst = unique_instance("refuse");
     let sut = run(&[
         "run",
@@ -177,7 +92,6 @@ fn when_fault_injection_is_not_allowed_expect_refusal_exit_2() {
         &inst,
         "--json",
     ]);
-    let _ = std::fs::remove_file(&cfg);
     assert_eq!(sut.code, 2, "{}", sut.stderr);
     assert!(
         sut.stderr.contains("--allow-fault-injection")
@@ -200,129 +114,112 @@ fn when_controller_emits_nan_expect_fault_at_that_cycle_and_torque_kept() {
             "torque-limit-exceeded",
         ),
     ] {
-        let k = 300;
-        let (r, _) = run_with(
+        let (r, _) = run_with_config(
             tag,
             &format!(
-                "[run]\nclock = \"lockstep\"\nduration_s = 1.0\n[fault_injection]\n{key} = {k}\n"
+                "[run]\nclock = \"lockstep\"\nduration_s = 1.0\n[fault_injection]\n{key} = {K}\n"
             ),
             &[],
         );
-        let j = summary(&r);
+        let j = r.summary();
         assert_eq!(r.code, 1, "{tag}: {}", r.stderr);
-        let f = first_fault(&j);
+        let f = first_fault(j);
         assert_eq!(f["reason"], reason, "{tag}: {j}");
-        assert_eq!(f["cycle"], k, "{tag}: {j}");
+        assert_eq!(f["cycle"], K, "{tag}: {j}");
         let fin = j["final_state"].as_str().unwrap_or("");
         assert!(fin == "torque-off" || fin == "safe-stop", "{tag}: {j}");
-        assert_torque_kept(&j);
-        println!(
-            "FAULT {tag}: latched {reason} at cycle {} (injected {k}): delay {} cycles; max applied torque {:.3} N m",
-            f["cycle"],
-            f["cycle"].as_i64().unwrap_or(0) - k as i64,
-            num(&j, "max_abs_torque_nm")
-        );
+        assert_torque_kept(j);
+        report_fault(&format!("{tag} in command {K} (lockstep)"), j);
     }
 }
 
 #[test]
 fn when_controller_emits_huge_torque_in_realtime_expect_fault_and_torque_kept() {
-    let k = 500;
-    let (r, _) = run_with(
-        "huge-rt",
-        &format!(
-            "[run]\nduration_s = 1.5\n{RELAXED}[fault_injection]\ncontroller_huge_torque_at_cycle = {k}\n"
-        ),
-        &[],
+    let config = format!(
+        "[run]\nduration_s = 1.0\n{RELAXED}[fault_injection]\ncontroller_huge_torque_at_cycle = {K}\n"
     );
-    let j = summary(&r);
-    assert_ne!(r.code, 0);
+    let j = conclusive("huge-rt", |_| {
+        let (r, _) = run_with_config("huge-rt", &config, &[]);
+        let j = r.summary().clone();
+        assert_ne!(r.code, 0, "{j}");
+        // Whatever latched, nothing above the limit reached the plant.
+        assert_torque_kept(&j);
+        match preempted_before(&j, K, &["torque-limit-exceeded"]) {
+            Some(why) => Attempt::Preempted(why),
+            None => Attempt::Conclusive(j),
+        }
+    });
     let f = first_fault(&j);
-    // A random burst of misses on this VM could latch first; then the huge torque is never
-    // gated at all. Either way nothing above the limit reaches the plant.
-    assert_torque_kept(&j);
-    if f["cycle"].as_u64().unwrap_or(0) < k {
-        println!(
-            "INCONCLUSIVE: the run faulted before the injection (machine load): {}",
-            j["faults"]
-        );
-        return;
-    }
     assert_eq!(f["reason"], "torque-limit-exceeded", "{j}");
-    println!(
-        "FAULT huge-rt: {} at cycle {} (injected {k}), detected in cycle {}; max applied {:.3} N m",
-        f["reason"],
-        f["cycle"],
-        f["detected_cycle"],
-        num(&j, "max_abs_torque_nm")
-    );
+    assert!(f["cycle"].as_u64().unwrap_or(0) >= K, "{j}");
+    report_fault(&format!("huge torque in command {K} (realtime)"), &j);
 }
 
 #[test]
 fn when_controller_aborts_expect_controller_dead_and_safe_stop() {
-    for (tag, key) in [
-        ("abort", "controller_abort_at_cycle = 500"),
-        ("exit", "controller_exit_at_cycle = 500"),
+    for (tag, key, how) in [
+        ("abort", "controller_abort_at_cycle", "SIGABRT"),
+        ("exit", "controller_exit_at_cycle", "exit status: 3"),
     ] {
-        let (r, _) = run_with(
-            tag,
-            &format!("[run]\nduration_s = 1.5\n{RELAXED}[fault_injection]\n{key}\n"),
-            &[],
-        );
-        let j = summary(&r);
+        let config = format!("[run]\nduration_s = 1.0\n{RELAXED}[fault_injection]\n{key} = {K}\n");
+        let (r, j) = conclusive(tag, |_| {
+            let (r, _) = run_with_config(tag, &config, &[]);
+            let j = r.summary().clone();
+            assert_torque_kept(&j);
+            match preempted_before(&j, K, &["controller-dead"]) {
+                Some(why) => Attempt::Preempted(why),
+                None => Attempt::Conclusive((r, j)),
+            }
+        });
         assert_eq!(r.code, 1, "{}", r.stderr);
-        assert_torque_kept(&j);
-        if environment_fault_first(
-            &j,
-            &["controller-dead", "deadline-misses", "controller-silent"],
-        ) {
-            continue;
-        }
         let f = first_fault(&j);
-        // controller-dead from waitpid/dead-node detection, or deadline-misses if the
-        // missing commands were counted first.
-        let reason = f["reason"].as_str().unwrap_or("");
+        // Dead-node detection (waitpid / iceoryx2), not a missing sample.
+        assert_eq!(f["reason"], "controller-dead", "{tag}: {j}");
+        assert!(f["cycle"].as_u64().unwrap_or(0) >= K, "{tag}: {j}");
+        // Seen by waitpid ("controller exited: <status>") or, first now and then, by
+        // iceoryx2's dead-node check ("the controller node of this instance is dead").
+        let msg = f["message"].as_str().unwrap_or("");
         assert!(
-            ["controller-dead", "deadline-misses", "controller-silent"].contains(&reason),
+            msg.contains(how) || msg.contains("controller node of this instance is dead"),
             "{tag}: {j}"
         );
-        assert_eq!(j["final_state"], "torque-off", "{j}");
-        println!(
-            "FAULT controller {tag} at cycle 500: {reason} latched for cycle {}, detected in cycle {} \
-             ({} cycles after the first missing command); message: {}",
-            f["cycle"],
-            f["detected_cycle"],
-            delay_cycles(f),
-            f["message"]
-        );
+        assert_eq!(j["final_state"], "torque-off", "{tag}: {j}");
+        report_fault(&format!("controller {tag} at cycle {K}"), &j);
     }
 }
 
 #[test]
 fn when_controller_is_killed_with_sigkill_expect_controller_dead_and_safe_stop() {
-    let inst = unique_instance("kill-ctl");
-    let sup = spawn_rt(&inst, "30", RELAXED, Duration::from_millis(300));
-    let ctl = child_named(sup.pid(), "controller").expect("controller pid");
-    let t_kill = Instant::now();
-    kill(ctl, libc::SIGKILL);
-    let (code, j, stderr) = wait_json(sup);
-    let t_end = t_kill.elapsed();
-    assert_eq!(code, 1, "{stderr}");
-    assert_torque_kept(&j);
-    if environment_fault_first(&j, &["controller-dead"]) {
-        return;
-    }
+    let (inst, code, j, t_end) = conclusive("kill-ctl", |_| {
+        let inst = unique_instance("kill-ctl");
+        let (sup, _cfg) = spawn_rt(&inst, "30", RELAXED, Duration::from_millis(300), &[]);
+        let Some(ctl) = child_named(sup.pid(), "controller") else {
+            return Attempt::Preempted("the controller was gone before the kill".into());
+        };
+        let t_kill = Instant::now();
+        send_signal(ctl, libc::SIGKILL);
+        let r = sup.wait_result();
+        let t_end = t_kill.elapsed();
+        let j = r.summary().clone();
+        assert_torque_kept(&j);
+        match preempted_by_other(&j, &["controller-dead"]) {
+            Some(why) => Attempt::Preempted(why),
+            None => Attempt::Conclusive((inst, r.code, j, t_end)),
+        }
+    });
+    assert_eq!(code, 1, "{j}");
     let f = first_fault(&j);
     assert_eq!(f["reason"], "controller-dead", "{j}");
+    let msg = f["message"].as_str().unwrap_or("");
+    assert!(
+        msg.contains("SIGKILL") || msg.contains("controller node of this instance is dead"),
+        "{j}"
+    );
     assert_eq!(j["final_state"], "torque-off", "{j}");
-    assert_torque_kept(&j);
+    report_fault("controller kill -9", &j);
     println!(
-        "FAULT controller kill -9: controller-dead latched for cycle {} (first command missing), \
-         detected in cycle {}: {} cycles; supervisor exited {:.0} ms after the kill (incl. the \
-         500 ms safe stop)",
-        f["cycle"],
-        f["detected_cycle"],
-        delay_cycles(f),
+        "FAULT controller kill -9: supervisor exited {:.0} ms after the kill (incl. the 500 ms \
+         safe stop)",
         t_end.as_secs_f64() * 1e3
     );
     assert!(stack_processes(&inst).is_empty(), "processes left");
@@ -330,217 +227,392 @@ fn when_controller_is_killed_with_sigkill_expect_controller_dead_and_safe_stop()
 
 #[test]
 fn when_plant_is_killed_expect_plant_dead_and_every_process_stopped() {
-    let inst = unique_instance("kill-plant");
-    let sup = spawn_rt(&inst, "30", RELAXED, Duration::from_millis(300));
-    let sup_pid = sup.pid();
-    let plant = child_named(sup_pid, "plant_sim").expect("plant pid");
-    let ctl = child_named(sup_pid, "controller").expect("controller pid");
-    let t_kill = Instant::now();
-    kill(plant, libc::SIGKILL);
-    let (code, j, stderr) = wait_json(sup);
-    let t_end = t_kill.elapsed();
-    assert_ne!(code, 0, "{stderr}");
-    assert_torque_kept(&j);
-    assert!(
-        eventually(Duration::from_secs(5), || !alive(ctl)),
-        "controller left running"
-    );
+    let (inst, code, j, t_end) = conclusive("kill-plant", |_| {
+        let inst = unique_instance("kill-plant");
+        let (sup, _cfg) = spawn_rt(&inst, "30", RELAXED, Duration::from_millis(300), &[]);
+        let sup_pid = sup.pid();
+        let (Some(plant), Some(ctl)) = (
+            child_named(sup_pid, "plant_sim"),
+            child_named(sup_pid, "controller"),
+        ) else {
+            return Attempt::Preempted("a process was gone before the kill".into());
+        };
+        let t_kill = Instant::now();
+        send_signal(plant, libc::SIGKILL);
+        let r = sup.wait_result();
+        let t_end = t_kill.elapsed();
+        let j = r.summary().clone();
+        assert_torque_kept(&j);
+        assert!(
+            eventually(Duration::from_secs(5), || !alive(ctl)),
+            "controller left running"
+        );
+        match preempted_by_other(&j, &["plant-dead"]) {
+            Some(why) => Attempt::Preempted(why),
+            None => Attempt::Conclusive((inst, r.code, j, t_end)),
+        }
+    });
+    assert_eq!(code, 1, "{j}");
+    assert_eq!(first_fault(&j)["reason"], "plant-dead", "{j}");
+    assert_eq!(j["final_state"], "torque-off", "{j}");
     assert!(stack_processes(&inst).is_empty(), "processes left");
-    if environment_fault_first(&j, &["plant-dead"]) {
-        return;
-    }
-    let f = first_fault(&j);
+    report_fault("plant kill -9", &j);
     println!(
-        "FAULT plant kill -9: plant-dead latched for cycle {}, detected in cycle {}: {} cycles; \
-         supervisor and controller gone {:.0} ms after the kill",
-        f["cycle"],
-        f["detected_cycle"],
-        delay_cycles(f),
+        "FAULT plant kill -9: supervisor and controller gone {:.0} ms after the kill",
         t_end.as_secs_f64() * 1e3
     );
-    assert!(stack_processes(&inst).is_empty(), "processes left");
 }
 
 #[test]
 fn when_plant_stops_publishing_expect_plant_dead_latched() {
-    let k = 500;
-    let (r, _) = run_with(
-        "plant-mute",
-        &format!(
-            "[run]\nduration_s = 1.5\n{RELAXED}[fault_injection]\nplant_stop_publishing_at_cycle = {k}\n"
-        ),
-        &[],
+    let config = format!(
+        "[run]\nduration_s = 1.0\n{RELAXED}[fault_injection]\nplant_stop_publishing_at_cycle = {K}\n"
     );
-    let j = summary(&r);
-    assert_ne!(r.code, 0);
-    assert_torque_kept(&j);
-    if environment_fault_first(&j, &["plant-dead", "deadline-misses"]) {
-        return;
-    }
+    let j = conclusive("plant-mute", |_| {
+        let (r, _) = run_with_config("plant-mute", &config, &[]);
+        let j = r.summary().clone();
+        assert_ne!(r.code, 0, "{j}");
+        assert_torque_kept(&j);
+        match preempted_before(&j, K, &["plant-dead"]) {
+            Some(why) => Attempt::Preempted(why),
+            None => Attempt::Conclusive(j),
+        }
+    });
     let f = first_fault(&j);
-    let reason = f["reason"].as_str().unwrap_or("");
+    assert_eq!(f["reason"], "plant-dead", "{j}");
+    assert_eq!(j["final_state"], "torque-off", "{j}");
     let det = f["detected_cycle"].as_i64().unwrap_or(-1);
+    report_fault(&format!("plant stops publishing at cycle {K}"), &j);
     println!(
-        "FAULT plant stops publishing at cycle {k}: {reason} latched for cycle {}, detected in \
-         cycle {det}: {} cycles after the last sample (safety.sensor_timeout_ms = 50)",
-        f["cycle"],
-        det - k as i64
+        "FAULT plant stops publishing at cycle {K}: detected in cycle {det}, {} cycles after the \
+         last sample (safety.sensor_timeout_ms = 50)",
+        det - K as i64
     );
+}
+
+/// The number after `key` in `line`.
+fn number_after(line: &str, key: &str) -> Option<u64> {
+    let i = line.find(key)? + key.len();
+    line[i..]
+        .trim_start()
+        .split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The number just before `key` in `line` ("313 torques applied").
+fn number_before(line: &str, key: &str) -> Option<u64> {
+    let i = line.find(key)?;
+    line[..i].split_whitespace().last()?.parse().ok()
 }
 
 #[test]
 fn when_supervisor_hangs_then_is_killed_expect_plant_watchdog_and_no_process_left() {
-    let inst = unique_instance("kill-sup");
-    let sup = spawn_rt(&inst, "30", "", Duration::from_millis(300));
-    let sup_pid = sup.pid();
-    let kids = children_of(sup_pid);
-    // A hung supervisor (SIGSTOP): no gated torque reaches the plant, its watchdog must turn
-    // the torque off by itself after plant.watchdog_periods periods.
-    kill(sup_pid, libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(300));
-    // Then killed with -9: PR_SET_PDEATHSIG stops the children.
-    let t_kill = Instant::now();
-    kill(sup_pid, libc::SIGKILL);
-    let mut sup = sup;
-    let mut child = sup.child.take().expect("child");
-    let mut stderr = String::new();
-    if let Some(mut e) = child.stderr.take() {
-        let _ = e.read_to_string(&mut stderr); // EOF once every child closed it
-    }
-    let _ = child.wait();
-    for k in &kids {
-        assert!(
-            eventually(Duration::from_secs(5), || !alive(*k)),
-            "child {k} survived the supervisor"
-        );
-    }
-    let gone = t_kill.elapsed();
-    assert!(stack_processes(&inst).is_empty(), "processes left");
-    let line = stderr
-        .lines()
-        .find(|l| l.contains("plant done"))
-        .unwrap_or_else(|| panic!("no plant report in stderr: {stderr}"));
-    assert!(line.contains("watchdog tripped at cycle"), "{line}");
-    let num_after = |key: &str| -> Option<u64> {
-        let i = line.find(key)? + key.len();
-        line[i..]
-            .trim_start()
-            .split(|c: char| !c.is_ascii_digit())
-            .next()?
-            .parse()
-            .ok()
+    // The subject is the plant's watchdog (default 30 periods): only the gate is relaxed.
+    let (line, gone) = conclusive("kill-sup", |_| {
+        let inst = unique_instance("kill-sup");
+        let (sup, _cfg) = spawn_rt(&inst, "30", RELAXED_GATE, Duration::from_millis(300), &[]);
+        let sup_pid = sup.pid();
+        let kids = children_of(sup_pid);
+        // A hung supervisor (SIGSTOP): no gated torque reaches the plant, its watchdog must
+        // turn the torque off by itself after plant.watchdog_periods periods.
+        send_signal(sup_pid, libc::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(300));
+        // Then killed with -9: PR_SET_PDEATHSIG stops the children.
+        let t_kill = Instant::now();
+        send_signal(sup_pid, libc::SIGKILL);
+        let mut sup = sup;
+        let mut child = sup.child.take().expect("child");
+        let mut stderr = String::new();
+        if let Some(mut e) = child.stderr.take() {
+            let _ = e.read_to_string(&mut stderr); // EOF once every child closed it
+        }
+        let _ = child.wait();
+        for k in &kids {
+            assert!(
+                eventually(Duration::from_secs(5), || !alive(*k)),
+                "child {k} survived the supervisor"
+            );
+        }
+        let gone = t_kill.elapsed();
+        assert!(stack_processes(&inst).is_empty(), "processes left");
+        let line = stderr
+            .lines()
+            .find(|l| l.contains("plant done"))
+            .unwrap_or_else(|| panic!("no plant report in stderr: {stderr}"))
+            .to_owned();
+        if line.contains("watchdog tripped at cycle") {
+            Attempt::Conclusive((line, gone))
+        } else {
+            // The stack stopped before the hang (a fault of its own): no watchdog to see.
+            Attempt::Preempted(format!("no watchdog trip: {line}; stderr: {stderr}"))
+        }
+    });
+    let trip = number_after(&line, "watchdog tripped at cycle");
+    let applied = number_before(&line, "torques applied");
+    let (Some(trip), Some(applied)) = (trip, applied) else {
+        panic!("no watchdog trip or torque count in: {line}");
     };
-    let trip = num_after("watchdog tripped at cycle");
-    assert!(trip.is_some(), "{line}");
     println!(
-        "FAULT supervisor hung (SIGSTOP): plant watchdog tripped at cycle {trip:?} \
-         (plant.watchdog_periods = 30 periods after its last fresh torque, torque off from then \
-         on); after kill -9 every child gone within {:.0} ms. plant: {line}",
+        "FAULT supervisor hung (SIGSTOP about cycle 300): plant watchdog tripped at cycle {trip}, \
+         {} periods after the last of {applied} torques applied (plant.watchdog_periods = 30), \
+         torque off from then on; after kill -9 every child gone within {:.0} ms",
+        trip as i64 - applied as i64,
         gone.as_secs_f64() * 1e3
     );
 }
 
 #[test]
 fn when_controller_stalls_once_expect_misses_counted_and_no_fault() {
-    let k = 500;
-    let (r, _) = run_with(
-        "stall-short",
-        &format!(
-            "[run]\nduration_s = 1.5\n{RELAXED}\
-             [fault_injection]\ncontroller_stall_at_cycle = {k}\ncontroller_stall_ms = 5\n"
-        ),
-        &[],
+    // The subject is the miss monitor, with the same settings as the long stall below: the
+    // default deadline (500 us) and a run of 50 misses. A 5 ms stall misses about 5 cycles.
+    let config = format!(
+        "[run]\nduration_s = 1.0\n{STALL_MONITORS}[fault_injection]\n\
+         controller_stall_at_cycle = {K}\ncontroller_stall_ms = 5\n"
     );
-    let j = summary(&r);
-    let misses = j["deadline_misses"].as_u64().unwrap();
-    assert!(misses > 0, "{j}");
-    // The stall itself must not latch the miss monitor. (A debug build on a loaded VM can
-    // fault for its own reasons, e.g. stale samples destabilising the loop: reported, not
-    // hidden.)
-    let faults = j["faults"].as_array().unwrap();
-    for f in faults {
-        assert_ne!(f["reason"], "deadline-misses", "{j}");
-    }
-    if faults.is_empty() {
-        assert_eq!(r.code, 0, "{}", r.stderr);
-        assert_eq!(j["final_state"], "finished");
-    }
+    let (r, j) = conclusive("stall-short", |_| {
+        let (r, _) = run_with_config("stall-short", &config, &[]);
+        let j = r.summary().clone();
+        assert_torque_kept(&j);
+        match preempted_before(&j, K, &[]) {
+            Some(why) => Attempt::Preempted(why),
+            None => Attempt::Conclusive((r, j)),
+        }
+    });
+    let misses = j["deadline_misses"].as_u64().unwrap_or(0);
+    assert!(misses > 0, "the stall was not counted: {j}");
+    // A single stall latches nothing: the run ends normally.
+    assert_eq!(fault_reasons(&j), Vec::<String>::new(), "{j}");
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(j["final_state"], "finished", "{j}");
     println!(
-        "FAULT controller stall 5 ms at cycle {k}: {misses} cycles late or missed ({} late, {} \
-         missed), no deadline-misses fault; other faults: {}",
-        j["cycles_late"], j["cycles_missed"], j["faults"]
+        "FAULT controller stall 5 ms at cycle {K} (deadline 500 us, 50 consecutive misses): \
+         {misses} cycles late or missed ({} late, {} missed), no fault, exit 0",
+        j["cycles_late"], j["cycles_missed"]
     );
 }
 
 #[test]
 fn when_controller_stalls_past_the_miss_limit_expect_deadline_misses_latched() {
-    let k = 500;
-    let (r, _) = run_with(
-        "stall-long",
-        &format!(
-            "[run]\nduration_s = 1.5\n[safety]\nmax_consecutive_misses = 50\ndeadline_us = 5000\n\
-             controller_timeout_ms = 500\n[plant]\nwatchdog_periods = 200\n\
-             [fault_injection]\ncontroller_stall_at_cycle = {k}\ncontroller_stall_ms = 100\n"
-        ),
-        &[],
+    let config = format!(
+        "[run]\nduration_s = 1.0\n{STALL_MONITORS}[fault_injection]\n\
+         controller_stall_at_cycle = {K}\ncontroller_stall_ms = 100\n"
     );
-    let j = summary(&r);
+    let (r, j) = conclusive("stall-long", |_| {
+        let (r, _) = run_with_config("stall-long", &config, &[]);
+        let j = r.summary().clone();
+        assert_torque_kept(&j);
+        match preempted_before(&j, K, &["deadline-misses"]) {
+            Some(why) => Attempt::Preempted(why),
+            None => Attempt::Conclusive((r, j)),
+        }
+    });
     assert_eq!(r.code, 1, "{}", r.stderr);
-    assert_torque_kept(&j);
-    if environment_fault_first(&j, &["deadline-misses"]) {
-        return;
-    }
     let f = first_fault(&j);
     assert_eq!(f["reason"], "deadline-misses", "{j}");
-    assert_torque_kept(&j);
+    assert!(f["cycle"].as_u64().unwrap_or(0) >= K, "{j}");
     let det = f["detected_cycle"].as_i64().unwrap_or(-1);
+    report_fault(
+        &format!("controller stall 100 ms at cycle {K} (deadline 500 us, 50 consecutive misses)"),
+        &j,
+    );
     println!(
-        "FAULT controller stall 100 ms at cycle {k} (max_consecutive_misses = 50, deadline 5 ms): \
-         deadline-misses latched for cycle {}, detected in cycle {det}: {} cycles after the stall began",
-        f["cycle"],
-        det - k as i64
+        "FAULT controller stall 100 ms: detected in cycle {det}, {} cycles after the stall began",
+        det - K as i64
     );
 }
 
 #[test]
 fn when_recorder_stalls_expect_run_unaffected_and_log_readable() {
-    let out = std::env::temp_dir().join(format!("delta-faults-{}-rec.mcap", std::process::id()));
-    let out_s = out.display().to_string();
-    let (r, _) = run_with(
-        "rec-stall",
-        &format!(
-            "[run]\nduration_s = 2.0\n{RELAXED}[fault_injection]\nrecorder_stall_at_cycle = 500\nrecorder_stall_ms = 500\n"
-        ),
-        &["--record", &out_s],
+    let log = TempFile::new("rec-stall", "mcap");
+    let log_s = log.path_str();
+    let config = format!(
+        "[run]\nduration_s = 1.5\n{RELAXED}[fault_injection]\nrecorder_stall_at_cycle = {K}\n\
+         recorder_stall_ms = 500\n"
     );
-    let j = summary(&r);
+    let (r, j) = conclusive("rec-stall", |_| {
+        let (r, _) = run_with_config("rec-stall", &config, &["--record", &log_s]);
+        let j = r.summary().clone();
+        assert_torque_kept(&j);
+        match preempted_before(&j, K, &[]) {
+            Some(why) => Attempt::Preempted(why),
+            None => Attempt::Conclusive((r, j)),
+        }
+    });
     // The control loop does not wait for the recorder (realtime publishers discard).
-    let clean = j["faults"].as_array().unwrap().is_empty();
+    assert_eq!(fault_reasons(&j), Vec::<String>::new(), "{j}");
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let rep = recorder_report(log.path());
+    assert_eq!(rep["complete"], true, "{rep}");
     println!(
-        "FAULT recorder stall 500 ms at cycle 500: run {} , {} deadline misses, exit {}",
-        if clean { "clean" } else { "faulted" },
+        "FAULT recorder stall 500 ms at cycle {K}: run clean, {} deadline misses, exit 0; log: \
+         complete {}, {} controller states, recorder lost {}",
         j["deadline_misses"],
-        r.code
+        rep["complete"],
+        rep["topics"]["/delta/controller_state"]["count"],
+        rep["recorder_lost"]
     );
-    if clean {
-        assert_eq!(r.code, 0, "{}", r.stderr);
-    } else {
-        // A loaded VM may fault a realtime run for its own reasons; never the recorder.
-        assert_ne!(j["faults"][0]["reason"], "recorder-dead", "{j}");
-        println!("  (fault not caused by the recorder: {})", j["faults"]);
-    }
-    let rep = std::process::Command::new(bin("recorder"))
-        .args(["report", "--json", &out_s])
+}
+
+/// What a realtime run whose recorder was killed with -9 left.
+struct RecorderKill {
+    run: RunResult,
+    summary: Value,
+    /// From the supervisor's start to the kill.
+    kill_after: Duration,
+    /// `recorder recover` stdout.
+    recover_out: String,
+    /// `recorder report` of the recovered log.
+    recovered: Value,
+}
+
+/// A 2.5 s realtime run recording to a temp file; the recorder is killed with -9 about 0.8 s
+/// after T0, the run goes on; then `recorder recover` repairs the log.
+fn recorder_kill_run(tag: &str, config: &str) -> Attempt<RecorderKill> {
+    let dir = TempFile::new(tag, "d");
+    std::fs::create_dir_all(dir.path()).expect("temp dir");
+    let log = dir.path().join("run.mcap");
+    let fixed = dir.path().join("fixed.mcap");
+    let inst = unique_instance(tag);
+    let t_start = Instant::now();
+    let log_s = log.display().to_string();
+    let (sup, _cfg) = spawn_rt(
+        &inst,
+        "2.5",
+        config,
+        Duration::from_millis(800),
+        &["--record", &log_s],
+    );
+    let Some(rec) = child_named(sup.pid(), "recorder") else {
+        let r = sup.wait_result();
+        return Attempt::Preempted(format!(
+            "the recorder was gone before the kill: exit {}, faults {}, stderr: {}",
+            r.code,
+            r.json.as_ref().map_or(Value::Null, |j| j["faults"].clone()),
+            r.stderr
+        ));
+    };
+    let kill_after = t_start.elapsed();
+    send_signal(rec, libc::SIGKILL);
+    let run = sup.wait_result();
+    let summary = run.summary().clone();
+    assert_torque_kept(&summary);
+    let out = std::process::Command::new(bin("recorder"))
+        .arg("recover")
+        .arg(&log)
+        .arg(&fixed)
         .output()
-        .expect("recorder report");
+        .expect("run recorder recover");
     assert!(
-        rep.status.success(),
-        "{}",
-        String::from_utf8_lossy(&rep.stderr)
+        out.status.success(),
+        "recover failed: {}",
+        String::from_utf8_lossy(&out.stderr)
     );
-    let rj: Value = serde_json::from_slice(&rep.stdout).expect("report JSON");
-    println!("recorder report after the stall: {}", rj);
-    let _ = std::fs::remove_file(&out);
+    let recover_out = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .next()
+        .unwrap_or("")
+        .to_owned();
+    let recovered = recorder_report(&fixed);
+    let _ = std::fs::remove_dir_all(dir.path());
+    // `recorder-failed`: the recorder's death recorded, not latched (`recorder.required` off);
+    // `recorder-dead`: latched (the supervisor before that change, or `recorder.required`).
+    if let Some(why) = preempted_by_other(&summary, &["recorder-failed", "recorder-dead"]) {
+        return Attempt::Preempted(why);
+    }
+    Attempt::Conclusive(RecorderKill {
+        run,
+        summary,
+        kill_after,
+        recover_out,
+        recovered,
+    })
+}
+
+#[test]
+fn when_recorder_is_killed_in_realtime_expect_log_recoverable_up_to_the_kill() {
+    let k = conclusive("rec-kill-log", |_| {
+        recorder_kill_run("rec-kill-log", RELAXED)
+    });
+    let rep = &k.recovered;
+    assert_eq!(rep["complete"], true, "{rep}");
+    let states = rep["topics"]["/delta/controller_state"]["count"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(states > 0, "nothing recovered: {rep}");
+    assert!(k.recover_out.contains("recovered"), "{}", k.recover_out);
+    // The log ends at the kill: it holds fewer cycles than the run completed.
+    let completed = k.summary["cycles_completed"].as_u64().unwrap_or(0);
+    let logged = rep["cycles"].as_u64().unwrap_or(0);
+    assert!(
+        logged <= completed,
+        "log {logged} vs run {completed}: {rep}"
+    );
+    println!(
+        "FAULT recorder kill -9 ({:.0} ms after the supervisor's start, about 800 ms after T0): \
+         `recorder recover`: {}; recovered log: {logged} cycles ({:.3} s of run time), {states} \
+         controller states, gaps {}, recorder lost {}; the run: {completed} cycles completed, \
+         first fault {} for cycle {}, exit {}",
+        k.kill_after.as_secs_f64() * 1e3,
+        k.recover_out,
+        rep["duration_s"].as_f64().unwrap_or(f64::NAN),
+        rep["topics"]["/delta/controller_state"]["gaps"],
+        rep["recorder_lost"],
+        first_fault(&k.summary)["reason"],
+        first_fault(&k.summary)["cycle"],
+        k.run.code
+    );
+}
+
+/// A recorder death with `recorder.required` off (the default) latches no fault: the control
+/// loop goes on to the end, and the run exits 1 with a `recorder-failed` entry (code 0, the
+/// cycle from which the log is missing) in its summary.
+#[test]
+fn when_recorder_is_killed_in_realtime_expect_control_loop_to_go_on_and_exit_1() {
+    let k = conclusive("rec-kill-run", |_| {
+        recorder_kill_run("rec-kill-run", RELAXED)
+    });
+    let j = &k.summary;
+    // Nothing latched: the only entry is the recorder's failure, which has no fault code.
+    assert_eq!(fault_reasons(j), vec!["recorder-failed".to_string()], "{j}");
+    assert_eq!(first_fault(j)["code"], 0, "{j}");
+    // The loop ran to the end of the run, well past the kill (realtime cycles missed by the
+    // machine are not completed, so `cycles_completed` may be a little below `cycles`).
+    assert_eq!(j["final_state"], "finished", "{j}");
+    let lost_at = first_fault(j)["cycle"].as_u64().unwrap_or(u64::MAX);
+    let completed = j["cycles_completed"].as_u64().unwrap_or(0);
+    assert!(completed > lost_at + 1000, "{j}");
+    assert_eq!(k.run.code, 1, "{}", k.run.stderr);
+    println!(
+        "FAULT recorder kill -9: no fault latched, the run went on: {} of {} cycles completed, \
+         {} deadline misses, exit 1 with recorder-failed (log missing from cycle {}: {})",
+        j["cycles_completed"],
+        j["cycles"],
+        j["deadline_misses"],
+        first_fault(j)["cycle"],
+        first_fault(j)["message"]
+    );
+}
+
+/// With `recorder.required = true` the log is part of the run's purpose: the recorder's death
+/// latches `recorder-dead` and stops the robot (safe stop).
+#[test]
+fn when_a_required_recorder_is_killed_expect_recorder_dead_latched_and_safe_stop() {
+    let config = format!("{RELAXED}[recorder]\nrequired = true\n");
+    let k = conclusive("rec-kill-req", |_| {
+        recorder_kill_run("rec-kill-req", &config)
+    });
+    let j = &k.summary;
+    assert_eq!(first_fault(j)["reason"], "recorder-dead", "{j}");
+    assert_ne!(j["final_state"], "finished", "{j}");
+    assert_eq!(k.run.code, 1, "{}", k.run.stderr);
+    let f = first_fault(j);
+    println!(
+        "FAULT required recorder kill -9: recorder-dead latched for cycle {}, detected in cycle \
+         {}, final state {}, exit 1",
+        f["cycle"], f["detected_cycle"], j["final_state"]
+    );
 }
 
 #[test]
@@ -563,9 +635,9 @@ fn when_a_whole_stack_is_killed_with_sigkill_expect_restart_on_same_instance() {
     std::thread::sleep(Duration::from_millis(500));
     let kids = children_of(pid);
     for k in &kids {
-        kill(*k, libc::SIGKILL);
+        send_signal(*k, libc::SIGKILL);
     }
-    kill(pid, libc::SIGKILL);
+    send_signal(pid, libc::SIGKILL);
     drop(sup);
     for k in &kids {
         assert!(eventually(Duration::from_secs(5), || !alive(*k)));
@@ -582,10 +654,24 @@ fn when_a_whole_stack_is_killed_with_sigkill_expect_restart_on_same_instance() {
         "--json",
     ]);
     assert_eq!(again.code, 0, "{}", again.stderr);
-    let j = again.json.expect("JSON");
+    let j = again.summary();
     assert_eq!(j["cycles_completed"], 500);
     println!(
         "FAULT whole stack kill -9: restart on the same instance succeeded, {:.0} ms for a 0.5 s lockstep run",
         t.elapsed().as_secs_f64() * 1e3
     );
+}
+
+#[test]
+fn when_number_after_parses_a_log_line_expect_the_number() {
+    assert_eq!(
+        number_after("plant done: watchdog tripped at cycle 361, x", "at cycle"),
+        Some(361)
+    );
+    assert_eq!(number_after("nothing", "at cycle"), None);
+    assert_eq!(
+        number_before("614 periods, 313 torques applied, 0", "torques applied"),
+        Some(313)
+    );
+    assert_eq!(number_before("torques applied", "torques applied"), None);
 }
