@@ -254,19 +254,8 @@ pub fn run(args: &[&str]) -> RunResult {
 /// EXTRA`: returns the result and the instance name.
 pub fn run_with_config(tag: &str, config: &str, extra: &[&str]) -> (RunResult, String) {
     let inst = unique_instance(tag);
-    let cfg = config_file(tag, config);
-    let cfg_s = cfg.path_str();
-    let mut args = vec![
-        "run",
-        "--allow-fault-injection",
-        "--config",
-        &cfg_s,
-        "--instance",
-        &inst,
-        "--json",
-    ];
-    args.extend_from_slice(extra);
-    (run(&args), inst)
+    let (sup, _cfg) = spawn_with_config(&inst, config, extra);
+    (sup.wait_result(), inst)
 }
 
 /// `supervisor run --config <config> --instance <instance> --json EXTRA`, not waited for.

@@ -6,8 +6,9 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
 
-use delta_tests::{Supervisor, bin, children_of, eventually, run, unique_instance};
-use serde_json::Value;
+use delta_tests::{
+    Supervisor, bin, children_of, eventually, recorder_report, run, unique_instance,
+};
 
 struct TempDir(PathBuf);
 
@@ -24,21 +25,6 @@ impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
     }
-}
-
-fn report_json(path: &std::path::Path) -> Value {
-    let out = Command::new(bin("recorder"))
-        .arg("report")
-        .arg("--json")
-        .arg(path)
-        .output()
-        .expect("run recorder report");
-    assert!(
-        out.status.success(),
-        "report failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("one JSON object")
 }
 
 #[test]
@@ -63,7 +49,7 @@ fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_sum
     let cycles = summary["cycles"].as_u64().expect("cycles");
     assert_eq!(cycles, 2000);
 
-    let rep = report_json(&log);
+    let rep = recorder_report(&log);
     assert_eq!(rep["complete"], true);
     assert_eq!(rep["cycles"], cycles);
     for topic in [
@@ -147,7 +133,7 @@ fn when_recorder_is_killed_mid_run_expect_recover_to_repair_the_log() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("recovered"));
-    let rep = report_json(&fixed);
+    let rep = recorder_report(&fixed);
     assert_eq!(rep["complete"], true);
     let n = rep["topics"]["/delta/controller_state"]["count"]
         .as_u64()
@@ -180,7 +166,7 @@ fn when_run_names_no_record_path_expect_a_log_under_runs_named_by_date_controlle
     assert_eq!(logs.len(), 1, "{logs:?}");
     let name = logs[0].file_name().and_then(|n| n.to_str()).unwrap_or("");
     assert!(name.ends_with("-st-smc-nominal.mcap"), "{name}");
-    let rep = report_json(&logs[0]);
+    let rep = recorder_report(&logs[0]);
     assert_eq!(rep["topics"]["/delta/controller_state"]["count"], 200);
 }
 
