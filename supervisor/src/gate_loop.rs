@@ -798,7 +798,13 @@ pub fn run_lockstep(
                         if gk.mode == SupervisorMode::Running {
                             gk.publish_state(cmd.seq);
                         }
-                        k = cmd.seq + 1;
+                        // A refused command (fault latched) leaves sample k unanswered, and
+                        // the lockstep plant waits for torque k: the safe stop answers it.
+                        k = if gk.mode == SupervisorMode::Running {
+                            cmd.seq + 1
+                        } else {
+                            cmd.seq
+                        };
                     }
                     Ok(None) => {}
                     Err(()) => {
@@ -819,17 +825,24 @@ pub fn run_lockstep(
                 // Answer sensor sample k; keep draining the controller's output.
                 while let Ok(Some(_)) = ports.torque_cmd.subscriber.receive() {}
                 gk.drain_states();
-                let mut tracker = gk.sensor_tracker;
-                let got = receive_seq(
-                    &ports.sensor.subscriber,
-                    &ports.sensor_ready.port,
-                    k,
-                    |s| s.seq,
-                    &mut tracker,
-                    LOCKSTEP_SPIN_NS,
-                    slice_ns,
-                );
-                gk.sensor_tracker = tracker;
+                let got = match gk.last_sensor {
+                    // Sample k already drained (e.g. with the command that latched the fault).
+                    Some(s) if s.seq >= k => Ok(None),
+                    _ => {
+                        let mut tracker = gk.sensor_tracker;
+                        let got = receive_seq(
+                            &ports.sensor.subscriber,
+                            &ports.sensor_ready.port,
+                            k,
+                            |s| s.seq,
+                            &mut tracker,
+                            LOCKSTEP_SPIN_NS,
+                            slice_ns,
+                        );
+                        gk.sensor_tracker = tracker;
+                        got
+                    }
+                };
                 let s = match (got, gk.last_sensor) {
                     (Ok(Some(s)), _) => {
                         gk.prev_sensor = gk.last_sensor;

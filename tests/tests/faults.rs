@@ -126,8 +126,9 @@ fn when_controller_emits_nan_expect_fault_at_that_cycle_and_torque_kept() {
         let f = first_fault(j);
         assert_eq!(f["reason"], reason, "{tag}: {j}");
         assert_eq!(f["cycle"], K, "{tag}: {j}");
-        let fin = j["final_state"].as_str().unwrap_or("");
-        assert!(fin == "torque-off" || fin == "safe-stop", "{tag}: {j}");
+        // The safe stop runs its course (the refused command's sample is answered with the
+        // first safe-stop torque; the lockstep plant waits for it) and ends in torque off.
+        assert_eq!(j["final_state"], "torque-off", "{tag}: {j}");
         assert_torque_kept(j);
         report_fault(&format!("{tag} in command {K} (lockstep)"), j);
     }
