@@ -287,6 +287,27 @@ impl<'a> Gatekeeper<'a> {
         self.publish_state(cycle);
     }
 
+    /// SIGINT/SIGTERM: the run is marked stopped, an event says why, and the stop is latched
+    /// like a fault (first fault wins; a stop request goes to torque off at once).
+    fn on_stop_request(&mut self, cycle: u64) {
+        self.out.stopped = true;
+        self.event(
+            cycle,
+            EventKind::StopRequested,
+            0,
+            NO_JOINT,
+            0.0,
+            "SIGINT/SIGTERM",
+        );
+        self.latch(
+            cycle,
+            FaultReason::StopRequested,
+            NO_JOINT,
+            0.0,
+            "stop requested".into(),
+        );
+    }
+
     /// A process of the stack died. The recorder's death does not touch the control loop
     /// unless `recorder.required` (the run then ends with `recorder-failed`, see `run`).
     fn on_death(&mut self, cycle: u64, death: ProcessDeath) {
@@ -683,23 +704,7 @@ pub fn run_realtime(
             gk.on_death(c, death);
         }
         if delta_ipc::signal::stop_requested() {
-            let c = gk.next_cycle;
-            gk.out.stopped = true;
-            gk.event(
-                c,
-                EventKind::StopRequested,
-                0,
-                NO_JOINT,
-                0.0,
-                "SIGINT/SIGTERM",
-            );
-            gk.latch(
-                c,
-                FaultReason::StopRequested,
-                NO_JOINT,
-                0.0,
-                "stop requested".into(),
-            );
+            gk.on_stop_request(gk.next_cycle);
         }
 
         match gk.mode {
@@ -876,22 +881,7 @@ pub fn run_lockstep(
             gk.on_death(k, death);
         }
         if delta_ipc::signal::stop_requested() && gk.out.fault.is_none() {
-            gk.out.stopped = true;
-            gk.event(
-                k,
-                EventKind::StopRequested,
-                0,
-                NO_JOINT,
-                0.0,
-                "SIGINT/SIGTERM",
-            );
-            gk.latch(
-                k,
-                FaultReason::StopRequested,
-                NO_JOINT,
-                0.0,
-                "stop requested".into(),
-            );
+            gk.on_stop_request(k);
         }
     }
     gk.out.loop_allocations = delta_ipc::alloc_count::disarm_steady();

@@ -480,3 +480,41 @@ pub fn recorder_report(path: &Path) -> Value {
     );
     serde_json::from_slice(&out.stdout).expect("one JSON object from recorder report")
 }
+
+/// `recorder recover IN OUT`; panics with stderr when it fails; returns its stdout.
+pub fn recorder_recover(log: &Path, fixed: &Path) -> String {
+    let out = Command::new(bin("recorder"))
+        .arg("recover")
+        .arg(log)
+        .arg(fixed)
+        .output()
+        .expect("run recorder recover");
+    assert!(
+        out.status.success(),
+        "recover failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A one-hour lockstep `supervisor run --json` on `instance`, returned once its children
+/// (plant and controller at least) are up: a stack that is surely still running whatever the
+/// machine's speed, for the tests that signal, kill or duplicate it.
+pub fn spawn_long_lockstep(instance: &str) -> Supervisor {
+    let sup = Supervisor::spawn(&[
+        "run",
+        "--clock",
+        "lockstep",
+        "--duration-s",
+        "3600",
+        "--instance",
+        instance,
+        "--json",
+    ]);
+    let pid = sup.pid();
+    assert!(
+        eventually(Duration::from_secs(20), || children_of(pid).len() >= 2),
+        "the stack's children did not start"
+    );
+    sup
+}

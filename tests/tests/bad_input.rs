@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use delta_tests::{
-    Supervisor, alive, children_of, config_file, eventually, run, stack_processes, unique_instance,
+    alive, config_file, eventually, run, spawn_long_lockstep, stack_processes, unique_instance,
 };
 
 /// Runs `supervisor run --config <text> --instance I` and checks the refusal.
@@ -98,20 +98,8 @@ fn when_cli_values_are_bad_expect_exit_2_and_a_message() {
 #[test]
 fn when_a_second_stack_uses_a_running_instance_expect_exit_2_and_first_unharmed() {
     let inst = unique_instance("dup");
-    let first = Supervisor::spawn(&[
-        "run",
-        "--clock",
-        "lockstep",
-        "--duration-s",
-        "3600",
-        "--instance",
-        &inst,
-        "--json",
-    ]);
+    let first = spawn_long_lockstep(&inst);
     let pid = first.pid();
-    assert!(eventually(Duration::from_secs(20), || children_of(pid)
-        .len()
-        >= 2));
     std::thread::sleep(Duration::from_millis(300));
     let before: Vec<u32> = stack_processes(&inst);
 

@@ -15,10 +15,10 @@ use std::io::Read;
 use std::time::{Duration, Instant};
 
 use delta_tests::{
-    Attempt, RunResult, Supervisor, TempFile, alive, assert_torque_kept, bin, child_named,
-    children_of, conclusive, eventually, fault_reasons, first_fault, preempted_before,
-    preempted_by_other, recorder_report, report_fault, run, run_with_config, send_signal,
-    spawn_with_config, stack_processes, unique_instance,
+    Attempt, RunResult, Supervisor, TempFile, alive, assert_torque_kept, child_named, children_of,
+    conclusive, eventually, fault_reasons, first_fault, preempted_before, preempted_by_other,
+    recorder_recover, recorder_report, report_fault, run, run_with_config, send_signal,
+    spawn_long_lockstep, spawn_with_config, stack_processes, unique_instance,
 };
 use serde_json::Value;
 
@@ -499,18 +499,7 @@ fn recorder_kill_run(tag: &str, config: &str) -> Attempt<RecorderKill> {
     let run = sup.wait_result();
     let summary = run.summary().clone();
     assert_torque_kept(&summary);
-    let out = std::process::Command::new(bin("recorder"))
-        .arg("recover")
-        .arg(&log)
-        .arg(&fixed)
-        .output()
-        .expect("run recorder recover");
-    assert!(
-        out.status.success(),
-        "recover failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let recover_out = String::from_utf8_lossy(&out.stdout)
+    let recover_out = recorder_recover(&log, &fixed)
         .lines()
         .next()
         .unwrap_or("")
@@ -619,20 +608,8 @@ fn when_a_required_recorder_is_killed_expect_recorder_dead_latched_and_safe_stop
 #[test]
 fn when_a_whole_stack_is_killed_with_sigkill_expect_restart_on_same_instance() {
     let inst = unique_instance("restart");
-    let sup = Supervisor::spawn(&[
-        "run",
-        "--clock",
-        "lockstep",
-        "--duration-s",
-        "3600",
-        "--instance",
-        &inst,
-        "--json",
-    ]);
+    let sup = spawn_long_lockstep(&inst);
     let pid = sup.pid();
-    assert!(eventually(Duration::from_secs(20), || children_of(pid)
-        .len()
-        >= 2));
     std::thread::sleep(Duration::from_millis(500));
     let kids = children_of(pid);
     for k in &kids {

@@ -7,7 +7,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use delta_tests::{
-    Supervisor, bin, children_of, eventually, recorder_report, run, unique_instance,
+    Supervisor, bin, children_of, eventually, recorder_recover, recorder_report, run,
+    unique_instance,
 };
 
 struct TempDir(PathBuf);
@@ -121,18 +122,7 @@ fn when_recorder_is_killed_mid_run_expect_recover_to_repair_the_log() {
     let _ = sup.wait();
 
     let fixed = dir.0.join("fixed.mcap");
-    let out = Command::new(bin("recorder"))
-        .arg("recover")
-        .arg(&log)
-        .arg(&fixed)
-        .output()
-        .expect("run recorder recover");
-    assert!(
-        out.status.success(),
-        "recover failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(String::from_utf8_lossy(&out.stdout).contains("recovered"));
+    assert!(recorder_recover(&log, &fixed).contains("recovered"));
     let rep = recorder_report(&fixed);
     assert_eq!(rep["complete"], true);
     let n = rep["topics"]["/delta/controller_state"]["count"]

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use delta_tests::{Supervisor, alive, children_of, eventually, run, unique_instance};
+use delta_tests::{alive, children_of, eventually, run, spawn_long_lockstep, unique_instance};
 use serde_json::Value;
 
 fn num(v: &Value, key: &str) -> f64 {
@@ -148,20 +148,8 @@ fn when_realtime_run_ends_expect_every_cycle_accounted_for_and_limit_kept() {
 fn when_sigint_arrives_expect_stack_stopped_and_no_process_left() {
     // Lockstep with a long duration: still running when the signal comes, whatever the
     // machine's speed (a realtime run could end on a fault first).
-    let sut = Supervisor::spawn(&[
-        "run",
-        "--clock",
-        "lockstep",
-        "--duration-s",
-        "3600",
-        "--instance",
-        &unique_instance("int"),
-        "--json",
-    ]);
+    let sut = spawn_long_lockstep(&unique_instance("int"));
     let pid = sut.pid();
-    assert!(eventually(Duration::from_secs(20), || children_of(pid)
-        .len()
-        >= 2));
     let kids = children_of(pid);
     std::thread::sleep(Duration::from_millis(500)); // the loops run
     // SAFETY: kill(2) on our own child.
