@@ -1,22 +1,23 @@
 //! The controller process: takes sensor sample k, runs the selected law
 //! (`delta_core::control::ControllerCore`), publishes `torque_cmd` k and `controller_state` k.
 //!
-//! - [`rt_loop`]: the realtime loop (owns the 1 ms clock: absolute sleep, optional
+//! - [`cycle`]: one cycle, read -> update -> write: the law step on a new measurement and the
+//!   wire payloads of a `ControllerStep`, shared by both loops.
+//! - [`realtime`]: the realtime loop (owns the 1 ms clock: absolute sleep, optional
 //!   sleep-then-spin, bounded poll for the sensor sample, sleeps every cycle).
 //! - [`lockstep`]: the lockstep loop (waits for sensor k, answers, no sleeping).
-//! - [`publish`]: turning a `ControllerStep` into the wire payloads.
 //!
 //! Neither loop allocates, logs or waits on a non-real-time peer once it runs; what happened
 //! is returned as a [`LoopReport`] and logged by `main` after the loop.
 
+pub mod cycle;
 pub mod fault;
 pub mod lockstep;
-pub mod publish;
-pub mod rt_loop;
+pub mod realtime;
 
 use delta_core::control::ControlError;
 use delta_ipc::IpcError;
-use delta_ipc::rt::RtError;
+use delta_rt::rt::RtError;
 use thiserror::Error;
 
 /// Why the controller stopped with an error.
@@ -44,6 +45,8 @@ pub enum ControllerError {
     },
 }
 
+delta_ipc::ipc_error_from!(ControllerError);
+
 /// What a loop did, for the log after the run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LoopReport {
@@ -60,7 +63,7 @@ pub struct LoopReport {
     /// The loop ended on a stop request.
     pub stopped: bool,
     /// Allocations on the loop thread in the steady state, from cycle
-    /// `delta_ipc::alloc_count::WARM_UP_CYCLES` on (`None`: not counted; see
-    /// `delta_ipc::alloc_count`).
+    /// `delta_rt::alloc_count::WARM_UP_CYCLES` on (`None`: not counted; see
+    /// `delta_rt::alloc_count`).
     pub loop_allocations: Option<u64>,
 }

@@ -2,21 +2,21 @@
 //! Exit codes: 0 done (or stopped on request), 1 runtime error, 2 bad arguments or config.
 //!
 //! The shared child-process entry (arguments, logging, config, real-time set-up, report) is
-//! `delta_ipc::child`; this file states what is the controller's own: its role, ports, core
+//! `delta_rt::child`; this file states what is the controller's own: its role, ports, core
 //! and priority, and loops.
 
 use std::process::ExitCode;
 
 use clap::Parser;
 use delta_core::config::{RealtimeConfig, StackConfig};
-use delta_ipc::child::{ChildArgs, ChildProcess};
-use delta_ipc::{ControllerPorts, IpcError, Peers, Role, StackNode, open_controller_ports};
+use delta_ipc::{ControllerPorts, OpenError, Peers, Role, StackNode, open_controller_ports};
+use delta_rt::child::{ChildArgs, ChildProcess};
 
 use controller::{ControllerError, LoopReport};
 
-/// Counts the loop's allocations (`delta_ipc::alloc_count`).
+/// Counts the loop's allocations (`delta_rt::alloc_count`).
 #[global_allocator]
-static ALLOC: delta_ipc::alloc_count::CountingAlloc = delta_ipc::alloc_count::CountingAlloc;
+static ALLOC: delta_rt::alloc_count::CountingAlloc = delta_rt::alloc_count::CountingAlloc;
 
 /// The delta-rt controller process (normally started by `supervisor run`).
 #[derive(Debug, Parser)]
@@ -36,8 +36,8 @@ impl ChildProcess for Controller {
     type Report = LoopReport;
     type Error = ControllerError;
 
-    fn open_ports(node: &StackNode, cfg: &StackConfig) -> Result<ControllerPorts, IpcError> {
-        open_controller_ports(node, cfg)
+    fn open_ports(node: &StackNode) -> Result<ControllerPorts, OpenError> {
+        open_controller_ports(node)
     }
 
     fn placement(r: &RealtimeConfig) -> (Option<usize>, u8) {
@@ -62,7 +62,7 @@ impl ChildProcess for Controller {
         peers: Peers,
         t0_ns: u64,
     ) -> Result<LoopReport, ControllerError> {
-        controller::rt_loop::run_realtime(cfg, ports, peers, t0_ns)
+        controller::realtime::run_realtime(cfg, ports, peers, t0_ns)
     }
 
     fn cycles(report: &LoopReport) -> u64 {
@@ -71,6 +71,12 @@ impl ChildProcess for Controller {
 
     fn loop_allocations(report: &LoopReport) -> Option<u64> {
         report.loop_allocations
+    }
+
+    fn published(report: &LoopReport) -> u64 {
+        // Every written cycle publishes one torque_cmd and one controller_state (a failed
+        // publication ends the loop with an error).
+        report.cycles_done
     }
 
     fn log_done(report: &LoopReport) {
@@ -91,5 +97,5 @@ impl ChildProcess for Controller {
 }
 
 fn main() -> ExitCode {
-    delta_ipc::child::main::<Controller>(|| Args::try_parse().map(|a| a.child))
+    delta_rt::child::main::<Controller>(|| Args::try_parse().map(|a| a.child))
 }

@@ -7,19 +7,25 @@
 //! - [`trajectory`]: the semi-elliptic pick-and-place reference, in Cartesian and joint space.
 //! - [`control`]: velocity estimation and the three laws (ST-SMC, FF-ST-SMC, AFF-ST-SMC).
 //! - [`plant`]: the simulated robot (mismatch, friction, encoders, RK4 substeps).
-//! - [`gate`]: the supervisor's torque gate (limits, finite values) as a pure function.
-//! - [`sim`]: the in-process closed loop (trajectory + law + gate + plant) and its metrics.
+//! - [`safety`]: the supervisor's safety decisions, pure: the torque limiter
+//!   ([`safety::limiter`]) and the safety monitor ([`safety::Monitor`]: deadlines, liveness,
+//!   the latch, the safe stop).
+//! - [`sim`]: the in-process closed loop (trajectory + law + monitor + plant) and its metrics.
 //! - [`config`]: the serde configuration tree shared by every process.
 
 pub mod config;
 pub mod control;
 pub mod dynamics;
-pub mod gate;
 pub mod kinematics;
 pub mod metrics;
 pub mod params;
 pub mod plant;
+pub mod safety;
 pub mod sim;
 pub mod trajectory;
 
 pub use nalgebra::{Matrix3, Vector3};
+
+/// The limiter's former path (`delta_core::gate`), kept so that crates not yet moved to
+/// [`safety::limiter`] (delta_ipc, recorder) build unchanged.
+pub use safety::limiter as gate;

@@ -4,11 +4,12 @@
 //! Per cycle k, for k in 0..cycles (the multi-process stack reproduces this order exactly):
 //! 1. `y = plant.measure()` (sensor sample k),
 //! 2. `st = core.step(k, &y)` (the controller),
-//! 3. `g = gate.check(&st.tau_cmd_nm)` (the supervisor's gate),
-//! 4. `plant.step(&g.tau_nm)` (one period with that torque held),
+//! 3. the supervisor's [`Monitor`] (the same one the gate runs, lockstep time `k * period`):
+//!    sample k, then command k, which it forwards through the limiter,
+//! 4. `plant.step(&tau)` (one period with the forwarded torque held),
 //! 5. metrics from `st.e_x_m`, `st.e_q_rad` ([`TrackingMetrics`], paper eq. 24-25).
 //!
-//! A gate fault ends the run with [`SimError::GateFault`] (the stack would start its safe
+//! A latched fault ends the run with [`SimError::GateFault`] (the stack would start its safe
 //! stop there; a tracking figure after that point would mean nothing).
 
 use nalgebra::Vector3;
@@ -16,10 +17,12 @@ use thiserror::Error;
 
 use crate::config::{ControllerKind, ScenarioKind, StackConfig};
 use crate::control::{ControlError, ControllerCore};
-use crate::gate::{FaultReason, Gate, GateVerdict};
+use crate::dynamics::DeltaModel;
 use crate::metrics::TrackingMetrics;
 use crate::params::THETA_M_TP;
 use crate::plant::{Plant, PlantError};
+use crate::safety::limiter::FaultReason;
+use crate::safety::monitor::{Action, CommandIn, Input, Monitor, MonitorConfig, SensorIn};
 
 /// Default length of the initial transient excluded from the "after transient" RMSE, s.
 /// Two seconds cover most of the adaptive estimate's convergence with the default gains
@@ -46,14 +49,14 @@ pub enum SimError {
         /// The error.
         source: ControlError,
     },
-    /// The gate latched a fault.
+    /// The monitor latched a fault.
     #[error("gate fault at cycle {cycle}: {reason} (joint {joint})")]
     GateFault {
         /// Cycle index.
         cycle: u64,
         /// The reason.
         reason: FaultReason,
-        /// 0-based joint index.
+        /// 0-based joint index (0 for a fault of no joint).
         joint: u8,
     },
     /// The plant failed (left the workspace, ...).
@@ -186,7 +189,19 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
     let kind = opts.controller.unwrap_or(cfg.run.controller);
     let mut core = ControllerCore::with_kind(cfg, kind).map_err(SimError::ControllerSetup)?;
     let mut plant = Plant::new(cfg).map_err(SimError::PlantSetup)?;
-    let gate = Gate::new(&cfg.safety);
+    // Lockstep time; no wait ever times out here (the peer timeout is unreachable). The
+    // torque gate only: the motion limits and the applied-torque check guard a robot and its
+    // plant process (this model applies exactly what is gated, after `torque_delay_cycles`),
+    // and a study of bad gains must see the torque limit's verdict, as before.
+    let mut monitor = Monitor::new(
+        MonitorConfig {
+            motion: None,
+            applied: None,
+            ..MonitorConfig::lockstep(cfg, u64::MAX)
+        },
+        DeltaModel::new(&cfg.robot),
+    );
+    let period_ns = cfg.run.period_ns;
     let cycles = cfg.cycles();
     let period_s = cfg.period_s();
     let transient_cycles = (opts.transient_s / period_s).round().max(0.0) as u64;
@@ -217,26 +232,45 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
             continue;
         }
         let y = plant.measure();
+        let t_ns = k * period_ns;
+        let sample = SensorIn {
+            seq: k,
+            t_sample_ns: t_ns,
+            q_rad: [y[0], y[1], y[2]],
+            ..SensorIn::default()
+        };
+        if let Some(f) = monitor.step(t_ns, Input::Sensor(sample)).fault {
+            return Err(gate_fault(&f));
+        }
         let st = core
             .step(k, &y)
             .map_err(|source| SimError::Control { cycle: k, source })?;
-        let g = gate.check(&st.tau_cmd_nm);
-        match g.verdict {
-            GateVerdict::Pass => {}
-            GateVerdict::Clamped { .. } => saturated_cycles += 1,
-            GateVerdict::Fault { reason, joint } => {
-                return Err(SimError::GateFault {
-                    cycle: k,
-                    reason,
-                    joint,
-                });
+        let cmd = CommandIn {
+            seq: k,
+            t_sample_ns: t_ns,
+            tau_nm: [st.tau_cmd_nm[0], st.tau_cmd_nm[1], st.tau_cmd_nm[2]],
+            law_error: false,
+        };
+        let step = monitor.step(t_ns, Input::Command(cmd));
+        let gated_nm = match (step.action, step.fault) {
+            (
+                Action::Forward {
+                    tau_nm, clamped, ..
+                },
+                _,
+            ) => {
+                saturated_cycles += u64::from(clamped);
+                Vector3::from(tau_nm)
             }
-        }
-        delayed.push_back(g.tau_nm);
+            (_, Some(f)) => return Err(gate_fault(&f)),
+            // Nothing forwarded, no fault: the plant holds the last torque (as the stack's).
+            (_, None) => held_nm,
+        };
+        delayed.push_back(gated_nm);
         let applied = if delayed.len() > delay {
-            delayed.pop_front().unwrap_or(g.tau_nm)
+            delayed.pop_front().unwrap_or(gated_nm)
         } else {
-            delayed.front().copied().unwrap_or(g.tau_nm)
+            delayed.front().copied().unwrap_or(gated_nm)
         };
         plant
             .step(&applied)
@@ -247,7 +281,7 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
         if k >= transient_cycles {
             after.add(&st.e_x_m, &st.e_q_rad);
         }
-        max_tau = max_tau.max(g.tau_nm.amax());
+        max_tau = max_tau.max(gated_nm.amax());
         max_cmd = max_cmd.max(st.tau_cmd_nm.amax());
         theta_hat_final = st.theta_hat;
         if adaptive {
@@ -261,7 +295,7 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
                 q_meas_rad: y,
                 qd_rad: st.qd_rad,
                 e_x_m: st.e_x_m,
-                tau_nm: g.tau_nm,
+                tau_nm: gated_nm,
                 tau_cmd_nm: st.tau_cmd_nm,
                 s: st.s,
                 theta_hat: st.theta_hat,
@@ -289,6 +323,15 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
         m_tp_settling_s,
         trace,
     })
+}
+
+/// The simulation's error for a latched fault.
+fn gate_fault(f: &crate::safety::monitor::Fault) -> SimError {
+    SimError::GateFault {
+        cycle: f.cycle,
+        reason: f.reason,
+        joint: f.joint().unwrap_or(0),
+    }
 }
 
 /// Time after which `history` (one value per period) stays within

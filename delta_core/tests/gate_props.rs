@@ -4,8 +4,8 @@
 
 use delta_core::config::SafetyConfig;
 use delta_core::dynamics::DeltaModel;
-use delta_core::gate::{FaultReason, Gate, GateVerdict, safe_stop_torque};
 use delta_core::params::RobotParams;
+use delta_core::safety::limiter::{FaultReason, Gate, GateVerdict, safe_stop_torque};
 use nalgebra::Vector3;
 use proptest::prelude::*;
 

@@ -3,20 +3,38 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 
 use delta_core::config::{ControllerKind, ScenarioKind, StackConfig, VelocityEstimatorConfig};
 use delta_core::control::ControllerCore;
-use delta_core::gate::Gate;
+use delta_core::dynamics::DeltaModel;
 use delta_core::plant::Plant;
+use delta_core::safety::limiter::{FaultReason, Gate};
+use delta_core::safety::monitor::{
+    Action, CommandIn, DeathIn, Input, Monitor, MonitorConfig, SensorIn,
+};
 
 struct Counting;
 
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    /// This thread's count: tests run in parallel threads, each counts its own.
+    static THREAD_ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
 }
+
+/// The allocations counted on this thread (the tests read it before and after their loop).
+struct ThreadCount;
+
+impl ThreadCount {
+    fn load(&self, _: Ordering) -> u64 {
+        THREAD_ALLOCATIONS.try_with(Cell::get).unwrap_or(0)
+    }
+    fn fetch_add(&self, n: u64, _: Ordering) {
+        let _ = THREAD_ALLOCATIONS.try_with(|c| c.set(c.get() + n));
+    }
+}
+
+static ALLOCATIONS: ThreadCount = ThreadCount;
 
 fn counting() -> bool {
     COUNTING.try_with(|c| c.get()).unwrap_or(false)
@@ -93,6 +111,126 @@ fn when_every_law_runs_many_cycles_expect_no_allocation() {
             assert_eq!(allocations_in_loop(&cfg, 400), 0, "{kind:?} {velocity:?}");
         }
     }
+}
+
+#[test]
+fn when_the_monitor_gates_faults_and_safe_stops_expect_no_allocation() {
+    let cfg = StackConfig::default();
+    let period_ns = cfg.run.period_ns;
+    let t0_ns = 1_000_000_000;
+    let q_rad = {
+        let y = Plant::new(&cfg).unwrap().measure();
+        [y[0], y[1], y[2]]
+    };
+    let mut sut = Monitor::new(
+        MonitorConfig {
+            motion: None,
+            applied: None,
+            ..MonitorConfig::realtime(&cfg, t0_ns)
+        },
+        DeltaModel::new(&cfg.robot),
+    );
+    let mut forwarded = 0u64;
+    let mut safe_stop = 0u64;
+    let mut off = 0u64;
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    for k in 0..1200u64 {
+        let t_ns = t0_ns + k * period_ns;
+        let sample = SensorIn {
+            seq: k,
+            t_sample_ns: t_ns,
+            q_rad,
+            watchdog_tripped: false,
+            ..SensorIn::default()
+        };
+        sut.step(t_ns, Input::Sensor(sample));
+        // Clamped commands, then NaN at cycle 300 (a fault, then the safe stop).
+        let tau = if k == 300 { f64::NAN } else { 23.5 };
+        let cmd = CommandIn {
+            seq: k,
+            t_sample_ns: t_ns,
+            tau_nm: [tau, -1.0, 0.5],
+            law_error: false,
+        };
+        let now = t_ns + 100_000;
+        let mut actions = [Action::Hold; 4];
+        actions[0] = sut.step(now, Input::Command(cmd)).action;
+        actions[1] = sut.step(now, Input::Tick).action;
+        actions[2] = sut
+            .step(
+                now,
+                Input::Death(DeathIn {
+                    reason: FaultReason::RecorderDead,
+                    finished: false,
+                }),
+            )
+            .action;
+        actions[3] = sut.step(now, Input::Answer).action;
+        for a in actions {
+            match a {
+                Action::Forward { .. } => forwarded += 1,
+                Action::SafeStop { .. } => safe_stop += 1,
+                Action::TorqueOff { .. } => off += 1,
+                Action::Hold => {}
+            }
+        }
+    }
+    COUNTING.with(|c| c.set(false));
+    let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    // Torque off is re-sent for each sample until the plant acknowledges it, here never: for
+    // `safety.ack_timeout_ms` (100 samples).
+    assert_eq!((forwarded, safe_stop, off), (300, 500, 100));
+    assert_eq!(allocations, 0);
+}
+
+#[test]
+fn when_the_monitor_checks_motion_reference_and_applied_torque_expect_no_allocation() {
+    let cfg = StackConfig::default();
+    let period_ns = cfg.run.period_ns;
+    let reference =
+        delta_core::trajectory::Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)
+            .unwrap();
+    let mut sut = Monitor::new(
+        MonitorConfig::lockstep(&cfg, u64::MAX),
+        DeltaModel::new(&cfg.robot),
+    )
+    .with_reference(reference.clone());
+    let mut applied: Option<(u64, [f64; 3])> = None;
+    let mut forwarded = 0u64;
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    for k in 0..1200u64 {
+        let t_ns = k * period_ns;
+        // The robot on its reference; the plant applies what the gate sent last.
+        let q = reference.joint(t_ns as f64 * 1e-9).unwrap().q_rad;
+        let sample = SensorIn {
+            seq: k,
+            t_sample_ns: t_ns,
+            q_rad: [q[0], q[1], q[2]],
+            tau_applied_nm: applied.map_or([0.0; 3], |a| a.1),
+            applied_gate_seq: applied.map(|a| a.0),
+            applied_off: applied.is_none(),
+            ..SensorIn::default()
+        };
+        sut.step(t_ns, Input::Sensor(sample));
+        let tau = [1.0 + 1e-3 * k as f64, -1.0, 0.5];
+        let cmd = CommandIn {
+            seq: k,
+            t_sample_ns: t_ns,
+            tau_nm: tau,
+            law_error: false,
+        };
+        if let Action::Forward { tau_nm, .. } = sut.step(t_ns, Input::Command(cmd)).action {
+            applied = Some((forwarded, tau_nm));
+            forwarded += 1;
+        }
+    }
+    COUNTING.with(|c| c.set(false));
+    let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    assert_eq!(sut.fault(), None, "every limit holds on the reference");
+    assert_eq!(forwarded, 1200);
+    assert_eq!(allocations, 0);
 }
 
 #[test]

@@ -3,8 +3,8 @@
 
 use delta_core::config::{ControllerKind, ScenarioKind, StackConfig};
 use delta_core::control::ControllerCore;
-use delta_core::gate::Gate;
 use delta_core::plant::Plant;
+use delta_core::safety::limiter::Gate;
 use delta_core::sim::simulate;
 use nalgebra::Vector3;
 

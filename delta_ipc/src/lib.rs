@@ -9,9 +9,9 @@
 //!
 //! | topic | type name | from -> to | per cycle k |
 //! | --- | --- | --- | --- |
-//! | `sensor` | `delta_rt.SensorSample.v1` | plant -> controller, supervisor, recorder | q at T0 + k period |
+//! | `sensor` | `delta_rt.SensorSample.v2` | plant -> controller, supervisor, recorder | q at T0 + k period |
 //! | `torque_cmd` | `delta_rt.TorqueCmd.v1` | controller -> supervisor, recorder | the law's torque |
-//! | `torque` | `delta_rt.GatedTorque.v1` | supervisor -> plant, recorder | the gated torque |
+//! | `torque` | `delta_rt.GatedTorque.v2` | supervisor -> plant, recorder | the gated torque |
 //! | `controller_state` | `delta_rt.ControllerState.v1` | controller -> supervisor, recorder | references, errors, s, w, theta_hat, timing |
 //! | `supervisor_state` | `delta_rt.SupervisorState.v1` | supervisor -> recorder | mode, fault, misses, counters |
 //! | `events` | `delta_rt.Event.v1` | supervisor -> recorder | on change only |
@@ -25,11 +25,13 @@
 //! | SensorSample | `t_publish_ns` | monotonic ns, publication |
 //! | SensorSample | `q_rad[3]` | measured angles, rad |
 //! | SensorSample | `tau_applied_nm[3]`, `tau_applied_seq` | torque in effect, N m, and its seq |
-//! | SensorSample | `flags` | bit 0 watchdog tripped (torque off), bit 1 no torque yet |
-//! | SensorSample | `torque_gaps` | gated torques lost (seq gaps), total |
+//! | SensorSample | `tau_applied_gate_seq`, `tau_applied_mode` | the gate's `gate_seq` and the [`TorqueMode`] of the torque in effect (the acknowledgement) |
+//! | SensorSample | `flags` | bit 0 watchdog tripped (torque off), bit 1 no torque yet, bit 2 hardware fault, bit 3 non-finite torque received (torque off), bit 4 foreign torques refused |
+//! | SensorSample | `torque_gaps`, `refused_torques` | gated torques lost (seq gaps), torques refused (not from the gate), totals |
 //! | TorqueCmd | `t_sensor_recv_ns`, `t_wake_ns`, `t_publish_ns` | monotonic ns of each stage |
 //! | TorqueCmd | `tau_nm[3]` | commanded torque, N m (unlimited) |
 //! | TorqueCmd | `flags` | bit 0 sensor stale (last sample reused), bit 1 law error |
+//! | GatedTorque | `gate_seq` | the gate's message counter, +1 per message (safe stop and off included) |
 //! | GatedTorque | `t_cmd_publish_ns`, `t_gate_recv_ns`, `t_gate_publish_ns` | monotonic ns |
 //! | GatedTorque | `tau_nm[3]` | torque to apply, N m, within the limit |
 //! | GatedTorque | `mode`, `verdict` | 0 normal / 1 safe stop / 2 off; 0 pass / 1 clamped / 2 fault / 3 n.a. |
@@ -55,40 +57,48 @@
 //! - lockstep: the same messages; each process waits for its peer (bounded spin, then the
 //!   event), nobody sleeps, nothing is dropped (blocking delivery).
 //!
-//! See [`services`] for the buffer, overflow and backpressure choices, [`rt`] for the
-//! real-time set-up, [`clock`] for time, [`signal`] for SIGINT/SIGTERM.
+//! See [`services`] for the buffer, overflow and backpressure choices and the waits, [`time`]
+//! for the time base, [`stop`] for the stop request the waits honour.
+//!
+//! This crate is the contract only: payloads, topics, services, ports, seq and wait, set up
+//! from [`IpcSettings`] (not the whole configuration). The process runtime (child entry,
+//! real-time set-up, sleeping, signals, the allocation counter, histograms) is `delta_rt`, so
+//! a driver that speaks the contract pulls neither clap, anyhow nor tracing-subscriber.
 
-pub mod alloc_count;
-pub mod child;
-pub mod child_report;
-pub mod clock;
+pub mod control;
+pub mod error;
+pub mod origin;
 pub mod payload;
 pub mod ports;
-pub mod rt;
 pub mod seq;
 pub mod services;
-pub mod signal;
-pub mod timing;
+pub mod stop;
+pub mod time;
 
+pub use error::{IpcError, OpenError, SendError, WaitError};
+pub use origin::{GateIdentity, PublisherId, Received};
 pub use payload::*;
 pub use ports::{
     ControllerPorts, Incoming, Outgoing, PlantPorts, RecorderPorts, SupervisorPorts, Wake,
     open_controller_ports, open_plant_ports, open_recorder_ports, open_supervisor_ports,
 };
 pub use seq::SeqTracker;
-pub use services::{IpcError, Peers, Role, StackNode, Topic};
+pub use services::{IpcSettings, Peers, Role, StackNode, Topic};
 
 /// How long a lockstep process waits for its peer before giving up, ns. Generous: a lockstep
 /// peer answers in microseconds; this only bounds the wait when a peer hangs.
 pub const LOCKSTEP_PEER_TIMEOUT_NS: u64 = 10_000_000_000;
 
+/// How long a lockstep wait spins (yielding) on the subscriber before it blocks on the event,
+/// ns: the one value of every lockstep loop (plant, controller, gate).
+pub const LOCKSTEP_SPIN_NS: u64 = 200_000;
+
 /// How long processes wait for their peers to connect at start-up, ms.
 pub const CONNECT_TIMEOUT_MS: u64 = 10_000;
 
 /// Fault reason codes on the wire (`SupervisorState::fault_reason`, `Event::reason`): the
-/// stable codes of `delta_core::gate::FaultReason::code()` (1 non-finite torque, 2 torque limit
-/// exceeded, 3 deadline misses, 4 controller dead, 5 controller silent, 6 plant dead, 7 sensor
-/// invalid, 8 stop requested, 9 controller error, 10 recorder dead), 0 for none.
+/// stable codes of `delta_core::safety::FaultReason::code()` (`FaultReason::ALL` lists every
+/// reason; docs/SAFETY.md has the table), 0 for none.
 pub mod reason {
     pub use delta_core::gate::FaultReason;
 

@@ -24,11 +24,20 @@ pub const SENSOR_FLAG_WATCHDOG: u32 = 1 << 0;
 /// `SensorSample::flags`: the torque applied during the last period was zero because no gated
 /// torque has been received yet (start-up).
 pub const SENSOR_FLAG_NO_TORQUE_YET: u32 = 1 << 1;
+/// `SensorSample::flags`: the hardware reports a fault of its own (a drive's error; the
+/// simulation never sets it). `plant_sim::hardware::Status::fault_code` is non-zero.
+pub const SENSOR_FLAG_HARDWARE_FAULT: u32 = 1 << 2;
+/// `SensorSample::flags`: a gated torque with a non-finite value arrived; the plant turned
+/// the torque off (latched for the rest of the run).
+pub const SENSOR_FLAG_TORQUE_NON_FINITE: u32 = 1 << 3;
+/// `SensorSample::flags`: the plant refused torques that did not come from the gate's
+/// publisher (`SensorSample::refused_torques` counts them; none of them was applied).
+pub const SENSOR_FLAG_FOREIGN_TORQUE: u32 = 1 << 4;
 
 /// Topic `sensor`: what the plant (or a hardware driver) measured at the start of cycle `seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.SensorSample.v1")]
+#[type_name("delta_rt.SensorSample.v2")]
 pub struct SensorSample {
     /// Cycle index k.
     pub seq: u64,
@@ -42,10 +51,18 @@ pub struct SensorSample {
     pub tau_applied_nm: [f64; 3],
     /// `seq` of the gated torque that was in effect at the sampling instant ([`NO_SEQ`]: none).
     pub tau_applied_seq: u64,
+    /// `gate_seq` of the gated torque in effect at the sampling instant ([`NO_SEQ`]: none):
+    /// the plant's acknowledgement of the gate's messages, torque-off and safe stop included.
+    pub tau_applied_gate_seq: u64,
     /// Bit set of `SENSOR_FLAG_*`.
     pub flags: u32,
     /// Gated torques that arrived with a seq gap (dropped on the way), total.
     pub torque_gaps: u32,
+    /// [`TorqueMode`] (as `u32`) of the torque in effect: `Off` before the first torque,
+    /// after the watchdog tripped and after a non-finite torque.
+    pub tau_applied_mode: u32,
+    /// Torques refused because they did not come from the gate's publisher, total.
+    pub refused_torques: u32,
 }
 
 /// Topic `torque_cmd`: what the controller wants for cycle `seq` (not limited: limits live in
@@ -119,10 +136,16 @@ pub enum GateVerdictCode {
 /// Topic `torque`: the torque the plant must apply from now on (zero-order hold).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.GatedTorque.v1")]
+#[type_name("delta_rt.GatedTorque.v2")]
 pub struct GatedTorque {
-    /// Cycle index k.
+    /// Cycle index k of the sensor sample this torque answers (safe stop and torque off: the
+    /// last sample the gate had).
     pub seq: u64,
+    /// The gate's own message counter: 0 for its first message of the run, then +1 for every
+    /// message it publishes, normal, safe stop or torque off. The plant applies a message only
+    /// if its `gate_seq` is after the one in effect, and acknowledges it in
+    /// `SensorSample::tau_applied_gate_seq`.
+    pub gate_seq: u64,
     /// `t_sample_ns` of sensor sample k, ns.
     pub t_sample_ns: u64,
     /// `t_publish_ns` of the controller's command k (0 in safe stop), monotonic ns.
@@ -263,8 +286,13 @@ pub enum EventKind {
     Clamped = 6,
     /// A cycle missed its deadline (first of a streak).
     DeadlineMiss = 7,
-    /// Stop requested (SIGINT/SIGTERM).
+    /// Stop requested (SIGINT/SIGTERM, `supervisor stop`).
     StopRequested = 8,
+    /// The plant refused torques that did not come from the gate (`value`: their total).
+    ForeignTorque = 9,
+    /// The plant acknowledged the torque off (`value` 1), or did not within the time
+    /// (`value` 0).
+    TorqueOffAcknowledged = 10,
 }
 
 impl EventKind {
@@ -279,6 +307,8 @@ impl EventKind {
             6 => Self::Clamped,
             7 => Self::DeadlineMiss,
             8 => Self::StopRequested,
+            9 => Self::ForeignTorque,
+            10 => Self::TorqueOffAcknowledged,
             _ => return None,
         })
     }
@@ -294,6 +324,8 @@ impl EventKind {
             Self::Clamped => "clamped",
             Self::DeadlineMiss => "deadline-miss",
             Self::StopRequested => "stop-requested",
+            Self::ForeignTorque => "foreign-torque",
+            Self::TorqueOffAcknowledged => "torque-off-acknowledged",
         }
     }
 }
@@ -422,9 +454,12 @@ mod tests {
 
     #[test]
     fn payloads_have_no_padding_holes() {
-        assert_eq!(core::mem::size_of::<SensorSample>(), 8 * 3 + 8 * 6 + 8 + 8);
+        assert_eq!(
+            core::mem::size_of::<SensorSample>(),
+            8 * 3 + 8 * 6 + 8 + 8 + 8 + 8
+        );
         assert_eq!(core::mem::size_of::<TorqueCmd>(), 8 * 5 + 8 * 3 + 8);
-        assert_eq!(core::mem::size_of::<GatedTorque>(), 8 * 5 + 8 * 3 + 8);
+        assert_eq!(core::mem::size_of::<GatedTorque>(), 8 * 6 + 8 * 3 + 8);
         assert_eq!(
             core::mem::size_of::<Event>(),
             8 * 3 + 16 + 8 + EVENT_MESSAGE_LEN

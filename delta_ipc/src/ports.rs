@@ -1,9 +1,8 @@
-//! The ports of each role: `open_*_ports(cfg)` is the one call every process makes, so they all
+//! The ports of each role: `open_*_ports(node)` is the one call every process makes, so they all
 //! open the same services with the same settings.
 
 use core::time::Duration;
 
-use delta_core::config::StackConfig;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 
@@ -11,8 +10,8 @@ use crate::payload::{
     ControllerState, Event, GatedTorque, SensorSample, SupervisorState, TorqueCmd,
 };
 use crate::services::{
-    EventService, Ipc, IpcError, Peers, Pub, PubSubService, Role, StackNode, Sub, Topic,
-    subscriber_count, wait_until,
+    EventService, Ipc, OpenError, Peers, Pub, PubSubService, Role, StackNode, Sub, Topic,
+    WaitError, subscriber_count, wait_until,
 };
 
 /// A published topic: its service (for connection counts) and the publisher.
@@ -46,10 +45,11 @@ pub struct Wake<P: core::fmt::Debug> {
     pub port: P,
 }
 
-fn outgoing<T: crate::services::Payload>(
+/// Opens `topic` on `node` and creates a publisher on it.
+pub fn outgoing<T: crate::services::Payload>(
     node: &StackNode,
     topic: Topic,
-) -> Result<Outgoing<T>, IpcError> {
+) -> Result<Outgoing<T>, OpenError> {
     let service = node.open_topic::<T>(topic)?;
     let publisher = node.publisher(&service, topic)?;
     Ok(Outgoing {
@@ -59,13 +59,13 @@ fn outgoing<T: crate::services::Payload>(
     })
 }
 
-fn incoming<T: crate::services::Payload>(
+/// Opens `topic` on `node` and creates a subscriber on it.
+pub fn incoming<T: crate::services::Payload>(
     node: &StackNode,
-    cfg: &StackConfig,
     topic: Topic,
-) -> Result<Incoming<T>, IpcError> {
+) -> Result<Incoming<T>, OpenError> {
     let service = node.open_topic::<T>(topic)?;
-    let subscriber = node.subscriber(cfg, &service, topic)?;
+    let subscriber = node.subscriber(&service, topic)?;
     Ok(Incoming {
         service,
         subscriber,
@@ -73,13 +73,15 @@ fn incoming<T: crate::services::Payload>(
     })
 }
 
-fn notifier(node: &StackNode, topic: Topic) -> Result<Wake<Notifier<Ipc>>, IpcError> {
+/// Opens the event service of `topic` and creates a notifier on it.
+pub fn notifier(node: &StackNode, topic: Topic) -> Result<Wake<Notifier<Ipc>>, OpenError> {
     let service = node.open_event(topic)?;
     let port = node.notifier(&service, topic)?;
     Ok(Wake { service, port })
 }
 
-fn listener(node: &StackNode, topic: Topic) -> Result<Wake<Listener<Ipc>>, IpcError> {
+/// Opens the event service of `topic` and creates a listener on it.
+pub fn listener(node: &StackNode, topic: Topic) -> Result<Wake<Listener<Ipc>>, OpenError> {
     let service = node.open_event(topic)?;
     let port = node.listener(&service, topic)?;
     Ok(Wake { service, port })
@@ -87,20 +89,17 @@ fn listener(node: &StackNode, topic: Topic) -> Result<Wake<Listener<Ipc>>, IpcEr
 
 impl<T: crate::services::Payload> Outgoing<T> {
     /// Waits until the topic has the subscribers `peers` expects.
-    pub fn wait_for_subscribers(&self, peers: Peers, timeout: Duration) -> Result<(), IpcError> {
+    pub fn wait_for_subscribers(&self, peers: Peers, timeout: Duration) -> Result<(), WaitError> {
         let want = peers.subscribers(self.topic);
-        wait_until(
-            timeout,
-            || subscriber_count(&self.service) >= want,
-            || {
-                format!(
-                    "topic '{}' has {} of {} subscribers",
-                    self.topic.as_str(),
-                    subscriber_count(&self.service),
-                    want
-                )
+        wait_until(timeout, || subscriber_count(&self.service) >= want, "").map_err(|e| match e {
+            WaitError::NotReady { waited_ms, .. } => WaitError::PeersMissing {
+                topic: self.topic,
+                have: subscriber_count(&self.service),
+                want,
+                waited_ms,
             },
-        )
+            other => other,
+        })
     }
 }
 
@@ -118,9 +117,9 @@ pub struct PlantPorts {
 }
 
 /// Opens the plant's ports.
-pub fn open_plant_ports(node: &StackNode, cfg: &StackConfig) -> Result<PlantPorts, IpcError> {
+pub fn open_plant_ports(node: &StackNode) -> Result<PlantPorts, OpenError> {
     Ok(PlantPorts {
-        torque: incoming(node, cfg, Topic::Torque)?,
+        torque: incoming(node, Topic::Torque)?,
         torque_ready: listener(node, Topic::Torque)?,
         sensor: outgoing(node, Topic::Sensor)?,
         sensor_ready: notifier(node, Topic::Sensor)?,
@@ -143,12 +142,9 @@ pub struct ControllerPorts {
 }
 
 /// Opens the controller's ports.
-pub fn open_controller_ports(
-    node: &StackNode,
-    cfg: &StackConfig,
-) -> Result<ControllerPorts, IpcError> {
+pub fn open_controller_ports(node: &StackNode) -> Result<ControllerPorts, OpenError> {
     Ok(ControllerPorts {
-        sensor: incoming(node, cfg, Topic::Sensor)?,
+        sensor: incoming(node, Topic::Sensor)?,
         sensor_ready: listener(node, Topic::Sensor)?,
         torque_cmd: outgoing(node, Topic::TorqueCmd)?,
         torque_cmd_ready: notifier(node, Topic::TorqueCmd)?,
@@ -177,23 +173,23 @@ pub struct SupervisorPorts {
     pub state: Outgoing<SupervisorState>,
     /// Publishes `events`.
     pub events: Outgoing<Event>,
+    /// Listens on the control input (`delta_ipc::control`: stop, e-stop).
+    pub control: Wake<Listener<Ipc>>,
 }
 
 /// Opens the supervisor's ports.
-pub fn open_supervisor_ports(
-    node: &StackNode,
-    cfg: &StackConfig,
-) -> Result<SupervisorPorts, IpcError> {
+pub fn open_supervisor_ports(node: &StackNode) -> Result<SupervisorPorts, OpenError> {
     Ok(SupervisorPorts {
-        torque_cmd: incoming(node, cfg, Topic::TorqueCmd)?,
+        torque_cmd: incoming(node, Topic::TorqueCmd)?,
         torque_cmd_ready: listener(node, Topic::TorqueCmd)?,
-        sensor: incoming(node, cfg, Topic::Sensor)?,
+        sensor: incoming(node, Topic::Sensor)?,
         sensor_ready: listener(node, Topic::Sensor)?,
-        controller_state: incoming(node, cfg, Topic::ControllerState)?,
+        controller_state: incoming(node, Topic::ControllerState)?,
         torque: outgoing(node, Topic::Torque)?,
         torque_ready: notifier(node, Topic::Torque)?,
         state: outgoing(node, Topic::SupervisorState)?,
         events: outgoing(node, Topic::Events)?,
+        control: node.control_listener()?,
     })
 }
 
@@ -215,14 +211,14 @@ pub struct RecorderPorts {
 }
 
 /// Opens the recorder's ports (the node must have [`Role::Recorder`] for the large buffers).
-pub fn open_recorder_ports(node: &StackNode, cfg: &StackConfig) -> Result<RecorderPorts, IpcError> {
+pub fn open_recorder_ports(node: &StackNode) -> Result<RecorderPorts, OpenError> {
     debug_assert_eq!(node.role(), Role::Recorder);
     Ok(RecorderPorts {
-        sensor: incoming(node, cfg, Topic::Sensor)?,
-        torque_cmd: incoming(node, cfg, Topic::TorqueCmd)?,
-        torque: incoming(node, cfg, Topic::Torque)?,
-        controller_state: incoming(node, cfg, Topic::ControllerState)?,
-        supervisor_state: incoming(node, cfg, Topic::SupervisorState)?,
-        events: incoming(node, cfg, Topic::Events)?,
+        sensor: incoming(node, Topic::Sensor)?,
+        torque_cmd: incoming(node, Topic::TorqueCmd)?,
+        torque: incoming(node, Topic::Torque)?,
+        controller_state: incoming(node, Topic::ControllerState)?,
+        supervisor_state: incoming(node, Topic::SupervisorState)?,
+        events: incoming(node, Topic::Events)?,
     })
 }

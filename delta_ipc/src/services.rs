@@ -1,7 +1,7 @@
 //! Service names, per-topic settings, and the ports of each role, opened the same way by every
 //! process ([`StackNode`] + `open_*_ports`).
 //!
-//! Settings, chosen on purpose (PLATFORM.md: the iceoryx2 defaults drop silently):
+//! Settings, chosen on purpose (docs/PLATFORM.md: the iceoryx2 defaults drop silently):
 //! - **No safe overflow** on any topic: a full subscriber buffer never silently replaces the
 //!   oldest sample. What happens instead is the publisher's backpressure strategy, chosen per
 //!   clock mode ([`backpressure_for`]): in `lockstep` the publisher waits until delivered
@@ -12,17 +12,21 @@
 //! - Subscriber buffers: the real-time readers drain every cycle and keep small buffers
 //!   ([`buffer_for`]); the recorder asks for `recorder.buffer_samples`; the services allow up
 //!   to [`max_buffer_size`].
-//! - History 0, 2 publishers, 8 subscribers per topic (iceoryx2 defaults kept: one writer per
-//!   topic plus a spare for a test probe).
+//! - History 0, 8 subscribers per topic. Publishers ([`max_publishers_for`]): **exactly one
+//!   on `torque`**, the supervisor's gate (issue 13: a second publisher is refused when it
+//!   connects, [`OpenError::PublisherTaken`], and a service created by someone else with room
+//!   for more is refused when it is opened, [`OpenError::PublisherLimit`]); two on the other
+//!   topics (the writer plus a spare for a test probe). The plant also trusts only the gate's
+//!   publisher, sample by sample ([`crate::origin`]).
 //! - Wake-ups: the topics `sensor`, `torque_cmd` and `torque` each have an event service
 //!   `<instance>/<topic>/ready`, notified after every publish.
-//! - Every node is created with iceoryx2's signal handling disabled (see [`crate::signal`]),
+//! - Every node is created with iceoryx2's signal handling disabled (see [`crate::stop`]),
 //!   after removing the resources of dead nodes (`kill -9` leftovers): [`cleanup_dead_nodes`].
 
 use core::fmt::Debug;
 use core::time::Duration;
 
-use delta_core::config::{ClockMode, StackConfig, validate_instance_name};
+use delta_core::config::{ClockMode, validate_instance_name};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -32,8 +36,9 @@ use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
-use thiserror::Error;
 
+use crate::error::{Endpoint, IceoryxCause, InstanceName};
+pub use crate::error::{IpcError, OpenError, SendError, WaitError};
 use crate::payload::{
     ControllerState, Event, GatedTorque, SensorSample, SupervisorState, TorqueCmd,
 };
@@ -150,72 +155,41 @@ impl Role {
     }
 }
 
-/// Errors of opening the stack's services and ports.
-#[derive(Debug, Error, Clone, PartialEq, Eq)]
-pub enum IpcError {
-    /// The instance name is not valid.
-    #[error("{0}")]
-    InvalidInstance(String),
-    /// A service exists with another payload layout: a process built from another version.
-    #[error(
-        "service '{service}' exists with another payload layout: this process expects type \
-         '{expected_type}' ({expected_size} bytes). A process built from another version of \
-         delta-rt is using instance '{instance}': stop it, or run with another --instance"
-    )]
-    IncompatibleTypes {
-        /// Service name.
-        service: String,
-        /// The instance.
-        instance: String,
-        /// The type name this process expects.
-        expected_type: &'static str,
-        /// Its size.
-        expected_size: usize,
-    },
-    /// A service exists with other settings (buffer sizes, overflow, limits).
-    #[error(
-        "service '{service}' exists with other settings ({detail}): another stack with a \
-         different configuration is using this instance name; use another --instance"
-    )]
-    IncompatibleSettings {
-        /// Service name.
-        service: String,
-        /// What differs.
-        detail: String,
-    },
-    /// Any other failure of iceoryx2, with its description.
-    #[error("iceoryx2 failure on '{service}' while {action}: {detail}")]
-    Iceoryx {
-        /// Service (or node) name.
-        service: String,
-        /// What we were doing.
-        action: &'static str,
-        /// iceoryx2's error.
-        detail: String,
-    },
-    /// The peers did not connect in time.
-    #[error("timed out after {waited_ms} ms waiting for peers: {missing}")]
-    PeersMissing {
-        /// What is missing.
-        missing: String,
-        /// How long we waited.
-        waited_ms: u64,
-    },
-    /// A stop was requested while waiting.
-    #[error("stop requested")]
-    StopRequested,
-}
-
-fn iox<'a, E: Debug>(
-    service: &'a str,
+fn iox(
+    instance: &str,
+    at: Endpoint,
     action: &'static str,
-) -> impl FnOnce(E) -> IpcError + use<'a, E> {
-    move |e| IpcError::Iceoryx {
-        service: service.to_owned(),
+    cause: impl Into<IceoryxCause>,
+) -> OpenError {
+    OpenError::Iceoryx {
+        instance: InstanceName::new(instance),
+        at,
         action,
-        detail: format!("{e:?}"),
+        cause: cause.into(),
     }
 }
+
+macro_rules! cause_from {
+    ($($variant:ident($t:ty)),* $(,)?) => {
+        $(impl From<$t> for IceoryxCause {
+            fn from(e: $t) -> Self {
+                IceoryxCause::$variant(e)
+            }
+        })*
+    };
+}
+
+cause_from!(
+    Name(iceoryx2::prelude::SemanticStringError),
+    ServiceName(iceoryx2::service::service_name::ServiceNameError),
+    Node(iceoryx2::node::NodeCreationFailure),
+    PubSub(PublishSubscribeOpenOrCreateError),
+    Event(EventOpenOrCreateError),
+    Publisher(iceoryx2::port::publisher::PublisherCreateError),
+    Subscriber(iceoryx2::port::subscriber::SubscriberCreateError),
+    Notifier(iceoryx2::port::notifier::NotifierCreateError),
+    Listener(iceoryx2::port::listener::ListenerCreateError),
+);
 
 /// `<instance>/<topic>`.
 pub fn service_name(instance: &str, topic: Topic) -> String {
@@ -227,16 +201,53 @@ pub fn event_name(instance: &str, topic: Topic) -> String {
     format!("{instance}/{}/ready", topic.as_str())
 }
 
+/// What the contract needs to know of a stack's configuration: the instance, the clock mode
+/// (the publishers' backpressure) and the recorder's buffer (the services' largest). The
+/// runtime makes it from a `StackConfig` (`delta_rt::ipc_settings`); a driver may fill it in.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcSettings {
+    /// Prefix of every service name (`run.instance`).
+    pub instance: String,
+    /// Clock mode (`run.clock`): chooses the backpressure ([`backpressure_for`]).
+    pub clock: ClockMode,
+    /// The recorder's subscriber buffer, samples (`recorder.buffer_samples`).
+    pub recorder_buffer_samples: usize,
+    /// Test only (`fault_injection.torque_spare_publisher`): the `torque` service allows a
+    /// second publisher besides the gate's, so that the plant's own check of the origin of
+    /// each torque can be tested. `false` in every real run.
+    pub torque_spare_publisher: bool,
+}
+
+/// Publishers the `torque` service allows: one, the supervisor's gate.
+pub const TORQUE_PUBLISHERS: usize = 1;
+
+/// Publishers every other topic allows: its writer and a spare for a test probe.
+pub const TOPIC_PUBLISHERS: usize = 2;
+
+/// Publishers the service of `topic` allows ([`TORQUE_PUBLISHERS`] on `torque`, one more
+/// with [`IpcSettings::torque_spare_publisher`]; [`TOPIC_PUBLISHERS`] elsewhere).
+pub fn max_publishers_for(settings: &IpcSettings, topic: Topic) -> usize {
+    match topic {
+        Topic::Torque => TORQUE_PUBLISHERS + usize::from(settings.torque_spare_publisher),
+        _ => TOPIC_PUBLISHERS,
+    }
+}
+
+/// The node name of `role` in `instance`: `<instance>.<role>`.
+pub fn node_name(instance: &str, role: Role) -> String {
+    format!("{instance}.{}", role.as_str())
+}
+
 /// Largest subscriber buffer a service allows (the recorder's, and at least the
 /// supervisor's 256 controller states).
-pub fn max_buffer_size(cfg: &StackConfig) -> usize {
-    (cfg.recorder.buffer_samples as usize).max(256)
+pub fn max_buffer_size(settings: &IpcSettings) -> usize {
+    settings.recorder_buffer_samples.max(256)
 }
 
 /// The subscriber buffer of `role` on `topic`, samples.
-pub fn buffer_for(cfg: &StackConfig, role: Role, topic: Topic) -> usize {
+pub fn buffer_for(settings: &IpcSettings, role: Role, topic: Topic) -> usize {
     match (role, topic) {
-        (Role::Recorder, _) => max_buffer_size(cfg),
+        (Role::Recorder, _) => max_buffer_size(settings),
         (Role::Controller, Topic::Sensor) => 2,
         // The supervisor's summary (RMSE) is computed from every controller state: keep a
         // quarter of a second, so a stall of the supervisor itself loses none of them.
@@ -274,10 +285,8 @@ pub fn cleanup_dead_nodes() -> (u64, u64) {
 #[derive(Debug)]
 pub struct StackNode {
     node: Node<Ipc>,
-    instance: String,
+    settings: IpcSettings,
     role: Role,
-    clock: ClockMode,
-    max_buffer: usize,
     /// Dead nodes cleaned when this node was created.
     pub dead_nodes_cleaned: u64,
 }
@@ -285,30 +294,30 @@ pub struct StackNode {
 impl StackNode {
     /// Cleans dead nodes, then creates the node `<instance>.<role>` (iceoryx2 signal handling
     /// disabled).
-    pub fn new(cfg: &StackConfig, role: Role) -> Result<Self, IpcError> {
-        let instance = cfg.run.instance.clone();
-        validate_instance_name(&instance).map_err(IpcError::InvalidInstance)?;
+    pub fn new(settings: &IpcSettings, role: Role) -> Result<Self, OpenError> {
+        let instance = &settings.instance;
+        validate_instance_name(instance)
+            .map_err(|_| OpenError::InvalidInstance(InstanceName::new(instance)))?;
+        let at = Endpoint::Node(role);
         // iceoryx2 warns on every start that it uses its default config (which is what the
         // stack wants); keep its warnings unless IOX2_LOG_LEVEL says otherwise.
         iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
         let (cleaned, _failed) = cleanup_dead_nodes();
-        let name_str = format!("{instance}.{}", role.as_str());
+        let name_str = node_name(instance, role);
         let name: NodeName = name_str
             .as_str()
             .try_into()
-            .map_err(iox(&name_str, "naming the node"))?;
+            .map_err(|e| iox(instance, at, "naming the node", e))?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
-            .map_err(iox(&name_str, "creating the node"))?;
+            .map_err(|e| iox(instance, at, "creating the node", e))?;
         let cleaned = cleaned + node.try_cleanup_dead_nodes().cleanups;
         Ok(Self {
             node,
-            instance,
+            settings: settings.clone(),
             role,
-            clock: cfg.run.clock,
-            max_buffer: max_buffer_size(cfg),
             dead_nodes_cleaned: cleaned,
         })
     }
@@ -320,7 +329,12 @@ impl StackNode {
 
     /// The instance name.
     pub fn instance(&self) -> &str {
-        &self.instance
+        &self.settings.instance
+    }
+
+    /// The settings it was created with.
+    pub fn settings(&self) -> &IpcSettings {
+        &self.settings
     }
 
     /// The role.
@@ -329,69 +343,76 @@ impl StackNode {
     }
 
     /// Opens (or creates) the publish-subscribe service of `topic` with the stack's settings.
-    pub fn open_topic<T: Payload>(&self, topic: Topic) -> Result<PubSubService<T>, IpcError> {
-        let name = service_name(&self.instance, topic);
+    /// A service that exists with room for more publishers than the stack's
+    /// ([`max_publishers_for`]) is refused ([`OpenError::PublisherLimit`]): iceoryx2 opens a
+    /// service that allows *at least* what is asked, so a process that created `torque` first
+    /// with room for two could otherwise publish next to the gate.
+    pub fn open_topic<T: Payload>(&self, topic: Topic) -> Result<PubSubService<T>, OpenError> {
+        let name = service_name(self.instance(), topic);
         let sn: ServiceName = name
             .as_str()
             .try_into()
-            .map_err(iox(&name, "naming the service"))?;
-        self.node
+            .map_err(|e| self.iox(Endpoint::Topic(topic), "naming the service", e))?;
+        let expected = max_publishers_for(&self.settings, topic);
+        let service = self
+            .node
             .service_builder(&sn)
             .publish_subscribe::<T>()
             .enable_safe_overflow(false)
             .history_size(0)
-            .subscriber_max_buffer_size(self.max_buffer)
-            .max_publishers(2)
+            .subscriber_max_buffer_size(max_buffer_size(&self.settings))
+            .max_publishers(expected)
             .max_subscribers(8)
             .open_or_create()
-            .map_err(|e| map_pubsub_error(e, &name, &self.instance, topic))
+            .map_err(|e| map_pubsub_error(e, self.instance(), topic))?;
+        let allowed = service.static_config().max_publishers();
+        if allowed != expected {
+            return Err(OpenError::PublisherLimit {
+                instance: InstanceName::new(self.instance()),
+                topic,
+                allowed,
+                expected,
+            });
+        }
+        Ok(service)
     }
 
     /// Opens (or creates) the event service `<instance>/<topic>/ready`.
-    pub fn open_event(&self, topic: Topic) -> Result<EventService, IpcError> {
-        let name = event_name(&self.instance, topic);
+    pub fn open_event(&self, topic: Topic) -> Result<EventService, OpenError> {
+        let at = Endpoint::Event(topic);
+        let name = event_name(self.instance(), topic);
         let sn: ServiceName = name
             .as_str()
             .try_into()
-            .map_err(iox(&name, "naming the service"))?;
+            .map_err(|e| self.iox(at, "naming the service", e))?;
         self.node
             .service_builder(&sn)
             .event()
             .open_or_create()
-            .map_err(|e: EventOpenOrCreateError| IpcError::Iceoryx {
-                service: name.clone(),
-                action: "opening the event service",
-                detail: format!("{e:?}"),
-            })
+            .map_err(|e| self.iox(at, "opening the event service", e))
     }
 
-    /// A publisher on `topic` with the clock mode's backpressure strategy.
+    /// A publisher on `topic` with the clock mode's backpressure strategy (see
+    /// [`create_publisher`]).
     pub fn publisher<T: Payload>(
         &self,
         service: &PubSubService<T>,
         topic: Topic,
-    ) -> Result<Pub<T>, IpcError> {
-        let name = service_name(&self.instance, topic);
-        service
-            .publisher_builder()
-            .backpressure_strategy(backpressure_for(self.clock))
-            .create()
-            .map_err(iox(&name, "creating a publisher"))
+    ) -> Result<Pub<T>, OpenError> {
+        create_publisher(&self.settings, service, topic)
     }
 
     /// A subscriber on `topic` with the role's buffer size.
     pub fn subscriber<T: Payload>(
         &self,
-        cfg: &StackConfig,
         service: &PubSubService<T>,
         topic: Topic,
-    ) -> Result<Sub<T>, IpcError> {
-        let name = service_name(&self.instance, topic);
+    ) -> Result<Sub<T>, OpenError> {
         service
             .subscriber_builder()
-            .buffer_size(buffer_for(cfg, self.role, topic))
+            .buffer_size(buffer_for(&self.settings, self.role, topic))
             .create()
-            .map_err(iox(&name, "creating a subscriber"))
+            .map_err(|e| self.iox(Endpoint::Topic(topic), "creating a subscriber", e))
     }
 
     /// A notifier on the event service of `topic`.
@@ -399,12 +420,11 @@ impl StackNode {
         &self,
         service: &EventService,
         topic: Topic,
-    ) -> Result<Notifier<Ipc>, IpcError> {
-        let name = event_name(&self.instance, topic);
+    ) -> Result<Notifier<Ipc>, OpenError> {
         service
             .notifier_builder()
             .create()
-            .map_err(iox(&name, "creating a notifier"))
+            .map_err(|e| self.iox(Endpoint::Event(topic), "creating a notifier", e))
     }
 
     /// A listener on the event service of `topic`.
@@ -412,29 +432,68 @@ impl StackNode {
         &self,
         service: &EventService,
         topic: Topic,
-    ) -> Result<Listener<Ipc>, IpcError> {
-        let name = event_name(&self.instance, topic);
+    ) -> Result<Listener<Ipc>, OpenError> {
         service
             .listener_builder()
             .create()
-            .map_err(iox(&name, "creating a listener"))
+            .map_err(|e| self.iox(Endpoint::Event(topic), "creating a listener", e))
     }
+
+    /// The error of `action` on `at` of this node's instance.
+    pub(crate) fn open_error(
+        &self,
+        at: Endpoint,
+        action: &'static str,
+        cause: impl Into<IceoryxCause>,
+    ) -> OpenError {
+        self.iox(at, action, cause)
+    }
+
+    fn iox(&self, at: Endpoint, action: &'static str, cause: impl Into<IceoryxCause>) -> OpenError {
+        iox(self.instance(), at, action, cause)
+    }
+}
+
+/// A publisher on the service of `topic` (opened by any node) with the backpressure strategy
+/// of `settings`' clock mode. A service whose publishers are all taken refuses it:
+/// [`OpenError::PublisherTaken`] (on `torque`: the gate holds the only one).
+pub fn create_publisher<T: Payload>(
+    settings: &IpcSettings,
+    service: &PubSubService<T>,
+    topic: Topic,
+) -> Result<Pub<T>, OpenError> {
+    use iceoryx2::port::publisher::PublisherCreateError;
+    service
+        .publisher_builder()
+        .backpressure_strategy(backpressure_for(settings.clock))
+        .create()
+        .map_err(|e| match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => OpenError::PublisherTaken {
+                instance: InstanceName::new(&settings.instance),
+                topic,
+                allowed: service.static_config().max_publishers(),
+            },
+            other => iox(
+                &settings.instance,
+                Endpoint::Topic(topic),
+                "creating a publisher",
+                other,
+            ),
+        })
 }
 
 fn map_pubsub_error(
     e: PublishSubscribeOpenOrCreateError,
-    name: &str,
     instance: &str,
     topic: Topic,
-) -> IpcError {
+) -> OpenError {
     use PublishSubscribeOpenError as O;
+    let instance_name = InstanceName::new(instance);
     match e {
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::IncompatibleTypes) => {
-            IpcError::IncompatibleTypes {
-                service: name.to_owned(),
-                instance: instance.to_owned(),
-                expected_type: topic.type_name(),
-                expected_size: topic.payload_size(),
+            OpenError::IncompatibleTypes {
+                instance: instance_name,
+                topic,
             }
         }
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
@@ -446,36 +505,38 @@ fn map_pubsub_error(
             | O::DoesNotSupportRequestedMinSubscriberBorrowedSamples
             | O::IncompatibleAttributes
             | O::IncompatibleMessagingPattern),
-        ) => IpcError::IncompatibleSettings {
-            service: name.to_owned(),
-            detail: format!("{o:?}"),
+        ) => OpenError::IncompatibleSettings {
+            instance: instance_name,
+            topic,
+            cause: o,
         },
-        other => IpcError::Iceoryx {
-            service: name.to_owned(),
-            action: "opening the service",
-            detail: format!("{other:?}"),
-        },
+        other => iox(
+            instance,
+            Endpoint::Topic(topic),
+            "opening the service",
+            other,
+        ),
     }
 }
 
 /// Waits (polling every 1 ms, honouring stop requests) until `ready()` is true or `timeout`
-/// passes; `missing()` describes what is missing for the error.
+/// passes; `what` says what was waited for in the error.
 pub fn wait_until(
     timeout: Duration,
     mut ready: impl FnMut() -> bool,
-    missing: impl Fn() -> String,
-) -> Result<(), IpcError> {
+    what: &'static str,
+) -> Result<(), WaitError> {
     let start = std::time::Instant::now();
     loop {
         if ready() {
             return Ok(());
         }
-        if crate::signal::stop_requested() {
-            return Err(IpcError::StopRequested);
+        if crate::stop::stop_requested() {
+            return Err(WaitError::StopRequested);
         }
         if start.elapsed() >= timeout {
-            return Err(IpcError::PeersMissing {
-                missing: missing(),
+            return Err(WaitError::NotReady {
+                what,
                 waited_ms: timeout.as_millis() as u64,
             });
         }
@@ -532,18 +593,10 @@ pub fn publish<T: Payload>(
     publisher: &Pub<T>,
     notifier: Option<&Notifier<Ipc>>,
     value: T,
-) -> Result<usize, IpcError> {
-    let n = publisher.send_copy(value).map_err(|e| IpcError::Iceoryx {
-        service: String::new(),
-        action: "publishing",
-        detail: format!("{e:?}"),
-    })?;
+) -> Result<usize, SendError> {
+    let n = publisher.send_copy(value).map_err(SendError::Publish)?;
     if let Some(notifier) = notifier {
-        notifier.notify().map_err(|e| IpcError::Iceoryx {
-            service: String::new(),
-            action: "notifying",
-            detail: format!("{e:?}"),
-        })?;
+        notifier.notify().map_err(SendError::Notify)?;
     }
     Ok(n)
 }
@@ -572,28 +625,47 @@ pub fn receive_seq<T: Payload>(
     spin_ns: u64,
     timeout_ns: u64,
 ) -> Result<Option<T>, ()> {
-    let start = crate::clock::monotonic_ns();
-    let mut take = || -> Option<T> {
-        while let Ok(Some(sample)) = sub.receive() {
-            let s = seq_of(&sample);
+    wait_for(
+        sub,
+        listener,
+        |sample| {
+            let s = seq_of(sample);
             tracker.observe(s);
-            if s >= want {
-                return Some(*sample);
+            (s >= want).then_some(**sample)
+        },
+        spin_ns,
+        timeout_ns,
+    )
+}
+
+/// Lockstep wait: hands every sample of `sub`, in order, to `take` until it answers `Some`,
+/// spinning on the subscriber for `spin_ns`, then blocking on the event in slices of at most
+/// 10 ms (so stop requests are seen). `take` sees the whole sample (payload and origin,
+/// [`crate::origin::PublisherId::of_sample`]); the samples it declines are consumed. Returns
+/// `Ok(None)` on a stop request and `Err(())` `timeout_ns` after the call, however many
+/// samples were declined meanwhile (a peer that floods the topic does not extend the wait).
+#[allow(clippy::result_unit_err)]
+pub fn wait_for<T: Payload, R>(
+    sub: &Sub<T>,
+    listener: &Listener<Ipc>,
+    mut take: impl FnMut(&crate::origin::Received<T>) -> Option<R>,
+    spin_ns: u64,
+    timeout_ns: u64,
+) -> Result<Option<R>, ()> {
+    let start = crate::time::monotonic_ns();
+    loop {
+        while let Ok(Some(sample)) = sub.receive() {
+            if let Some(r) = take(&sample) {
+                return Ok(Some(r));
             }
         }
-        None
-    };
-    loop {
-        if let Some(v) = take() {
-            return Ok(Some(v));
-        }
-        let now = crate::clock::monotonic_ns();
+        let now = crate::time::monotonic_ns();
         if now.saturating_sub(start) < spin_ns {
             // Yielding rather than a pure spin: the peer we wait for may need this core.
             std::thread::yield_now();
             continue;
         }
-        if crate::signal::stop_requested() {
+        if crate::stop::stop_requested() {
             return Ok(None);
         }
         if now.saturating_sub(start) >= timeout_ns {
@@ -629,7 +701,7 @@ pub fn wait_any_event_until_ns(listeners: &[&Listener<Ipc>], t_ns: u64) {
 /// samples first and drains ([`drain_events`]) after, one system call later.
 pub fn poll_events_until_ns(listeners: &[&Listener<Ipc>], t_ns: u64) {
     use iceoryx2::prelude::FileDescriptorBased;
-    let now = crate::clock::monotonic_ns();
+    let now = crate::time::monotonic_ns();
     if now < t_ns && !listeners.is_empty() {
         let left = t_ns - now;
         let mut pfds = [libc::pollfd {

@@ -1,21 +1,39 @@
-//! The simulated Delta robot behind the contract a hardware driver would use.
+//! The plant process: the simulated Delta robot, behind the contract a hardware driver uses.
 //!
-//! - [`driver`]: the realtime loop (samples at T0 + k period, applies gated torques as they
-//!   arrive, zero-order hold with the real transport delay, watchdog).
+//! - [`hardware`]: the [`Hardware`] trait (read the sample, write a torque, end a period,
+//!   limits, faults, enable and disable) and [`SimHardware`], the simulated robot. A driver of
+//!   real drives implements `Hardware` and nothing else.
+//! - [`cycle`]: one period, read -> update -> write, shared by both loops.
+//! - [`realtime`]: the realtime loop (samples at T0 + k period, applies gated torques as they
+//!   arrive, zero-order hold with the real transport delay, watchdog, skip-ahead).
 //! - [`lockstep`]: publishes sample k, waits for gated torque k, steps exactly one period.
 //!
-//! The watchdog ([`Watchdog`]) is the last line of defence: no fresh gated torque for
-//! `plant.watchdog_periods` periods turns the torque off (latched for the rest of the run), and
-//! every later sensor sample carries `SENSOR_FLAG_WATCHDOG`, whether or not the supervisor is
-//! alive.
+//! The plant trusts only the gate (issue 13; [`cycle::Cycle::receive`]):
+//! - a torque that does not come from the gate's publisher (iceoryx2's origin of the sample,
+//!   pinned before the loop by [`connect`], see `delta_ipc::origin`) is refused: not applied,
+//!   not fed to the watchdog, counted in `SensorSample::refused_torques`, and every later
+//!   sample carries `SENSOR_FLAG_FOREIGN_TORQUE`;
+//! - a gated torque is clamped to `safety.torque_limit_nm` by the plant itself;
+//! - a non-finite torque turns the torque off (latched) and every later sample carries
+//!   `SENSOR_FLAG_TORQUE_NON_FINITE`;
+//! - the watchdog ([`Watchdog`]), the last line of defence, runs on the plant's own clock: no
+//!   fresh gated torque arrived for `plant.watchdog_periods` periods turns the torque off
+//!   (latched), checked in every period including those a stall lost, and every later sample
+//!   carries `SENSOR_FLAG_WATCHDOG`, whether or not the supervisor is alive.
 
-pub mod driver;
+pub mod cycle;
+pub mod ethercat;
 pub mod fault;
+pub mod hardware;
 pub mod lockstep;
+pub mod realtime;
+
+pub use hardware::{Hardware, Limits, Reading, SimHardware, Status};
 
 use delta_core::plant::PlantError;
-use delta_ipc::IpcError;
-use delta_ipc::rt::RtError;
+use delta_ipc::origin::wait_for_gate_publisher;
+use delta_ipc::{GateIdentity, IpcError, Peers, PlantPorts, PublisherId};
+use delta_rt::rt::RtError;
 use thiserror::Error;
 
 /// Why the plant stopped with an error.
@@ -30,6 +48,9 @@ pub enum PlantSimError {
     /// A required real-time setting could not be obtained.
     #[error(transparent)]
     Rt(#[from] RtError),
+    /// The EtherCAT drives (`hardware.plant = "ethercat"`).
+    #[error(transparent)]
+    Ethercat(#[from] ethercat::EthercatError),
     /// Realtime mode needs T0.
     #[error("realtime mode needs --t0-ns (the monotonic start time, given by the supervisor)")]
     MissingT0,
@@ -43,36 +64,101 @@ pub enum PlantSimError {
     },
 }
 
+delta_ipc::ipc_error_from!(PlantSimError);
+
+/// Warns (before the loop) when the gate may forward more torque than the hardware applies:
+/// `safety.torque_limit_nm` above an actuator's limit. Not an error: the simulation's
+/// configuration is validated elsewhere, and a drive's own limit is the last word.
+pub fn warn_if_limits_below_safety<H: Hardware>(hw: &H, cfg: &delta_core::config::StackConfig) {
+    let limits = hw.limits();
+    let safety = cfg.safety.torque_limit_nm;
+    if let Some((joint, lim)) = limits
+        .tau_max_nm
+        .iter()
+        .enumerate()
+        .find(|(_, l)| **l < safety)
+    {
+        tracing::warn!(
+            "hardware: joint {joint} applies at most {lim} N m, below safety.torque_limit_nm \
+             ({safety} N m): larger gated torques are saturated by the actuator"
+        );
+    }
+}
+
+/// Start-up common to both loops: waits for the subscribers of `sensor` (`peers`), then for
+/// the gate's publisher on `torque` (`gate`, see `delta_ipc::origin`), whose id the run trusts
+/// from then on. Allocates (before the loop).
+pub fn connect(
+    ports: &PlantPorts,
+    peers: Peers,
+    gate: &GateIdentity,
+) -> Result<PublisherId, PlantSimError> {
+    let connect = core::time::Duration::from_millis(delta_ipc::CONNECT_TIMEOUT_MS);
+    ports.sensor.wait_for_subscribers(peers, connect)?;
+    let id = wait_for_gate_publisher(&ports.torque.service, gate, connect)?;
+    tracing::info!(
+        "applying torques from the gate's publisher {id} only (node {}{})",
+        gate.node_name(),
+        gate.pid()
+            .map(|p| format!(", process {p}"))
+            .unwrap_or_default()
+    );
+    Ok(id)
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default)]
 pub struct PlantReport {
     /// Periods simulated.
     pub cycles: u64,
-    /// Gated torques applied.
+    /// Sensor samples published (fewer than `cycles` when periods were skipped after a
+    /// stall or a fault injection withheld them).
+    pub sensor_published: u64,
+    /// Gated torques applied (fresh torques of the gate).
     pub torques_applied: u64,
+    /// Torques refused because they did not come from the gate's publisher.
+    pub torques_refused: u64,
+    /// Gated torques the plant clamped to `safety.torque_limit_nm` itself.
+    pub torques_clamped: u64,
+    /// Cycle in which a non-finite gated torque arrived (torque off from then on), if one did.
+    pub non_finite_at: Option<u64>,
+    /// The period (of the plant's clock) in which the last fresh gated torque that fed the
+    /// watchdog arrived (once it tripped, none feeds it).
+    pub last_gate_torque_cycle: Option<u64>,
     /// Gated torques lost on the way (seq gaps).
     pub torque_gaps: u64,
-    /// Cycle in which the watchdog tripped, if it did.
+    /// Cycle in which the watchdog tripped, if it did: `last_gate_torque_cycle +
+    /// watchdog_periods` (without any torque: `watchdog_periods`, counted from period 0).
     pub watchdog_tripped_at: Option<u64>,
+    /// `plant.watchdog_periods` of the run.
+    pub watchdog_periods: u32,
     /// Periods the actuators saturated.
     pub saturated_cycles: u64,
     /// Stopped on a request.
     pub stopped: bool,
     /// Allocations on the loop thread in the steady state, from cycle
-    /// `delta_ipc::alloc_count::WARM_UP_CYCLES` on (`None`: not counted; see
-    /// `delta_ipc::alloc_count`).
+    /// `delta_rt::alloc_count::WARM_UP_CYCLES` on (`None`: not counted; see
+    /// `delta_rt::alloc_count`).
     pub loop_allocations: Option<u64>,
-    /// Arrival of gated torques (preallocated histograms, see `delta_ipc::timing`).
-    pub timing: delta_ipc::timing::PlantTiming,
+    /// Arrival of gated torques (preallocated histograms, see `delta_rt::timing`).
+    pub timing: delta_rt::timing::PlantTiming,
 }
 
-/// The plant's watchdog: no fresh gated torque *sent* within `watchdog_periods` periods turns
-/// the torque off (latched for the rest of the run).
+/// The plant's watchdog, on the plant's own clock: no fresh gated torque *arrived* for
+/// `plant.watchdog_periods` periods turns the torque off (latched for the rest of the run).
 ///
-/// It is time-based on the supervisor's publication time of each torque, not a count of the
-/// plant's own periods: torques published while the plant itself stalled wait in its buffer
-/// and feed it when it wakes (a stalled simulator does not blame the supervisor), and a plant
-/// that is late in every period still trips when the torques really stop.
+/// It is fed at the arrival of each fresh torque of the gate, with the plant's clock
+/// (monotonic in realtime, virtual `k period` in lockstep), never with a time stamp of the
+/// sender: a peer's stamp (`u64::MAX`, a clock running ahead) cannot hold it off. It is
+/// checked at the end of every period, the periods a stalled loop lost included
+/// ([`crate::cycle::Cycle::end_period`]), and before every feed (an arrival that ends a gap
+/// longer than the limit does not hide it). The trip is recorded in the period in which the
+/// limit passed: with the last arrival in period `M` (`t_M <= t_arrival < t_{M+1}`), period
+/// `M + watchdog_periods`, exactly. The torque is off from that instant, or, when the plant
+/// was itself stalled past it and finds out on waking, from the end of the period it was in
+/// (the simulation integrates period by period; a drive simply held the torque meanwhile). A
+/// plant that itself stalled for longer than the limit trips too: during the stall it held a
+/// torque nobody had checked, whatever the gate was doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Watchdog {
     limit_ns: u64,
@@ -81,27 +167,37 @@ pub struct Watchdog {
 }
 
 impl Watchdog {
-    /// Trips when no torque was published for `limit_periods` periods of `period_ns`, counted
-    /// from `start_ns` until the first torque.
-    pub fn new(limit_periods: u32, period_ns: u64, start_ns: u64) -> Self {
+    /// Trips when no torque arrived for `limit_ns`, counted from `start_ns` until the first.
+    pub fn new(limit_ns: u64, start_ns: u64) -> Self {
         Self {
-            limit_ns: u64::from(limit_periods.max(1)) * period_ns,
+            limit_ns: limit_ns.max(1),
             last_fed_ns: start_ns,
             tripped: false,
         }
     }
 
-    /// A fresh gated torque arrived; `t_published_ns` is when the supervisor published it.
-    pub fn fed(&mut self, t_published_ns: u64) {
-        self.last_fed_ns = self.last_fed_ns.max(t_published_ns);
+    /// A fresh gated torque arrived at `t_arrival_ns` (the plant's own clock).
+    pub fn fed(&mut self, t_arrival_ns: u64) {
+        if !self.tripped {
+            self.last_fed_ns = t_arrival_ns;
+        }
     }
 
-    /// Evaluates the watchdog at `now_ns`; returns true if it is (now or already) tripped.
-    pub fn check(&mut self, now_ns: u64) -> bool {
-        if now_ns.saturating_sub(self.last_fed_ns) > self.limit_ns {
-            self.tripped = true;
+    /// The first instant past the limit, ns: more than the limit after the last arrival.
+    pub fn trip_ns(&self) -> u64 {
+        self.last_fed_ns
+            .saturating_add(self.limit_ns)
+            .saturating_add(1)
+    }
+
+    /// Evaluates the period that ends at `t_end_ns`: `Some(t_trip_ns)` when the watchdog trips
+    /// now (the limit passed at `t_trip_ns <= t_end_ns`), `None` when it does not or had already.
+    pub fn check(&mut self, t_end_ns: u64) -> Option<u64> {
+        if self.tripped || t_end_ns < self.trip_ns() {
+            return None;
         }
-        self.tripped
+        self.tripped = true;
+        Some(self.trip_ns())
     }
 
     /// True once tripped.
@@ -114,32 +210,40 @@ impl Watchdog {
 mod tests {
     use super::*;
 
+    const P: u64 = 1_000_000;
+
     #[test]
-    fn when_torques_stop_for_the_limit_expect_trip_latched() {
-        const P: u64 = 1_000_000;
-        let mut sut = Watchdog::new(3, P, 0);
+    fn when_torques_stop_for_the_limit_expect_trip_at_the_first_period_end_past_it_latched() {
+        let mut sut = Watchdog::new(3 * P, 0);
         sut.fed(P);
-        assert!(!sut.check(2 * P));
-        assert!(!sut.check(4 * P), "exactly the limit is not beyond it");
-        assert!(sut.check(4 * P + 1));
+        assert_eq!(sut.check(2 * P), None);
+        assert_eq!(sut.check(4 * P), None, "exactly the limit is not beyond it");
+        assert_eq!(
+            sut.check(5 * P),
+            Some(4 * P + 1),
+            "off at the instant the limit passed"
+        );
         sut.fed(5 * P);
-        assert!(sut.check(5 * P), "latched");
+        assert!(sut.tripped(), "latched");
+        assert_eq!(sut.check(6 * P), None, "reported once");
     }
 
     #[test]
-    fn when_torques_published_during_a_plant_stall_arrive_late_expect_no_trip() {
-        const P: u64 = 1_000_000;
-        let mut sut = Watchdog::new(3, P, 0);
-        // The plant slept 10 periods; on waking it drains torques sent meanwhile.
-        sut.fed(9 * P);
-        assert!(!sut.check(10 * P));
+    fn when_the_last_arrival_is_in_period_m_expect_the_trip_in_period_m_plus_the_limit() {
+        // Checked at the end of every period k (t_{k+1}); the arrival anywhere in period M.
+        for offset_ns in [0, 1, P / 2, P - 1] {
+            let (m, w) = (7u64, 30u64);
+            let mut sut = Watchdog::new(w * P, 0);
+            sut.fed(m * P + offset_ns);
+            let trip = (m..m + 2 * w).find(|k| sut.check((k + 1) * P).is_some());
+            assert_eq!(trip, Some(m + w), "offset {offset_ns}");
+        }
     }
 
     #[test]
     fn when_no_torque_ever_arrives_expect_trip_after_the_limit_from_start() {
-        const P: u64 = 1_000_000;
-        let mut sut = Watchdog::new(3, P, 100 * P);
-        assert!(!sut.check(102 * P));
-        assert!(sut.check(104 * P));
+        let mut sut = Watchdog::new(3 * P, 100 * P);
+        assert_eq!(sut.check(103 * P), None);
+        assert_eq!(sut.check(104 * P), Some(103 * P + 1));
     }
 }

@@ -1,103 +1,105 @@
-//! Lockstep: publish sample k, wait for gated torque k, step one period. No sleeping.
+//! Lockstep: read and publish sample k, wait for the gate's torque k, write it, end the
+//! period. No sleeping; virtual time (`t_k = k period_ns`). Generic over [`Hardware`] (in
+//! practice the simulation: a real drive does not wait for virtual time).
+//!
+//! The plant's clock here is the virtual one, in periods: a gated torque arrives at the start
+//! of the period it is received in (`t_k`), the watchdog is fed with `t_k` and checked at the
+//! end of every period (`t_{k+1}`), so it trips in period `M + plant.watchdog_periods` when
+//! the last fresh gated torque came in period `M` (a gate that answers with stale or repeated
+//! messages, or only a foreign publisher talks). Virtual time does not pass while the plant
+//! waits: a silent gate stops the plant (no torque is integrated meanwhile) and, after
+//! `LOCKSTEP_PEER_TIMEOUT_NS` of wall time, ends the run with an error (the hardware is
+//! disabled: torque off). The wait for torque k is bounded from its start: a foreign publisher
+//! that floods `torque` does not extend it.
 
-use delta_core::Vector3;
-use delta_core::config::StackConfig;
-use delta_core::plant::Plant;
-use delta_ipc::clock::monotonic_ns;
-use delta_ipc::services::{Peers, publish, receive_seq};
+use delta_core::config::{NS_PER_MS, StackConfig};
+use delta_ipc::services::{Peers, wait_for};
 use delta_ipc::{
-    GatedTorque, LOCKSTEP_PEER_TIMEOUT_NS, NO_SEQ, PlantPorts, SENSOR_FLAG_NO_TORQUE_YET,
-    SensorSample, SeqTracker, TorqueMode,
+    GateIdentity, LOCKSTEP_PEER_TIMEOUT_NS, LOCKSTEP_SPIN_NS, PlantPorts, PublisherId,
 };
+use delta_rt::clock::monotonic_ns;
 
+use crate::cycle::{Cycle, Verdict};
+use crate::hardware::Hardware;
 use crate::{PlantReport, PlantSimError};
 
-/// Spin before blocking on the event, ns.
-pub const LOCKSTEP_SPIN_NS: u64 = 200_000;
-
-/// The torque a gated sample asks for (`Off` and unknown modes: zero).
-pub fn torque_of(g: &GatedTorque) -> Vector3<f64> {
-    match TorqueMode::from_code(g.mode) {
-        TorqueMode::Normal | TorqueMode::SafeStop => Vector3::from(g.tau_nm),
-        TorqueMode::Off => Vector3::zeros(),
-    }
-}
-
-/// Runs `0..cfg.cycles()` periods in lockstep.
-pub fn run_lockstep(
+/// Runs `0..cfg.cycles()` periods of `hw` in lockstep, applying the torques of the publisher
+/// of `gate` only ([`crate::connect`]): enables it, runs the loop, and disables it on every
+/// exit path.
+pub fn run_lockstep<H: Hardware>(
+    hw: &mut H,
     cfg: &StackConfig,
     ports: &PlantPorts,
     peers: Peers,
-) -> Result<PlantReport, PlantSimError> {
-    let mut plant = Plant::new(cfg)?;
-    let connect = core::time::Duration::from_millis(delta_ipc::CONNECT_TIMEOUT_MS);
-    ports.sensor.wait_for_subscribers(peers, connect)?;
+    gate: &GateIdentity,
+) -> Result<PlantReport, PlantSimError>
+where
+    PlantSimError: From<H::Error>,
+{
+    let gate_id = crate::connect(ports, peers, gate)?;
+    crate::warn_if_limits_below_safety(hw, cfg);
+    hw.enable(0)?;
+    let out = lockstep_loop(hw, cfg, ports, gate_id);
+    hw.disable();
+    out
+}
+
+fn lockstep_loop<H: Hardware>(
+    hw: &mut H,
+    cfg: &StackConfig,
+    ports: &PlantPorts,
+    gate_id: PublisherId,
+) -> Result<PlantReport, PlantSimError>
+where
+    PlantSimError: From<H::Error>,
+{
     let period_ns = cfg.run.period_ns;
-    let mut report = PlantReport::default();
-    let mut tracker = SeqTracker::expecting(0);
-    let mut applied_seq = NO_SEQ;
-    report.timing = delta_ipc::timing::PlantTiming::new(period_ns);
-    delta_ipc::alloc_count::arm();
+    let mut cycle = Cycle::new(cfg, gate_id, 0);
+    delta_rt::alloc_count::arm();
     for k in 0..cfg.cycles() {
-        delta_ipc::alloc_count::warm_up(k);
-        let q = plant.measure();
-        let sample = SensorSample {
-            seq: k,
-            t_sample_ns: k * period_ns,
-            t_publish_ns: monotonic_ns(),
-            q_rad: [q[0], q[1], q[2]],
-            tau_applied_nm: {
-                let t = plant.applied_torque_nm();
-                [t[0], t[1], t[2]]
-            },
-            tau_applied_seq: applied_seq,
-            flags: if applied_seq == NO_SEQ {
-                SENSOR_FLAG_NO_TORQUE_YET
-            } else {
-                0
-            },
-            torque_gaps: tracker.dropped.min(u32::MAX as u64) as u32,
-        };
-        let t_sample_publish_ns = sample.t_publish_ns;
-        publish(
-            &ports.sensor.publisher,
-            Some(&ports.sensor_ready.port),
-            sample,
-        )?;
-        let got = receive_seq(
+        delta_rt::alloc_count::warm_up(k);
+        let t_k = k * period_ns;
+        // read
+        let t_sample_publish_ns = cycle.read(hw, ports, k, t_k, true)?;
+        // update: every sample until the gate's answer to sample k (seq >= k). Refused and
+        // stale ones change nothing; a fresh one is held from t_k (all at the same virtual
+        // instant: the last one wins).
+        let mut tau_k_nm = None;
+        let got = wait_for(
             &ports.torque.subscriber,
             &ports.torque_ready.port,
-            k,
-            |g| g.seq,
-            &mut tracker,
+            |sample| {
+                let origin = PublisherId::of_sample(sample);
+                match cycle.receive(origin, sample, t_sample_publish_ns, monotonic_ns(), t_k) {
+                    Verdict::Refused => None,
+                    Verdict::Stale { seq } => (seq >= k).then_some(()),
+                    Verdict::Apply { seq, tau_nm } => {
+                        tau_k_nm = Some(tau_nm);
+                        (seq >= k).then_some(())
+                    }
+                }
+            },
             LOCKSTEP_SPIN_NS,
             LOCKSTEP_PEER_TIMEOUT_NS,
         );
-        let g = match got {
-            Ok(Some(g)) => g,
+        match got {
+            Ok(Some(())) => {}
             Ok(None) => {
-                report.stopped = true;
+                cycle.report.stopped = true;
                 break;
             }
             Err(()) => {
                 return Err(PlantSimError::PeerTimeout {
                     cycle: k,
-                    timeout_ms: LOCKSTEP_PEER_TIMEOUT_NS / 1_000_000,
+                    timeout_ms: LOCKSTEP_PEER_TIMEOUT_NS / NS_PER_MS,
                 });
             }
-        };
-        report
-            .timing
-            .on_torque(g.t_gate_publish_ns, t_sample_publish_ns, monotonic_ns());
-        plant.step(&torque_of(&g))?;
-        applied_seq = g.seq;
-        report.torques_applied += 1;
-        if plant.saturated() {
-            report.saturated_cycles += 1;
         }
-        report.cycles += 1;
+        // write
+        if let Some(tau_nm) = tau_k_nm {
+            hw.write(&tau_nm, t_k)?;
+        }
+        cycle.end_period(hw, t_k + period_ns)?;
     }
-    report.loop_allocations = delta_ipc::alloc_count::disarm_steady();
-    report.torque_gaps = tracker.dropped;
-    Ok(report)
+    Ok(cycle.finish())
 }

@@ -2,23 +2,24 @@
 //! Exit codes: 0 done (or stopped on request), 1 runtime error, 2 bad arguments or config.
 //!
 //! The shared child-process entry (arguments, logging, config, real-time set-up, report) is
-//! `delta_ipc::child`; this file states what is the plant's own: its role, ports, core and
+//! `delta_rt::child`; this file states what is the plant's own: its role, ports, core and
 //! priority, loops and timing stages.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
 
 use clap::Parser;
-use delta_core::config::{RealtimeConfig, StackConfig};
-use delta_ipc::child::{ChildArgs, ChildProcess};
-use delta_ipc::timing::StageStats;
-use delta_ipc::{IpcError, Peers, PlantPorts, Role, StackNode, open_plant_ports};
+use delta_core::config::{PlantKind, RealtimeConfig, StackConfig};
+use delta_ipc::{GateIdentity, OpenError, Peers, PlantPorts, Role, StackNode, open_plant_ports};
+use delta_rt::child::{ChildArgs, ChildProcess};
+use delta_rt::timing::StageStats;
 
-use plant_sim::{PlantReport, PlantSimError};
+use plant_sim::ethercat::EthercatHardware;
+use plant_sim::{PlantReport, PlantSimError, SimHardware};
 
-/// Counts the loop's allocations (`delta_ipc::alloc_count`).
+/// Counts the loop's allocations (`delta_rt::alloc_count`).
 #[global_allocator]
-static ALLOC: delta_ipc::alloc_count::CountingAlloc = delta_ipc::alloc_count::CountingAlloc;
+static ALLOC: delta_rt::alloc_count::CountingAlloc = delta_rt::alloc_count::CountingAlloc;
 
 /// The delta-rt simulated robot (plant) process (normally started by `supervisor run`).
 #[derive(Debug, Parser)]
@@ -31,6 +32,12 @@ struct Args {
 /// The plant simulator as a child process of the stack.
 struct PlantSim;
 
+/// The gate this plant trusts: the publisher of `<instance>.supervisor` created by the plant's
+/// parent process (`supervisor run` starts the plant after it opened the gate's publisher).
+fn gate_of(cfg: &StackConfig) -> GateIdentity {
+    GateIdentity::of_instance(&cfg.run.instance).in_process(std::os::unix::process::parent_id())
+}
+
 impl ChildProcess for PlantSim {
     const ROLE: Role = Role::Plant;
     const NAME: &'static str = "plant_sim";
@@ -38,8 +45,8 @@ impl ChildProcess for PlantSim {
     type Report = PlantReport;
     type Error = PlantSimError;
 
-    fn open_ports(node: &StackNode, cfg: &StackConfig) -> Result<PlantPorts, IpcError> {
-        open_plant_ports(node, cfg)
+    fn open_ports(node: &StackNode) -> Result<PlantPorts, OpenError> {
+        open_plant_ports(node)
     }
 
     fn placement(r: &RealtimeConfig) -> (Option<usize>, u8) {
@@ -55,7 +62,8 @@ impl ChildProcess for PlantSim {
         ports: &PlantPorts,
         peers: Peers,
     ) -> Result<PlantReport, PlantSimError> {
-        plant_sim::lockstep::run_lockstep(cfg, ports, peers)
+        let mut hw = SimHardware::new(cfg)?;
+        plant_sim::lockstep::run_lockstep(&mut hw, cfg, ports, peers, &gate_of(cfg))
     }
 
     fn run_realtime(
@@ -64,7 +72,19 @@ impl ChildProcess for PlantSim {
         peers: Peers,
         t0_ns: u64,
     ) -> Result<PlantReport, PlantSimError> {
-        plant_sim::driver::run_realtime(cfg, ports, peers, t0_ns)
+        let gate = gate_of(cfg);
+        match cfg.hardware.plant {
+            PlantKind::Sim => {
+                let mut hw = SimHardware::new(cfg)?;
+                plant_sim::realtime::run_realtime(&mut hw, cfg, ports, peers, &gate, t0_ns)
+            }
+            PlantKind::Ethercat => {
+                // Up to SAFE-OP with DC SYNC0 before the loop; `enable` requests OP and runs
+                // the CiA 402 enable sequence; `disable` (and `Drop`) the quick stop.
+                let mut hw = EthercatHardware::open(cfg)?;
+                plant_sim::realtime::run_realtime(&mut hw, cfg, ports, peers, &gate, t0_ns)
+            }
+        }
     }
 
     fn cycles(report: &PlantReport) -> u64 {
@@ -73,6 +93,10 @@ impl ChildProcess for PlantSim {
 
     fn loop_allocations(report: &PlantReport) -> Option<u64> {
         report.loop_allocations
+    }
+
+    fn published(report: &PlantReport) -> u64 {
+        report.sensor_published
     }
 
     fn stages(report: &PlantReport) -> BTreeMap<String, StageStats> {
@@ -90,16 +114,28 @@ impl ChildProcess for PlantSim {
     }
 
     fn log_done(report: &PlantReport) {
+        let last = report
+            .last_gate_torque_cycle
+            .map_or_else(|| "none".to_string(), |m| m.to_string());
         tracing::info!(
-            "plant done: {} periods, {} torques applied, {} torque gaps, {} saturated, watchdog {}{}",
+            "plant done: {} periods, {} torques applied, {} torques refused (not from the \
+             gate), {} clamped to the safety limit, {} torque gaps, {} saturated, last gate \
+             torque in cycle {last}, watchdog {} (limit {} periods), non-finite torque {}{}",
             report.cycles,
             report.torques_applied,
+            report.torques_refused,
+            report.torques_clamped,
             report.torque_gaps,
             report.saturated_cycles,
             report
                 .watchdog_tripped_at
                 .map(|k| format!("tripped at cycle {k}"))
                 .unwrap_or_else(|| "not tripped".into()),
+            report.watchdog_periods,
+            report
+                .non_finite_at
+                .map(|k| format!("at cycle {k} (torque off)"))
+                .unwrap_or_else(|| "none".into()),
             if report.stopped {
                 ", stopped on request"
             } else {
@@ -110,5 +146,5 @@ impl ChildProcess for PlantSim {
 }
 
 fn main() -> ExitCode {
-    delta_ipc::child::main::<PlantSim>(|| Args::try_parse().map(|a| a.child))
+    delta_rt::child::main::<PlantSim>(|| Args::try_parse().map(|a| a.child))
 }

@@ -236,8 +236,8 @@ pub struct SceneEntity {
 pub struct SceneUpdate {
     /// Deletions (none).
     pub deletions: Empty,
-    /// The robot.
-    pub entities: [SceneEntity; 1],
+    /// The robot (`delta`) and, when known, the reference path (`path`).
+    pub entities: Vec<SceneEntity>,
 }
 
 /// `foxglove.LogLevel` values.
@@ -267,6 +267,38 @@ pub struct Log {
     pub file: String,
     /// Source line (0).
     pub line: u32,
+}
+
+/// The `/delta/log` line of an event, stamped `t_epoch_ns`: errors for faults, warnings for
+/// misses, clamps, stops and torque-off, information otherwise (the log's writer and the live
+/// view both use it).
+pub fn event_log_line(t_epoch_ns: u64, ev: &crate::messages::EventRecord) -> Log {
+    let level = if ev.is_fault {
+        LogLevel::Error
+    } else if ev.kind.contains("miss")
+        || ev.kind.contains("clamp")
+        || ev.kind.contains("stop")
+        || ev.kind.contains("off")
+    {
+        LogLevel::Warning
+    } else {
+        LogLevel::Info
+    };
+    let mut message = format!("cycle {}: {}", ev.cycle, ev.kind);
+    if !ev.reason_name.is_empty() {
+        message += &format!(" ({})", ev.reason_name);
+    }
+    if !ev.message.is_empty() {
+        message += &format!(": {}", ev.message);
+    }
+    Log {
+        timestamp: Timestamp::from_ns(t_epoch_ns),
+        level: level as u8,
+        message,
+        name: "supervisor".into(),
+        file: String::new(),
+        line: 0,
+    }
 }
 
 /// Orientation of a rear arm's frame: x from the actuator axis to the elbow, y horizontal
@@ -330,8 +362,10 @@ const fn color(r: f64, g: f64, b: f64) -> Color {
 }
 
 /// The `/delta/scene` message: the base and plate as triangles, rear arms and forearms as
-/// line segments, all in the `base` frame.
-pub fn scene_update(t_epoch_ns: u64, g: &RobotGeometry) -> SceneUpdate {
+/// line segments (entity `delta`), and the reference path of the plate's centre as a line
+/// strip (entity `path`, left out when `path_m` is empty), all in the `base` frame. The path
+/// is in every message: after a seek Foxglove shows only the latest scene.
+pub fn scene_update(t_epoch_ns: u64, g: &RobotGeometry, path_m: &[Xyz]) -> SceneUpdate {
     let line = |kind: u8, thickness: f64, points: Vec<Xyz>, color: Color| LinePrimitive {
         kind,
         pose: Pose::IDENTITY,
@@ -342,6 +376,22 @@ pub fn scene_update(t_epoch_ns: u64, g: &RobotGeometry) -> SceneUpdate {
         colors: [],
         indices: [],
     };
+    let entity = |id: &'static str, lines: Vec<LinePrimitive>| SceneEntity {
+        timestamp: Timestamp::from_ns(t_epoch_ns),
+        frame_id: FRAME_BASE,
+        id,
+        lifetime: Duration { sec: 0, nsec: 0 },
+        frame_locked: true,
+        metadata: [],
+        arrows: [],
+        cubes: [],
+        spheres: [],
+        cylinders: [],
+        lines,
+        triangles: [],
+        texts: [],
+        models: [],
+    };
     let pts = |v: &[Vector3<f64>]| v.iter().map(|p| Xyz::from(*p)).collect::<Vec<_>>();
     let rear: Vec<Xyz> = (0..3)
         .flat_map(|i| [g.base_joints_m[i].into(), g.elbows_m[i].into()])
@@ -349,29 +399,24 @@ pub fn scene_update(t_epoch_ns: u64, g: &RobotGeometry) -> SceneUpdate {
     let fore: Vec<Xyz> = (0..3)
         .flat_map(|i| [g.elbows_m[i].into(), g.plate_joints_m[i].into()])
         .collect();
+    let mut entities = vec![entity(
+        "delta",
+        vec![
+            line(1, 0.008, pts(&g.base_joints_m), color(0.5, 0.5, 0.5)),
+            line(2, 0.012, rear, color(0.1, 0.4, 0.9)),
+            line(2, 0.006, fore, color(0.9, 0.6, 0.1)),
+            line(1, 0.008, pts(&g.plate_joints_m), color(0.2, 0.8, 0.3)),
+        ],
+    )];
+    if !path_m.is_empty() {
+        entities.push(entity(
+            "path",
+            vec![line(0, 0.005, path_m.to_vec(), color(0.85, 0.2, 0.6))],
+        ));
+    }
     SceneUpdate {
         deletions: [],
-        entities: [SceneEntity {
-            timestamp: Timestamp::from_ns(t_epoch_ns),
-            frame_id: FRAME_BASE,
-            id: "delta",
-            lifetime: Duration { sec: 0, nsec: 0 },
-            frame_locked: true,
-            metadata: [],
-            arrows: [],
-            cubes: [],
-            spheres: [],
-            cylinders: [],
-            lines: vec![
-                line(1, 0.008, pts(&g.base_joints_m), color(0.5, 0.5, 0.5)),
-                line(2, 0.012, rear, color(0.1, 0.4, 0.9)),
-                line(2, 0.006, fore, color(0.9, 0.6, 0.1)),
-                line(1, 0.008, pts(&g.plate_joints_m), color(0.2, 0.8, 0.3)),
-            ],
-            triangles: [],
-            texts: [],
-            models: [],
-        }],
+        entities,
     }
 }
 
@@ -416,8 +461,22 @@ mod tests {
 
     #[test]
     fn when_scene_is_serialised_expect_empty_arrays_for_unused_primitives() {
-        let v = serde_json::to_value(scene_update(5, &geometry())).unwrap();
+        let path = [
+            Xyz::from(Vector3::new(-0.1, 0.0, -0.42)),
+            Xyz::from(Vector3::new(0.1, 0.0, -0.42)),
+        ];
+        let v = serde_json::to_value(scene_update(5, &geometry(), &path)).unwrap();
         assert_eq!(v["entities"][0]["cubes"], serde_json::json!([]));
+        assert_eq!(v["entities"][1]["id"], "path");
+        assert_eq!(
+            v["entities"][1]["lines"][0]["points"]
+                .as_array()
+                .unwrap()
+                .len(),
+            2
+        );
+        let without = serde_json::to_value(scene_update(5, &geometry(), &[])).unwrap();
+        assert_eq!(without["entities"].as_array().unwrap().len(), 1);
         assert_eq!(
             v["entities"][0]["lines"][1]["points"]
                 .as_array()

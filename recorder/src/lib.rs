@@ -10,9 +10,13 @@
 //! - [`plots`]: `recorder report --plots` (SVG figures like the paper's Fig. 5-12).
 //! - [`recover`]: `recorder recover` (rebuilds a log cut short by a crash).
 //! - [`fault`]: test-only fault injection (a stall).
+//! - [`live`], [`live_relay`]: the live view (`--live`), the run over the Foxglove WebSocket
+//!   protocol; [`run_log`]: the log or none (live view only).
 
 pub mod fault;
 pub mod foxglove;
+pub mod live;
+pub mod live_relay;
 pub mod machine;
 pub mod messages;
 pub mod plots;
@@ -20,5 +24,6 @@ pub mod reader;
 pub mod record;
 pub mod recover;
 pub mod report;
+pub mod run_log;
 pub mod schema;
 pub mod writer;

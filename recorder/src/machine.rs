@@ -17,12 +17,9 @@ fn read_trimmed(path: &str) -> Option<String> {
         .map(|s| s.trim().to_owned())
 }
 
-/// Whether the running kernel is PREEMPT_RT: `/sys/kernel/realtime` reads 1, or the kernel's
-/// version string says `PREEMPT_RT`.
-pub fn is_preempt_rt(realtime_flag: Option<&str>, kernel_version: Option<&str>) -> bool {
-    realtime_flag.is_some_and(|s| s.trim() == "1")
-        || kernel_version.is_some_and(|v| v.contains("PREEMPT_RT"))
-}
+/// Whether the running kernel is PREEMPT_RT: the one judgement `supervisor doctor` makes too
+/// (`delta_rt::machine::classify_preemption`).
+pub use delta_rt::machine::is_preempt_rt;
 
 /// The CPU's model name from `/proc/cpuinfo` text.
 pub fn cpu_model(cpuinfo: &str) -> Option<String> {

@@ -1,4 +1,7 @@
 //! `recorder`: record a run to MCAP, report on a log, recover a log cut short.
+//!
+//! Exit codes: 0 done, 1 error, 2 bad arguments, or `record` refused because the instance is in
+//! use (its lock, `delta_rt::instance_lock`, is held by another stack).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,7 +19,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Record every topic of a running stack (the supervisor starts this).
+    /// Record every topic of a running stack (the supervisor starts this), and/or serve it
+    /// live over the Foxglove WebSocket protocol.
     Record {
         /// The resolved configuration of the run (TOML).
         #[arg(long)]
@@ -24,9 +28,18 @@ enum Command {
         /// Instance name (prefix of the services); overrides the configuration's.
         #[arg(long)]
         instance: Option<String>,
-        /// Output MCAP file.
-        #[arg(long)]
-        out: PathBuf,
+        /// Output MCAP file (without it, `--live` is required: live view only, no file).
+        #[arg(long, required_unless_present = "live")]
+        out: Option<PathBuf>,
+        /// Serve the run live on this address (`IP:PORT`) over the Foxglove WebSocket
+        /// protocol (`[live]` in the configuration sets the rates).
+        #[arg(long, value_name = "IP:PORT")]
+        live: Option<std::net::SocketAddr>,
+        /// The open descriptor of the instance's lock file, inherited from `supervisor run`
+        /// (`delta_rt::instance_lock`). Without it the recorder takes the lock itself, so it
+        /// refuses to record beside a running stack of the same instance (exit 2).
+        #[arg(long, value_name = "FD")]
+        instance_lock_fd: Option<i32>,
     },
     /// Metrics and timing of a log: RMSE, counts and gaps, misses, faults, percentiles.
     Report {
@@ -88,20 +101,38 @@ fn recover(input: PathBuf, output: PathBuf) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn record(config: PathBuf, instance: Option<String>, out: PathBuf) -> anyhow::Result<()> {
+fn record(
+    config: PathBuf,
+    instance: Option<String>,
+    out: Option<PathBuf>,
+    live: Option<std::net::SocketAddr>,
+    instance_lock_fd: Option<i32>,
+) -> anyhow::Result<()> {
     let mut cfg = delta_core::config::StackConfig::from_file(&config)
         .with_context(|| format!("loading {}", config.display()))?;
     if let Some(i) = instance {
         cfg.run.instance = i;
         cfg.validate()?;
     }
-    let s = recorder::record::run(&cfg, &config, &out)?;
-    eprintln!(
-        "recorder: {} messages written to {} ({})",
-        s.messages_written,
-        out.display(),
-        s.stopped_because
-    );
+    // Held until the recording ends: every process of the stack holds the instance's lock.
+    let _lock = delta_rt::instance_lock::InstanceLock::for_process(
+        &cfg.run.instance,
+        instance_lock_fd,
+        delta_ipc::Role::Recorder.as_str(),
+    )?;
+    let s = recorder::record::run(&cfg, &config, out.as_deref(), live)?;
+    if let Some(by) = delta_rt::signal::stopped_by() {
+        eprintln!("recorder: {by}");
+    }
+    match &out {
+        Some(out) => eprintln!(
+            "recorder: {} messages written to {} ({})",
+            s.messages_written,
+            out.display(),
+            s.stopped_because
+        ),
+        None => eprintln!("recorder: no log written ({})", s.stopped_because),
+    }
     eprintln!("recorder: topic                       received      lost");
     for i in 0..s.topics.len() {
         eprintln!(
@@ -112,6 +143,31 @@ fn record(config: PathBuf, instance: Option<String>, out: PathBuf) -> anyhow::Re
     let lost: u64 = s.lost.iter().sum();
     if lost > 0 {
         eprintln!("recorder: {lost} samples lost (seq gaps), see /delta/recorder in the log");
+    }
+    if let Some(l) = &s.live {
+        eprintln!(
+            "recorder: live view on {}: {} connection(s), queued {:?}, dropped (queue full) \
+             {:?}, dropped for slow clients {}",
+            l.address, l.connections, l.queued, l.queue_dropped, l.client_dropped
+        );
+    }
+    // For the supervisor's summary (read and removed by `supervisor run`).
+    let report = delta_rt::child_report::ChildReport {
+        role: delta_ipc::Role::Recorder.as_str().into(),
+        cycles: s.received.first().copied().unwrap_or(0),
+        loop_allocations: None,
+        published: None,
+        stages: Default::default(),
+        recorder: Some(delta_rt::child_report::RecorderCounts {
+            topics: s.topics.clone(),
+            received: s.received.clone(),
+            lost: s.lost.clone(),
+            log: out.as_ref().map(|p| p.display().to_string()),
+            live: s.live.clone(),
+        }),
+    };
+    if let Err(e) = report.write(&config, delta_ipc::Role::Recorder) {
+        eprintln!("recorder: cannot write the end-of-run report: {e}");
     }
     Ok(())
 }
@@ -130,7 +186,9 @@ fn main() -> ExitCode {
             config,
             instance,
             out,
-        } => record(config, instance, out),
+            live,
+            instance_lock_fd,
+        } => record(config, instance, out, live, instance_lock_fd),
         Command::Report { file, json, plots } => report(file, json, plots),
         Command::Recover { input, output } => recover(input, output),
     };
@@ -138,7 +196,12 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("recorder: error: {e:#}");
-            ExitCode::FAILURE
+            // The instance in use (another stack holds its lock): refused before anything
+            // started, as `supervisor run` refuses it.
+            let refused = e
+                .downcast_ref::<delta_rt::instance_lock::InstanceLockError>()
+                .is_some();
+            ExitCode::from(if refused { 2 } else { 1 })
         }
     }
 }

@@ -80,8 +80,15 @@ pub trait LogRecord: Serialize + DeserializeOwned {
     fn seq(&self) -> u64;
     /// The control cycle the record belongs to (lockstep log times derive from it).
     fn cycle(&self) -> u64;
-    /// The time at which its data was valid, ns (the MCAP publish time).
-    fn publish_time_ns(&self) -> u64;
+    /// The time at which its data was valid (its sample's time), ns: the MCAP log time
+    /// derives from it (see `crate::writer::LogClock`).
+    fn valid_time_ns(&self) -> u64;
+    /// When the process published it, ns of the monotonic clock: the MCAP publish time
+    /// derives from it. Records without a publication stamp of their own use their time of
+    /// validity.
+    fn published_ns(&self) -> u64 {
+        self.valid_time_ns()
+    }
 }
 
 /// Topic of the sensor samples (plant -> controller).
@@ -143,10 +150,50 @@ pub struct SensorRecord {
     pub tau_applied_nm: [f64; 3],
     /// `seq` of the gated torque in effect at the sampling instant (2^64 - 1: none).
     pub tau_applied_seq: u64,
+    /// `gate_seq` of the gated torque in effect (2^64 - 1: none): the plant's acknowledgement.
+    #[serde(default = "no_seq")]
+    pub tau_applied_gate_seq: u64,
+    /// Mode of the torque in effect: `normal`, `safe-stop` or `off`.
+    #[serde(default)]
+    pub tau_applied_mode: ModeRecord,
     /// The plant's watchdog has turned the torque off.
     pub watchdog_tripped: bool,
+    /// A non-finite gated torque arrived; the plant turned the torque off.
+    #[serde(default)]
+    pub torque_non_finite: bool,
     /// Gated torques the plant saw lost on the way (seq gaps), total.
     pub torque_gaps: u64,
+    /// Torques the plant refused (not from the gate's publisher), total.
+    #[serde(default)]
+    pub refused_torques: u64,
+}
+
+fn no_seq() -> u64 {
+    u64::MAX
+}
+
+/// A `delta_ipc::TorqueMode` in a record (a JSON string: `normal`, `safe-stop`, `off`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModeRecord {
+    /// The controller's command, after the gate.
+    Normal,
+    /// The supervisor's safe stop.
+    SafeStop,
+    /// Torque off (also: before the first torque, and unknown codes).
+    #[default]
+    Off,
+}
+
+impl ModeRecord {
+    /// The record of a wire `TorqueMode` code.
+    pub fn from_code(code: u32) -> Self {
+        match delta_ipc::TorqueMode::from_code(code) {
+            delta_ipc::TorqueMode::Normal => Self::Normal,
+            delta_ipc::TorqueMode::SafeStop => Self::SafeStop,
+            delta_ipc::TorqueMode::Off => Self::Off,
+        }
+    }
 }
 
 impl LogRecord for SensorRecord {
@@ -170,14 +217,34 @@ impl LogRecord for SensorRecord {
             "seq of the torque in effect (2^64-1: none)",
         ),
         f(
+            "tau_applied_gate_seq",
+            Integer,
+            "gate_seq of the torque in effect (2^64-1: none)",
+        ),
+        f(
+            "tau_applied_mode",
+            Text,
+            "Mode of the torque in effect: normal, safe-stop or off",
+        ),
+        f(
             "watchdog_tripped",
             Bool,
             "The plant's watchdog turned the torque off",
         ),
         f(
+            "torque_non_finite",
+            Bool,
+            "A non-finite torque arrived; the plant turned the torque off",
+        ),
+        f(
             "torque_gaps",
             Integer,
             "Gated torques lost on the way, total",
+        ),
+        f(
+            "refused_torques",
+            Integer,
+            "Torques refused (not from the gate), total",
         ),
     ];
     fn seq(&self) -> u64 {
@@ -186,8 +253,11 @@ impl LogRecord for SensorRecord {
     fn cycle(&self) -> u64 {
         self.seq
     }
-    fn publish_time_ns(&self) -> u64 {
+    fn valid_time_ns(&self) -> u64 {
         self.t_sample_ns
+    }
+    fn published_ns(&self) -> u64 {
+        self.t_publish_ns
     }
 }
 
@@ -246,8 +316,11 @@ impl LogRecord for TorqueCmdRecord {
     fn cycle(&self) -> u64 {
         self.seq
     }
-    fn publish_time_ns(&self) -> u64 {
+    fn valid_time_ns(&self) -> u64 {
         self.t_sample_ns
+    }
+    fn published_ns(&self) -> u64 {
+        self.t_publish_ns
     }
 }
 
@@ -256,6 +329,9 @@ impl LogRecord for TorqueCmdRecord {
 pub struct GatedTorqueRecord {
     /// Control cycle.
     pub seq: u64,
+    /// The gate's message counter (+1 per message, safe stop and off included).
+    #[serde(default)]
+    pub gate_seq: u64,
     /// Sampling time of the sensor sample it answers, ns.
     pub t_sample_ns: u64,
     /// When the controller published command k, ns (monotonic; 0 in safe stop).
@@ -289,6 +365,7 @@ impl LogRecord for GatedTorqueRecord {
     const DESCRIPTION: &'static str = "Torque the gate sends to the plant (applied torque)";
     const FIELDS: &'static [Field] = &[
         f("seq", Integer, "Control cycle"),
+        f("gate_seq", Integer, "The gate's message counter"),
         f(
             "t_sample_ns",
             Integer,
@@ -322,8 +399,11 @@ impl LogRecord for GatedTorqueRecord {
     fn cycle(&self) -> u64 {
         self.seq
     }
-    fn publish_time_ns(&self) -> u64 {
+    fn valid_time_ns(&self) -> u64 {
         self.t_sample_ns
+    }
+    fn published_ns(&self) -> u64 {
+        self.t_gate_publish_ns
     }
 }
 
@@ -447,7 +527,7 @@ impl LogRecord for ControllerStateRecord {
     fn cycle(&self) -> u64 {
         self.seq
     }
-    fn publish_time_ns(&self) -> u64 {
+    fn valid_time_ns(&self) -> u64 {
         self.t_sample_ns
     }
 }
@@ -543,7 +623,7 @@ impl LogRecord for SupervisorStateRecord {
     fn cycle(&self) -> u64 {
         self.seq
     }
-    fn publish_time_ns(&self) -> u64 {
+    fn valid_time_ns(&self) -> u64 {
         self.t_ns
     }
 }
@@ -598,7 +678,7 @@ impl LogRecord for EventRecord {
     fn cycle(&self) -> u64 {
         self.cycle
     }
-    fn publish_time_ns(&self) -> u64 {
+    fn valid_time_ns(&self) -> u64 {
         self.t_ns
     }
 }
@@ -621,6 +701,22 @@ pub struct RecorderStatsRecord {
     pub lost: Vec<u64>,
     /// This is the recorder's last record.
     pub final_stats: bool,
+    /// The live view is on (`recorder record --live`); the `live_*` counters are 0 otherwise.
+    #[serde(default)]
+    pub live_on: bool,
+    /// Per topic (the order of `topics`), samples handed to the live view after its
+    /// decimation by seq.
+    #[serde(default)]
+    pub live_queued: Vec<u64>,
+    /// Per topic, samples the live view lost because its queue was full (the log keeps them).
+    #[serde(default)]
+    pub live_queue_dropped: Vec<u64>,
+    /// Messages dropped for clients that read too slowly (all clients, all topics).
+    #[serde(default)]
+    pub live_client_dropped: u64,
+    /// Live-view clients connected when the counters were read.
+    #[serde(default)]
+    pub live_clients: u64,
 }
 
 impl LogRecord for RecorderStatsRecord {
@@ -644,6 +740,23 @@ impl LogRecord for RecorderStatsRecord {
             "Samples lost per topic (array)",
         ),
         f("final_stats", Bool, "Last record of the recorder"),
+        f("live_on", Bool, "The live view is on"),
+        f(
+            "live_queued",
+            FieldKind::IntegerArray,
+            "Samples handed to the live view per topic, after decimation (array)",
+        ),
+        f(
+            "live_queue_dropped",
+            FieldKind::IntegerArray,
+            "Samples the live view lost per topic, its queue full (array)",
+        ),
+        f(
+            "live_client_dropped",
+            Integer,
+            "Messages dropped for slow live-view clients, total",
+        ),
+        f("live_clients", Integer, "Live-view clients connected"),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -651,7 +764,7 @@ impl LogRecord for RecorderStatsRecord {
     fn cycle(&self) -> u64 {
         self.cycle
     }
-    fn publish_time_ns(&self) -> u64 {
+    fn valid_time_ns(&self) -> u64 {
         self.t_ns
     }
 }

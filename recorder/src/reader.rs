@@ -105,6 +105,10 @@ pub struct LogContents {
     pub complete: bool,
     /// Why a lenient read stopped early, if it did.
     pub stopped_early: Option<String>,
+    /// What an indexed viewer such as Foxglove Studio would refuse in the file's chunks and
+    /// summary ([`index_problems`]); empty when it opens. Not checked for a cut file (it has
+    /// no summary: `recorder recover` writes one).
+    pub index_problems: Vec<String>,
 }
 
 fn decode<R: LogRecord>(
@@ -188,7 +192,10 @@ pub fn read_log(path: &Path) -> Result<LogContents, ReadError> {
             reason: "no footer or end magic".into(),
         });
     }
-    Ok(contents)
+    Ok(LogContents {
+        index_problems: index_problems(&bytes),
+        ..contents
+    })
 }
 
 /// Reads as much of a log as can be read: a cut file gives every message of its complete
@@ -253,4 +260,76 @@ fn read_bytes(path: &Path, bytes: &[u8], lenient: bool) -> Result<LogContents, R
         });
     }
     Ok(c)
+}
+
+/// What an indexed viewer (Foxglove Studio's `@mcap/core` reader) needs of a finished file,
+/// checked from its summary section and its chunks: every chunk has message indexes, and its
+/// time range bounds exactly its messages' log times; the statistics' message count and time
+/// range match the messages. Returns one line per defect (empty: none).
+///
+/// Foxglove Studio refuses a whole file with a chunk without message indexes, and a chunk
+/// whose time range is 0..0 makes the data seem to span decades; readers that iterate a file
+/// (`MessageStream`) notice neither, which is why this check exists.
+pub fn index_problems(bytes: &[u8]) -> Vec<String> {
+    let summary = match mcap::read::Summary::read(bytes) {
+        Ok(Some(s)) => s,
+        Ok(None) => return vec!["no summary section".into()],
+        Err(e) => return vec![format!("summary unreadable: {e}")],
+    };
+    let mut problems = Vec::new();
+    let (mut first, mut last, mut count) = (u64::MAX, 0u64, 0u64);
+    for (i, chunk) in summary.chunk_indexes.iter().enumerate() {
+        if chunk.message_index_offsets.is_empty() || chunk.message_index_length == 0 {
+            problems.push(format!("chunk {i} has no message index"));
+        }
+        let messages = match summary.stream_chunk(bytes, chunk) {
+            Ok(m) => m,
+            Err(e) => {
+                problems.push(format!("chunk {i} unreadable: {e}"));
+                continue;
+            }
+        };
+        let (mut lo, mut hi, mut n) = (u64::MAX, 0u64, 0u64);
+        for m in messages {
+            match m {
+                Ok(m) => {
+                    lo = lo.min(m.log_time);
+                    hi = hi.max(m.log_time);
+                    n += 1;
+                }
+                Err(e) => problems.push(format!("chunk {i}: {e}")),
+            }
+        }
+        if n == 0 {
+            problems.push(format!("chunk {i} holds no message"));
+            continue;
+        }
+        if (chunk.message_start_time, chunk.message_end_time) != (lo, hi) {
+            problems.push(format!(
+                "chunk {i} claims log times {}..{} but its messages span {lo}..{hi}",
+                chunk.message_start_time, chunk.message_end_time
+            ));
+        }
+        first = first.min(lo);
+        last = last.max(hi);
+        count += n;
+    }
+    match summary.stats {
+        None => problems.push("no statistics record".into()),
+        Some(st) => {
+            if st.message_count != count {
+                problems.push(format!(
+                    "statistics count {} messages, the chunks hold {count}",
+                    st.message_count
+                ));
+            }
+            if count > 0 && (st.message_start_time, st.message_end_time) != (first, last) {
+                problems.push(format!(
+                    "statistics claim log times {}..{} but the messages span {first}..{last}",
+                    st.message_start_time, st.message_end_time
+                ));
+            }
+        }
+    }
+    problems
 }

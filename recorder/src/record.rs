@@ -18,6 +18,7 @@
 //! is gone), or on SIGINT/SIGTERM; the file is always finished properly.
 
 use std::collections::BTreeMap;
+use std::net::SocketAddr;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -32,11 +33,13 @@ use delta_ipc::{
 use thiserror::Error;
 
 use crate::foxglove::RobotGeometry;
+use crate::live::{LiveError, LiveView};
 use crate::machine;
 use crate::messages::{
     CYCLIC_TOPICS, ControllerStateRecord, EventRecord, GatedTorqueRecord, RecorderStatsRecord,
     SensorRecord, SupervisorStateRecord, TOPIC_EVENTS, TorqueCmdRecord,
 };
+use crate::run_log::RunLog;
 use crate::writer::{
     LogClock, LogWriter, METADATA_CONTROLLER_RT, METADATA_MACHINE, METADATA_RECORDER, METADATA_RUN,
     WriterError,
@@ -60,7 +63,12 @@ pub enum RecordError {
     /// The IPC services could not be opened.
     #[error("IPC: {0}")]
     Ipc(#[from] IpcError),
+    /// The live view could not start.
+    #[error(transparent)]
+    Live(#[from] LiveError),
 }
+
+delta_ipc::ipc_error_from!(RecordError);
 
 /// What the recorder kept and lost, per topic.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -75,6 +83,8 @@ pub struct RecordSummary {
     pub messages_written: u64,
     /// Why the recorder stopped.
     pub stopped_because: &'static str,
+    /// The live view's counters, if it was on.
+    pub live: Option<delta_rt::child_report::LiveCounts>,
 }
 
 /// The stack's topics the recorder tracks, in counter order: the cyclic ones, then events.
@@ -133,8 +143,12 @@ pub fn sensor_record(s: &SensorSample) -> SensorRecord {
         q_rad: s.q_rad,
         tau_applied_nm: s.tau_applied_nm,
         tau_applied_seq: s.tau_applied_seq,
+        tau_applied_gate_seq: s.tau_applied_gate_seq,
+        tau_applied_mode: crate::messages::ModeRecord::from_code(s.tau_applied_mode),
         watchdog_tripped: s.flags & delta_ipc::SENSOR_FLAG_WATCHDOG != 0,
+        torque_non_finite: s.flags & delta_ipc::SENSOR_FLAG_TORQUE_NON_FINITE != 0,
         torque_gaps: u64::from(s.torque_gaps),
+        refused_torques: u64::from(s.refused_torques),
     }
 }
 
@@ -156,6 +170,7 @@ pub fn torque_cmd_record(t: &TorqueCmd) -> TorqueCmdRecord {
 pub fn torque_record(t: &GatedTorque, limit_nm: f64) -> GatedTorqueRecord {
     GatedTorqueRecord {
         seq: t.seq,
+        gate_seq: t.gate_seq,
         t_sample_ns: t.t_sample_ns,
         t_cmd_publish_ns: t.t_cmd_publish_ns,
         t_gate_recv_ns: t.t_gate_recv_ns,
@@ -259,6 +274,44 @@ pub fn geometry_of(kin: &DeltaKinematics, q_rad: &[f64; 3]) -> Option<RobotGeome
     })
 }
 
+/// Points of the scene's reference path.
+const PATH_POINTS: usize = 64;
+
+/// The plate centre's reference path of the run (one half cycle, A to B over the top of the
+/// ellipse; the way back is the same arc), base frame, m; empty if the trajectory cannot be
+/// built (the run then fails elsewhere with the reason).
+pub fn reference_path_m(cfg: &StackConfig) -> Vec<Vector3<f64>> {
+    let Ok(traj) =
+        delta_core::trajectory::Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)
+    else {
+        return Vec::new();
+    };
+    let half_s = traj.half_period_s();
+    (0..=PATH_POINTS)
+        .map(|i| traj.cartesian(half_s * i as f64 / PATH_POINTS as f64).x_m)
+        .collect()
+}
+
+/// The IPC payload type names of this build, comma-separated (`delta_rt.<Type>.v<N>`): the
+/// `payload_types` of the `delta.run` metadata, by which a replay refuses a log of another
+/// message layout.
+pub fn payload_types() -> String {
+    use iceoryx2::prelude::ZeroCopySend;
+    // SAFETY: `type_name` only returns the type's `#[type_name]` string; it is `unsafe` to
+    // implement (a wrong name breaks the layout check), not to call.
+    let names = unsafe {
+        [
+            <SensorSample as ZeroCopySend>::type_name(),
+            <TorqueCmd as ZeroCopySend>::type_name(),
+            <GatedTorque as ZeroCopySend>::type_name(),
+            <ControllerState as ZeroCopySend>::type_name(),
+            <SupervisorState as ZeroCopySend>::type_name(),
+            <Event as ZeroCopySend>::type_name(),
+        ]
+    };
+    names.join(",")
+}
+
 /// The `delta.run` metadata: configuration and what the run is.
 pub fn run_metadata(cfg: &StackConfig, config_path: &Path) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
@@ -300,6 +353,7 @@ pub fn run_metadata(cfg: &StackConfig, config_path: &Path) -> BTreeMap<String, S
         ),
     );
     m.insert("config_path".into(), config_path.display().to_string());
+    m.insert("payload_types".into(), payload_types());
     m.insert("config_toml".into(), cfg.to_toml_string());
     m
 }
@@ -351,38 +405,55 @@ impl Counters {
     fn stats(&self, final_stats: bool) -> RecorderStatsRecord {
         RecorderStatsRecord {
             seq: self.stats_seq,
-            t_ns: delta_ipc::clock::monotonic_ns(),
+            t_ns: delta_rt::clock::monotonic_ns(),
             cycle: self.last_cycle,
             topics: TOPICS.iter().map(|t| (*t).to_owned()).collect(),
             received: self.trackers.iter().map(|t| t.received).collect(),
             lost: self.trackers.iter().map(|t| t.dropped).collect(),
             final_stats,
+            // Filled by the live view when it is on (`LiveFeed::fill_stats`).
+            live_on: false,
+            live_queued: vec![0; TOPICS.len()],
+            live_queue_dropped: vec![0; TOPICS.len()],
+            live_client_dropped: 0,
+            live_clients: 0,
         }
     }
 }
 
-/// Records the stack `cfg.run.instance` into `out` until the run ends.
+/// Records the stack `cfg.run.instance` into `out` (if given) and serves it live on `live`
+/// (if given, [`crate::live`]) until the run ends.
 pub fn run(
     cfg: &StackConfig,
     config_path: &Path,
-    out: &Path,
+    out: Option<&Path>,
+    live: Option<SocketAddr>,
 ) -> Result<RecordSummary, RecordError> {
-    delta_ipc::signal::install_stop_handler();
+    delta_rt::signal::install_stop_handler();
     let pinned = avoid_controller_core(cfg);
+    // After the move off the controller's core: the live view's threads inherit it.
+    let mut live = live.map(|addr| LiveView::start(addr, cfg)).transpose()?;
     let clock = match cfg.run.clock {
         ClockMode::Realtime => LogClock::monotonic_now(),
         ClockMode::Lockstep => LogClock::virtual_from_now(cfg.run.period_ns),
     };
-    let mut w = LogWriter::create(out, &cfg.recorder, clock)?;
+    let mut w = RunLog(
+        out.map(|p| LogWriter::create(p, &cfg.recorder, clock))
+            .transpose()?,
+    );
+    let path_m = reference_path_m(cfg);
+    if let Some(log) = w.0.as_mut() {
+        log.set_scene_path(&path_m);
+    }
     w.write_metadata(METADATA_RUN, run_metadata(cfg, config_path))?;
     w.write_metadata(METADATA_MACHINE, machine::machine_facts())?;
     w.flush()?;
 
-    let node = StackNode::new(cfg, Role::Recorder)?;
-    let ports = delta_ipc::open_recorder_ports(&node, cfg)?;
+    let node = StackNode::new(&delta_rt::ipc_settings(cfg), Role::Recorder)?;
+    let ports = delta_ipc::open_recorder_ports(&node)?;
     tracing::info!(
         instance = %cfg.run.instance,
-        out = %out.display(),
+        out = %out.map_or("(none)".into(), |p| p.display().to_string()),
         off_controller_core = pinned,
         "recording"
     );
@@ -396,7 +467,7 @@ pub fn run(
         last_cycle: 0,
         stats_seq: 0,
     };
-    let mut next_tick = delta_ipc::clock::monotonic_ns();
+    let mut next_tick = delta_rt::clock::monotonic_ns();
     let mut last_stats = Instant::now();
     let mut ended_at: Option<Instant> = None;
     let mut error: Option<WriterError> = None;
@@ -410,6 +481,9 @@ pub fn run(
             ($sub:expr, $i:expr, |$v:ident| $body:expr) => {
                 n += drain(&$sub.subscriber, |$v| {
                     counters.trackers[$i].observe($v.seq);
+                    if let Some((feed, _)) = live.as_mut() {
+                        feed.offer(&$v);
+                    }
                     if error.is_none()
                         && let Err(e) = $body
                     {
@@ -472,7 +546,12 @@ pub fn run(
 
         let now = Instant::now();
         if now.duration_since(last_stats) >= STATS_INTERVAL {
-            w.write_record(&counters.stats(false))?;
+            let mut stats = counters.stats(false);
+            if let Some((feed, _)) = live.as_mut() {
+                feed.fill_stats(&mut stats);
+                feed.offer_stats(&stats);
+            }
+            w.write_record(&stats)?;
             counters.stats_seq += 1;
             last_stats = now;
         }
@@ -488,17 +567,21 @@ pub fn run(
                     break;
                 }
             }
-            if delta_ipc::signal::stop_requested() {
+            if delta_rt::signal::stop_requested() {
                 stopped_because = "stop requested (SIGINT/SIGTERM)";
                 break;
             }
-            let mono = delta_ipc::clock::monotonic_ns();
+            let mono = delta_rt::clock::monotonic_ns();
             next_tick = next_tick.saturating_add(tick_ns).max(mono);
-            delta_ipc::clock::sleep_until_ns(next_tick);
+            delta_rt::clock::sleep_until_ns(next_tick);
         }
     }
 
-    let stats = counters.stats(true);
+    let mut stats = counters.stats(true);
+    if let Some((feed, _)) = live.as_mut() {
+        feed.fill_stats(&mut stats);
+        feed.offer_stats(&stats);
+    }
     w.write_record(&stats)?;
     let mut meta = BTreeMap::new();
     for (i, topic) in TOPICS.iter().enumerate() {
@@ -507,13 +590,15 @@ pub fn run(
     }
     meta.insert("stopped_because".into(), stopped_because.into());
     w.write_metadata(METADATA_RECORDER, meta)?;
-    let messages_written = w.counts().total;
+    let messages_written = w.messages_written();
     w.finish()?;
+    let live = live.take().map(|(feed, view)| view.finish(feed));
     Ok(RecordSummary {
         topics: stats.topics,
         received: stats.received,
         lost: stats.lost,
         messages_written,
         stopped_because,
+        live,
     })
 }

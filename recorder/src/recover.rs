@@ -20,6 +20,9 @@ use crate::reader::{self, ReadError};
 /// Name of the metadata record that `recover` adds.
 pub const METADATA_RECOVERED: &str = "delta.recovered";
 
+/// Target size of the recovered file's chunks (uncompressed message bytes).
+const RECOVER_CHUNK_BYTES: usize = 1024 * 1024;
+
 /// Errors of recovering a log.
 #[derive(Debug, Error)]
 pub enum RecoverError {
@@ -89,8 +92,11 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverErr
         path: output.display().to_string(),
         source,
     })?;
+    // Chunks are closed here, after the message that fills one (see `crate::writer`: the
+    // library's own chunking can leave a chunk without messages, which Foxglove refuses).
     let mut out = WriteOptions::new()
         .compression(Some(Compression::Zstd))
+        .chunk_size(None)
         .compression_threads(0)
         .library(concat!(
             "delta-rt recorder recover ",
@@ -104,6 +110,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverErr
         })?;
     }
 
+    let mut open_chunk_bytes = 0usize;
     let mut summary = RecoverSummary {
         messages: 0,
         first_log_time_ns: u64::MAX,
@@ -122,6 +129,11 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverErr
         match msg {
             Ok(m) => {
                 out.write(&m)?;
+                open_chunk_bytes += m.data.len();
+                if open_chunk_bytes >= RECOVER_CHUNK_BYTES {
+                    out.flush()?;
+                    open_chunk_bytes = 0;
+                }
                 summary.messages += 1;
                 summary.first_log_time_ns = summary.first_log_time_ns.min(m.log_time);
                 summary.last_log_time_ns = summary.last_log_time_ns.max(m.log_time);

@@ -9,6 +9,7 @@
 use std::collections::{BTreeMap, HashMap};
 
 use delta_core::metrics::TrackingMetrics;
+use delta_rt::attribution::{CycleStamps, Shares, Stage, StageCounts, attribute};
 use serde::Serialize;
 
 use crate::messages::{CYCLIC_TOPICS, RECORD_TOPICS};
@@ -112,6 +113,10 @@ pub struct Report {
     pub cycles_late: u64,
     /// Cycles whose command never arrived.
     pub cycles_missed: u64,
+    /// The late and missed cycles per stage that blew the budget (`delta_rt::attribution`,
+    /// from the logged stamps, [`late_by_stage`]): sums to `deadline_misses` unless the
+    /// recorder lost records.
+    pub late_by_stage: StageCounts,
     /// Samples lost between the stack's processes (their own seq-gap counters): `sensor`
     /// as seen by the controller, `torque_cmd` by the supervisor, `torque` by the plant.
     pub stack_lost: BTreeMap<String, u64>,
@@ -142,6 +147,9 @@ pub struct Report {
     pub controller_realtime: BTreeMap<String, String>,
     /// Kernel and PREEMPT_RT (from the metadata).
     pub machine: BTreeMap<String, String>,
+    /// What Foxglove Studio would refuse in the file's chunk indexes and statistics
+    /// (`reader::index_problems`); empty when it opens the file.
+    pub index_problems: Vec<String>,
 }
 
 /// Missing `seq` values in a sequence meant to increase by one per message.
@@ -211,6 +219,90 @@ fn max_abs(v: impl Iterator<Item = [f64; 3]>) -> Option<f64> {
 
 fn diff(a: u64, b: u64) -> i64 {
     (a as i128 - b as i128).clamp(i64::MIN as i128, i64::MAX as i128) as i64
+}
+
+/// The run's configuration, from the log's metadata.
+fn run_config(c: &LogContents) -> Option<delta_core::config::StackConfig> {
+    c.metadata
+        .get(METADATA_RUN)
+        .and_then(|m| m.get("config_toml"))
+        .and_then(|t| delta_core::config::StackConfig::from_toml_str(t, None).ok())
+}
+
+/// The late and missed cycles of a realtime log, each attributed to the stage that blew the
+/// budget (`delta_rt::attribution`, the rule the gate applies online), from the logged
+/// stamps: every cycle up to the last one the gate forwarded is late (its gated torque was
+/// received after `safety.deadline_us`) or missed (no gated torque: attributed from the
+/// cycle's sample, command and controller state, whichever were logged); the supervisor's
+/// late + missed beyond those (cycles after its last forwarded command: a fault, a stop, the
+/// end of the run) are [`Stage::RunEnded`]. Lockstep logs: every late or missed cycle is
+/// `RunEnded` (no deadline).
+pub fn late_by_stage(c: &LogContents) -> StageCounts {
+    let mut counts = StageCounts::default();
+    let last_sup = c.supervisor_state.iter().max_by_key(|s| s.seq);
+    let total = last_sup.map_or(0, |s| s.deadline_late_total + s.deadline_missed_total);
+    let cfg = run_config(c).unwrap_or_default();
+    let lockstep = c
+        .metadata
+        .get(METADATA_RUN)
+        .and_then(|m| m.get("clock"))
+        .is_some_and(|v| v == "lockstep");
+    let deadline_ns = cfg.safety.deadline_us * 1000;
+    let phase_ns = cfg.realtime.phase_offset_us * 1000;
+    let normal: HashMap<u64, &crate::messages::GatedTorqueRecord> = c
+        .torque
+        .iter()
+        .filter(|t| t.mode == "normal")
+        .map(|t| (t.seq, t))
+        .collect();
+    let end = match normal.keys().max() {
+        Some(&m) if !lockstep => m + 1,
+        _ => 0,
+    };
+    let sensor: HashMap<u64, &crate::messages::SensorRecord> =
+        c.sensor.iter().map(|s| (s.seq, s)).collect();
+    let cmd: HashMap<u64, &crate::messages::TorqueCmdRecord> =
+        c.torque_cmd.iter().map(|t| (t.seq, t)).collect();
+    let state: HashMap<u64, &crate::messages::ControllerStateRecord> =
+        c.controller_state.iter().map(|s| (s.seq, s)).collect();
+    let t0 = c
+        .sensor
+        .iter()
+        .map(|s| s.t_sample_ns.saturating_sub(s.seq * cfg.run.period_ns))
+        .min();
+    for k in 0..end {
+        let gated = normal.get(&k);
+        if let Some(g) = gated
+            && g.t_gate_recv_ns.saturating_sub(g.t_sample_ns) <= deadline_ns
+        {
+            continue;
+        }
+        let s = sensor.get(&k);
+        let m = cmd.get(&k);
+        // The planned t_k (a stale command carries an older sample's time).
+        let t_sample_ns = s
+            .map(|s| s.t_sample_ns)
+            .or(t0.map(|t0| t0 + k * cfg.run.period_ns))
+            .or(gated.map(|g| g.t_sample_ns))
+            .unwrap_or(0);
+        let t_wake_ns = m.map(|m| m.t_wake_ns).or(state
+            .get(&k)
+            .map(|st| t_sample_ns + phase_ns + st.wake_latency_ns));
+        let stamps = CycleStamps {
+            t_sample_ns,
+            controller_phase_ns: phase_ns,
+            t_sensor_publish_ns: s.map(|s| s.t_publish_ns),
+            t_wake_ns,
+            t_sensor_recv_ns: m.filter(|m| !m.sensor_stale).map(|m| m.t_sensor_recv_ns),
+            t_cmd_publish_ns: m.map(|m| m.t_publish_ns),
+            t_gate_recv_ns: gated.map(|g| g.t_gate_recv_ns),
+            t_plant_recv_ns: None,
+            t_applied_ns: None,
+        };
+        counts.add(attribute(&stamps, &Shares::DEFAULT, deadline_ns).stage);
+    }
+    counts.add_n(Stage::RunEnded, total.saturating_sub(counts.total()));
+    counts
 }
 
 /// Builds the report of a decoded log.
@@ -371,6 +463,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         deadline_misses: deadline_late + deadline_missed,
         cycles_late: deadline_late,
         cycles_missed: deadline_missed,
+        late_by_stage: late_by_stage(c),
         stack_lost,
         faults: fault_events,
         final_state: last_sup.map(|s| s.state.clone()),
@@ -397,20 +490,17 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
             .into_iter()
             .filter(|(k, _)| k == "kernel_release" || k == "preempt_rt" || k == "cpu_model")
             .collect(),
+        index_problems: c.index_problems.clone(),
     }
 }
 
 /// The gate's torque limit of the run (from the configuration in the metadata), N m; the
 /// robot's actuator limit of the defaults if the log has no configuration.
 pub fn torque_limit_nm(c: &LogContents) -> f64 {
-    c.metadata
-        .get(METADATA_RUN)
-        .and_then(|m| m.get("config_toml"))
-        .and_then(|t| delta_core::config::StackConfig::from_toml_str(t, None).ok())
-        .map_or_else(
-            || delta_core::config::SafetyConfig::default().torque_limit_nm,
-            |c| c.safety.torque_limit_nm,
-        )
+    run_config(c).map_or_else(
+        || delta_core::config::SafetyConfig::default().torque_limit_nm,
+        |c| c.safety.torque_limit_nm,
+    )
 }
 
 fn opt(v: Option<f64>, digits: usize) -> String {
@@ -438,6 +528,21 @@ pub fn render_text(r: &Report) -> String {
         r.duration_s,
         na(&r.git_revision)
     );
+    if r.index_problems.is_empty() {
+        let _ = writeln!(
+            s,
+            "indexes        ok (chunks and statistics as Foxglove needs them)"
+        );
+    } else {
+        let _ = writeln!(
+            s,
+            "indexes        {} problem(s) Foxglove would refuse the file for:",
+            r.index_problems.len()
+        );
+        for p in &r.index_problems {
+            let _ = writeln!(s, "  {p}");
+        }
+    }
     let _ = writeln!(
         s,
         "tracking       RMSE_T {} mm, RMSE_J {} deg",
@@ -459,6 +564,21 @@ pub fn render_text(r: &Report) -> String {
         r.cycles_missed,
         r.faults.len()
     );
+    if r.late_by_stage.total() > 0 {
+        let _ = writeln!(
+            s,
+            "late/missed by stage (the stage that blew the budget; docs/BENCHMARKS.md)"
+        );
+        s += &r.late_by_stage.table("  ");
+        if let Some((stage, n)) = r.late_by_stage.dominant() {
+            let _ = writeln!(
+                s,
+                "  misses come mostly from: {} ({n} of {})",
+                stage.label(),
+                r.late_by_stage.total()
+            );
+        }
+    }
     for f in &r.faults {
         let _ = writeln!(
             s,

@@ -4,7 +4,7 @@
 //! ([`LogRecord::FIELDS`]). The Foxglove well-known types use the official JSON schemas of
 //! the npm package `@foxglove/schemas` 2.1.0, copied verbatim into `recorder/schemas/` and
 //! embedded here. Foxglove drops a topic whose schema has an object without `properties`
-//! (PLATFORM.md); every object here has one.
+//! (docs/PLATFORM.md); every object here has one.
 
 use serde_json::{Map, Value, json};
 

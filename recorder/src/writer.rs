@@ -1,10 +1,19 @@
 //! The MCAP writer of a run: channels, JSON messages, time stamps, flushing, metadata.
 //!
-//! Every channel is registered when the file is created, so its schema is in the file even if
-//! no message ever arrives. Messages are JSON (`json` message encoding, `jsonschema` schemas);
-//! the MCAP log time is ns since the Unix epoch ([`LogClock`]), the publish time the sample's
-//! own time. The file is chunked and zstd-compressed on the writing thread (no compression
-//! threads), and [`LogWriter::maybe_flush`] closes the open chunk at least every
+//! Messages are JSON (`json` message encoding, `jsonschema` schemas). Times follow one rule in
+//! both clock modes ([`LogClock`], docs/RECORDER.md "Time stamps"): the MCAP log time is the
+//! run's start on the wall clock plus the record's time of validity since the run's start; the
+//! publish time is when the process published it, on the same time base.
+//!
+//! Every chunk of the file holds messages, so every chunk has message indexes and a time range
+//! that bounds exactly its messages' log times (Foxglove Studio refuses a file with a chunk
+//! without message indexes, and a chunk with the time range 0..0 makes the data seem to span
+//! decades). Therefore every schema and channel is registered together with the first message,
+//! in its chunk, and nothing closes a chunk before that message: metadata written before it
+//! goes outside any chunk, and [`LogWriter::flush`] before it writes no chunk. Then each
+//! channel's schema is in the file as soon as any message is, even for a topic that never
+//! carries one. The file is chunked and zstd-compressed on the writing thread (no
+//! compression threads), and [`LogWriter::maybe_flush`] closes the open chunk at least every
 //! `recorder.flush_interval_ms`, so a crash loses at most that much.
 
 use std::collections::BTreeMap;
@@ -55,17 +64,23 @@ pub enum WriterError {
     Json(#[from] serde_json::Error),
 }
 
-/// How log times (ns since the Unix epoch) are derived from the samples' own times.
+/// How a record's own times become its MCAP log and publish times, ns since the Unix epoch.
+///
+/// One rule for both clocks: log time = the run's start on the wall clock + the record's time
+/// of validity since the run's start; publish time = when the process published it, on the
+/// same time base (never before the log time).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LogClock {
-    /// Realtime mode: sample times are `CLOCK_MONOTONIC`; log time = sample time + the
-    /// offset between the realtime and monotonic clocks, measured once at start.
+    /// Realtime mode: times of validity and publication are `CLOCK_MONOTONIC`; both are
+    /// shifted to the epoch by the offset between the two clocks, measured once at start.
     Monotonic {
         /// `CLOCK_REALTIME - CLOCK_MONOTONIC` at start, ns.
         offset_ns: i128,
     },
-    /// Lockstep mode: sample times are virtual (`k period`) but stage stamps are monotonic;
-    /// log time = start of the run (epoch) + cycle k x period, for every record.
+    /// Lockstep mode: virtual time. The time of validity of every record of cycle k is
+    /// `k x period` (the sensor's `t_sample_ns`), and virtual time stands still within a
+    /// cycle, so the publish time equals the log time. (The processes' monotonic stage stamps
+    /// stay in the messages' fields.)
     Virtual {
         /// Wall-clock time of the start of the run, ns since the Unix epoch.
         start_epoch_ns: u64,
@@ -118,17 +133,27 @@ impl LogClock {
         }
     }
 
-    /// Log time of a record of cycle `cycle` whose own time is `t_ns`.
-    pub fn log_time_ns(&self, cycle: u64, t_ns: u64) -> u64 {
+    /// `(log_time, publish_time)` of a record of cycle `cycle`, valid at `valid_ns` and
+    /// published at `published_ns` (both on the record's own clock).
+    pub fn stamps(&self, cycle: u64, valid_ns: u64, published_ns: u64) -> (u64, u64) {
         match *self {
             Self::Monotonic { offset_ns } => {
-                (t_ns as i128 + offset_ns).clamp(0, u64::MAX as i128) as u64
+                let to_epoch = |t: u64| (t as i128 + offset_ns).clamp(0, u64::MAX as i128) as u64;
+                (to_epoch(valid_ns), to_epoch(published_ns.max(valid_ns)))
             }
             Self::Virtual {
                 start_epoch_ns,
                 period_ns,
-            } => start_epoch_ns.saturating_add(cycle.saturating_mul(period_ns)),
+            } => {
+                let t = start_epoch_ns.saturating_add(cycle.saturating_mul(period_ns));
+                (t, t)
+            }
         }
+    }
+
+    /// Log time of a record of cycle `cycle` valid at `valid_ns`.
+    pub fn log_time_ns(&self, cycle: u64, valid_ns: u64) -> u64 {
+        self.stamps(cycle, valid_ns, valid_ns).0
     }
 }
 
@@ -158,12 +183,19 @@ pub struct WrittenCounts {
 /// Writes one run's log.
 pub struct LogWriter<W: Write + Seek> {
     mcap: Writer<W>,
-    channels: Channels,
+    /// Registered with the first message (see the module's documentation).
+    channels: Option<Channels>,
     clock: LogClock,
     buf: Vec<u8>,
     flush_interval: Duration,
     last_flush: Instant,
     counts: WrittenCounts,
+    /// The reference path drawn in every `/delta/scene` (empty: none).
+    scene_path: Vec<foxglove::Xyz>,
+    /// Target size of a chunk (uncompressed message bytes), `recorder.chunk_size_bytes`.
+    chunk_size_bytes: u64,
+    /// Message bytes in the open chunk.
+    open_chunk_bytes: u64,
 }
 
 impl<W: Write + Seek> std::fmt::Debug for LogWriter<W> {
@@ -176,7 +208,7 @@ impl<W: Write + Seek> std::fmt::Debug for LogWriter<W> {
 }
 
 impl LogWriter<BufWriter<File>> {
-    /// Creates the file at `path` (replacing it) and registers every channel.
+    /// Creates the file at `path` (replacing it).
     pub fn create(path: &Path, cfg: &RecorderConfig, clock: LogClock) -> Result<Self, WriterError> {
         let file = File::create(path).map_err(|source| WriterError::Create {
             path: path.display().to_string(),
@@ -209,6 +241,42 @@ fn add_foxglove_channel<W: Write + Seek>(
     Ok(w.add_channel(schema_id, topic, "json", meta)?)
 }
 
+/// Registers every schema and channel of the log (into the open chunk, with the message
+/// that caused it).
+fn register_channels<W: Write + Seek>(mcap: &mut Writer<W>) -> Result<Channels, WriterError> {
+    let meta = BTreeMap::new();
+    Ok(Channels {
+        records: [
+            add_record_channel::<SensorRecord, W>(mcap, &meta)?,
+            add_record_channel::<TorqueCmdRecord, W>(mcap, &meta)?,
+            add_record_channel::<GatedTorqueRecord, W>(mcap, &meta)?,
+            add_record_channel::<ControllerStateRecord, W>(mcap, &meta)?,
+            add_record_channel::<SupervisorStateRecord, W>(mcap, &meta)?,
+            add_record_channel::<EventRecord, W>(mcap, &meta)?,
+            add_record_channel::<RecorderStatsRecord, W>(mcap, &meta)?,
+        ],
+        tf: add_foxglove_channel(
+            mcap,
+            TOPIC_TF,
+            "foxglove.FrameTransforms",
+            schema::FOXGLOVE_FRAME_TRANSFORMS,
+            &meta,
+        )?,
+        scene: add_foxglove_channel(
+            mcap,
+            TOPIC_SCENE,
+            "foxglove.SceneUpdate",
+            schema::FOXGLOVE_SCENE_UPDATE,
+            &meta,
+        )?,
+        log: add_foxglove_channel(mcap, TOPIC_LOG, "foxglove.Log", schema::FOXGLOVE_LOG, &meta)?,
+    })
+}
+
+/// Bytes of an MCAP message record besides its data: opcode, length, channel id, sequence,
+/// log and publish times.
+const MESSAGE_RECORD_OVERHEAD_BYTES: usize = 1 + 8 + 2 + 4 + 8 + 8;
+
 /// zstd level of the chunks. Level 1 rather than zstd's default 3: on this stack's JSON
 /// (full-precision floats) it gives files about 8 % smaller for about 40 % less compression
 /// CPU (measured on a 30 s realtime log: 14.2 MB at level 1, 15.5 MB at level 3, 14.4 MB at
@@ -218,56 +286,35 @@ pub const ZSTD_LEVEL: u32 = 1;
 impl<W: Write + Seek> LogWriter<W> {
     /// Starts a log on `w` with the chunking and flushing of `cfg`.
     pub fn new(w: W, cfg: &RecorderConfig, clock: LogClock) -> Result<Self, WriterError> {
-        let mut mcap = WriteOptions::new()
+        let mcap = WriteOptions::new()
             .compression(Some(Compression::Zstd))
-            .chunk_size(Some(cfg.chunk_size_bytes))
+            // The writer closes chunks itself ([`LogWriter::write_json`]): the library closes
+            // a chunk that has grown past the target *before* the next message, which leaves
+            // a chunk of schemas and channels only when they alone exceed the target.
+            .chunk_size(None)
             .compression_threads(0)
             .compression_level(ZSTD_LEVEL)
             .profile("")
             .library(concat!("delta-rt recorder ", env!("CARGO_PKG_VERSION")))
             .create(w)?;
-        let meta = BTreeMap::new();
-        let channels = Channels {
-            records: [
-                add_record_channel::<SensorRecord, W>(&mut mcap, &meta)?,
-                add_record_channel::<TorqueCmdRecord, W>(&mut mcap, &meta)?,
-                add_record_channel::<GatedTorqueRecord, W>(&mut mcap, &meta)?,
-                add_record_channel::<ControllerStateRecord, W>(&mut mcap, &meta)?,
-                add_record_channel::<SupervisorStateRecord, W>(&mut mcap, &meta)?,
-                add_record_channel::<EventRecord, W>(&mut mcap, &meta)?,
-                add_record_channel::<RecorderStatsRecord, W>(&mut mcap, &meta)?,
-            ],
-            tf: add_foxglove_channel(
-                &mut mcap,
-                TOPIC_TF,
-                "foxglove.FrameTransforms",
-                schema::FOXGLOVE_FRAME_TRANSFORMS,
-                &meta,
-            )?,
-            scene: add_foxglove_channel(
-                &mut mcap,
-                TOPIC_SCENE,
-                "foxglove.SceneUpdate",
-                schema::FOXGLOVE_SCENE_UPDATE,
-                &meta,
-            )?,
-            log: add_foxglove_channel(
-                &mut mcap,
-                TOPIC_LOG,
-                "foxglove.Log",
-                schema::FOXGLOVE_LOG,
-                &meta,
-            )?,
-        };
         Ok(Self {
             mcap,
-            channels,
+            channels: None,
             clock,
             buf: Vec::with_capacity(4096),
             flush_interval: Duration::from_millis(cfg.flush_interval_ms),
             last_flush: Instant::now(),
             counts: WrittenCounts::default(),
+            scene_path: Vec::new(),
+            chunk_size_bytes: cfg.chunk_size_bytes,
+            open_chunk_bytes: 0,
         })
+    }
+
+    /// Draws `path_m` (points of the plate centre's reference path, base frame, m) in every
+    /// `/delta/scene` message from now on.
+    pub fn set_scene_path(&mut self, path_m: &[nalgebra::Vector3<f64>]) {
+        self.scene_path = path_m.iter().map(|p| foxglove::Xyz::from(*p)).collect();
     }
 
     /// The clock that turns sample times into log times.
@@ -278,6 +325,18 @@ impl<W: Write + Seek> LogWriter<W> {
     /// Messages written so far.
     pub fn counts(&self) -> WrittenCounts {
         self.counts
+    }
+
+    /// The channel ids, registering every channel on the first call.
+    fn channels(&mut self) -> Result<Channels, WriterError> {
+        match self.channels {
+            Some(c) => Ok(c),
+            None => {
+                let c = register_channels(&mut self.mcap)?;
+                self.channels = Some(c);
+                Ok(c)
+            }
+        }
     }
 
     fn write_json<T: Serialize>(
@@ -299,16 +358,22 @@ impl<W: Write + Seek> LogWriter<W> {
         };
         self.mcap.write_to_known_channel(&header, &self.buf)?;
         self.counts.total += 1;
+        // A chunk closes after the message that fills it, so every chunk holds a message.
+        self.open_chunk_bytes += (self.buf.len() + MESSAGE_RECORD_OVERHEAD_BYTES) as u64;
+        if self.open_chunk_bytes >= self.chunk_size_bytes {
+            self.flush()?;
+        }
         Ok(())
     }
 
-    /// Writes one record of the project's own topics; its log time comes from its publish
-    /// time through the [`LogClock`].
+    /// Writes one record of the project's own topics; its log and publish times come from
+    /// its time of validity and publication through the [`LogClock`].
     pub fn write_record<R: LogRecord>(&mut self, rec: &R) -> Result<(), WriterError> {
-        let channel = self.channels.records[R::INDEX];
-        let publish = rec.publish_time_ns();
-        let log_time = self.clock.log_time_ns(rec.cycle(), publish);
-        self.write_json(channel, rec.seq(), log_time, publish, rec)?;
+        let channel = self.channels()?.records[R::INDEX];
+        let (log_time, publish_time) =
+            self.clock
+                .stamps(rec.cycle(), rec.valid_time_ns(), rec.published_ns());
+        self.write_json(channel, rec.seq(), log_time, publish_time, rec)?;
         self.counts.records[R::INDEX] += 1;
         Ok(())
     }
@@ -321,11 +386,12 @@ impl<W: Write + Seek> LogWriter<W> {
         t_ns: u64,
         geometry: &RobotGeometry,
     ) -> Result<(), WriterError> {
+        let channels = self.channels()?;
         let log_time = self.clock.log_time_ns(seq, t_ns);
         let tf = foxglove::frame_transforms(log_time, geometry);
-        self.write_json(self.channels.tf, seq, log_time, t_ns, &tf)?;
-        let scene = foxglove::scene_update(log_time, geometry);
-        self.write_json(self.channels.scene, seq, log_time, t_ns, &scene)?;
+        self.write_json(channels.tf, seq, log_time, log_time, &tf)?;
+        let scene = foxglove::scene_update(log_time, geometry, &self.scene_path);
+        self.write_json(channels.scene, seq, log_time, log_time, &scene)?;
         self.counts.poses += 1;
         Ok(())
     }
@@ -334,45 +400,15 @@ impl<W: Write + Seek> LogWriter<W> {
     pub fn write_event(&mut self, ev: &EventRecord) -> Result<(), WriterError> {
         self.write_record(ev)?;
         let log_time = self.clock.log_time_ns(ev.cycle, ev.t_ns);
-        let level = if ev.is_fault {
-            foxglove::LogLevel::Error
-        } else if ev.kind.contains("miss")
-            || ev.kind.contains("clamp")
-            || ev.kind.contains("stop")
-            || ev.kind.contains("off")
-        {
-            foxglove::LogLevel::Warning
-        } else {
-            foxglove::LogLevel::Info
-        };
-        let line = foxglove::Log {
-            timestamp: foxglove::Timestamp::from_ns(log_time),
-            level: level as u8,
-            message: format!(
-                "cycle {}: {}{}{}",
-                ev.cycle,
-                ev.kind,
-                if ev.reason_name.is_empty() {
-                    String::new()
-                } else {
-                    format!(" ({})", ev.reason_name)
-                },
-                if ev.message.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {}", ev.message)
-                }
-            ),
-            name: "supervisor".into(),
-            file: String::new(),
-            line: 0,
-        };
-        self.write_json(self.channels.log, ev.cycle, log_time, ev.t_ns, &line)?;
+        let line = foxglove::event_log_line(log_time, ev);
+        let channel = self.channels()?.log;
+        self.write_json(channel, ev.cycle, log_time, log_time, &line)?;
         self.counts.log_lines += 1;
         Ok(())
     }
 
-    /// Writes a metadata record (closes the open chunk first, as the MCAP library does).
+    /// Writes a metadata record (closes the open chunk first, as the MCAP library does; before
+    /// the first message no chunk is open, so none is written).
     pub fn write_metadata(
         &mut self,
         name: &str,
@@ -382,6 +418,7 @@ impl<W: Write + Seek> LogWriter<W> {
             name: name.into(),
             metadata: entries,
         })?;
+        self.open_chunk_bytes = 0;
         Ok(())
     }
 
@@ -400,6 +437,7 @@ impl<W: Write + Seek> LogWriter<W> {
     /// Closes the open chunk and flushes it to the file now.
     pub fn flush(&mut self) -> Result<(), WriterError> {
         self.mcap.flush()?;
+        self.open_chunk_bytes = 0;
         Ok(())
     }
 
@@ -407,5 +445,36 @@ impl<W: Write + Seek> LogWriter<W> {
     pub fn finish(mut self) -> Result<W, WriterError> {
         self.mcap.finish()?;
         Ok(self.mcap.into_inner())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn when_realtime_record_is_stamped_expect_validity_and_publication_on_the_epoch() {
+        let sut = LogClock::Monotonic {
+            offset_ns: 1_700_000_000_000_000_000,
+        };
+        let (log, publish) = sut.stamps(7, 5_000_000, 5_030_000);
+        assert_eq!(log, 1_700_000_000_005_000_000);
+        assert_eq!(publish, 1_700_000_000_005_030_000);
+    }
+
+    #[test]
+    fn when_publication_stamp_precedes_validity_expect_publish_time_not_before_log_time() {
+        let sut = LogClock::Monotonic { offset_ns: 10 };
+        assert_eq!(sut.stamps(0, 100, 0), (110, 110));
+    }
+
+    #[test]
+    fn when_lockstep_record_is_stamped_expect_cycle_times_period_for_both_times() {
+        let sut = LogClock::Virtual {
+            start_epoch_ns: 1_000,
+            period_ns: 1_000_000,
+        };
+        // The monotonic stamps of lockstep records do not move them in virtual time.
+        assert_eq!(sut.stamps(3, 123, 987_654_321), (3_001_000, 3_001_000));
     }
 }

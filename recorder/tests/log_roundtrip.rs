@@ -190,6 +190,85 @@ fn when_file_is_cut_in_the_middle_expect_recover_to_keep_complete_chunks() {
             .contains_key(recorder::recover::METADATA_RECOVERED)
     );
     assert!(summary.span_s() > 1.0);
+    assert_eq!(fixed.index_problems, Vec::<String>::new());
+}
+
+#[test]
+fn when_metadata_and_flushes_come_before_and_between_messages_expect_every_chunk_indexed_and_bounded()
+ {
+    let dir = Scratch::new("indexes");
+    let path = dir.path("run.mcap");
+    write_synthetic(
+        &path,
+        &Synthetic {
+            cycles: 3000,
+            flush_every: 250,
+            ..Synthetic::default()
+        },
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(
+        recorder::reader::index_problems(&bytes),
+        Vec::<String>::new()
+    );
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    assert!(
+        summary.chunk_indexes.len() >= 12,
+        "{}",
+        summary.chunk_indexes.len()
+    );
+    let stats = summary.stats.expect("statistics");
+    // The lockstep clock of the synthetic log starts at this epoch time.
+    assert_eq!(stats.message_start_time, 1_700_000_000_000_000_000);
+    let report =
+        recorder::report::build_report("run.mcap", &recorder::reader::read_log(&path).unwrap());
+    assert!(report.index_problems.is_empty());
+}
+
+#[test]
+fn when_a_chunk_holds_only_channels_expect_index_problems_to_name_it() {
+    // What the recorder wrote before: schemas and channels in a chunk of their own, closed by
+    // a metadata record. Foxglove Studio refuses such a file.
+    let dir = Scratch::new("badchunk");
+    let path = dir.path("bad.mcap");
+    let mut w = mcap::WriteOptions::new()
+        .compression(None)
+        .create(std::io::BufWriter::new(
+            std::fs::File::create(&path).unwrap(),
+        ))
+        .unwrap();
+    let schema = w.add_schema("s", "jsonschema", b"{}").unwrap();
+    let ch = w
+        .add_channel(schema, "/t", "json", &BTreeMap::new())
+        .unwrap();
+    w.write_metadata(&mcap::records::Metadata {
+        name: "m".into(),
+        metadata: BTreeMap::new(),
+    })
+    .unwrap();
+    w.write_to_known_channel(
+        &mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: 0,
+            log_time: 1_700_000_000_000_000_000,
+            publish_time: 1_700_000_000_000_000_000,
+        },
+        b"{}",
+    )
+    .unwrap();
+    w.finish().unwrap();
+    drop(w);
+    let problems = recorder::reader::index_problems(&std::fs::read(&path).unwrap());
+    assert!(
+        problems.iter().any(|p| p == "chunk 0 has no message index"),
+        "{problems:?}"
+    );
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.starts_with("chunk 0 holds no message")),
+        "{problems:?}"
+    );
 }
 
 #[test]
@@ -210,4 +289,49 @@ fn when_file_is_not_mcap_expect_not_mcap_error() {
         "{err}"
     );
     assert!(recorder::recover::recover(&empty, &dir.path("o.mcap")).is_err());
+}
+
+#[test]
+fn when_cycles_are_late_or_missed_expect_each_attributed_to_its_stage_in_the_report() {
+    use delta_rt::attribution::Stage;
+    let dir = Scratch::new("attribution");
+    let path = dir.path("run.mcap");
+    let late = vec![
+        (10, Stage::PlantWake, 700_000),
+        (20, Stage::ControllerWake, 900_000),
+        (21, Stage::ControllerWake, 600_000),
+        (30, Stage::SensorHop, 650_000),
+        (40, Stage::Compute, 800_000),
+        (50, Stage::CommandHop, 2_000_000),
+        // Within the deadline (500 us): not late, not counted.
+        (60, Stage::Compute, 200_000),
+    ];
+    let s = Synthetic {
+        late: late.clone(),
+        // 70: the sample never came; 80: it came, the controller never answered.
+        skip_sensor: vec![70],
+        missed: vec![70, 80],
+        unseen_late: 3,
+        ..Synthetic::default()
+    };
+    write_synthetic(&path, &s);
+    // The supervisor counts 6 + 3 late and 2 missed: the report attributes the 8 in the
+    // stamps and puts the 3 it cannot see in run_ended.
+    let contents = recorder::reader::read_log(&path).unwrap();
+    let sut = recorder::report::build_report("run.mcap", &contents);
+    let c = sut.late_by_stage;
+    assert_eq!(c.get(Stage::PlantWake), 1 + 1, "{c:?}");
+    assert_eq!(c.get(Stage::ControllerWake), 2 + 1, "{c:?}");
+    assert_eq!(c.get(Stage::SensorHop), 1, "{c:?}");
+    assert_eq!(c.get(Stage::Compute), 1, "{c:?}");
+    assert_eq!(c.get(Stage::CommandHop), 1, "{c:?}");
+    assert_eq!(c.get(Stage::RunEnded), 3, "{c:?}");
+    assert_eq!(c.total(), sut.deadline_misses, "{c:?}");
+    let json = serde_json::to_value(&sut).unwrap();
+    assert_eq!(json["late_by_stage"]["controller_wake"], 3);
+    let text = recorder::report::render_text(&sut);
+    assert!(
+        text.contains("misses come mostly from: controller wake (3 of"),
+        "{text}"
+    );
 }

@@ -10,7 +10,7 @@
 //! real-time setting was refused and `--require` was given.
 
 use clap::Parser;
-use supervisor::jitter_baseline::{BaselineConfig, BaselineError, run_baseline};
+use supervisor::bench::baseline::{BaselineConfig, BaselineError, run_baseline};
 
 /// Bare clock_nanosleep loop, pinned, SCHED_FIFO, dma latency held at 0.
 #[derive(Debug, Parser)]

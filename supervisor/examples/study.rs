@@ -11,7 +11,7 @@ struct Cli {
     #[arg(long, value_name = "FILE")]
     config: Option<std::path::PathBuf>,
     #[command(flatten)]
-    study: supervisor::study::ArgsStudy,
+    study: supervisor::cli::ArgsStudy,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -20,6 +20,9 @@ fn main() -> anyhow::Result<()> {
         Some(p) => delta_core::config::StackConfig::from_file(p)?,
         None => delta_core::config::StackConfig::default(),
     };
-    let code = supervisor::study::run(&cli.study, &cfg)?;
-    std::process::exit(code);
+    let result = supervisor::tools::study::run(&cli.study, &cfg);
+    if let Err(e) = &result {
+        eprintln!("study: {e}");
+    }
+    std::process::exit(i32::from(supervisor::outcome::exit_code(&result)));
 }

@@ -1,8 +1,10 @@
-//! The command line: `supervisor run | compare | model | doctor`.
+//! The command line: every subcommand and its arguments (clap), and the configuration
+//! resolution (defaults < TOML file < flags). It imports nothing from the rest of the crate:
+//! the commands import their arguments from here.
 
 use std::path::PathBuf;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{ArgGroup, Args, Parser, Subcommand, ValueEnum};
 use delta_core::config::{ClockMode, ControllerKind, ScenarioKind, StackConfig};
 
 /// delta-rt: the hard-real-time control stack of a 3-DOF Delta robot (AFF-ST-SMC).
@@ -23,18 +25,35 @@ pub enum Command {
     /// paper's table beside the paper's figures.
     Compare(CompareArgs),
     /// Evaluate the robot model at a point (IK/FK, Jacobian, M, G).
-    Model(crate::model_cmd::ModelArgs),
+    Model(ModelArgs),
     /// Is this PC ready for real time?
-    Doctor(crate::doctor::ArgsDoctor),
+    Doctor(ArgsDoctor),
     /// Control-quality study (gains, velocity estimates, orderings) in process.
-    Study(crate::study::ArgsStudy),
+    Study(ArgsStudy),
     /// Run the realtime stack and print the jitter / latency of every stage (optionally
     /// beside a bare-loop baseline of the machine).
-    BenchJitter(crate::bench_jitter::ArgsBenchJitter),
+    BenchJitter(ArgsBenchJitter),
     /// One IPC hop of the stack against a raw iceoryx2 ping-pong (busy and event wake-up).
-    BenchIpc(crate::bench_ipc::ArgsBenchIpc),
+    BenchIpc(ArgsBenchIpc),
     /// Lockstep throughput of the multi-process stack (robot s per wall s) vs in-process.
-    BenchLockstep(crate::bench_lockstep::ArgsBenchLockstep),
+    BenchLockstep(ArgsBenchLockstep),
+    /// Replay a recorded run's samples through the controller: bit-exact check of its
+    /// commands, or (with --controller / --config) an open-loop what-if.
+    Replay(ArgsReplay),
+    /// Ask the running stack of an instance to stop (stop category 1: the safe stop, then
+    /// torque off; not a fault), as Ctrl-C does.
+    Stop(ArgsControl),
+    /// The e-stop input of the running stack of an instance: `emergency-stop` latched for the
+    /// run, stop category `safety.estop_category`.
+    Estop(ArgsControl),
+}
+
+/// `supervisor stop|estop --instance X`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsControl {
+    /// The instance of the running stack.
+    #[arg(long, value_name = "NAME")]
+    pub instance: String,
 }
 
 /// `--clock`.
@@ -44,6 +63,20 @@ pub enum ClockArg {
     Realtime,
     /// Virtual time, deterministic, as fast as IPC allows.
     Lockstep,
+}
+
+/// `--plant`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ValueEnum)]
+pub enum PlantArg {
+    /// The supervisor starts the simulated robot (`plant_sim`).
+    #[default]
+    Sim,
+    /// Start no plant; wait for an external one on the instance (lockstep only; see the
+    /// README, "An external plant").
+    External,
+    /// The supervisor starts the plant process on CiA 402 drives over EtherCAT
+    /// (`[hardware.ethercat]`, `--ethercat-interface`; realtime only; docs/ETHERCAT.md).
+    Ethercat,
 }
 
 /// `--scenario`.
@@ -133,14 +166,38 @@ pub struct RunArgs {
     /// runs/<YYYYmmdd-HHMMSS>-<controller>-<scenario>.mcap].
     #[arg(long, value_name = "PATH", conflicts_with = "no_record")]
     pub record: Option<PathBuf>,
-    /// Do not record (no recorder process).
+    /// Do not record (no log file; with `--live` the recorder process serves the live view
+    /// only, otherwise there is no recorder process).
     #[arg(long)]
     pub no_record: bool,
+    /// Serve the run's topics live over the Foxglove WebSocket protocol on HOST:PORT (an IP
+    /// address or `localhost`) while it runs [default when given without a value:
+    /// 127.0.0.1:8765]. Open it in Foxglove: "Open connection", Foxglove WebSocket,
+    /// ws://HOST:PORT. Rates per topic: `[live]` in the configuration.
+    #[arg(
+        long,
+        value_name = "HOST:PORT",
+        num_args = 0..=1,
+        default_missing_value = DEFAULT_LIVE_ADDRESS,
+        require_equals = false
+    )]
+    pub live: Option<String>,
     /// Allow a configuration whose `[fault_injection]` arms faults (a test feature; without
     /// this flag such a configuration is refused with exit code 2).
     #[arg(long)]
     pub allow_fault_injection: bool,
+    /// The plant: the simulated robot started by the supervisor, or an external process
+    /// already speaking the contract (lockstep only).
+    #[arg(long, value_enum, default_value_t = PlantArg::Sim)]
+    pub plant: PlantArg,
+    /// The EtherCAT bus's network interface (sets `hardware.ethercat.interface`; with
+    /// `--plant ethercat`).
+    #[arg(long, value_name = "IF")]
+    pub ethercat_interface: Option<String>,
 }
+
+/// The live view's address when `--live` is given without one.
+pub const DEFAULT_LIVE_ADDRESS: &str = "127.0.0.1:8765";
 
 /// `supervisor compare`.
 #[derive(Debug, Clone, clap::Args)]
@@ -187,6 +244,172 @@ pub fn run_config(args: &RunArgs) -> Result<StackConfig, delta_core::config::Con
     if let Some(d) = args.duration_s {
         cfg.run.duration_s = d;
     }
+    if args.plant == PlantArg::Ethercat {
+        cfg.hardware.plant = delta_core::config::PlantKind::Ethercat;
+        // Real drives run on the wall clock: realtime unless --clock says otherwise (which
+        // validation then refuses, naming the key).
+        if args.clock.is_none() {
+            cfg.run.clock = ClockMode::Realtime;
+        }
+    }
+    if let Some(i) = &args.ethercat_interface {
+        cfg.hardware.ethercat.interface = i.clone();
+    }
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// Arguments of `supervisor model`.
+#[derive(Debug, Clone, Default, PartialEq, Args)]
+#[command(group(ArgGroup::new("point").required(true).args(["q", "x"])))]
+pub struct ModelArgs {
+    /// Joint angles q1,q2,q3, rad (from the horizontal, positive upward).
+    #[arg(long, value_name = "Q1,Q2,Q3", allow_hyphen_values = true)]
+    pub q: Option<String>,
+    /// Joint velocities, rad/s (default 0,0,0); with --q only.
+    #[arg(
+        long,
+        value_name = "A,B,C",
+        allow_hyphen_values = true,
+        conflicts_with = "x"
+    )]
+    pub qd: Option<String>,
+    /// Joint accelerations, rad/s^2 (default 0,0,0); with --q only.
+    #[arg(
+        long,
+        value_name = "A,B,C",
+        allow_hyphen_values = true,
+        conflicts_with = "x"
+    )]
+    pub qdd: Option<String>,
+    /// Plate centre X,Y,Z, m (world frame, z up, the plate below the base): prints its IK.
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
+    pub x: Option<String>,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `supervisor doctor [--json]`.
+#[derive(Debug, Clone, Default, Args)]
+pub struct ArgsDoctor {
+    /// Print the findings as JSON (`{"ready", "summary", "controller_core", "checks"}`).
+    #[arg(long)]
+    pub json: bool,
+    /// Core to check as the controller's (default: `realtime.controller_core` of the config).
+    #[arg(long, value_name = "CPU")]
+    pub controller_core: Option<usize>,
+    /// Exit non-zero on warnings too, not only on failures.
+    #[arg(long)]
+    pub strict: bool,
+    /// TOML configuration whose `[realtime]` section gives the targets (core, priority,
+    /// memory locking); replaces the configuration passed to [`run`].
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+}
+
+/// `supervisor study [--duration-s S] [--sweeps] [--out FILE]`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsStudy {
+    /// Simulated duration of every run, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub duration_s: f64,
+    /// Length of the initial transient excluded from the "after" columns, s.
+    #[arg(long, default_value_t = delta_core::sim::DEFAULT_TRANSIENT_S)]
+    pub transient_s: f64,
+    /// Also run the lever sweeps (about 80 more runs).
+    #[arg(long)]
+    pub sweeps: bool,
+    /// Also write the Markdown report to this file.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+/// `supervisor bench-jitter`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsBenchJitter {
+    /// Seconds of realtime stack (and of baseline, with --baseline).
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    pub duration_s: f64,
+    /// First measure the bare machine (a cyclictest-like loop and one with the stack's
+    /// wake-up method) and print the ratios.
+    #[arg(long)]
+    pub baseline: bool,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Configuration and instance.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
+/// `supervisor bench-ipc`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsBenchIpc {
+    /// Round trips measured per mode (raw busy, raw event, stack busy, stack event).
+    #[arg(long, value_name = "N", default_value_t = 20_000)]
+    pub samples: u64,
+    /// Blocks the measurement is split into; every block runs the four modes in turn.
+    #[arg(long, value_name = "B", default_value_t = 20)]
+    pub blocks: u64,
+    /// SCHED_FIFO priority of both threads (1-99) [default: the config's controller_priority].
+    #[arg(long, value_name = "P")]
+    pub priority: Option<u8>,
+    /// TOML configuration on top of the embedded defaults (realtime and service settings).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print exactly one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `supervisor bench-lockstep`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsBenchLockstep {
+    /// Robot time of each run, s.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    pub duration_s: f64,
+    /// Runs of the stack (and of the in-process simulation).
+    #[arg(long, value_name = "R", default_value_t = 5)]
+    pub repeats: u32,
+    /// Scenario [default: the config's, nominal].
+    #[arg(long, value_enum)]
+    pub scenario: Option<ScenarioArg>,
+    /// Control law [default: the config's, aff-st-smc].
+    #[arg(long, value_enum)]
+    pub controller: Option<ControllerArg>,
+    /// Configuration; the instance is the prefix of each run's unique instance name.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Print exactly one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `supervisor replay LOG [--controller C] [--config F] [--record OUT] [--through-processes]
+/// [--json]`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsReplay {
+    /// The recorded run (MCAP written by `supervisor run`).
+    #[arg(value_name = "LOG")]
+    pub log: PathBuf,
+    /// Replay another control law than the log's (an open-loop what-if).
+    #[arg(long, value_enum)]
+    pub controller: Option<ControllerArg>,
+    /// TOML overlay on the log's own configuration, e.g. other gains (an open-loop what-if).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Write the recorded and replayed commands and estimates side by side to this MCAP
+    /// (`foxglove/delta-rt-replay-layout.json` plots them).
+    #[arg(long, value_name = "OUT")]
+    pub record: Option<PathBuf>,
+    /// Feed the samples to the real `controller` process (release binary next to this one, on
+    /// an instance of its own, in lockstep, over iceoryx2) instead of its step in this
+    /// process; the same comparison and report (`path`: `through-processes`).
+    #[arg(long)]
+    pub through_processes: bool,
+    /// Print one JSON object (`path`, `cycles_compared`, `identical`, `first_mismatch`,
+    /// `rms_diff_nm`, ...).
+    #[arg(long)]
+    pub json: bool,
 }

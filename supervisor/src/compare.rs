@@ -4,7 +4,27 @@
 use delta_core::config::{ClockMode, ControllerKind, ScenarioKind, StackConfig};
 use serde::Serialize;
 
+use crate::outcome::{CommandError, CommandResult, Outcome, print_report};
 use crate::run::{RunError, RunOptions, run_stack};
+
+/// `supervisor compare`: the three laws on the scenario, through the processes; prints the
+/// table (or one JSON object). [`Outcome::Failure`] unless every run was clean and matched the
+/// in-process simulation bit for bit.
+pub fn command(args: &crate::cli::CompareArgs) -> CommandResult {
+    let mut cfg = crate::cli::load_config(&args.config).map_err(CommandError::bad_input)?;
+    if let Some(s) = args.scenario {
+        cfg.run.scenario = s.into();
+    }
+    if let Some(d) = args.duration_s {
+        cfg.run.duration_s = d;
+    }
+    cfg.validate().map_err(CommandError::bad_input)?;
+    crate::launch::preflight::check_fault_injection(&cfg, false)
+        .map_err(CommandError::bad_input)?;
+    let r = compare(&cfg).map_err(CommandError::failed)?;
+    print_report(args.json, &r, CompareReport::to_text)?;
+    Ok(Outcome::success_if(r.all_clean && r.all_match_sim))
+}
 
 /// One row of the table.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -113,7 +133,7 @@ pub fn compare(cfg: &StackConfig) -> Result<CompareReport, RunError> {
             exit_code: s.exit_code,
             wall_s: s.wall_s,
         });
-        if delta_ipc::signal::stop_requested() {
+        if delta_rt::signal::stop_requested() {
             break;
         }
     }

@@ -5,11 +5,11 @@
 //! order, so a lockstep run gives the simulation's figures). Latency percentiles come from
 //! preallocated hdrhistograms (no allocation while recording).
 
-use delta_ipc::timing::StageHist;
+use delta_rt::timing::StageHist;
 use serde::Serialize;
 
 /// A latency histogram in ns: the stack's one preallocated stage histogram
-/// ([`delta_ipc::timing::StageHist`]), viewed as the summary's `{p50, p99, p999, max}`.
+/// ([`delta_rt::timing::StageHist`]), viewed as the summary's `{p50, p99, p999, max}`.
 #[derive(Debug, Clone)]
 pub struct LatencyHist {
     hist: StageHist,
@@ -100,6 +100,53 @@ pub struct Drops {
     pub sensor: u64,
 }
 
+/// Samples each publisher says it published (its end-of-run report; `None` when the process
+/// left no report). A subscriber that lost nothing received exactly these.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Published {
+    /// `sensor` samples the plant published.
+    pub sensor: Option<u64>,
+    /// `torque_cmd` samples the controller published (as many `controller_state`).
+    pub torque_cmd: Option<u64>,
+}
+
+/// What the plant last reported applying: the torque in effect at its last sample, read from
+/// the plant (not the gate's own bookkeeping).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlantApplied {
+    /// The sample's cycle.
+    pub seq: u64,
+    /// Torque in effect, N m.
+    pub tau_nm: [f64; 3],
+    /// Its mode: `normal`, `safe-stop` or `off`.
+    pub mode: &'static str,
+    /// The gate message it came from (`None`: none yet).
+    pub gate_seq: Option<u64>,
+    /// The plant's watchdog had turned the torque off.
+    pub watchdog_tripped: bool,
+    /// Torques the plant refused (not from the gate), total.
+    pub refused_torques: u32,
+}
+
+impl PlantApplied {
+    /// From the plant's sensor sample.
+    pub fn of(s: &delta_ipc::SensorSample) -> Self {
+        Self {
+            seq: s.seq,
+            tau_nm: s.tau_applied_nm,
+            mode: match delta_ipc::TorqueMode::from_code(s.tau_applied_mode) {
+                delta_ipc::TorqueMode::Normal => "normal",
+                delta_ipc::TorqueMode::SafeStop => "safe-stop",
+                delta_ipc::TorqueMode::Off => "off",
+            },
+            gate_seq: (s.tau_applied_gate_seq != delta_ipc::NO_SEQ)
+                .then_some(s.tau_applied_gate_seq),
+            watchdog_tripped: s.flags & delta_ipc::SENSOR_FLAG_WATCHDOG != 0,
+            refused_torques: s.refused_torques,
+        }
+    }
+}
+
 /// The summary of one run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
@@ -131,6 +178,10 @@ pub struct RunSummary {
     pub saturated_cycles: u64,
     /// late + missed.
     pub deadline_misses: u64,
+    /// The late and missed cycles per stage that blew the budget (`delta_rt::attribution`;
+    /// sums to `deadline_misses`): `plant_wake`, `controller_wake`, `sensor_hop`, `compute`,
+    /// `command_hop`, `gate_to_plant`, `apply`, `run_ended` (never reached: fault or stop).
+    pub late_by_stage: delta_rt::attribution::StageCounts,
     /// Final supervisor state.
     pub final_state: String,
     /// Latched faults (at most one per run: the first latches).
@@ -148,6 +199,12 @@ pub struct RunSummary {
     pub loop_latency_us: Option<Percentiles>,
     /// Seq gaps per receiver.
     pub drops: Drops,
+    /// Samples published per publisher.
+    pub published: Published,
+    /// What the plant last reported applying (`None`: no sample came).
+    pub plant_applied: Option<PlantApplied>,
+    /// After a torque off: whether the plant acknowledged it (`None`: none was sent).
+    pub torque_off_acknowledged: Option<bool>,
     /// Cycles the controller flagged a stale sensor sample.
     pub stale_sensor_cycles: u64,
     /// Real-time settings the supervisor's gate thread obtained.
@@ -158,9 +215,23 @@ pub struct RunSummary {
     pub timing: crate::timing::TimingReport,
     /// Allocations counted in each process's loop after start-up.
     pub loop_allocations: crate::timing::LoopAllocations,
+    /// The recorder's counters (received and lost per topic, the live view's queued and
+    /// dropped), `null` without a recorder or when it left no report.
+    pub recorder: Option<delta_rt::child_report::RecorderCounts>,
 }
 
 impl RunSummary {
+    /// The run's [`crate::outcome::Outcome`]: its `exit_code` (0 clean, 130 stopped by a
+    /// signal, 1 fault or error) as the one typed result of `supervisor run`.
+    pub fn outcome(&self) -> crate::outcome::Outcome {
+        use crate::outcome::Outcome;
+        match self.exit_code {
+            0 => Outcome::Success,
+            130 => Outcome::Stopped,
+            _ => Outcome::Failure,
+        }
+    }
+
     /// The human-readable summary.
     pub fn to_text(&self) -> String {
         let f = |v: Option<f64>, d: usize| v.map_or("n/a".to_string(), |x| format!("{x:.d$}"));
@@ -181,6 +252,7 @@ impl RunSummary {
             "  cycles           {} (completed {}, late {}, missed {})\n",
             self.cycles, self.cycles_completed, self.cycles_late, self.cycles_missed
         );
+        s += &format!("  late/missed by   {}\n", self.late_by_stage.line());
         s += &format!(
             "  RMSE_T           {} mm   RMSE_J {} deg   ({} samples)\n",
             f(self.rmse_t_mm, 4),
@@ -204,6 +276,21 @@ impl RunSummary {
             self.drops.sensor,
             self.stale_sensor_cycles
         );
+        if let Some(p) = &self.plant_applied {
+            s += &format!(
+                "  plant applied    [{:.3}, {:.3}, {:.3}] N m, {} (sample {}{})\n",
+                p.tau_nm[0],
+                p.tau_nm[1],
+                p.tau_nm[2],
+                p.mode,
+                p.seq,
+                match self.torque_off_acknowledged {
+                    Some(true) => ", torque off acknowledged",
+                    Some(false) => ", torque off NOT acknowledged",
+                    None => "",
+                }
+            );
+        }
         s += &format!(
             "  wall             {:.3} s ({:.1}x real time)   gate rt: {}\n",
             self.wall_s, self.speed_x_realtime, self.rt_supervisor
@@ -216,8 +303,31 @@ impl RunSummary {
             a(self.loop_allocations.controller),
             a(self.loop_allocations.plant),
             a(self.loop_allocations.supervisor),
-            delta_ipc::alloc_count::WARM_UP_CYCLES
+            delta_rt::alloc_count::WARM_UP_CYCLES
         );
+        if let Some(r) = &self.recorder {
+            let lost: u64 = r.lost.iter().sum();
+            let received: u64 = r.received.iter().sum();
+            s += &format!(
+                "  recorder         {} samples received, {} lost{}\n",
+                received,
+                lost,
+                r.log
+                    .as_deref()
+                    .map_or(" (no log)".into(), |p| format!(", log {p}"))
+            );
+            if let Some(l) = &r.live {
+                s += &format!(
+                    "  live view        ws://{}: {} connection(s); {} samples queued, {} dropped \
+                     (queue full), {} messages dropped for slow clients\n",
+                    l.address,
+                    l.connections,
+                    l.queued.iter().sum::<u64>(),
+                    l.queue_dropped.iter().sum::<u64>(),
+                    l.client_dropped
+                );
+            }
+        }
         s += &format!("  final state      {}\n", self.final_state);
         for fault in &self.faults {
             s += &format!(

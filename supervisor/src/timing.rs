@@ -5,11 +5,11 @@
 //! (`SensorSample::t_publish_ns` -> `TorqueCmd::t_sensor_recv_ns`), the controller ->
 //! supervisor hop (`TorqueCmd::t_publish_ns` -> arrival at the gate) and the deadline slack.
 //! The supervisor -> plant hop and the sample -> applied torque latency are measured by the
-//! plant (`delta_ipc::timing::PlantTiming`) and come back in its end-of-run report.
+//! plant (`delta_rt::timing::PlantTiming`) and come back in its end-of-run report.
 //! Every histogram is preallocated; recording never allocates.
 
-use delta_ipc::timing::{StageHist, StageStats};
 use delta_ipc::{ControllerState, SensorSample, TorqueCmd};
+use delta_rt::timing::{StageHist, StageStats};
 use serde::Serialize;
 
 /// Sensor publication times remembered to match commands with their sample.
@@ -76,7 +76,7 @@ impl StackTiming {
     }
 
     /// The report, with the plant's stages (from its end-of-run report) added.
-    pub fn report(&self, plant: Option<&delta_ipc::child_report::ChildReport>) -> TimingReport {
+    pub fn report(&self, plant: Option<&delta_rt::child_report::ChildReport>) -> TimingReport {
         let stage = |name: &str| plant.and_then(|p| p.stages.get(name).copied());
         TimingReport {
             wake_latency_us: self.wake_latency.stats(),
@@ -91,7 +91,7 @@ impl StackTiming {
 }
 
 /// Per-stage statistics of a run, us (`null`: not measured in this clock mode or the plant's
-/// report is missing). See `delta_ipc::timing` for the definitions.
+/// report is missing). See `delta_rt::timing` for the definitions.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct TimingReport {
     /// Controller wake-up latency (realtime only).

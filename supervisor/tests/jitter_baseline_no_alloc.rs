@@ -6,8 +6,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use delta_ipc::timing::StageHist;
-use supervisor::jitter_baseline::SleepLoop;
+use delta_rt::timing::StageHist;
+use supervisor::bench::baseline::SleepLoop;
 
 struct Counting;
 

@@ -15,6 +15,10 @@
 //! (a [`OnceLock`]); `cargo test --workspace` therefore never runs against stale binaries.
 //! Set `$DELTA_BIN_DIR` to use binaries from elsewhere (nothing is built then).
 //!
+//! The example `plant_sim --example external_plant` (the external plant of
+//! `supervisor run --plant external`) is built with them, into `<target>/release/examples/`
+//! ([`example_bin`]).
+//!
 //! The test-only binaries of this package (`foreign_peer`) are built by cargo itself for the
 //! integration tests (`env!("CARGO_BIN_EXE_foreign_peer")`), in the test's profile.
 
@@ -30,6 +34,9 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 /// The process binaries the tests spawn.
 pub const STACK_BINARIES: [&str; 4] = ["supervisor", "controller", "plant_sim", "recorder"];
+
+/// The examples the tests spawn (of the packages in [`STACK_BINARIES`]).
+pub const STACK_EXAMPLES: [&str; 2] = ["external_plant", "virtual_ecat_drive"];
 
 /// Torque limit of the gate and the actuators (`safety.torque_limit_nm` default), N m.
 pub const LIMIT_NM: f64 = 23.0;
@@ -69,6 +76,9 @@ fn build_binaries() -> PathBuf {
     for b in STACK_BINARIES {
         cmd.arg("-p").arg(b);
     }
+    for e in STACK_EXAMPLES {
+        cmd.arg("--example").arg(e);
+    }
     eprintln!(
         "delta_tests: building the release binaries of {STACK_BINARIES:?} into {}",
         target_dir.join("release").display()
@@ -89,6 +99,37 @@ pub fn bin(name: &str) -> PathBuf {
         p.display()
     );
     p
+}
+
+/// Path of an example binary of [`STACK_EXAMPLES`]; panics when it has not been built.
+pub fn example_bin(name: &str) -> PathBuf {
+    let p = bin_dir().join("examples").join(name);
+    assert!(
+        p.is_file(),
+        "{} not found after building the stack binaries",
+        p.display()
+    );
+    p
+}
+
+/// True while an iceoryx2 node named `name` (`<instance>.<role>`) is alive.
+pub fn node_alive(name: &str) -> bool {
+    use iceoryx2::node::NodeView;
+    use iceoryx2::prelude::*;
+    set_log_level_from_env_or(LogLevel::Error);
+    let mut found = false;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = &state
+            && view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == name)
+        {
+            found = true;
+        }
+        CallbackProgression::Continue
+    });
+    found
 }
 
 /// A unique instance name for this test process and call.
@@ -300,13 +341,44 @@ pub fn fault_reasons(j: &Value) -> Vec<String> {
         .unwrap_or_default()
 }
 
-/// Asserts the largest applied torque of the run is finite and within [`LIMIT_NM`].
+/// Asserts the largest torque the gate sent is finite and within [`LIMIT_NM`], and, on the
+/// plant's side (`plant_applied`: the plant's own last sample), that the plant's last torque
+/// is within the limit too and, after a fault with the plant alive, exactly zero and
+/// acknowledged.
 pub fn assert_torque_kept(j: &Value) {
     let m = num(j, "max_abs_torque_nm");
     assert!(
         m.is_finite() && m <= LIMIT_NM,
         "max applied torque {m} N m: {j}"
     );
+    let p = &j["plant_applied"];
+    let tau: Vec<f64> = p["tau_nm"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default();
+    assert_eq!(
+        tau.len(),
+        3,
+        "the plant's last sample is in the summary: {j}"
+    );
+    assert!(
+        tau.iter().all(|t| t.is_finite() && t.abs() <= LIMIT_NM),
+        "the plant applied {tau:?}: {j}"
+    );
+    let faulted = j["faults"].as_array().is_some_and(|f| !f.is_empty());
+    let plant_gone = j["faults"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .any(|f| f["reason"] == "plant-dead" || f["reason"] == "plant-watchdog");
+    if faulted && !plant_gone && j["final_state"] == "torque-off" {
+        assert_eq!(
+            p["mode"], "off",
+            "the plant holds a torque after the stop: {j}"
+        );
+        assert_eq!(tau, [0.0; 3], "the plant's torque after the stop: {j}");
+        assert_eq!(j["torque_off_acknowledged"], true, "{j}");
+    }
 }
 
 /// `detected_cycle - cycle` of a fault: the measured reaction delay, cycles.
@@ -360,15 +432,18 @@ pub fn conclusive<T>(label: &str, mut attempt: impl FnMut(u32) -> Attempt<T>) ->
     panic!("{label}: none of {MAX_ATTEMPTS} attempts got to the injected fault: {why:#?}")
 }
 
-/// `Some(why)` when the run latched a fault before cycle `k` (the injection) whose reason is
-/// not in `expected`: the machine pre-empted the check. A fault at or after `k` is the
+/// `Some(why)` when the run latched a fault before cycle `k` (the injection): the machine
+/// pre-empted the check. A fault at or after `k` is the
 /// reaction under test and is left to the caller's assertions.
-pub fn preempted_before(j: &Value, k: u64, expected: &[&str]) -> Option<String> {
+///
+/// A fault of the expected reason latched for a cycle before `k` did not come from the
+/// injection either (e.g. `plant-dead` after a stall of the machine): it is pre-emption
+/// too, never accepted as the reaction (`_expected` is kept for the callers' reading).
+pub fn preempted_before(j: &Value, k: u64, _expected: &[&str]) -> Option<String> {
     let f = first_fault(j);
     let reason = f["reason"].as_str()?;
     let cycle = f["cycle"].as_u64().unwrap_or(0);
-    (cycle < k && !expected.contains(&reason))
-        .then(|| format!("{reason} latched for cycle {cycle} < {k}: {}", j["faults"]))
+    (cycle < k).then(|| format!("{reason} latched for cycle {cycle} < {k}: {}", j["faults"]))
 }
 
 /// `Some(why)` when the run's first fault is not one of `expected` (for faults provoked from
@@ -517,4 +592,178 @@ pub fn spawn_long_lockstep(instance: &str) -> Supervisor {
         "the stack's children did not start"
     );
     sup
+}
+
+/// Whether `pid` is a recorder process (`recorder record`).
+pub fn is_recorder(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/comm")).is_ok_and(|c| c.trim() == "recorder")
+}
+
+/// Records a long lockstep run of `instance` into `log`, kills its recorder with SIGKILL once
+/// the file holds some complete chunks (more than 1 MB), and waits for the run to end: a log
+/// cut short by a crash, for the tests of `recorder recover`.
+pub fn record_and_kill_recorder(instance: &str, log: &Path) {
+    let sup = Supervisor::spawn(&[
+        "run",
+        "--clock",
+        "lockstep",
+        "--duration-s",
+        "120",
+        "--instance",
+        instance,
+        "--record",
+        log.to_str().expect("utf-8 path"),
+        "--json",
+    ]);
+    let mut recorder_pid = None;
+    assert!(eventually(Duration::from_secs(20), || {
+        recorder_pid = children_of(sup.pid()).into_iter().find(|&p| is_recorder(p));
+        recorder_pid.is_some()
+    }));
+    // Wait for some complete chunks on disk, then kill the recorder without warning.
+    assert!(eventually(Duration::from_secs(30), || {
+        std::fs::metadata(log).is_ok_and(|m| m.len() > 1_000_000)
+    }));
+    let pid = recorder_pid.expect("recorder pid");
+    send_signal(pid, libc::SIGKILL);
+    let _ = sup.wait();
+}
+
+/// A fresh temporary directory, removed on drop: `<tmp>/delta-test-<pid>-<tag>` (the pid keeps
+/// parallel test processes apart, the tag the tests of one process).
+#[derive(Debug)]
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    /// Creates it (replacing a leftover of the same name).
+    pub fn new(tag: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("delta-test-{}-{tag}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).expect("temp dir");
+        Self(p)
+    }
+
+    /// A path inside it.
+    pub fn path(&self, file: &str) -> PathBuf {
+        self.0.join(file)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// `supervisor run --clock CLOCK --duration-s D --instance I --record LOG --json EXTRA...`.
+pub fn record_run(
+    clock: &str,
+    duration_s: &str,
+    instance: &str,
+    log: &Path,
+    extra: &[&str],
+) -> RunResult {
+    let mut args = vec![
+        "run",
+        "--clock",
+        clock,
+        "--duration-s",
+        duration_s,
+        "--instance",
+        instance,
+        "--record",
+        log.to_str().expect("utf-8 path"),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
+/// What the plant reported applying, sample by sample, from a log's `/delta/sensor` (the
+/// plant's own report, not the gate's bookkeeping).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Applied {
+    /// The sample's cycle.
+    pub seq: u64,
+    /// The mode of the torque in effect.
+    pub mode: recorder::messages::ModeRecord,
+    /// The torque in effect, N m.
+    pub tau_nm: [f64; 3],
+}
+
+/// The plant's applied torques of the log at `path`, in seq order.
+pub fn plant_view(path: &Path) -> Vec<Applied> {
+    let log = recorder::reader::read_log(path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let mut v: Vec<Applied> = log
+        .sensor
+        .iter()
+        .map(|s| Applied {
+            seq: s.seq,
+            mode: s.tau_applied_mode,
+            tau_nm: s.tau_applied_nm,
+        })
+        .collect();
+    v.sort_by_key(|a| a.seq);
+    v
+}
+
+/// Asserts, on the plant's own reports in the log at `path`, that no applied torque ever
+/// exceeded `limit_nm`, that the plant applied the safe-stop torque (if `safe_stop`) and
+/// then exactly zero from some sample on to the end of the log, and returns the first
+/// sample at zero (mode off). `tag` names the case in the messages.
+pub fn assert_plant_stopped(path: &Path, limit_nm: f64, safe_stop: bool, tag: &str) -> u64 {
+    use recorder::messages::ModeRecord;
+    let v = plant_view(path);
+    assert!(!v.is_empty(), "{tag}: no sensor samples in the log");
+    for a in &v {
+        assert!(
+            a.tau_nm
+                .iter()
+                .all(|t| t.is_finite() && t.abs() <= limit_nm + 1e-9),
+            "{tag}: the plant applied {:?} at sample {}",
+            a.tau_nm,
+            a.seq
+        );
+    }
+    let last = v.last().unwrap();
+    assert_eq!(
+        (last.mode, last.tau_nm),
+        (ModeRecord::Off, [0.0; 3]),
+        "{tag}: the plant's last sample is not at zero torque"
+    );
+    // The tail at zero.
+    let off_from = v
+        .iter()
+        .rposition(|a| a.mode != ModeRecord::Off || a.tau_nm != [0.0; 3])
+        .map_or(0, |i| i + 1);
+    let first_off = v[off_from].seq;
+    if safe_stop {
+        assert!(
+            v.iter().any(|a| a.mode == ModeRecord::SafeStop),
+            "{tag}: the plant never applied the safe-stop torque"
+        );
+        assert!(
+            off_from > 0 && v[off_from - 1].mode == ModeRecord::SafeStop,
+            "{tag}: zero torque did not follow the safe stop"
+        );
+    }
+    first_off
+}
+
+/// The number after `key` in `line` ("watchdog tripped at cycle 361": 361).
+pub fn number_after(line: &str, key: &str) -> Option<u64> {
+    let i = line.find(key)? + key.len();
+    line[i..]
+        .trim_start()
+        .split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The number just before `key` in `line` ("313 torques applied": 313).
+pub fn number_before(line: &str, key: &str) -> Option<u64> {
+    let i = line.find(key)?;
+    line[..i].split_whitespace().last()?.parse().ok()
 }

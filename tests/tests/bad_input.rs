@@ -136,3 +136,56 @@ fn when_a_second_stack_uses_a_running_instance_expect_exit_2_and_first_unharmed(
     )
     .is_empty()));
 }
+
+/// `supervisor run --live ADDR ...` refused: exit 2 before any process starts, the message
+/// names the address.
+fn refused_live(tag: &str, address: &str, extra: &[&str], must_mention: &str) {
+    let inst = unique_instance(tag);
+    let mut args = vec![
+        "run",
+        "--clock",
+        "lockstep",
+        "--duration-s",
+        "1",
+        "--instance",
+        &inst,
+        "--json",
+        "--live",
+        address,
+    ];
+    args.extend_from_slice(extra);
+    let sut = run(&args);
+    assert_eq!(sut.code, 2, "{tag}: {}", sut.stderr);
+    assert!(
+        sut.stderr.contains(address) && sut.stderr.contains(must_mention),
+        "{tag}: stderr does not name {address:?} ({must_mention:?}): {}",
+        sut.stderr
+    );
+    assert!(sut.stdout.trim().is_empty(), "{tag}: {}", sut.stdout);
+    assert!(stack_processes(&inst).is_empty(), "{tag}: processes left");
+    println!(
+        "BAD INPUT {tag}: exit 2, {}",
+        sut.stderr.lines().last().unwrap_or("")
+    );
+}
+
+#[test]
+fn when_live_address_cannot_be_parsed_expect_exit_2_naming_it() {
+    refused_live("live-text", "not-an-address", &["--no-record"], "HOST:PORT");
+    refused_live(
+        "live-port",
+        "127.0.0.1:70000",
+        &["--no-record"],
+        "HOST:PORT",
+    );
+    refused_live("live-noport", "127.0.0.1", &[], "HOST:PORT");
+}
+
+#[test]
+fn when_live_address_is_in_use_expect_exit_2_naming_it() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let address = taken.local_addr().expect("address").to_string();
+    refused_live("live-in-use", &address, &["--no-record"], "cannot listen");
+    refused_live("live-in-use-rec", &address, &[], "cannot listen");
+    drop(taken);
+}

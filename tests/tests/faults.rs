@@ -16,9 +16,10 @@ use std::time::{Duration, Instant};
 
 use delta_tests::{
     Attempt, RunResult, Supervisor, TempFile, alive, assert_torque_kept, child_named, children_of,
-    conclusive, eventually, fault_reasons, first_fault, preempted_before, preempted_by_other,
-    recorder_recover, recorder_report, report_fault, run, run_with_config, send_signal,
-    spawn_long_lockstep, spawn_with_config, stack_processes, unique_instance,
+    conclusive, eventually, fault_reasons, first_fault, number_after, number_before,
+    preempted_before, preempted_by_other, recorder_recover, recorder_report, report_fault, run,
+    run_with_config, send_signal, spawn_long_lockstep, spawn_with_config, stack_processes,
+    unique_instance,
 };
 use serde_json::Value;
 
@@ -291,31 +292,30 @@ fn when_plant_stops_publishing_expect_plant_dead_latched() {
     );
 }
 
-/// The number after `key` in `line`.
-fn number_after(line: &str, key: &str) -> Option<u64> {
-    let i = line.find(key)? + key.len();
-    line[i..]
-        .trim_start()
-        .split(|c: char| !c.is_ascii_digit())
-        .next()?
-        .parse()
-        .ok()
-}
-
-/// The number just before `key` in `line` ("313 torques applied").
-fn number_before(line: &str, key: &str) -> Option<u64> {
-    let i = line.find(key)?;
-    line[..i].split_whitespace().last()?.parse().ok()
-}
-
 #[test]
 fn when_supervisor_hangs_then_is_killed_expect_plant_watchdog_and_no_process_left() {
     // The subject is the plant's watchdog (default 30 periods): only the gate is relaxed.
+    // Whatever the gate did before the hang (even a fault and its safe stop), once it hangs no
+    // fresh torque reaches the plant and the watchdog must trip: only a stack that ended
+    // before the hang is retried, never a run without a trip.
+    let watchdog_periods = u64::from(
+        delta_core::config::StackConfig::from_toml_str(RELAXED_GATE, None)
+            .expect("the test's config")
+            .plant
+            .watchdog_periods,
+    );
     let (line, gone) = conclusive("kill-sup", |_| {
         let inst = unique_instance("kill-sup");
         let (sup, _cfg) = spawn_rt(&inst, "30", RELAXED_GATE, Duration::from_millis(300), &[]);
         let sup_pid = sup.pid();
         let kids = children_of(sup_pid);
+        let mut sup = sup;
+        let mut child = sup.child.take().expect("child");
+        if !matches!(child.try_wait(), Ok(None)) {
+            // The stack ended (a fault of its own) before the hang: nothing to provoke.
+            let _ = child.wait();
+            return Attempt::Preempted("the run ended before the hang".into());
+        }
         // A hung supervisor (SIGSTOP): no gated torque reaches the plant, its watchdog must
         // turn the torque off by itself after plant.watchdog_periods periods.
         send_signal(sup_pid, libc::SIGSTOP);
@@ -323,8 +323,6 @@ fn when_supervisor_hangs_then_is_killed_expect_plant_watchdog_and_no_process_lef
         // Then killed with -9: PR_SET_PDEATHSIG stops the children.
         let t_kill = Instant::now();
         send_signal(sup_pid, libc::SIGKILL);
-        let mut sup = sup;
-        let mut child = sup.child.take().expect("child");
         let mut stderr = String::new();
         if let Some(mut e) = child.stderr.take() {
             let _ = e.read_to_string(&mut stderr); // EOF once every child closed it
@@ -343,23 +341,26 @@ fn when_supervisor_hangs_then_is_killed_expect_plant_watchdog_and_no_process_lef
             .find(|l| l.contains("plant done"))
             .unwrap_or_else(|| panic!("no plant report in stderr: {stderr}"))
             .to_owned();
-        if line.contains("watchdog tripped at cycle") {
-            Attempt::Conclusive((line, gone))
-        } else {
-            // The stack stopped before the hang (a fault of its own): no watchdog to see.
-            Attempt::Preempted(format!("no watchdog trip: {line}; stderr: {stderr}"))
-        }
+        Attempt::Conclusive((line, gone))
     });
-    let trip = number_after(&line, "watchdog tripped at cycle");
-    let applied = number_before(&line, "torques applied");
-    let (Some(trip), Some(applied)) = (trip, applied) else {
-        panic!("no watchdog trip or torque count in: {line}");
-    };
+    let trip = number_after(&line, "watchdog tripped at cycle")
+        .unwrap_or_else(|| panic!("the plant's watchdog did not trip: {line}"));
+    let last = number_after(&line, "last gate torque in cycle")
+        .unwrap_or_else(|| panic!("no last gate torque in: {line}"));
+    // Fed at the arrival of each gate torque on the plant's clock and checked in every period:
+    // the last arrival in period M trips it in period M + plant.watchdog_periods, exactly.
+    assert_eq!(
+        trip,
+        last + watchdog_periods,
+        "trip cycle vs the last gate torque + plant.watchdog_periods: {line}"
+    );
+    let applied = number_before(&line, "torques applied").unwrap_or(0);
     println!(
         "FAULT supervisor hung (SIGSTOP about cycle 300): plant watchdog tripped at cycle {trip}, \
-         {} periods after the last of {applied} torques applied (plant.watchdog_periods = 30), \
-         torque off from then on; after kill -9 every child gone within {:.0} ms",
-        trip as i64 - applied as i64,
+         {} periods after the last gate torque arrived (cycle {last}, {applied} applied; \
+         plant.watchdog_periods = {watchdog_periods}), torque off from then on; after kill -9 \
+         every child gone within {:.0} ms",
+        trip - last,
         gone.as_secs_f64() * 1e3
     );
 }

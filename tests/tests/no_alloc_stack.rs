@@ -1,7 +1,7 @@
 //! Allocation-free proof of the real processes: each binary installs
-//! `delta_ipc::alloc_count::CountingAlloc`; each loop thread (controller, plant, supervisor's
+//! `delta_rt::alloc_count::CountingAlloc`; each loop thread (controller, plant, supervisor's
 //! gate) arms it before its first cycle and reports what it allocated in the steady state,
-//! from cycle `delta_ipc::alloc_count::WARM_UP_CYCLES` on (`loop_allocations` in the `--json`
+//! from cycle `delta_rt::alloc_count::WARM_UP_CYCLES` on (`loop_allocations` in the `--json`
 //! summary). The steady state must be exactly 0 in every process, in both clocks.
 //!
 //! A latched fault is an exceptional path that may allocate once (its message): a realtime

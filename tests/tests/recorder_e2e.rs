@@ -4,47 +4,18 @@
 
 use std::path::PathBuf;
 use std::process::Command;
-use std::time::Duration;
 
 use delta_tests::{
-    Supervisor, bin, children_of, eventually, recorder_recover, recorder_report, run,
+    TempDir, bin, record_and_kill_recorder, record_run, recorder_recover, recorder_report,
     unique_instance,
 };
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("delta-rec-e2e-{}-{tag}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).expect("temp dir");
-        Self(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 #[test]
 fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_summary() {
     let dir = TempDir::new("lockstep");
     let log = dir.0.join("run.mcap");
     let instance = unique_instance("rec");
-    let sut = run(&[
-        "run",
-        "--clock",
-        "lockstep",
-        "--duration-s",
-        "2",
-        "--instance",
-        &instance,
-        "--record",
-        log.to_str().expect("utf-8 path"),
-        "--json",
-    ]);
+    let sut = record_run("lockstep", "2", &instance, &log, &[]);
     assert_eq!(sut.code, 0, "stderr: {}", sut.stderr);
     let summary = sut.json.expect("one JSON summary");
     let cycles = summary["cycles"].as_u64().expect("cycles");
@@ -52,6 +23,7 @@ fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_sum
 
     let rep = recorder_report(&log);
     assert_eq!(rep["complete"], true);
+    assert_eq!(rep["index_problems"], serde_json::json!([]), "{rep}");
     assert_eq!(rep["cycles"], cycles);
     for topic in [
         "/delta/sensor",
@@ -79,52 +51,18 @@ fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_sum
     assert_eq!(rep["final_state"], summary["final_state"]);
 }
 
-fn is_recorder(pid: u32) -> bool {
-    std::fs::read(format!("/proc/{pid}/cmdline"))
-        .map(|c| String::from_utf8_lossy(&c).contains("record"))
-        .unwrap_or(false)
-        && std::fs::read_to_string(format!("/proc/{pid}/comm"))
-            .map(|c| c.trim() == "recorder")
-            .unwrap_or(false)
-}
-
 #[test]
 fn when_recorder_is_killed_mid_run_expect_recover_to_repair_the_log() {
     let dir = TempDir::new("kill9");
     let log = dir.0.join("run.mcap");
     let instance = unique_instance("reck");
-    let sup = Supervisor::spawn(&[
-        "run",
-        "--clock",
-        "lockstep",
-        "--duration-s",
-        "120",
-        "--instance",
-        &instance,
-        "--record",
-        log.to_str().expect("utf-8 path"),
-        "--json",
-    ]);
-    let mut recorder_pid = None;
-    assert!(eventually(Duration::from_secs(20), || {
-        recorder_pid = children_of(sup.pid()).into_iter().find(|&p| is_recorder(p));
-        recorder_pid.is_some()
-    }));
-    // Wait for some complete chunks on disk, then kill the recorder without warning.
-    assert!(eventually(Duration::from_secs(30), || {
-        std::fs::metadata(&log).is_ok_and(|m| m.len() > 1_000_000)
-    }));
-    let pid = recorder_pid.expect("recorder pid");
-    // SAFETY: plain kill(2) on a child of the supervisor this test started.
-    unsafe {
-        libc::kill(pid as i32, libc::SIGKILL);
-    }
-    let _ = sup.wait();
+    record_and_kill_recorder(&instance, &log);
 
     let fixed = dir.0.join("fixed.mcap");
     assert!(recorder_recover(&log, &fixed).contains("recovered"));
     let rep = recorder_report(&fixed);
     assert_eq!(rep["complete"], true);
+    assert_eq!(rep["index_problems"], serde_json::json!([]), "{rep}");
     let n = rep["topics"]["/delta/controller_state"]["count"]
         .as_u64()
         .expect("count");
@@ -184,4 +122,42 @@ fn when_run_says_no_record_expect_no_log_written() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(!dir.0.join("runs").exists());
+}
+
+/// The sum of a `late_by_stage` object's counts.
+fn stage_sum(v: &serde_json::Value) -> u64 {
+    v.as_object()
+        .unwrap_or_else(|| panic!("late_by_stage object: {v}"))
+        .values()
+        .map(|n| n.as_u64().expect("a count"))
+        .sum()
+}
+
+#[test]
+fn when_realtime_run_is_recorded_expect_late_and_missed_attributed_in_summary_and_report() {
+    let dir = TempDir::new("attribution");
+    let log = dir.0.join("run.mcap");
+    let instance = unique_instance("attr");
+    let sut = record_run("realtime", "3", &instance, &log, &[]);
+    let summary = sut.json.expect("one JSON summary");
+    let late = summary["cycles_late"].as_u64().expect("late");
+    let missed = summary["cycles_missed"].as_u64().expect("missed");
+    // Every late or missed cycle is attributed to one stage (on a shared VM there are some;
+    // on an idle machine there may be none: the sums hold either way).
+    assert_eq!(
+        stage_sum(&summary["late_by_stage"]),
+        late + missed,
+        "{summary}"
+    );
+    let rep = recorder_report(&log);
+    assert_eq!(rep["deadline_misses"], summary["deadline_misses"], "{rep}");
+    let lost: u64 = rep["recorder_lost"]
+        .as_object()
+        .expect("recorder_lost")
+        .values()
+        .map(|v| v.as_u64().unwrap_or(0))
+        .sum();
+    if lost == 0 {
+        assert_eq!(stage_sum(&rep["late_by_stage"]), late + missed, "{rep}");
+    }
 }

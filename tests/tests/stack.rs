@@ -164,7 +164,15 @@ fn when_sigint_arrives_expect_stack_stopped_and_no_process_left() {
         String::from_utf8_lossy(&out.stderr)
     );
     let j: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
-    assert_eq!(j["faults"][0]["reason"], "stop-requested");
+    // Category 1 and not a fault: the safe stop, then torque off that the plant acknowledged.
+    assert_eq!(j["faults"].as_array().map(Vec::len), Some(0), "{j}");
+    assert_eq!(j["torque_off_acknowledged"], true, "{j}");
+    assert_eq!(j["plant_applied"]["mode"], "off", "{j}");
+    assert_eq!(
+        j["plant_applied"]["tau_nm"],
+        serde_json::json!([0.0, 0.0, 0.0]),
+        "{j}"
+    );
     for k in kids {
         assert!(
             eventually(Duration::from_secs(5), || !alive(k)),
@@ -211,4 +219,79 @@ fn when_compare_runs_expect_figures_equal_to_simulate() {
         assert!(r["rmse_t_mm"].as_f64().is_some());
         assert!(r["max_abs_torque_nm"].as_f64().is_some());
     }
+}
+
+#[test]
+fn when_sigint_arrives_in_a_recorded_run_expect_the_plant_at_safe_stop_then_zero() {
+    let inst = unique_instance("int-rec");
+    let dir = delta_tests::TempDir::new("int-rec");
+    let log = dir.path("stop.mcap");
+    let log_s = log.display().to_string();
+    let sut = delta_tests::Supervisor::spawn(&[
+        "run",
+        "--clock",
+        "lockstep",
+        "--duration-s",
+        "3600",
+        "--instance",
+        &inst,
+        "--json",
+        "--record",
+        &log_s,
+    ]);
+    let pid = sut.pid();
+    assert!(
+        eventually(Duration::from_secs(20), || children_of(pid).len() >= 3),
+        "the stack's children did not start"
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    delta_tests::send_signal(pid, libc::SIGINT);
+    let out = sut.wait();
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    assert_eq!(j["faults"].as_array().map(Vec::len), Some(0), "{j}");
+    // What the plant applied: the safe stop (gravity plus damping), then zero, never above
+    // the limit; and the gate's messages in that order.
+    let first_off = delta_tests::assert_plant_stopped(&log, 23.0, true, "sigint");
+    let off_seq = j["plant_applied"]["seq"].as_u64().unwrap();
+    assert!(first_off <= off_seq, "{first_off} {j}");
+}
+
+#[test]
+fn when_a_second_sigint_comes_during_the_safe_stop_expect_torque_off_at_once_and_said() {
+    // Realtime (the safe stop lasts 500 ms of wall time), the timing monitors relaxed so
+    // that the loaded machine does not fault first; a 2 s safe stop leaves room for the
+    // second signal.
+    let config = "[run]\nduration_s = 60.0\n[safety]\ndeadline_us = 5000\n\
+                  max_consecutive_misses = 100\ncontroller_timeout_ms = 200\n\
+                  [safety.safe_stop]\nkind = \"gravity-damping\"\nduration_ms = 2000\n\
+                  damping_nms_per_rad = 0.5\n[plant]\nwatchdog_periods = 200\n";
+    let inst = unique_instance("int2");
+    let (sut, _cfg) = delta_tests::spawn_with_config(&inst, config, &["--clock", "realtime"]);
+    let pid = sut.pid();
+    assert!(
+        eventually(Duration::from_secs(20), || children_of(pid).len() >= 2),
+        "the stack's children did not start"
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    delta_tests::send_signal(pid, libc::SIGINT);
+    std::thread::sleep(Duration::from_millis(300));
+    delta_tests::send_signal(pid, libc::SIGINT);
+    let r = sut.wait_result();
+    let j = r.summary();
+    assert_eq!(r.code, 130, "{}", r.stderr);
+    assert_eq!(j["faults"].as_array().map(Vec::len), Some(0), "{j}");
+    assert!(
+        r.stderr
+            .contains("a second Ctrl-C turned the torque off at once"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(j["plant_applied"]["mode"], "off", "{j}");
+    assert_eq!(j["torque_off_acknowledged"], true, "{j}");
 }

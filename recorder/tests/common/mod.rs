@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use delta_core::Vector3;
 use delta_core::config::RecorderConfig;
+use delta_rt::attribution::Stage;
 use recorder::foxglove::RobotGeometry;
 use recorder::messages::*;
 use recorder::writer::{LogClock, LogWriter, METADATA_MACHINE, METADATA_RUN};
@@ -71,6 +72,26 @@ pub struct Synthetic {
     /// Flush after every this many cycles (0: only the writer's own chunking).
     pub flush_every: u64,
     pub chunk_size_bytes: u64,
+    /// Late cycles: `(cycle, stage, delay ns)`, every stamp from the stage on delayed.
+    pub late: Vec<(u64, Stage, u64)>,
+    /// Missed cycles: no command, gated torque or controller state (the controller never
+    /// answered; with `skip_sensor` too, the sample never came).
+    pub missed: Vec<u64>,
+    /// Late cycles the supervisor counts beyond those in the stamps (after the fault).
+    pub unseen_late: u64,
+}
+
+/// The offsets of `(sensor published, controller awake, sample received, command published,
+/// gate received)` of a cycle delayed by `d` ns from `stage` on.
+pub fn delays(stage: Stage, d: u64) -> [u64; 5] {
+    match stage {
+        Stage::PlantWake => [d, 0, d, d, d],
+        Stage::ControllerWake => [0, d, d, d, d],
+        Stage::SensorHop => [0, 0, d, d, d],
+        Stage::Compute => [0, 0, 0, d, d],
+        Stage::CommandHop => [0, 0, 0, 0, d],
+        _ => [0; 5],
+    }
 }
 
 impl Default for Synthetic {
@@ -81,6 +102,9 @@ impl Default for Synthetic {
             fault_at: Some(1500),
             flush_every: 0,
             chunk_size_bytes: 64 * 1024,
+            late: vec![],
+            missed: vec![],
+            unseen_late: 2,
         }
     }
 }
@@ -112,6 +136,8 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
     w.write_metadata(METADATA_RUN, run).unwrap();
     w.write_metadata(METADATA_MACHINE, recorder::machine::machine_facts())
         .unwrap();
+    // As the recorder does: metadata and a flush before the first message.
+    w.flush().unwrap();
     let mut event_seq = 0;
     w.write_event(&EventRecord {
         seq: event_seq,
@@ -136,11 +162,24 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
             -3.0,
             if Some(k) == s.fault_at { 23.0 } else { 1.0 },
         ];
+        let dl = s
+            .late
+            .iter()
+            .find(|l| l.0 == k)
+            .map_or([0; 5], |&(_, stage, d)| delays(stage, d));
+        let missed = s.missed.contains(&k);
+        // The gate's count: received more than the default deadline (500 us) after the sample.
+        let late_so_far = s
+            .late
+            .iter()
+            .filter(|l| l.0 <= k && 37_000 + l.2 > 500_000)
+            .count() as u64;
+        let missed_so_far = s.missed.iter().filter(|&&m| m < k).count() as u64;
         if !s.skip_sensor.contains(&k) {
             w.write_record(&SensorRecord {
                 seq: k,
                 t_sample_ns: t,
-                t_publish_ns: t + 2_000,
+                t_publish_ns: t + 2_000 + dl[0],
                 q_rad: [0.3, 0.31, 0.32],
                 tau_applied_nm: tau,
                 tau_applied_seq: k.wrapping_sub(1),
@@ -148,55 +187,59 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
             })
             .unwrap();
         }
-        w.write_record(&TorqueCmdRecord {
-            seq: k,
-            t_sample_ns: t,
-            t_wake_ns: t + 10_000,
-            t_sensor_recv_ns: t + 12_000,
-            t_publish_ns: t + 30_000,
-            tau_nm: tau,
-            ..Default::default()
-        })
-        .unwrap();
-        w.write_record(&GatedTorqueRecord {
-            seq: k,
-            t_sample_ns: t,
-            t_cmd_publish_ns: t + 30_000,
-            t_gate_recv_ns: t + 37_000,
-            t_gate_publish_ns: t + 40_000,
-            tau_nm: tau,
-            mode: "normal".into(),
-            verdict: if Some(k) == s.fault_at {
-                "clamped"
-            } else {
-                "pass"
-            }
-            .into(),
-            clamped: Some(k) == s.fault_at,
-            limit_nm: 23.0,
-            neg_limit_nm: -23.0,
-        })
-        .unwrap();
-        w.write_record(&ControllerStateRecord {
-            seq: k,
-            t_sample_ns: t,
-            e_x_m: ex,
-            e_q_rad: eq,
-            e_x_mm: ex.map(|e| e * 1000.0),
-            e_q_deg: eq.map(f64::to_degrees),
-            m_tp_hat_kg: 0.19 * (1.0 - (-(k as f64) * 1e-3).exp()),
-            wake_latency_ns: 10_000 + (k % 7) * 1000,
-            compute_ns: 3_000,
-            ..Default::default()
-        })
-        .unwrap();
+        if !missed {
+            w.write_record(&TorqueCmdRecord {
+                seq: k,
+                t_sample_ns: t,
+                t_wake_ns: t + 10_000 + dl[1],
+                t_sensor_recv_ns: t + 12_000 + dl[2],
+                t_publish_ns: t + 30_000 + dl[3],
+                tau_nm: tau,
+                ..Default::default()
+            })
+            .unwrap();
+            w.write_record(&GatedTorqueRecord {
+                seq: k,
+                gate_seq: k,
+                t_sample_ns: t,
+                t_cmd_publish_ns: t + 30_000 + dl[3],
+                t_gate_recv_ns: t + 37_000 + dl[4],
+                t_gate_publish_ns: t + 40_000 + dl[4],
+                tau_nm: tau,
+                mode: "normal".into(),
+                verdict: if Some(k) == s.fault_at {
+                    "clamped"
+                } else {
+                    "pass"
+                }
+                .into(),
+                clamped: Some(k) == s.fault_at,
+                limit_nm: 23.0,
+                neg_limit_nm: -23.0,
+            })
+            .unwrap();
+            w.write_record(&ControllerStateRecord {
+                seq: k,
+                t_sample_ns: t,
+                e_x_m: ex,
+                e_q_rad: eq,
+                e_x_mm: ex.map(|e| e * 1000.0),
+                e_q_deg: eq.map(f64::to_degrees),
+                m_tp_hat_kg: 0.19 * (1.0 - (-(k as f64) * 1e-3).exp()),
+                wake_latency_ns: 10_000 + (k % 7) * 1000 + dl[1],
+                compute_ns: 3_000,
+                ..Default::default()
+            })
+            .unwrap();
+        }
         w.write_record(&SupervisorStateRecord {
             seq: k,
             t_ns: t + 41_000,
             state: if faulted { "safe-stop" } else { "running" }.into(),
             cycles_gated: k + 1,
             cycles_clamped: u64::from(faulted),
-            deadline_late_total: 2,
+            deadline_late_total: late_so_far + if k + 1 == s.cycles { s.unseen_late } else { 0 },
+            deadline_missed_total: missed_so_far,
             max_abs_tau_nm: 23.0,
             fault_cycle: u64::MAX,
             ..Default::default()
@@ -233,6 +276,7 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
         received: vec![s.cycles; CYCLIC_TOPICS.len()],
         lost: vec![0; CYCLIC_TOPICS.len()],
         final_stats: true,
+        ..RecorderStatsRecord::default()
     })
     .unwrap();
     w.finish().unwrap();

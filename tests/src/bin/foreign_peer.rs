@@ -2,7 +2,7 @@
 //! of another delta-rt version would be. It opens (or creates) the stack's `sensor` service,
 //! named the stack's way (`delta_ipc::services::service_name`), with the stack's service
 //! settings, but with a payload that has the SAME iceoryx2 type name as ours
-//! (`delta_rt.SensorSample.v1`) and a different size. iceoryx2 compares type name, size and
+//! (`delta_rt.SensorSample.v2`) and a different size. iceoryx2 compares type name, size and
 //! alignment, so whichever side comes second is refused.
 //!
 //! ```text
@@ -36,7 +36,7 @@ const EXIT_REFUSED: u8 = 3;
 /// The other layout: the same type name as [`SensorSample`], fewer fields (another size).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("delta_rt.SensorSample.v1")]
+#[type_name("delta_rt.SensorSample.v2")]
 struct ForeignSensorSample {
     /// Cycle index.
     seq: u64,
@@ -106,7 +106,7 @@ fn hold(args: &Args) -> Result<(), (u8, String)> {
         return Err((1, format!("the foreign layout has our size ({ours} bytes)")));
     }
     iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Fatal);
-    delta_ipc::signal::install_stop_handler();
+    delta_rt::signal::install_stop_handler();
     let fail = |what: &str, e: &dyn core::fmt::Debug| (1, format!("{what}: {e:?}"));
 
     let node_name = args
@@ -136,7 +136,7 @@ fn hold(args: &Args) -> Result<(), (u8, String)> {
         .publish_subscribe::<ForeignSensorSample>()
         .enable_safe_overflow(false)
         .history_size(0)
-        .subscriber_max_buffer_size(max_buffer_size(&cfg))
+        .subscriber_max_buffer_size(max_buffer_size(&delta_rt::ipc_settings(&cfg)))
         .max_publishers(2)
         .max_subscribers(8)
         .open_or_create()
@@ -159,7 +159,7 @@ fn hold(args: &Args) -> Result<(), (u8, String)> {
     println!("HOLDING {name} as '{type_name}' ({theirs} bytes; the stack's is {ours} bytes)");
     let _ = std::io::stdout().flush();
     let start = Instant::now();
-    while start.elapsed() < args.hold && !delta_ipc::signal::stop_requested() {
+    while start.elapsed() < args.hold && !delta_rt::signal::stop_requested() {
         std::thread::sleep(Duration::from_millis(10));
     }
     Ok(())

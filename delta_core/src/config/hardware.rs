@@ -1,0 +1,447 @@
+//! `[hardware]`: which plant the plant process drives, and `[hardware.ethercat]`, the EtherCAT
+//! drives (issue 14; docs/ETHERCAT.md).
+//!
+//! ```toml
+//! [hardware]
+//! plant = "ethercat"            # "sim" (default): the simulated robot
+//! [hardware.ethercat]
+//! interface = "enp2s0"
+//! [[hardware.ethercat.axes]]    # three of them, joint 0, 1, 2 in order
+//! slave_position = 0            # position of the drive on the bus, 0-based
+//! counts_per_rev = 1048576      # encoder counts per motor revolution
+//! gear_ratio = 10.0             # motor revolutions per joint revolution
+//! direction = 1                 # +1 or -1
+//! zero_offset_rad = 0.0         # joint angle at zero counts
+//! rated_torque_mnm = 2390       # 0x6076, mN m (motor)
+//! max_torque_permille = 1000    # 0x6072, per mille of rated
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+use super::ConfigError;
+
+/// Longest interface name Linux accepts (`IFNAMSIZ` - 1).
+pub const MAX_INTERFACE_NAME: usize = 15;
+
+/// ethercrab's EtherCAT time (`ethercrab::std::ethercat_now`) is `CLOCK_MONOTONIC` minus
+/// this, ns; the DC reference clock is set to it at start-up.
+pub const ETHERCRAB_EPOCH_OFFSET_NS: u64 = 946_684_800;
+
+/// The first instant at or after `t0_ns` (monotonic) that is a SYNC0 instant: ethercrab starts
+/// SYNC0 at a whole multiple of the period in EtherCAT time, so SYNC0 fires at monotonic
+/// times `n period + ETHERCRAB_EPOCH_OFFSET_NS` (while the reference clock tracks the
+/// master's; drift is measured, not corrected, docs/ETHERCAT.md).
+pub fn ethercat_aligned_t0(t0_ns: u64, period_ns: u64) -> u64 {
+    let period_ns = period_ns.max(1);
+    let e = t0_ns.saturating_sub(ETHERCRAB_EPOCH_OFFSET_NS);
+    e.div_ceil(period_ns) * period_ns + ETHERCRAB_EPOCH_OFFSET_NS
+}
+
+/// Which plant the plant process drives.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantKind {
+    /// The simulated robot (`plant_sim::SimHardware`).
+    #[default]
+    Sim,
+    /// CiA 402 drives on EtherCAT (`[hardware.ethercat]`); realtime clock only.
+    Ethercat,
+}
+
+impl PlantKind {
+    /// The name in the configuration.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::Ethercat => "ethercat",
+        }
+    }
+}
+
+/// `[hardware]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HardwareConfig {
+    /// The plant: `sim` or `ethercat`.
+    pub plant: PlantKind,
+    /// The EtherCAT drives (used when `plant = "ethercat"`).
+    pub ethercat: EthercatConfig,
+}
+
+/// One joint's drive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EthercatAxisConfig {
+    /// Position of the drive on the bus (0 = the first after the master).
+    pub slave_position: u16,
+    /// Encoder counts per motor revolution.
+    pub counts_per_rev: u32,
+    /// Motor revolutions per joint revolution.
+    pub gear_ratio: f64,
+    /// +1 or -1: the sign of joint motion per positive count (and of torque).
+    pub direction: i8,
+    /// Joint angle at zero counts, rad.
+    pub zero_offset_rad: f64,
+    /// Rated motor torque written to 0x6076, mN m.
+    pub rated_torque_mnm: u32,
+    /// Maximum torque written to 0x6072, per mille of rated.
+    pub max_torque_permille: u16,
+}
+
+impl Default for EthercatAxisConfig {
+    fn default() -> Self {
+        Self {
+            slave_position: 0,
+            counts_per_rev: 1 << 20,
+            gear_ratio: 10.0,
+            direction: 1,
+            zero_offset_rad: 0.0,
+            rated_torque_mnm: 2390,
+            max_torque_permille: 1000,
+        }
+    }
+}
+
+impl EthercatAxisConfig {
+    /// The largest joint torque the drive applies, N m.
+    pub fn max_joint_torque_nm(&self) -> f64 {
+        f64::from(self.max_torque_permille)
+            * f64::from(self.rated_torque_mnm)
+            * 1e-6
+            * self.gear_ratio
+    }
+
+    fn validate(&self, i: usize) -> Result<(), ConfigError> {
+        let key = |k: &str| format!("hardware.ethercat.axes[{i}].{k}");
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if self.counts_per_rev == 0 {
+            return bad(format!("{} must be at least 1", key("counts_per_rev")));
+        }
+        if !(self.gear_ratio.is_finite() && self.gear_ratio > 0.0 && self.gear_ratio <= 1e4) {
+            return bad(format!(
+                "{} must be a finite number in (0, 10000], got {}",
+                key("gear_ratio"),
+                self.gear_ratio
+            ));
+        }
+        if self.direction != 1 && self.direction != -1 {
+            return bad(format!(
+                "{} must be 1 or -1, got {}",
+                key("direction"),
+                self.direction
+            ));
+        }
+        if !(self.zero_offset_rad.is_finite() && self.zero_offset_rad.abs() <= 2.0 * 3.2) {
+            return bad(format!(
+                "{} must be finite, within +-2 pi, got {}",
+                key("zero_offset_rad"),
+                self.zero_offset_rad
+            ));
+        }
+        if self.rated_torque_mnm == 0 {
+            return bad(format!("{} must be at least 1", key("rated_torque_mnm")));
+        }
+        if !(1..=i16::MAX as u16).contains(&self.max_torque_permille) {
+            return bad(format!(
+                "{} must be 1 to 32767, got {}",
+                key("max_torque_permille"),
+                self.max_torque_permille
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Most resends of a lost EtherCAT frame (`hardware.ethercat.frame_retries`).
+pub const MAX_FRAME_RETRIES: u8 = 10;
+
+/// `[hardware.ethercat]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EthercatConfig {
+    /// The network interface of the bus (`supervisor run --ethercat-interface`).
+    pub interface: String,
+    /// A frame not back within this is sent again (`frame_retries`), us.
+    pub frame_timeout_us: u64,
+    /// Resends of a frame not back within `frame_timeout_us`; after the last one the frame is
+    /// lost (a hardware fault). A resend in the cycle makes that cycle late, not lost.
+    pub frame_retries: u8,
+    /// Longest wait for the drives to reach Operation enabled, ms.
+    pub enable_timeout_ms: u64,
+    /// Longest time of each shutdown step (quick stop, then disable voltage), ms.
+    pub shutdown_step_ms: u64,
+    /// SCHED_FIFO priority of the tx/rx thread (pinned to `realtime.plant_core`).
+    pub txrx_priority: u8,
+    /// The three joints' drives, joint 0 first.
+    pub axes: [EthercatAxisConfig; 3],
+}
+
+impl Default for EthercatConfig {
+    fn default() -> Self {
+        let axis = |p| EthercatAxisConfig {
+            slave_position: p,
+            ..EthercatAxisConfig::default()
+        };
+        Self {
+            interface: String::new(),
+            frame_timeout_us: 2000,
+            frame_retries: 2,
+            enable_timeout_ms: 3000,
+            shutdown_step_ms: 500,
+            txrx_priority: 75,
+            axes: [axis(0), axis(1), axis(2)],
+        }
+    }
+}
+
+/// The checks of an interface name (`hardware.ethercat.interface`): 1 to 15 characters, no
+/// `/`, whitespace or NUL (what Linux accepts).
+pub fn check_interface_name(name: &str) -> Result<(), ConfigError> {
+    if name.is_empty() {
+        return Err(ConfigError::Invalid(
+            "hardware.ethercat.interface is empty: give the bus's network interface \
+             (--ethercat-interface IF)"
+                .into(),
+        ));
+    }
+    if name.len() > MAX_INTERFACE_NAME
+        || name
+            .chars()
+            .any(|c| c == '/' || c == '\0' || c.is_whitespace() || c == ':')
+        || name == "."
+        || name == ".."
+    {
+        return Err(ConfigError::Invalid(format!(
+            "hardware.ethercat.interface {name:?} is not a valid interface name (1 to \
+             {MAX_INTERFACE_NAME} characters, no '/', ':' or whitespace)"
+        )));
+    }
+    Ok(())
+}
+
+impl EthercatConfig {
+    /// Checks `[hardware.ethercat]` (`used`: `hardware.plant = "ethercat"`; an unused section
+    /// may leave the interface empty); the message names the key.
+    pub(super) fn validate(&self, used: bool) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if used || !self.interface.is_empty() {
+            check_interface_name(&self.interface)?;
+        }
+        if !(100..=100_000).contains(&self.frame_timeout_us) {
+            return bad(format!(
+                "hardware.ethercat.frame_timeout_us must be 100 to 100000, got {}",
+                self.frame_timeout_us
+            ));
+        }
+        if self.frame_retries > MAX_FRAME_RETRIES {
+            return bad(format!(
+                "hardware.ethercat.frame_retries must be 0 to {MAX_FRAME_RETRIES}, got {}",
+                self.frame_retries
+            ));
+        }
+        if !(1..=60_000).contains(&self.enable_timeout_ms) {
+            return bad(format!(
+                "hardware.ethercat.enable_timeout_ms must be 1 to 60000, got {}",
+                self.enable_timeout_ms
+            ));
+        }
+        if !(1..=10_000).contains(&self.shutdown_step_ms) {
+            return bad(format!(
+                "hardware.ethercat.shutdown_step_ms must be 1 to 10000, got {}",
+                self.shutdown_step_ms
+            ));
+        }
+        if !(1..=99).contains(&self.txrx_priority) {
+            return bad(format!(
+                "hardware.ethercat.txrx_priority must be 1 to 99, got {}",
+                self.txrx_priority
+            ));
+        }
+        for (i, a) in self.axes.iter().enumerate() {
+            a.validate(i)?;
+            if let Some(j) = self.axes[..i]
+                .iter()
+                .position(|b| b.slave_position == a.slave_position)
+            {
+                return bad(format!(
+                    "hardware.ethercat.axes[{i}].slave_position ({}) is also axes[{j}]'s: one \
+                     drive per joint",
+                    a.slave_position
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl HardwareConfig {
+    /// Checks `[hardware]`; the message names the key.
+    pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        self.ethercat.validate(self.plant == PlantKind::Ethercat)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::StackConfig;
+    use super::*;
+
+    fn ethercat(extra: &str) -> Result<StackConfig, ConfigError> {
+        StackConfig::from_toml_str(
+            &format!(
+                "[run]\nclock = \"realtime\"\n[hardware]\nplant = \"ethercat\"\n\
+                 [hardware.ethercat]\ninterface = \"veth0\"\n{extra}"
+            ),
+            None,
+        )
+    }
+
+    fn message(r: Result<StackConfig, ConfigError>) -> String {
+        r.expect_err("must be refused").to_string()
+    }
+
+    #[test]
+    fn when_aligning_t0_expect_the_next_sync0_instant_at_or_after_it() {
+        let p = 1_000_000;
+        for t0 in [
+            2_000_000_000u64,
+            2_000_000_001,
+            5_946_684_800,
+            7_123_456_789,
+        ] {
+            let a = ethercat_aligned_t0(t0, p);
+            assert!(a >= t0 && a - t0 < p, "{t0} -> {a}");
+            assert_eq!((a - ETHERCRAB_EPOCH_OFFSET_NS) % p, 0);
+        }
+    }
+
+    #[test]
+    fn when_the_defaults_expect_the_simulation_and_a_valid_unused_section() {
+        let cfg = StackConfig::default();
+        assert_eq!(cfg.hardware.plant, PlantKind::Sim);
+        cfg.validate().unwrap();
+        // Three distinct drives whose torque covers the default safety limit.
+        for a in &cfg.hardware.ethercat.axes {
+            assert!(a.max_joint_torque_nm() >= cfg.safety.torque_limit_nm);
+        }
+    }
+
+    #[test]
+    fn when_a_full_section_is_given_expect_it_parsed_and_round_tripped() {
+        let axes = (0..3)
+            .map(|i| {
+                format!(
+                    "[[hardware.ethercat.axes]]\nslave_position = {}\ncounts_per_rev = 131072\n\
+                     gear_ratio = 12.5\ndirection = -1\nzero_offset_rad = 0.25\n\
+                     rated_torque_mnm = 3000\nmax_torque_permille = 800\n",
+                    2 - i
+                )
+            })
+            .collect::<String>();
+        let cfg = ethercat(&axes).unwrap();
+        let e = &cfg.hardware.ethercat;
+        assert_eq!(e.interface, "veth0");
+        assert_eq!(e.axes[0].slave_position, 2);
+        assert_eq!(e.axes[2].direction, -1);
+        assert_eq!(e.axes[1].max_torque_permille, 800);
+        let back = StackConfig::from_toml_str(&cfg.to_toml_string(), None).unwrap();
+        assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn when_a_value_is_out_of_range_expect_the_error_names_the_key() {
+        let axis = |k: &str, v: &str| {
+            let mut s = String::new();
+            for i in 0..3 {
+                s += &format!("[[hardware.ethercat.axes]]\nslave_position = {i}\n");
+                if i == 1 {
+                    s += &format!("{k} = {v}\n");
+                }
+            }
+            s
+        };
+        for (k, v) in [
+            ("counts_per_rev", "0"),
+            ("gear_ratio", "0.0"),
+            ("gear_ratio", "nan"),
+            ("direction", "0"),
+            ("direction", "2"),
+            ("zero_offset_rad", "inf"),
+            ("rated_torque_mnm", "0"),
+            ("max_torque_permille", "0"),
+            ("max_torque_permille", "40000"),
+        ] {
+            let m = message(ethercat(&axis(k, v)));
+            assert!(
+                m.contains(&format!("hardware.ethercat.axes[1].{k}")),
+                "{k}={v}: {m}"
+            );
+        }
+        for (k, v) in [
+            ("frame_timeout_us", "0"),
+            ("enable_timeout_ms", "0"),
+            ("shutdown_step_ms", "0"),
+            ("txrx_priority", "0"),
+        ] {
+            let m = message(ethercat(&format!("{k} = {v}\n")));
+            assert!(m.contains(&format!("hardware.ethercat.{k}")), "{k}: {m}");
+        }
+    }
+
+    #[test]
+    fn when_two_axes_share_a_drive_expect_refused_naming_both() {
+        let axes = "[[hardware.ethercat.axes]]\nslave_position = 0\n\
+                    [[hardware.ethercat.axes]]\nslave_position = 1\n\
+                    [[hardware.ethercat.axes]]\nslave_position = 0\n";
+        let m = message(ethercat(axes));
+        assert!(
+            m.contains("axes[2].slave_position") && m.contains("axes[0]"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn when_not_three_axes_expect_a_parse_error_naming_axes() {
+        let m = message(ethercat("[[hardware.ethercat.axes]]\nslave_position = 0\n"));
+        assert!(m.contains("axes"), "{m}");
+    }
+
+    #[test]
+    fn when_the_interface_is_missing_or_invalid_expect_refused() {
+        let m = message(StackConfig::from_toml_str(
+            "[run]\nclock = \"realtime\"\n[hardware]\nplant = \"ethercat\"\n",
+            None,
+        ));
+        assert!(m.contains("hardware.ethercat.interface is empty"), "{m}");
+        for name in ["a/b", "has space", "sixteen-chars-xx", ".."] {
+            assert!(check_interface_name(name).is_err(), "{name}");
+        }
+        check_interface_name("enp2s0").unwrap();
+    }
+
+    #[test]
+    fn when_ethercat_in_lockstep_expect_refused() {
+        let m = message(StackConfig::from_toml_str(
+            "[run]\nclock = \"lockstep\"\n[hardware]\nplant = \"ethercat\"\n\
+             [hardware.ethercat]\ninterface = \"veth0\"\n",
+            None,
+        ));
+        assert!(
+            m.contains("hardware.plant") && m.contains("realtime"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn when_the_safety_limit_exceeds_a_drives_max_torque_expect_refused_naming_it() {
+        let axes = "[[hardware.ethercat.axes]]\nslave_position = 0\n\
+                    [[hardware.ethercat.axes]]\nslave_position = 1\nmax_torque_permille = 500\n\
+                    [[hardware.ethercat.axes]]\nslave_position = 2\n";
+        let m = message(ethercat(axes));
+        assert!(
+            m.contains("safety.torque_limit_nm")
+                && m.contains("hardware.ethercat.axes[1].max_torque_permille"),
+            "{m}"
+        );
+    }
+}

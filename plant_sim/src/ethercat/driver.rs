@@ -1,0 +1,765 @@
+//! [`EthercatHardware`]: three CiA 402 drives in cyclic synchronous torque mode (CST, mode
+//! 10) through `ethercrab`, as [`Hardware`].
+//!
+//! Start-up ([`EthercatHardware::open`], before the loop): the frame pump ([`super::txrx`])
+//! on its own thread (pinned to `realtime.plant_core`, SCHED_FIFO
+//! `hardware.ethercat.txrx_priority`); discovery (`init_single_group`: the bus to PRE-OP); for each
+//! axis the device type 0x1000 (profile 402), the PDO mapping by SDO (RxPDO 0x1600:
+//! controlword 0x6040, target torque 0x6071, modes of operation 0x6060; TxPDO 0x1A00:
+//! statusword 0x6041, position actual 0x6064, velocity actual 0x606C, torque actual 0x6077;
+//! assigned by 0x1C12 / 0x1C13), mode 10 (0x6060), rated torque 0x6076 and max torque 0x6072;
+//! DC SYNC0 at the control period; PRE-OP -> SAFE-OP. [`Hardware::enable`] requests OP and
+//! runs the CiA 402 enable sequence ([`cia402::Drive`]) with zero torque, one frame per period.
+//!
+//! The cycle: [`Hardware::read`] exchanges one frame (LRW of the process data, the DC
+//! reference time, the AL states) at `t_k`; the supervisor puts `t_k` on SYNC0 instants
+//! ([`delta_core::config::ethercat_aligned_t0`]), when the drives latch their inputs, so the
+//! sample is valid at `t_k`. [`Hardware::write`] puts the target torque (per mille of rated,
+//! [`units`]) in the outputs of the next frame. Every frame is checked: a wrong working
+//! counter, a lost frame, a drive's fault bit, a drive that leaves Operation enabled, or the
+//! bus leaving OP sets a bit of [`Status::fault_code`] (latched; [`fault`]), which the loop
+//! turns into `SENSOR_FLAG_HARDWARE_FAULT`. [`Hardware::torque_off`] (the plant's watchdog):
+//! zero torque and a quick stop. [`Hardware::disable`] (every exit path, and `Drop`): quick
+//! stop, then disable voltage ([`cia402::Shutdown`]), one frame per period.
+
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use delta_core::Vector3;
+use delta_core::config::{EthercatConfig, StackConfig};
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op};
+use ethercrab::{
+    DcSync, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup, Timeouts,
+};
+use futures_lite::future::block_on;
+use thiserror::Error;
+
+use super::cia402::{self, Controlword, Drive, Shutdown, ShutdownPhase, State, Target};
+use super::txrx;
+use super::units::AxisScale;
+use crate::hardware::{Hardware, Limits, Reading, Status};
+
+/// Most drives on the bus the group holds.
+pub const MAX_SUBDEVICES: usize = 8;
+/// Process data image size, bytes (3 drives of 5 + 12 bytes, with room).
+pub const PDI_LEN: usize = 128;
+const MAX_FRAMES: usize = 16;
+const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
+
+/// ethercrab's frame storage: one per process ([`PduStorage::try_split`] succeeds once).
+static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
+
+/// Bytes of the outputs (RxPDO 0x1600): controlword u16, target torque i16, mode i8.
+pub const RXPDO_LEN: usize = 5;
+/// Bytes of the inputs (TxPDO 0x1A00): statusword u16, position i32, velocity i32, torque i16.
+pub const TXPDO_LEN: usize = 12;
+/// Cyclic synchronous torque mode (0x6060).
+pub const MODE_CST: i8 = 10;
+/// Device type 0x1000, low word: the CiA 402 profile.
+pub const PROFILE_402: u32 = 402;
+
+/// The RxPDO 0x1600 entries (index << 16 | sub << 8 | bits).
+pub const RXPDO_ENTRIES: [u32; 3] = [0x6040_0010, 0x6071_0010, 0x6060_0008];
+/// The TxPDO 0x1A00 entries.
+pub const TXPDO_ENTRIES: [u32; 4] = [0x6041_0010, 0x6064_0020, 0x606C_0020, 0x6077_0010];
+
+/// The bits of [`Status::fault_code`] (latched: once set, set for the rest of the run).
+pub mod fault {
+    /// Bits 0-2: the axis's drive reports a fault (statusword bit 3).
+    pub const DRIVE_FAULT_AXIS0: u32 = 1 << 0;
+    /// Bits 4-6: the axis's drive left Operation enabled after the enable.
+    pub const LEFT_OPERATION_AXIS0: u32 = 1 << 4;
+    /// The working counter of the process data was not the expected one.
+    pub const WORKING_COUNTER: u32 = 1 << 8;
+    /// A frame did not come back within `hardware.ethercat.frame_timeout_us` (or tx/rx failed).
+    pub const FRAME_LOST: u32 = 1 << 9;
+    /// A drive's EtherCAT state left OP.
+    pub const LEFT_OP: u32 = 1 << 10;
+}
+
+/// Why the EtherCAT hardware cannot start or go on.
+#[derive(Debug, Error)]
+pub enum EthercatError {
+    /// The interface does not exist.
+    #[error("EtherCAT: no network interface {0:?} (ip link)")]
+    NoInterface(String),
+    /// The raw socket cannot be opened (no CAP_NET_RAW: run as root).
+    #[error(
+        "EtherCAT: cannot open a raw socket on {interface:?}: {source} (needs root or CAP_NET_RAW)"
+    )]
+    Socket {
+        /// The interface.
+        interface: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// ethercrab failed at a step.
+    #[error("EtherCAT: {step}: {source}")]
+    Bus {
+        /// What was being done.
+        step: &'static str,
+        /// ethercrab's error.
+        source: ethercrab::error::Error,
+    },
+    /// An SDO of a drive failed.
+    #[error("EtherCAT: drive at position {position}: SDO {index:#06x}:{sub}: {source}")]
+    Sdo {
+        /// The drive.
+        position: u16,
+        /// Object.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// ethercrab's error.
+        source: ethercrab::error::Error,
+    },
+    /// The configured drive is not on the bus.
+    #[error("EtherCAT: no drive at position {position} (found {found} on the bus)")]
+    MissingDrive {
+        /// Configured position.
+        position: u16,
+        /// Devices found.
+        found: usize,
+    },
+    /// The device is not a CiA 402 drive.
+    #[error(
+        "EtherCAT: device at position {position} ({name}) has device type {device_type:#010x}, not profile 402"
+    )]
+    NotADrive {
+        /// Position.
+        position: u16,
+        /// Its name.
+        name: String,
+        /// 0x1000.
+        device_type: u32,
+    },
+    /// The drive's process data are not the mapped sizes.
+    #[error(
+        "EtherCAT: drive at position {position} maps {inputs} input and {outputs} output bytes, expected {TXPDO_LEN} and {RXPDO_LEN}"
+    )]
+    Mapping {
+        /// Position.
+        position: u16,
+        /// Input bytes.
+        inputs: usize,
+        /// Output bytes.
+        outputs: usize,
+    },
+    /// The drives did not reach Operation enabled in time.
+    #[error("EtherCAT: drives not in Operation enabled within {timeout_ms} ms (states {states:?})")]
+    EnableTimeout {
+        /// The limit.
+        timeout_ms: u64,
+        /// The last states of the three drives.
+        states: [State; 3],
+    },
+    /// `PduStorage` was split already (one EtherCAT master per process).
+    #[error("EtherCAT: the master can be opened once per process")]
+    AlreadyOpen,
+}
+
+impl EthercatError {
+    fn bus(step: &'static str) -> impl FnOnce(ethercrab::error::Error) -> Self {
+        move |source| Self::Bus { step, source }
+    }
+}
+
+type Group = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, Op, HasDc>;
+
+/// One joint's drive: where it is in the group and its scale.
+#[derive(Debug, Clone, Copy)]
+struct Axis {
+    index: usize,
+    scale: AxisScale,
+}
+
+/// The inputs of one drive.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DriveInputs {
+    /// 0x6041.
+    pub statusword: u16,
+    /// 0x6064, counts.
+    pub position: i32,
+    /// 0x606C, counts/s.
+    pub velocity: i32,
+    /// 0x6077, per mille of rated.
+    pub torque: i16,
+}
+
+impl DriveInputs {
+    /// Decodes the TxPDO bytes (little endian, in mapping order).
+    pub fn from_bytes(b: &[u8]) -> Option<Self> {
+        if b.len() < TXPDO_LEN {
+            return None;
+        }
+        Some(Self {
+            statusword: u16::from_le_bytes([b[0], b[1]]),
+            position: i32::from_le_bytes([b[2], b[3], b[4], b[5]]),
+            velocity: i32::from_le_bytes([b[6], b[7], b[8], b[9]]),
+            torque: i16::from_le_bytes([b[10], b[11]]),
+        })
+    }
+}
+
+/// Encodes the RxPDO bytes (little endian, in mapping order).
+pub fn outputs_bytes(controlword: u16, torque_permille: i16, mode: i8) -> [u8; RXPDO_LEN] {
+    let c = controlword.to_le_bytes();
+    let t = torque_permille.to_le_bytes();
+    [c[0], c[1], t[0], t[1], mode as u8]
+}
+
+/// The expected working counter of the process data of drives with inputs and outputs (LRW:
+/// +1 per read, +2 per write).
+pub fn expected_wkc(drives_with_io: usize) -> u16 {
+    (3 * drives_with_io) as u16
+}
+
+/// Three CiA 402 drives on EtherCAT (module docs).
+pub struct EthercatHardware {
+    maindevice: &'static MainDevice<'static>,
+    group: Group,
+    axes: [Axis; 3],
+    drives: [Drive; 3],
+    states: [State; 3],
+    torque_permille: [i16; 3],
+    reading: Reading,
+    /// The drives' torque actual (0x6077) of the last frame, joint N m.
+    torque_actual_nm: Vector3<f64>,
+    fault_code: u32,
+    expected_wkc: u16,
+    enabled: bool,
+    disabled: bool,
+    saturated: bool,
+    period: Duration,
+    enable_timeout: Duration,
+    shutdown_cycles: u32,
+    limits: Limits,
+    /// Largest delay of a frame after its SYNC0 seen, ns (the DC phase of the loop).
+    pub max_sync0_offset_ns: u64,
+}
+
+impl core::fmt::Debug for EthercatHardware {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("EthercatHardware")
+            .field("states", &self.states)
+            .field("fault_code", &self.fault_code)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Checks that `interface` exists (before anything else).
+pub fn check_interface(interface: &str) -> Result<(), EthercatError> {
+    delta_core::config::check_interface_name(interface)
+        .map_err(|_| EthercatError::NoInterface(interface.into()))?;
+    if std::path::Path::new("/sys/class/net")
+        .join(interface)
+        .exists()
+    {
+        Ok(())
+    } else {
+        Err(EthercatError::NoInterface(interface.into()))
+    }
+}
+
+/// Checks that a raw socket can be opened on `interface` (root or CAP_NET_RAW).
+pub fn check_raw_socket(interface: &str) -> Result<(), EthercatError> {
+    // SAFETY: plain socket(2); the descriptor is closed below.
+    let fd = unsafe {
+        libc::socket(
+            libc::AF_PACKET,
+            libc::SOCK_RAW,
+            i32::from((0x88A4u16).to_be()),
+        )
+    };
+    if fd < 0 {
+        return Err(EthercatError::Socket {
+            interface: interface.into(),
+            source: std::io::Error::last_os_error(),
+        });
+    }
+    // SAFETY: fd is ours.
+    unsafe { libc::close(fd) };
+    Ok(())
+}
+
+fn spawn_txrx(
+    cfg: &StackConfig,
+    e: &EthercatConfig,
+    tx: ethercrab::PduTx<'static>,
+    rx: ethercrab::PduRx<'static>,
+) -> Result<(), EthercatError> {
+    let socket_err = |source| EthercatError::Socket {
+        interface: e.interface.clone(),
+        source,
+    };
+    let pump = txrx::Pump::open(&e.interface).map_err(socket_err)?;
+    let core = cfg.realtime.plant_core;
+    let prio = e.txrx_priority;
+    std::thread::Builder::new()
+        .name("ethercat-txrx".into())
+        .spawn(move || {
+            // Pinned to the plant's core, above the plant's loop: the loop's frame wakes it on
+            // the same core (no cross-core wake-up, docs/ARCHITECTURE.md).
+            let _ = delta_rt::rt::setup_realtime(&delta_rt::rt::RtRequest {
+                core,
+                fifo_priority: Some(prio),
+                lock_memory: false,
+                hold_dma_latency: false,
+                require: false,
+            });
+            pump.run(tx, rx);
+        })
+        .map_err(socket_err)?;
+    Ok(())
+}
+
+impl EthercatHardware {
+    /// Discovers and configures the drives of `cfg.hardware.ethercat`, up to SAFE-OP with DC
+    /// SYNC0 every `run.period_ns` (module docs). Allocates; before the loop.
+    pub fn open(cfg: &StackConfig) -> Result<Self, EthercatError> {
+        let e = &cfg.hardware.ethercat;
+        check_interface(&e.interface)?;
+        let (tx, rx, pdu_loop) = PDU_STORAGE
+            .try_split()
+            .map_err(|_| EthercatError::AlreadyOpen)?;
+        spawn_txrx(cfg, e, tx, rx)?;
+        let frame_timeout = Duration::from_micros(e.frame_timeout_us);
+        // One master per process (the storage splits once): it lives as long as the process.
+        let md: &'static MainDevice<'static> = Box::leak(Box::new(MainDevice::new(
+            pdu_loop,
+            Timeouts {
+                pdu: frame_timeout,
+                state_transition: Duration::from_secs(5),
+                mailbox_response: Duration::from_millis(1000),
+                ..Timeouts::default()
+            },
+            MainDeviceConfig {
+                // A frame lost on the wire is sent again this many times before its sender
+                // sees a timeout. In the cycle a resend makes the cycle late (the deadline
+                // monitor sees it) instead of failing it outright.
+                retry_behaviour: RetryBehaviour::Count(usize::from(e.frame_retries)),
+                ..MainDeviceConfig::default()
+            },
+        )));
+        let period = Duration::from_nanos(cfg.run.period_ns);
+        let mut group =
+            block_on(md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercrab::std::ethercat_now))
+                .map_err(EthercatError::bus("discovery (INIT -> PRE-OP)"))?;
+        let found = group.len();
+        let mut axes = [Axis {
+            index: 0,
+            scale: scale_of(&e.axes[0]),
+        }; 3];
+        for (i, a) in e.axes.iter().enumerate() {
+            let index = usize::from(a.slave_position);
+            if index >= found {
+                return Err(EthercatError::MissingDrive {
+                    position: a.slave_position,
+                    found,
+                });
+            }
+            axes[i] = Axis {
+                index,
+                scale: scale_of(a),
+            };
+        }
+        for mut sd in group.iter_mut(md) {
+            sd.set_dc_sync(DcSync::Disabled);
+        }
+        for (i, a) in e.axes.iter().enumerate() {
+            let mut sd = group
+                .iter_mut(md)
+                .nth(axes[i].index)
+                .expect("index checked above");
+            let position = a.slave_position;
+            let sdo_err = |index, sub| {
+                move |source| EthercatError::Sdo {
+                    position,
+                    index,
+                    sub,
+                    source,
+                }
+            };
+            let device_type: u32 = block_on(sd.sdo_read(0x1000, 0)).map_err(sdo_err(0x1000, 0))?;
+            if device_type & 0xFFFF != PROFILE_402 {
+                return Err(EthercatError::NotADrive {
+                    position,
+                    name: sd.name().to_string(),
+                    device_type,
+                });
+            }
+            block_on(async {
+                let w8 = |idx: u16, sub: u8, v: u8| sd.sdo_write(idx, sub, v);
+                w8(0x1C12, 0, 0).await.map_err(sdo_err(0x1C12, 0))?;
+                w8(0x1C13, 0, 0).await.map_err(sdo_err(0x1C13, 0))?;
+                w8(0x1600, 0, 0).await.map_err(sdo_err(0x1600, 0))?;
+                for (k, entry) in RXPDO_ENTRIES.iter().enumerate() {
+                    let sub = k as u8 + 1;
+                    sd.sdo_write(0x1600, sub, *entry)
+                        .await
+                        .map_err(sdo_err(0x1600, sub))?;
+                }
+                w8(0x1600, 0, RXPDO_ENTRIES.len() as u8)
+                    .await
+                    .map_err(sdo_err(0x1600, 0))?;
+                w8(0x1A00, 0, 0).await.map_err(sdo_err(0x1A00, 0))?;
+                for (k, entry) in TXPDO_ENTRIES.iter().enumerate() {
+                    let sub = k as u8 + 1;
+                    sd.sdo_write(0x1A00, sub, *entry)
+                        .await
+                        .map_err(sdo_err(0x1A00, sub))?;
+                }
+                w8(0x1A00, 0, TXPDO_ENTRIES.len() as u8)
+                    .await
+                    .map_err(sdo_err(0x1A00, 0))?;
+                sd.sdo_write(0x1C12, 1, 0x1600u16)
+                    .await
+                    .map_err(sdo_err(0x1C12, 1))?;
+                w8(0x1C12, 0, 1).await.map_err(sdo_err(0x1C12, 0))?;
+                sd.sdo_write(0x1C13, 1, 0x1A00u16)
+                    .await
+                    .map_err(sdo_err(0x1C13, 1))?;
+                w8(0x1C13, 0, 1).await.map_err(sdo_err(0x1C13, 0))?;
+                sd.sdo_write(0x6060, 0, MODE_CST)
+                    .await
+                    .map_err(sdo_err(0x6060, 0))?;
+                sd.sdo_write(0x6076, 0, a.rated_torque_mnm)
+                    .await
+                    .map_err(sdo_err(0x6076, 0))?;
+                sd.sdo_write(0x6072, 0, a.max_torque_permille)
+                    .await
+                    .map_err(sdo_err(0x6072, 0))?;
+                Ok::<(), EthercatError>(())
+            })?;
+            sd.set_dc_sync(DcSync::Sync0);
+        }
+        let group = block_on(group.into_pre_op_pdi(md))
+            .map_err(EthercatError::bus("process data mapping (PRE-OP with PDI)"))?;
+        let mut with_io = 0;
+        for (i, a) in e.axes.iter().enumerate() {
+            let sd = group
+                .subdevice(md, axes[i].index)
+                .map_err(EthercatError::bus("drive lookup"))?;
+            let (inputs, outputs) = (sd.inputs_raw().len(), sd.outputs_raw().len());
+            if inputs != TXPDO_LEN || outputs != RXPDO_LEN {
+                return Err(EthercatError::Mapping {
+                    position: a.slave_position,
+                    inputs,
+                    outputs,
+                });
+            }
+            with_io += 1;
+        }
+        let group = block_on(group.configure_dc_sync(
+            md,
+            DcConfiguration {
+                start_delay: Duration::from_millis(100),
+                sync0_period: period,
+                sync0_shift: Duration::ZERO,
+            },
+        ))
+        .map_err(EthercatError::bus("DC SYNC0 configuration"))?;
+        let group =
+            block_on(group.into_safe_op(md)).map_err(EthercatError::bus("PRE-OP -> SAFE-OP"))?;
+        let group = block_on(group.request_into_op(md))
+            .map_err(EthercatError::bus("SAFE-OP -> OP (request)"))?;
+        let tau_max_nm = axes.map(|a| a.scale.max_joint_torque_nm());
+        let shutdown_cycles = (e.shutdown_step_ms * 1_000_000 / cfg.run.period_ns).max(1) as u32;
+        let mut hw = Self {
+            maindevice: md,
+            group,
+            axes,
+            drives: [Drive::new(); 3],
+            states: [State::NotReadyToSwitchOn; 3],
+            torque_permille: [0; 3],
+            reading: Reading {
+                q_rad: Vector3::zeros(),
+                tau_applied_nm: Vector3::zeros(),
+            },
+            torque_actual_nm: Vector3::zeros(),
+            fault_code: 0,
+            expected_wkc: expected_wkc(with_io),
+            enabled: false,
+            disabled: false,
+            saturated: false,
+            period,
+            enable_timeout: Duration::from_millis(e.enable_timeout_ms),
+            shutdown_cycles,
+            limits: Limits {
+                tau_max_nm,
+                q_min_rad: cfg.plant.q_min_rad,
+                q_max_rad: cfg.plant.q_max_rad,
+            },
+            max_sync0_offset_ns: 0,
+        };
+        hw.write_outputs(Controlword::DisableVoltage);
+        Ok(hw)
+    }
+
+    fn md(&self) -> &'static MainDevice<'static> {
+        self.maindevice
+    }
+
+    /// The drives' torque actual (0x6077) of the last frame, joint N m.
+    pub fn torque_actual_nm(&self) -> Vector3<f64> {
+        self.torque_actual_nm
+    }
+
+    /// The drives' states as of the last frame.
+    pub fn states(&self) -> [State; 3] {
+        self.states
+    }
+
+    /// Puts the controlword `cmd` (for every drive) and the held torques in the outputs.
+    fn write_outputs(&mut self, cmd: Controlword) {
+        self.write_outputs_each([cmd; 3]);
+    }
+
+    fn write_outputs_each(&mut self, cmds: [Controlword; 3]) {
+        let md = self.md();
+        for (i, axis) in self.axes.iter().enumerate() {
+            if let Ok(sd) = self.group.subdevice(md, axis.index) {
+                let bytes = outputs_bytes(cmds[i].bits(), self.torque_permille[i], MODE_CST);
+                let mut out = sd.outputs_raw_mut();
+                if out.len() >= RXPDO_LEN {
+                    out[..RXPDO_LEN].copy_from_slice(&bytes);
+                }
+            }
+        }
+    }
+
+    /// One frame: sends the outputs, reads the inputs, checks the working counter and the
+    /// states. Never allocates; a lost frame keeps the last reading.
+    fn exchange(&mut self) {
+        let md = self.md();
+        match block_on(self.group.tx_rx_dc(md)) {
+            Err(_) => self.fault_code |= fault::FRAME_LOST,
+            Ok(resp) => {
+                if resp.working_counter != self.expected_wkc {
+                    self.fault_code |= fault::WORKING_COUNTER;
+                }
+                if self.enabled && !resp.all_op() {
+                    self.fault_code |= fault::LEFT_OP;
+                }
+                self.max_sync0_offset_ns = self
+                    .max_sync0_offset_ns
+                    .max(resp.extra.cycle_start_offset.as_nanos() as u64);
+                let mut q = self.reading.q_rad;
+                for (i, axis) in self.axes.iter().enumerate() {
+                    let Ok(sd) = self.group.subdevice(md, axis.index) else {
+                        continue;
+                    };
+                    let Some(inp) = DriveInputs::from_bytes(&sd.inputs_raw()) else {
+                        continue;
+                    };
+                    let state = State::from_statusword(inp.statusword);
+                    self.states[i] = state;
+                    if state.is_fault() {
+                        self.fault_code |= fault::DRIVE_FAULT_AXIS0 << i;
+                    }
+                    if self.enabled && state != State::OperationEnabled {
+                        self.fault_code |= fault::LEFT_OPERATION_AXIS0 << i;
+                    }
+                    q[i] = axis.scale.counts_to_rad(inp.position);
+                    self.torque_actual_nm[i] = axis.scale.permille_to_nm(inp.torque);
+                }
+                self.reading.q_rad = q;
+            }
+        }
+    }
+
+    /// Drives the state machines one step from the last states and writes the commands.
+    fn step_drives(&mut self) {
+        let cmds = [0, 1, 2].map(|i| self.drives[i].step(self.states[i]));
+        self.write_outputs_each(cmds);
+    }
+}
+
+fn scale_of(a: &delta_core::config::EthercatAxisConfig) -> AxisScale {
+    AxisScale {
+        counts_per_rev: a.counts_per_rev,
+        gear_ratio: a.gear_ratio,
+        direction: a.direction,
+        zero_offset_rad: a.zero_offset_rad,
+        rated_torque_mnm: a.rated_torque_mnm,
+        max_torque_permille: a.max_torque_permille,
+    }
+}
+
+impl Hardware for EthercatHardware {
+    type Error = EthercatError;
+
+    fn limits(&self) -> Limits {
+        self.limits
+    }
+
+    fn enable(&mut self, _t_ns: u64) -> Result<(), EthercatError> {
+        self.torque_permille = [0; 3];
+        for d in &mut self.drives {
+            d.set_target(Target::Enabled);
+        }
+        let start = Instant::now();
+        loop {
+            let t = Instant::now();
+            self.exchange();
+            if self.states.iter().all(|s| *s == State::OperationEnabled) {
+                break;
+            }
+            if start.elapsed() > self.enable_timeout {
+                return Err(EthercatError::EnableTimeout {
+                    timeout_ms: self.enable_timeout.as_millis() as u64,
+                    states: self.states,
+                });
+            }
+            self.step_drives();
+            std::thread::sleep(self.period.saturating_sub(t.elapsed()));
+        }
+        self.step_drives();
+        // Faults of the enable phase (WKC while the bus came up) do not count.
+        self.fault_code = 0;
+        self.enabled = true;
+        Ok(())
+    }
+
+    fn read(&mut self, _t_sample_ns: u64) -> Result<Reading, EthercatError> {
+        self.exchange();
+        // In effect: the commanded torque as the drive applies it (rounded, clamped), zero
+        // for a drive not enabled; computed now, so a lost frame (flagged in the next
+        // sample's fault code) never reports a stale torque. Torque actual (0x6077) lags the
+        // command by the drive's pipeline and is kept apart (`torque_actual_nm`).
+        for (i, axis) in self.axes.iter().enumerate() {
+            self.reading.tau_applied_nm[i] = if self.states[i] == State::OperationEnabled {
+                axis.scale.permille_to_nm(self.torque_permille[i])
+            } else {
+                0.0
+            };
+        }
+        // Keep each drive's controlword per its state machine (no automatic fault reset).
+        self.step_drives();
+        Ok(self.reading)
+    }
+
+    fn write(&mut self, tau_nm: &Vector3<f64>, _t_ns: u64) -> Result<(), EthercatError> {
+        let mut saturated = false;
+        for (i, axis) in self.axes.iter().enumerate() {
+            let p = axis.scale.nm_to_permille(tau_nm[i]);
+            saturated |= i32::from(p).unsigned_abs() >= u32::from(axis.scale.max_torque_permille);
+            self.torque_permille[i] = p;
+        }
+        self.saturated = saturated;
+        // The controlwords stay those `read` chose this period (one state machine step per
+        // frame); only the torques change.
+        let md = self.md();
+        for (i, axis) in self.axes.iter().enumerate() {
+            if let Ok(sd) = self.group.subdevice(md, axis.index) {
+                let mut out = sd.outputs_raw_mut();
+                if out.len() >= RXPDO_LEN {
+                    out[2..4].copy_from_slice(&self.torque_permille[i].to_le_bytes());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn torque_off(&mut self, _t_ns: u64) -> Result<(), EthercatError> {
+        self.torque_permille = [0; 3];
+        for d in &mut self.drives {
+            d.set_target(Target::QuickStop);
+        }
+        self.step_drives();
+        Ok(())
+    }
+
+    fn end_period(&mut self, _t_end_ns: u64) -> Result<(), EthercatError> {
+        Ok(())
+    }
+
+    fn status(&self) -> Status {
+        Status {
+            fault_code: self.fault_code,
+            saturated: self.saturated,
+        }
+    }
+
+    fn disable(&mut self) {
+        if self.disabled {
+            return;
+        }
+        self.disabled = true;
+        self.enabled = false;
+        self.torque_permille = [0; 3];
+        let mut seq = Shutdown::new(self.shutdown_cycles);
+        while seq.phase() != ShutdownPhase::Done {
+            let t = Instant::now();
+            self.write_outputs(seq.command());
+            self.exchange();
+            seq.observe(&self.states);
+            std::thread::sleep(self.period.saturating_sub(t.elapsed()));
+        }
+        self.write_outputs(cia402::Controlword::DisableVoltage);
+        self.exchange();
+        let c = &txrx::COUNTERS;
+        tracing::info!(
+            "EtherCAT: drives quick-stopped then voltage disabled (states {:?}); largest frame \
+             delay after SYNC0 {} us; frames sent {}, replies {}, late replies dropped {}, \
+             failed sends {}",
+            self.states,
+            self.max_sync0_offset_ns / 1000,
+            c.sent.load(Ordering::Relaxed),
+            c.received.load(Ordering::Relaxed),
+            c.stray_replies.load(Ordering::Relaxed),
+            c.send_errors.load(Ordering::Relaxed),
+        );
+    }
+}
+
+impl Drop for EthercatHardware {
+    fn drop(&mut self) {
+        // Every exit path, a panic's unwinding included: quick stop, then disable voltage.
+        self.disable();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn when_encoding_the_process_data_expect_the_mapping_order_little_endian() {
+        assert_eq!(
+            outputs_bytes(0x000F, -300, MODE_CST),
+            [0x0F, 0, 0xD4, 0xFE, 10]
+        );
+        let b = [
+            0x27, 0x02, 1, 0, 0, 0x80, 0xFF, 0xFF, 0xFF, 0xFF, 0x10, 0x00,
+        ];
+        assert_eq!(
+            DriveInputs::from_bytes(&b),
+            Some(DriveInputs {
+                statusword: 0x0227,
+                position: i32::MIN + 1,
+                velocity: -1,
+                torque: 16
+            })
+        );
+        assert_eq!(DriveInputs::from_bytes(&b[..11]), None);
+        // The mapped sizes are the entries' bits.
+        let bits = |e: &[u32]| e.iter().map(|v| (v & 0xFF) as usize).sum::<usize>() / 8;
+        assert_eq!(bits(&RXPDO_ENTRIES), RXPDO_LEN);
+        assert_eq!(bits(&TXPDO_ENTRIES), TXPDO_LEN);
+        assert_eq!(expected_wkc(3), 9);
+    }
+
+    #[test]
+    fn when_the_interface_does_not_exist_expect_no_interface() {
+        assert!(matches!(
+            check_interface("nosuchif0"),
+            Err(EthercatError::NoInterface(_))
+        ));
+        assert!(matches!(
+            check_interface("a/b"),
+            Err(EthercatError::NoInterface(_))
+        ));
+        check_interface("lo").unwrap();
+    }
+}

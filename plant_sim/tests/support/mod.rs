@@ -1,0 +1,2 @@
+//! Test-only helpers.
+pub mod virtual_drive;

@@ -1,0 +1,736 @@
+//! A minimal EtherCAT slave emulator on a raw AF_PACKET socket, for tests only: three ESCs in
+//! a chain (a frame passes through each in order, then comes back), each a 64 KiB register
+//! and process RAM space, with a simulated CiA 402 drive behind it.
+//!
+//! What it implements: the datagram commands (APRD/APWR/APRW, FPRD/FPWR/FPRW, BRD/BWR/BRW,
+//! LRD/LWR/LRW through the FMMUs, ARMW/FRMW) with auto-increment addressing and working
+//! counters; AL control -> AL status; the SII (EEPROM) read interface over a built image
+//! (identity, standard mailbox, CoE, General, Strings, FMMU and SyncManager categories); the
+//! DC registers ethercrab uses (receive time latch, system time with offset); the mailbox
+//! (SM0 write / SM1 read) with CoE expedited SDO upload and download over an object
+//! dictionary; and, in each process data exchange, the drive: controlword through the
+//! CiA 402 transitions (`plant_sim::ethercat::cia402::drive_transition`), target torque into
+//! a unit-inertia motor integrated at the frame times, statusword, position, velocity and
+//! torque actual back.
+//!
+//! Shared by the veth test and the `virtual_ecat_drive` example (a process for the stack
+//! test): each uses part of it.
+#![allow(dead_code)]
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use delta_core::Vector3;
+use delta_core::config::StackConfig;
+use delta_core::plant::Plant;
+use plant_sim::ethercat::cia402::{State, drive_transition};
+use plant_sim::ethercat::units::AxisScale;
+
+const MEM: usize = 0x1_0000;
+const MBX_OUT: u16 = 0x1000; // SM0: master -> slave
+const MBX_IN: u16 = 0x1080; // SM1: slave -> master
+const MBX_LEN: u16 = 128;
+const PD_OUT: u16 = 0x1100; // SM2
+const PD_IN: u16 = 0x1180; // SM3
+
+/// One emulated drive (ESC + CiA 402 behind it).
+pub struct Slave {
+    mem: Vec<u8>,
+    sii: Vec<u8>,
+    od: HashMap<(u16, u8), Vec<u8>>,
+    state: State,
+    last_cw: u16,
+    /// Motor position, counts (f64), velocity counts/s.
+    pub pos: f64,
+    /// Velocity, counts/s.
+    pub vel: f64,
+    /// The torque the drive applies, per mille.
+    pub torque: i16,
+    last_t: Option<f64>,
+    /// Counts/s^2 per per mille of torque.
+    pub accel_per_permille: f64,
+    mbx_counter: u8,
+    /// Every change of the controlword received, in order.
+    pub cw_history: Vec<u16>,
+    /// The motion comes from [`Bus`]'s robot, not the drive's own motor.
+    external_motion: bool,
+}
+
+fn put16(m: &mut [u8], a: usize, v: u16) {
+    m[a..a + 2].copy_from_slice(&v.to_le_bytes());
+}
+fn get16(m: &[u8], a: usize) -> u16 {
+    u16::from_le_bytes([m[a], m[a + 1]])
+}
+
+fn sii_image(serial: u32) -> Vec<u8> {
+    let mut w = [0u16; 0x40];
+    w[0x08] = 0x0ECA; // vendor
+    w[0x0A] = 0x0402; // product
+    w[0x0C] = 1; // revision
+    w[0x0E] = serial as u16;
+    w[0x0F] = (serial >> 16) as u16;
+    w[0x18] = MBX_OUT;
+    w[0x19] = MBX_LEN;
+    w[0x1A] = MBX_IN;
+    w[0x1B] = MBX_LEN;
+    w[0x1C] = 0x0004; // CoE
+    w[0x3E] = 1; // size: 1 kbit - 1 (enough)
+    w[0x3F] = 1;
+    let mut b: Vec<u8> = w.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let mut cat = |ty: u16, data: &[u8]| {
+        let mut d = data.to_vec();
+        if d.len() % 2 == 1 {
+            d.push(0);
+        }
+        b.extend_from_slice(&ty.to_le_bytes());
+        b.extend_from_slice(&((d.len() / 2) as u16).to_le_bytes());
+        b.extend_from_slice(&d);
+    };
+    let name = b"ecat-virtual-drive";
+    let mut strings = vec![1u8, name.len() as u8];
+    strings.extend_from_slice(name);
+    cat(10, &strings);
+    let mut general = [0u8; 32];
+    general[3] = 1; // name string index
+    general[5] = 0x01; // CoE: SDO
+    cat(30, &general);
+    cat(40, &[1, 2, 3, 0]); // FMMU0 outputs, FMMU1 inputs, FMMU2 SM status
+    let sm = |start: u16, len: u16, control: u8, enable: u8, ty: u8| {
+        let mut e = Vec::new();
+        e.extend_from_slice(&start.to_le_bytes());
+        e.extend_from_slice(&len.to_le_bytes());
+        e.extend_from_slice(&[control, 0, enable, ty]);
+        e
+    };
+    let mut sms = Vec::new();
+    sms.extend(sm(MBX_OUT, MBX_LEN, 0x26, 1, 1));
+    sms.extend(sm(MBX_IN, MBX_LEN, 0x22, 1, 2));
+    sms.extend(sm(PD_OUT, 0, 0x64, 1, 3));
+    sms.extend(sm(PD_IN, 0, 0x20, 1, 4));
+    cat(41, &sms);
+    b.extend_from_slice(&0xFFFFu16.to_le_bytes());
+    b.extend_from_slice(&[0xFF; 64]);
+    b
+}
+
+fn default_od() -> HashMap<(u16, u8), Vec<u8>> {
+    let mut od = HashMap::new();
+    od.insert((0x1000, 0), 0x0002_0192u32.to_le_bytes().to_vec()); // servo, profile 402
+    for idx in [0x1C12u16, 0x1C13] {
+        od.insert((idx, 0), vec![0]);
+        od.insert((idx, 1), vec![0, 0]);
+    }
+    for idx in [0x1600u16, 0x1A00] {
+        od.insert((idx, 0), vec![0]);
+        for s in 1..=8 {
+            od.insert((idx, s), vec![0; 4]);
+        }
+    }
+    od.insert((0x6060, 0), vec![0]);
+    od.insert((0x6076, 0), vec![0; 4]);
+    od.insert((0x6072, 0), vec![0; 2]);
+    od.insert((0x1C32, 1), vec![0; 2]);
+    od
+}
+
+impl Slave {
+    /// A drive with serial number `serial`.
+    pub fn new(serial: u32) -> Self {
+        let mut mem = vec![0u8; MEM];
+        mem[0x0000] = 0x11; // ESC type
+        mem[0x0004] = 8; // FMMUs
+        mem[0x0005] = 8; // SMs
+        put16(&mut mem, 0x0008, 0x000D); // FMMU bit ops, DC, 64-bit DC
+        put16(&mut mem, 0x0130, 0x0001); // AL status: INIT
+        Self {
+            mem,
+            sii: sii_image(serial),
+            od: default_od(),
+            state: State::SwitchOnDisabled,
+            last_cw: 0,
+            pos: 0.0,
+            vel: 0.0,
+            torque: 0,
+            last_t: None,
+            accel_per_permille: 1000.0,
+            mbx_counter: 0,
+            cw_history: Vec::new(),
+            external_motion: false,
+        }
+    }
+
+    /// The CiA 402 state of the drive.
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    /// An object's bytes.
+    pub fn object(&self, index: u16, sub: u8) -> Option<&[u8]> {
+        self.od.get(&(index, sub)).map(Vec::as_slice)
+    }
+
+    fn before_read(&mut self, ado: usize, len: usize, now_ns: u64) {
+        if ado < 0x0918 && ado + len > 0x0910 {
+            let off = u64::from_le_bytes(self.mem[0x0920..0x0928].try_into().unwrap());
+            let t = now_ns.wrapping_add(off);
+            self.mem[0x0910..0x0918].copy_from_slice(&t.to_le_bytes());
+        }
+    }
+
+    /// Side effects of a master write of `[ado, ado + len)`.
+    fn after_write(&mut self, ado: usize, len: usize, now_ns: u64, pos: usize, n: usize) {
+        let hit = |a: usize| ado <= a && a < ado + len;
+        if hit(0x0120) {
+            let req = get16(&self.mem, 0x0120) & 0x0F;
+            put16(&mut self.mem, 0x0130, req);
+            put16(&mut self.mem, 0x0134, 0);
+        }
+        if hit(0x0502) || hit(0x0503) {
+            let ctl = get16(&self.mem, 0x0502);
+            if ctl & 0x0100 != 0 {
+                let word = u32::from_le_bytes(self.mem[0x0504..0x0508].try_into().unwrap());
+                let at = word as usize * 2;
+                for i in 0..8 {
+                    self.mem[0x0508 + i] = *self.sii.get(at + i).unwrap_or(&0xFF);
+                }
+            }
+            // 8-byte reads supported (bit 6), idle (no busy, no error).
+            put16(&mut self.mem, 0x0502, 0x0040);
+        }
+        if hit(0x0900) {
+            let t = now_ns as u32;
+            let back = 100 * (n - pos) as u32;
+            self.mem[0x0900..0x0904].copy_from_slice(&t.to_le_bytes());
+            let t1 = if pos + 1 < n { t + back } else { 0 };
+            self.mem[0x0904..0x0908].copy_from_slice(&t1.to_le_bytes());
+            self.mem[0x0918..0x0920].copy_from_slice(&now_ns.to_le_bytes());
+        }
+        // Writes to the system time (drift compensation) are absorbed.
+        if ado < 0x0918 && ado + len > 0x0910 {
+            let _ = ();
+        }
+        if ado < usize::from(MBX_OUT + MBX_LEN) && ado + len > usize::from(MBX_OUT) {
+            self.mailbox();
+        }
+    }
+
+    fn mailbox(&mut self) {
+        let m = usize::from(MBX_OUT);
+        let len = usize::from(get16(&self.mem, m));
+        let ty = self.mem[m + 5] & 0x0F;
+        if ty != 3 || len < 10 {
+            return;
+        }
+        let c = m + 6;
+        let service = get16(&self.mem, c) >> 12;
+        if service != 2 {
+            return;
+        }
+        let cmd = self.mem[c + 2];
+        let index = get16(&self.mem, c + 3);
+        let sub = self.mem[c + 5];
+        let data: [u8; 4] = self.mem[c + 6..c + 10].try_into().unwrap();
+        let ccs = cmd >> 5;
+        let mut resp = [0u8; 10];
+        put16(&mut resp, 0, 3 << 12); // SDO response
+        resp[3..5].copy_from_slice(&index.to_le_bytes());
+        resp[5] = sub;
+        let abort = |resp: &mut [u8; 10], code: u32| {
+            resp[2] = 0x80;
+            resp[6..10].copy_from_slice(&code.to_le_bytes());
+        };
+        match ccs {
+            1 => {
+                // Download (expedited: e = bit 1, s = bit 0, n = bits 2-3).
+                let n = if cmd & 0x01 != 0 {
+                    4 - usize::from((cmd >> 2) & 3)
+                } else {
+                    4
+                };
+                match self.od.get_mut(&(index, sub)) {
+                    Some(v) => {
+                        let l = v.len().min(n).max(1);
+                        v.clear();
+                        v.extend_from_slice(&data[..l]);
+                        resp[2] = 0x60;
+                    }
+                    None => abort(&mut resp, 0x0602_0000),
+                }
+            }
+            2 => match self.od.get(&(index, sub)) {
+                Some(v) if v.len() <= 4 => {
+                    resp[2] = 0x43 | (((4 - v.len()) as u8) << 2);
+                    resp[6..6 + v.len()].copy_from_slice(v);
+                }
+                _ => abort(&mut resp, 0x0602_0000),
+            },
+            _ => abort(&mut resp, 0x0504_0001),
+        }
+        self.mbx_counter = self.mbx_counter % 7 + 1;
+        let o = usize::from(MBX_IN);
+        put16(&mut self.mem, o, 10);
+        put16(&mut self.mem, o + 2, 0);
+        self.mem[o + 4] = 0;
+        self.mem[o + 5] = 3 | (self.mbx_counter << 4);
+        self.mem[o + 6..o + 16].copy_from_slice(&resp);
+        // SM1 status: mailbox full; SM0: empty again.
+        self.mem[0x0808 + 5] |= 0x08;
+        self.mem[0x0800 + 5] &= !0x08;
+    }
+
+    fn after_read(&mut self, ado: usize, len: usize) {
+        let end = usize::from(MBX_IN + MBX_LEN);
+        if ado < end && ado + len >= end {
+            self.mem[0x0808 + 5] &= !0x08;
+        }
+    }
+
+    /// A drive fault (e.g. over-current): Fault reaction active, then Fault, torque off.
+    pub fn fault(&mut self) {
+        if !self.state.is_fault() {
+            self.state = State::FaultReactionActive;
+        }
+    }
+
+    /// The drive's cycle: outputs in, state machine, motor, inputs out.
+    fn drive_cycle(&mut self, t_s: f64) {
+        let o = usize::from(PD_OUT);
+        let cw = get16(&self.mem, o);
+        let target = get16(&self.mem, o + 2) as i16;
+        let edge = cw & 0x80 != 0 && self.last_cw & 0x80 == 0;
+        if self.cw_history.last() != Some(&cw) {
+            self.cw_history.push(cw);
+        }
+        self.last_cw = cw;
+        self.state = drive_transition(self.state, cw, edge);
+        let dt = self.last_t.map_or(0.0, |l| (t_s - l).clamp(0.0, 0.05));
+        self.last_t = Some(t_s);
+        self.torque = if self.state == State::OperationEnabled {
+            target
+        } else {
+            0
+        };
+        if self.state == State::QuickStopActive {
+            self.vel *= 0.5; // the drive brakes by itself
+        }
+        if !self.external_motion {
+            let acc = f64::from(self.torque) * self.accel_per_permille;
+            self.pos += self.vel * dt + 0.5 * acc * dt * dt;
+            self.vel += acc * dt;
+        }
+        self.write_inputs();
+    }
+
+    fn write_inputs(&mut self) {
+        let i = usize::from(PD_IN);
+        let sw = self.state.statusword() | 0x0200;
+        put16(&mut self.mem, i, sw);
+        self.mem[i + 2..i + 6].copy_from_slice(&(self.pos.round() as i32).to_le_bytes());
+        self.mem[i + 6..i + 10].copy_from_slice(&(self.vel.round() as i32).to_le_bytes());
+        self.mem[i + 10..i + 12].copy_from_slice(&self.torque.to_le_bytes());
+    }
+
+    /// Logical datagram: maps through the active FMMUs. Returns (read, written).
+    fn logical(&mut self, cmd: u8, addr: u32, data: &mut [u8]) -> (bool, bool) {
+        let (mut r, mut w) = (false, false);
+        let len = data.len() as u32;
+        for f in 0..8 {
+            let b = 0x0600 + 16 * f;
+            if self.mem[b + 12] & 1 == 0 {
+                continue;
+            }
+            let lstart = u32::from_le_bytes(self.mem[b..b + 4].try_into().unwrap());
+            let flen = u32::from(get16(&self.mem, b + 4));
+            let pstart = usize::from(get16(&self.mem, b + 8));
+            let ty = self.mem[b + 11];
+            let lo = lstart.max(addr);
+            let hi = (lstart + flen).min(addr + len);
+            if lo >= hi {
+                continue;
+            }
+            for l in lo..hi {
+                let d = (l - addr) as usize;
+                let p = pstart + (l - lstart) as usize;
+                if ty & 2 != 0 && (cmd == 11 || cmd == 12) {
+                    self.mem[p] = data[d];
+                    w = true;
+                }
+                if ty & 1 != 0 && (cmd == 10 || cmd == 12) {
+                    data[d] = self.mem[p];
+                    r = true;
+                }
+            }
+        }
+        (r, w)
+    }
+}
+
+/// Faults the test injects (bits of [`Bus::inject`]).
+pub mod inject {
+    /// Drive 1 goes to Fault (its statusword's fault bit) and stays there until reset.
+    pub const DRIVE1_FAULT: u32 = 1 << 0;
+    /// Drive 2 ignores the process data (its working counter share is missing).
+    pub const DRIVE2_NO_PDO: u32 = 1 << 1;
+    /// No frame is answered (lost frames).
+    pub const DROP_FRAMES: u32 = 1 << 2;
+    /// The next frame is answered late (after [`LATE_REPLY_MS`](super::LATE_REPLY_MS)), then
+    /// the bit clears itself: a reply that comes after its frame timed out.
+    pub const LATE_REPLY: u32 = 1 << 3;
+}
+
+/// How late a [`inject::LATE_REPLY`] answer comes, ms.
+pub const LATE_REPLY_MS: u64 = 50;
+
+/// The chain of slaves and the clock.
+pub struct Bus {
+    /// The drives, in bus order.
+    pub slaves: Vec<Slave>,
+    start: Instant,
+    /// Frames processed.
+    pub frames: u64,
+    /// Datagram commands seen, by command code.
+    pub commands: [u64; 16],
+    /// The faults injected now ([`inject`]).
+    pub inject: u32,
+    /// Bus positions of joints 0, 1, 2.
+    positions: [usize; 3],
+    /// The simulated Delta robot behind the three drives, with each axis's scale.
+    robot: Option<Robot>,
+}
+
+/// The simulated robot the drives move (`Bus::with_robot`).
+struct Robot {
+    plant: Plant,
+    scales: [AxisScale; 3],
+    last_ns: Option<u64>,
+}
+
+impl Bus {
+    /// `n` drives.
+    pub fn new(n: usize) -> Self {
+        let mut slaves: Vec<Slave> = (0..n).map(|i| Slave::new(0x1000 + i as u32)).collect();
+        for (i, s) in slaves.iter_mut().enumerate() {
+            // DL status: port 0 (towards the master) linked and communicating; port 1 too
+            // for every drive but the last (the chain goes on).
+            let dl = if i + 1 < n { 0x0A30 } else { 0x0210 };
+            put16(&mut s.mem, 0x0110, dl);
+        }
+        Self {
+            slaves,
+            start: Instant::now(),
+            frames: 0,
+            commands: [0; 16],
+            inject: 0,
+            positions: [0, 1, 2],
+            robot: None,
+        }
+    }
+
+    /// Three drives moving the simulated Delta robot of `cfg` (`[plant]`, at rest at the
+    /// trajectory's start), scaled per `[hardware.ethercat]`: each process data exchange
+    /// integrates the robot under the drives' torques since the last one.
+    pub fn with_robot(cfg: &StackConfig) -> Self {
+        let mut bus = Self::new(3);
+        let scales = cfg.hardware.ethercat.axes.clone().map(|a| AxisScale {
+            counts_per_rev: a.counts_per_rev,
+            gear_ratio: a.gear_ratio,
+            direction: a.direction,
+            zero_offset_rad: a.zero_offset_rad,
+            rated_torque_mnm: a.rated_torque_mnm,
+            max_torque_permille: a.max_torque_permille,
+        });
+        let plant = Plant::new(cfg).expect("the simulated robot");
+        // Drive i is at bus position axes[i].slave_position.
+        for (i, a) in cfg.hardware.ethercat.axes.iter().enumerate() {
+            let s = &mut bus.slaves[usize::from(a.slave_position)];
+            s.external_motion = true;
+            s.pos = f64::from(scales[i].rad_to_counts(plant.q_rad()[i]));
+            s.write_inputs();
+        }
+        bus.positions = cfg
+            .hardware
+            .ethercat
+            .axes
+            .clone()
+            .map(|a| usize::from(a.slave_position));
+        bus.robot = Some(Robot {
+            plant,
+            scales,
+            last_ns: None,
+        });
+        bus
+    }
+
+    fn step_robot(&mut self, now_ns: u64, positions: [usize; 3]) {
+        let Some(r) = self.robot.as_mut() else {
+            return;
+        };
+        let dt = r
+            .last_ns
+            .map_or(0, |l| now_ns.saturating_sub(l))
+            .min(5_000_000);
+        r.last_ns = Some(now_ns);
+        let tau =
+            Vector3::from_fn(|i, _| r.scales[i].permille_to_nm(self.slaves[positions[i]].torque));
+        if dt > 0 {
+            let _ = r.plant.advance(&tau, dt as f64 * 1e-9);
+            r.plant.end_period();
+        }
+        let q = r.plant.measure();
+        let qd = r.plant.qd_radps();
+        for i in 0..3 {
+            let s = &mut self.slaves[positions[i]];
+            s.pos = f64::from(r.scales[i].rad_to_counts(q[i]));
+            s.vel = f64::from(r.scales[i].radps_to_velocity(qd[i]));
+            s.write_inputs();
+        }
+    }
+
+    /// Processes an EtherCAT frame (Ethernet header included) in place; false if not one.
+    pub fn process(&mut self, frame: &mut [u8]) -> bool {
+        if frame.len() < 16 || frame[12] != 0x88 || frame[13] != 0xA4 {
+            return false;
+        }
+        // Locally administered source: the master ignores its own frames.
+        frame[6] |= 0x02;
+        let now_ns = self.start.elapsed().as_nanos() as u64;
+        let n = self.slaves.len();
+        let hdr = u16::from_le_bytes([frame[14], frame[15]]);
+        let total = usize::from(hdr & 0x07FF);
+        let mut at = 16;
+        let end = (16 + total).min(frame.len());
+        let mut lrw = false;
+        while at + 12 <= end {
+            let cmd = frame[at];
+            let mut adp = u16::from_le_bytes([frame[at + 2], frame[at + 3]]);
+            let ado = usize::from(u16::from_le_bytes([frame[at + 4], frame[at + 5]]));
+            let laddr = u32::from_le_bytes(frame[at + 2..at + 6].try_into().unwrap());
+            let lenf = u16::from_le_bytes([frame[at + 6], frame[at + 7]]);
+            let len = usize::from(lenf & 0x07FF);
+            let more = lenf & 0x8000 != 0;
+            let d0 = at + 10;
+            if d0 + len + 2 > frame.len() {
+                break;
+            }
+            self.commands[usize::from(cmd & 0x0F)] += 1;
+            let mut wkc = u16::from_le_bytes([frame[d0 + len], frame[d0 + len + 1]]);
+            for (pos, s) in self.slaves.iter_mut().enumerate() {
+                let data = &mut frame[d0..d0 + len];
+                let station = get16(&s.mem, 0x0010);
+                let ado_ok = ado + len <= MEM;
+                match cmd {
+                    1..=3 | 13 => {
+                        let me = adp == 0;
+                        adp = adp.wrapping_add(1);
+                        if !ado_ok {
+                            continue;
+                        }
+                        if cmd == 13 {
+                            if me {
+                                s.before_read(ado, len, now_ns);
+                                data.copy_from_slice(&s.mem[ado..ado + len]);
+                            } else {
+                                s.mem[ado..ado + len].copy_from_slice(data);
+                                s.after_write(ado, len, now_ns, pos, n);
+                            }
+                            wkc += 1;
+                        } else if me {
+                            wkc += rw(s, cmd - 1, ado, data, now_ns, pos, n);
+                        }
+                    }
+                    4..=6 | 14 => {
+                        let me = adp == station;
+                        if !ado_ok {
+                            continue;
+                        }
+                        if cmd == 14 {
+                            if me {
+                                s.before_read(ado, len, now_ns);
+                                data.copy_from_slice(&s.mem[ado..ado + len]);
+                            } else {
+                                s.mem[ado..ado + len].copy_from_slice(data);
+                                s.after_write(ado, len, now_ns, pos, n);
+                            }
+                            wkc += 1;
+                        } else if me {
+                            wkc += rw(s, cmd - 4, ado, data, now_ns, pos, n);
+                        }
+                    }
+                    7..=9 => {
+                        adp = adp.wrapping_add(1);
+                        if !ado_ok {
+                            continue;
+                        }
+                        wkc += match cmd {
+                            7 => {
+                                s.before_read(ado, len, now_ns);
+                                for (d, m) in data.iter_mut().zip(&s.mem[ado..ado + len]) {
+                                    *d |= *m;
+                                }
+                                s.after_read(ado, len);
+                                1
+                            }
+                            8 => {
+                                s.mem[ado..ado + len].copy_from_slice(data);
+                                s.after_write(ado, len, now_ns, pos, n);
+                                1
+                            }
+                            _ => {
+                                s.before_read(ado, len, now_ns);
+                                let old = s.mem[ado..ado + len].to_vec();
+                                s.mem[ado..ado + len].copy_from_slice(data);
+                                s.after_write(ado, len, now_ns, pos, n);
+                                for (d, m) in data.iter_mut().zip(&old) {
+                                    *d |= *m;
+                                }
+                                3
+                            }
+                        };
+                    }
+                    10..=12 => {
+                        if pos == 2 && self.inject & inject::DRIVE2_NO_PDO != 0 {
+                            continue;
+                        }
+                        if pos == 1 && self.inject & inject::DRIVE1_FAULT != 0 {
+                            s.fault();
+                        }
+                        let (r, w) = s.logical(cmd, laddr, data);
+                        if w {
+                            s.drive_cycle(now_ns as f64 * 1e-9);
+                            lrw = true;
+                        }
+                        wkc += u16::from(r)
+                            + 2 * u16::from(w && cmd == 12)
+                            + u16::from(w && cmd == 11);
+                    }
+                    _ => {}
+                }
+            }
+            // Auto-increment and broadcast addresses come back incremented.
+            if matches!(cmd, 1..=3 | 7..=9 | 13) {
+                frame[at + 2..at + 4].copy_from_slice(&adp.to_le_bytes());
+            }
+            frame[d0 + len..d0 + len + 2].copy_from_slice(&wkc.to_le_bytes());
+            at = d0 + len + 2;
+            if !more {
+                break;
+            }
+        }
+        if lrw {
+            self.step_robot(now_ns, self.positions);
+        }
+        self.frames += 1;
+        true
+    }
+}
+
+/// Read, write or read-write (`kind` 0, 1, 2) of a register range; the working counter's
+/// increment.
+fn rw(
+    s: &mut Slave,
+    kind: u8,
+    ado: usize,
+    data: &mut [u8],
+    now_ns: u64,
+    pos: usize,
+    n: usize,
+) -> u16 {
+    let len = data.len();
+    match kind {
+        0 => {
+            s.before_read(ado, len, now_ns);
+            data.copy_from_slice(&s.mem[ado..ado + len]);
+            s.after_read(ado, len);
+            1
+        }
+        1 => {
+            s.mem[ado..ado + len].copy_from_slice(data);
+            s.after_write(ado, len, now_ns, pos, n);
+            1
+        }
+        _ => {
+            s.before_read(ado, len, now_ns);
+            let old = s.mem[ado..ado + len].to_vec();
+            s.mem[ado..ado + len].copy_from_slice(data);
+            s.after_write(ado, len, now_ns, pos, n);
+            data.copy_from_slice(&old);
+            3
+        }
+    }
+}
+
+/// A raw socket bound to `interface` (EtherType 0x88A4), for the emulator's side of a veth.
+pub fn raw_socket(interface: &str) -> std::io::Result<i32> {
+    let proto = i32::from(0x88A4u16.to_be());
+    // SAFETY: plain syscalls on our own descriptor and local structs.
+    unsafe {
+        let fd = libc::socket(libc::AF_PACKET, libc::SOCK_RAW, proto);
+        if fd < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let name = std::ffi::CString::new(interface).unwrap();
+        let ifindex = libc::if_nametoindex(name.as_ptr());
+        if ifindex == 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let mut sll: libc::sockaddr_ll = std::mem::zeroed();
+        sll.sll_family = libc::AF_PACKET as u16;
+        sll.sll_protocol = 0x88A4u16.to_be();
+        sll.sll_ifindex = ifindex as i32;
+        if libc::bind(
+            fd,
+            &sll as *const _ as *const libc::sockaddr,
+            std::mem::size_of::<libc::sockaddr_ll>() as u32,
+        ) < 0
+        {
+            return Err(std::io::Error::last_os_error());
+        }
+        let tv = libc::timeval {
+            tv_sec: 0,
+            tv_usec: 100_000,
+        };
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_RCVTIMEO,
+            &tv as *const _ as *const libc::c_void,
+            std::mem::size_of::<libc::timeval>() as u32,
+        );
+        Ok(fd)
+    }
+}
+
+/// Serves frames on `fd` until `stop`; returns the bus.
+pub fn serve(
+    fd: i32,
+    mut bus: Bus,
+    stop: &std::sync::atomic::AtomicBool,
+    faults: &std::sync::atomic::AtomicU32,
+) -> Bus {
+    let mut buf = vec![0u8; 2048];
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        // SAFETY: buf is ours and large enough.
+        let n = unsafe { libc::recv(fd, buf.as_mut_ptr() as *mut libc::c_void, buf.len(), 0) };
+        if n <= 0 {
+            continue;
+        }
+        let frame = &mut buf[..n as usize];
+        if frame[6] & 0x02 != 0 {
+            continue; // our own answer
+        }
+        bus.inject = faults.load(std::sync::atomic::Ordering::Relaxed);
+        if bus.inject & inject::DROP_FRAMES != 0 {
+            continue;
+        }
+        if bus.inject & inject::LATE_REPLY != 0 {
+            faults.fetch_and(!inject::LATE_REPLY, std::sync::atomic::Ordering::Relaxed);
+            std::thread::sleep(std::time::Duration::from_millis(LATE_REPLY_MS));
+        }
+        if bus.process(frame) {
+            // SAFETY: as above.
+            unsafe { libc::send(fd, frame.as_ptr() as *const libc::c_void, frame.len(), 0) };
+        }
+    }
+    bus
+}

@@ -1,0 +1,14 @@
+//! The user's tools beside the stack.
+//!
+//! - [`control`]: `supervisor stop|estop --instance X`, the control input of a running stack.
+//! - [`doctor`]: `supervisor doctor`, is this PC ready for real time (gather, then evaluate).
+//! - [`model`]: `supervisor model`, the robot model at one configuration.
+//! - [`replay`]: `supervisor replay`, a recorded run's samples through the controller again;
+//!   [`replay_processes`]: its `--through-processes`, the real `controller` process in lockstep.
+//! - [`study`]: `supervisor study`, the in-process control-quality study.
+pub mod control;
+pub mod doctor;
+pub mod model;
+pub mod replay;
+pub mod replay_processes;
+pub mod study;
