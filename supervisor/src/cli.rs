@@ -328,13 +328,17 @@ pub struct ArgsStudy {
 /// `supervisor bench-jitter`.
 #[derive(Debug, Clone, Args)]
 pub struct ArgsBenchJitter {
-    /// Seconds of realtime stack (and of baseline, with --baseline).
+    /// Seconds of realtime stack in all (and of bare loops, with --baseline).
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     pub duration_s: f64,
-    /// First measure the bare machine (a cyclictest-like loop and one with the stack's
-    /// wake-up method) and print the ratios.
+    /// Measure the bare machine too: a cyclictest-like loop first, then blocks of the bare
+    /// controller and plant loops at once, each followed by the stack; prints the miss rates
+    /// (late + missed per minute, stack and bare loops) and the ratios.
     #[arg(long)]
     pub baseline: bool,
+    /// Blocks the measurement is split into [default: 4 with --baseline, else 1].
+    #[arg(long, value_name = "B")]
+    pub blocks: Option<u64>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,

@@ -7,7 +7,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use delta_rt::timing::StageHist;
-use supervisor::bench::baseline::SleepLoop;
+use supervisor::bench::baseline::{OverDeadline, SleepLoop};
 
 struct Counting;
 
@@ -69,9 +69,25 @@ fn when_sleep_loop_runs_expect_zero_allocations() {
         let mut result = Ok(());
         let n = count_allocations(|| result = sut.run_cycles(500));
         assert_eq!(result, Ok(()));
-        assert_eq!(sut.latency().len(), 500);
+        // 500 periods: each woken (recorded) or skipped.
+        assert_eq!(sut.latency().len() + sut.missed_periods(), 500);
         assert_eq!(n, 0, "spin {spin_ns} ns");
     }
+}
+
+#[test]
+fn when_sleep_loop_marks_over_deadline_periods_expect_zero_allocations() {
+    let Ok(mut sut) = SleepLoop::new(100_000, 20_000) else {
+        panic!("cannot build the loop");
+    };
+    // A deadline of 0 ns: every period is over, so every mark is exercised.
+    let over = OverDeadline::new(300, 0);
+    let first = delta_rt::clock::monotonic_ns() + 100_000;
+    let mut result = Ok(());
+    let n = count_allocations(|| result = sut.run_from(first, 300, Some(&over)));
+    assert_eq!(result, Ok(()));
+    assert_eq!(over.count(), 300, "every period woke after a 0 ns deadline");
+    assert_eq!(n, 0);
 }
 
 #[test]

@@ -1,5 +1,6 @@
-//! `supervisor bench-ipc` and `supervisor bench-lockstep` at tiny sizes: the structure of their
-//! JSON output and their exit codes, never their timings (measured figures are printed).
+//! `supervisor bench-ipc`, `bench-lockstep` and `bench-jitter` at tiny sizes: the structure of
+//! their JSON output, the consistency of their counts and their exit codes, never their
+//! timings (measured figures are printed).
 
 use delta_tests::{run, unique_instance};
 use serde_json::Value;
@@ -126,4 +127,79 @@ fn when_bench_lockstep_gets_bad_arguments_expect_exit_2() {
         assert_eq!(sut.code, 2, "{args:?}: {}", sut.stderr);
         assert!(sut.stdout.trim().is_empty(), "{args:?}: {}", sut.stdout);
     }
+}
+
+#[test]
+fn when_bench_jitter_runs_blocks_with_baseline_expect_interleaved_pairs_and_consistent_miss_rates()
+{
+    let inst = unique_instance("bench-jitter");
+    let sut = run(&[
+        "bench-jitter",
+        "--baseline",
+        "--blocks",
+        "2",
+        "--duration-s",
+        "1",
+        "--instance",
+        &inst,
+        "--json",
+    ]);
+    let j = sut.json.expect("one JSON object on stdout");
+    let blocks = j["blocks"].as_array().expect("blocks");
+    assert_eq!(blocks.len(), 2, "{j}");
+    // A run the machine made fault (20 deadline misses in a row) exits 1 and says why.
+    let faulted = blocks
+        .iter()
+        .filter(|b| !b["run"]["faults"].as_array().expect("faults").is_empty())
+        .count() as u64;
+    assert_eq!(sut.code, i32::from(faulted > 0), "stderr: {}", sut.stderr);
+    let (mut late_missed, mut reached) = (0, 0);
+    for b in blocks {
+        // Each block: the pair of bare loops (controller's and plant's cores) for 0.5 s.
+        let bare = &b["bare"];
+        assert_eq!(bare["periods"], 500, "{bare}");
+        assert_eq!(bare["deadline_us"], 500.0);
+        let over = bare["over_deadline"].as_u64().expect("over_deadline");
+        assert!(over <= 500);
+        for side in ["controller", "plant"] {
+            let l = &bare[side];
+            let woken = l["latency"]["samples"].as_u64().expect("samples");
+            assert_eq!(
+                woken + l["missed_periods"].as_u64().expect("missed"),
+                500,
+                "{l}"
+            );
+        }
+        assert_eq!(bare["controller"]["config"]["core"], 1);
+        assert_eq!(bare["plant"]["config"]["core"], 0);
+        let run = &b["run"];
+        assert_eq!(run["cycles"], 500);
+        let ended = run["late_by_stage"]["run_ended"]
+            .as_u64()
+            .expect("run_ended");
+        late_missed +=
+            run["cycles_late"].as_u64().unwrap() + run["cycles_missed"].as_u64().unwrap() - ended;
+        reached += 500 - ended;
+    }
+    let m = &j["misses"];
+    assert_eq!(m["bare_periods"], 1000);
+    assert_eq!(m["stack_cycles"], reached);
+    assert_eq!(m["stack_late_missed"], late_missed);
+    assert_eq!(m["stack_runs_faulted"], faulted);
+    // Every late or missed cycle reached is attributed to one stage.
+    let by_stage: u64 = m["late_by_stage"]
+        .as_object()
+        .expect("late_by_stage")
+        .iter()
+        .filter(|(k, _)| k.as_str() != "run_ended")
+        .map(|(_, v)| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(by_stage, late_missed, "{m}");
+    let (stack, bare) = (finite(m, "stack_per_min"), finite(m, "bare_per_min"));
+    match m["ratio"].as_f64() {
+        None => assert_eq!(bare, 0.0, "no ratio only when the bare loops had none: {m}"),
+        Some(r) => assert!((r - stack / bare).abs() <= 1e-9 * r.abs().max(1.0), "{m}"),
+    }
+    assert!(j["baseline_plain"]["latency"]["samples"].as_u64().is_some());
+    println!("MISS RATE: {m}");
 }

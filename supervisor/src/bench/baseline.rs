@@ -1,8 +1,11 @@
 //! The machine's own wake-up latency: bare loops measured the way `cyclictest` does.
 //!
-//! `supervisor bench-jitter --baseline` first runs two bare loops, then the stack, and reports
-//! the ratios of the controller's wake-up latency to them: the baselines are what the kernel
-//! and the hardware give any program, the ratios are what the stack adds.
+//! `supervisor bench-jitter --baseline` runs a plain bare loop, then blocks of a bare *pair*
+//! ([`run_pair`]: the controller's and the plant's loops at once, on their cores) each
+//! followed by the stack, and reports the stack's miss rate and wake-up latency against
+//! them: the baselines are what the kernel and the hardware give any program, the ratios
+//! are what the stack adds. A pair marks the periods in which either loop woke later than
+//! the stack's deadline or skipped ([`OverDeadline`]).
 //!
 //! Two wake-up methods ([`BaselineConfig::spin_before_wake_ns`]):
 //! - plain (`0`): `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, planned)`, as
@@ -183,13 +186,27 @@ impl SleepLoop {
         })
     }
 
-    /// Runs `cycles` wake-ups on the calling thread. Allocation-free; the first wake-up is
-    /// one period after the call, like cyclictest's. Stops with [`BaselineError::Stopped`]
+    /// Runs `cycles` periods on the calling thread (each woken, or skipped by a wake-up a
+    /// period late or more). Allocation-free; the first wake-up is one period after the
+    /// call, like cyclictest's. Stops with [`BaselineError::Stopped`]
     /// when SIGINT/SIGTERM is received ([`delta_rt::signal`]).
     pub fn run_cycles(&mut self, cycles: u64) -> Result<(), BaselineError> {
+        self.run_from(monotonic_ns().saturating_add(self.period_ns), cycles, None)
+    }
+
+    /// Runs `cycles` periods planned from `first_wake_ns` on the calling thread; with `over`,
+    /// marks each period skipped or woken later than its deadline (period `k` planned at
+    /// `first_wake_ns + k period`). Allocation-free, as [`Self::run_cycles`].
+    pub fn run_from(
+        &mut self,
+        first_wake_ns: u64,
+        cycles: u64,
+        over: Option<&OverDeadline>,
+    ) -> Result<(), BaselineError> {
         let period = self.period_ns;
-        let mut planned = monotonic_ns().saturating_add(period);
-        for _ in 0..cycles {
+        let mut planned = first_wake_ns;
+        let mut k = 0u64;
+        while k < cycles {
             if sleep_then_spin_until_ns(planned, self.spin_ns) == SleepOutcome::StopRequested {
                 return Err(BaselineError::Stopped);
             }
@@ -201,10 +218,21 @@ impl SleepLoop {
             if t_wake >= planned.saturating_add(period) {
                 let behind = (t_wake - planned) / period;
                 self.missed_periods += behind;
+                if let Some(o) = over {
+                    (k..k.saturating_add(behind)).for_each(|i| o.mark(i));
+                }
                 planned = planned.saturating_add(behind.saturating_mul(period));
+                k = k.saturating_add(behind);
             }
-            self.latency.record_ns(t_wake.saturating_sub(planned));
+            let latency_ns = t_wake.saturating_sub(planned);
+            self.latency.record_ns(latency_ns);
+            if let Some(o) = over
+                && latency_ns > o.deadline_ns()
+            {
+                o.mark(k);
+            }
             planned = planned.saturating_add(period);
+            k += 1;
         }
         Ok(())
     }
@@ -459,16 +487,60 @@ fn refused(
     Ok(())
 }
 
-/// Runs the baseline: process-wide set-up (memory lock, dma latency hold), then a pinned
-/// SCHED_FIFO thread running [`SleepLoop`] for the configured duration. Blocks until done.
-///
-/// `mlockall` is process-wide and stays in force afterwards (the stack wants it anyway);
-/// the dma latency hold ends when this returns.
-pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineError> {
-    let cycles = cfg.cycles()?;
-    let mut warnings = Vec::new();
-    let mut obtained = Obtained::default();
+/// Periods in which a bare loop of a pair woke later than the deadline or skipped the period:
+/// one bit per period, shared by the pair's threads (preallocated; set with a relaxed
+/// `fetch_or`, never allocates), so a period both loops lost counts once, as the stack's
+/// cycle would.
+#[derive(Debug)]
+pub struct OverDeadline {
+    bits: Vec<std::sync::atomic::AtomicU64>,
+    periods: u64,
+    deadline_ns: u64,
+}
 
+impl OverDeadline {
+    /// A map of `periods` periods, all on time; a wake-up later than `deadline_ns` after its
+    /// planned time is over.
+    pub fn new(periods: u64, deadline_ns: u64) -> Self {
+        let words = periods.div_ceil(64) as usize;
+        Self {
+            bits: (0..words)
+                .map(|_| std::sync::atomic::AtomicU64::new(0))
+                .collect(),
+            periods,
+            deadline_ns,
+        }
+    }
+
+    /// The deadline, ns.
+    pub fn deadline_ns(&self) -> u64 {
+        self.deadline_ns
+    }
+
+    /// Marks period `k` over (periods past the map are ignored).
+    pub fn mark(&self, k: u64) {
+        if k < self.periods {
+            self.bits[(k / 64) as usize]
+                .fetch_or(1 << (k % 64), std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+
+    /// Periods marked over.
+    pub fn count(&self) -> u64 {
+        self.bits
+            .iter()
+            .map(|w| u64::from(w.load(std::sync::atomic::Ordering::Relaxed).count_ones()))
+            .sum()
+    }
+}
+
+/// The process-wide set-up of a measurement: memory lock and the dma latency hold (returned:
+/// the hold ends when it is dropped).
+fn process_setup(
+    cfg: &BaselineConfig,
+    obtained: &mut Obtained,
+    warnings: &mut Vec<String>,
+) -> Result<Option<DmaLatencyGuard>, BaselineError> {
     if cfg.lock_memory {
         // SAFETY: mlockall has no memory-safety preconditions.
         let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
@@ -480,38 +552,47 @@ pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineErro
                 last_errno(),
                 cfg.require,
                 "page faults may add to the latency (needs CAP_IPC_LOCK or LimitMEMLOCK=infinity)",
-                &mut warnings,
+                warnings,
             )?;
         }
     }
-    let _dma = if cfg.hold_dma_latency {
-        match DmaLatencyGuard::hold(0) {
-            Ok(g) => {
-                obtained.dma_latency_held = true;
-                Some(g)
-            }
-            Err(e) => {
-                refused(
-                    SetupStep::DmaLatency,
-                    e.raw_os_error().unwrap_or(0),
-                    cfg.require,
-                    "idle CPUs may enter deep C-states; wake-ups cost tens of us more",
-                    &mut warnings,
-                )?;
-                None
-            }
+    if !cfg.hold_dma_latency {
+        return Ok(None);
+    }
+    match DmaLatencyGuard::hold(0) {
+        Ok(g) => {
+            obtained.dma_latency_held = true;
+            Ok(Some(g))
         }
-    } else {
-        None
-    };
+        Err(e) => {
+            refused(
+                SetupStep::DmaLatency,
+                e.raw_os_error().unwrap_or(0),
+                cfg.require,
+                "idle CPUs may enter deep C-states; wake-ups cost tens of us more",
+                warnings,
+            )?;
+            Ok(None)
+        }
+    }
+}
 
+/// What a loop thread returns: the loop, what it obtained, its warnings, its wall time (ns).
+type LoopResult = Result<(SleepLoop, Obtained, Vec<String>, u64), BaselineError>;
+
+/// Starts a pinned SCHED_FIFO thread that runs `cycles` wake-ups of a [`SleepLoop`] from
+/// `first_wake_ns` (`None`: one period after its set-up), marking `over` when given.
+fn spawn_loop(
+    cfg: &BaselineConfig,
+    cycles: u64,
+    first_wake_ns: Option<u64>,
+    over: Option<std::sync::Arc<OverDeadline>>,
+) -> Result<std::thread::JoinHandle<LoopResult>, BaselineError> {
     let mut sleep_loop = SleepLoop::new(cfg.period_ns, cfg.spin_before_wake_ns)?;
-    let core = cfg.core;
-    let priority = cfg.priority;
-    let require = cfg.require;
-    let handle = std::thread::Builder::new()
+    let (core, priority, require) = (cfg.core, cfg.priority, cfg.require);
+    std::thread::Builder::new()
         .name("jitter-baseline".into())
-        .spawn(move || -> Result<_, BaselineError> {
+        .spawn(move || -> LoopResult {
             let mut warnings = Vec::new();
             let mut obtained = Obtained::default();
             if let Some(c) = core {
@@ -541,17 +622,26 @@ pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineErro
                 )?,
             }
             let t0 = monotonic_ns();
-            sleep_loop.run_cycles(cycles)?;
+            let first = first_wake_ns.unwrap_or_else(|| t0.saturating_add(sleep_loop.period_ns));
+            sleep_loop.run_from(first, cycles, over.as_deref())?;
             let t1 = monotonic_ns();
             Ok((sleep_loop, obtained, warnings, t1.saturating_sub(t0)))
         })
-        .map_err(|_| BaselineError::Thread)?;
+        .map_err(|_| BaselineError::Thread)
+}
+
+/// The report of a finished loop thread.
+fn report_of(
+    cfg: &BaselineConfig,
+    mut obtained: Obtained,
+    mut warnings: Vec<String>,
+    handle: std::thread::JoinHandle<LoopResult>,
+) -> Result<BaselineReport, BaselineError> {
     let (sleep_loop, thread_obtained, thread_warnings, wall_ns) =
         handle.join().map_err(|_| BaselineError::Thread)??;
     obtained.core = thread_obtained.core;
     obtained.priority = thread_obtained.priority;
     warnings.extend(thread_warnings);
-
     Ok(BaselineReport {
         config: cfg.clone(),
         obtained,
@@ -566,6 +656,79 @@ pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineErro
         missed_periods: sleep_loop.missed_periods(),
         wall_s: wall_ns as f64 / 1e9,
         warnings,
+    })
+}
+
+/// Runs the baseline: process-wide set-up (memory lock, dma latency hold), then a pinned
+/// SCHED_FIFO thread running [`SleepLoop`] for the configured duration. Blocks until done.
+///
+/// `mlockall` is process-wide and stays in force afterwards (the stack wants it anyway);
+/// the dma latency hold ends when this returns.
+pub fn run_baseline(cfg: &BaselineConfig) -> Result<BaselineReport, BaselineError> {
+    let cycles = cfg.cycles()?;
+    let mut warnings = Vec::new();
+    let mut obtained = Obtained::default();
+    let _dma = process_setup(cfg, &mut obtained, &mut warnings)?;
+    let handle = spawn_loop(cfg, cycles, None, None)?;
+    report_of(cfg, obtained, warnings, handle)
+}
+
+/// The two bare loops of a pair, run at once on the stack's two real-time cores, and the
+/// periods in which either was over the deadline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairReport {
+    /// The loop at the controller's core, priority and wake-up method.
+    pub controller: BaselineReport,
+    /// The loop at the plant's core, priority and wake-up method.
+    pub plant: BaselineReport,
+    /// Periods run (both loops share their planned times).
+    pub periods: u64,
+    /// Periods in which either loop woke later than `deadline_us` after the planned time or
+    /// skipped the period: what the machine alone would make the stack lose.
+    pub over_deadline: u64,
+    /// The deadline, us (the stack's `safety.deadline_us`).
+    pub deadline_us: f64,
+}
+
+/// Runs two bare loops at once, `controller` and `plant` (the same period and duration), on
+/// the same planned times from 20 ms after the call, and counts the periods either was over
+/// `deadline_ns` in ([`PairReport::over_deadline`]). The process-wide set-up is
+/// `controller`'s.
+pub fn run_pair(
+    controller: &BaselineConfig,
+    plant: &BaselineConfig,
+    deadline_ns: u64,
+) -> Result<PairReport, BaselineError> {
+    let cycles = controller.cycles()?;
+    if plant.period_ns != controller.period_ns || plant.cycles()? != cycles {
+        return Err(BaselineError::InvalidDuration);
+    }
+    let mut warnings = Vec::new();
+    let mut obtained = Obtained::default();
+    let _dma = process_setup(controller, &mut obtained, &mut warnings)?;
+    let over = std::sync::Arc::new(OverDeadline::new(cycles, deadline_ns));
+    // Both threads are set up (pinned, FIFO) well before the first shared wake-up.
+    let first = monotonic_ns().saturating_add(20_000_000);
+    let hc = spawn_loop(
+        controller,
+        cycles,
+        Some(first),
+        Some(std::sync::Arc::clone(&over)),
+    )?;
+    let hp = spawn_loop(
+        plant,
+        cycles,
+        Some(first),
+        Some(std::sync::Arc::clone(&over)),
+    )?;
+    let controller_report = report_of(controller, obtained, warnings.clone(), hc)?;
+    let plant_report = report_of(plant, obtained, warnings, hp)?;
+    Ok(PairReport {
+        controller: controller_report,
+        plant: plant_report,
+        periods: cycles,
+        over_deadline: over.count(),
+        deadline_us: deadline_ns as f64 / 1000.0,
     })
 }
 
@@ -675,15 +838,27 @@ mod tests {
     }
 
     #[test]
-    fn when_loop_runs_expect_one_sample_per_cycle() {
+    fn when_loop_runs_expect_every_period_woken_or_skipped() {
         for spin_ns in [0, 50_000] {
             let Ok(mut sut) = SleepLoop::new(200_000, spin_ns) else {
                 panic!("loop");
             };
             assert_eq!(sut.run_cycles(20), Ok(()));
-            assert_eq!(sut.latency().len(), 20);
-            assert_eq!(sut.latency_cyclictest().len(), 20);
+            // One sample per wake-up; a wake-up a period late or more skips the periods past.
+            assert_eq!(sut.latency().len() + sut.missed_periods(), 20);
+            assert_eq!(sut.latency_cyclictest().len(), sut.latency().len());
         }
+    }
+
+    #[test]
+    fn when_over_deadline_marks_repeat_expect_each_period_counted_once() {
+        let sut = OverDeadline::new(130, 500_000);
+        for k in [0, 0, 63, 64, 64, 129, 130, 1000] {
+            sut.mark(k);
+        }
+        // 130 and 1000 are past the map.
+        assert_eq!(sut.count(), 4);
+        assert_eq!(sut.deadline_ns(), 500_000);
     }
 
     #[test]

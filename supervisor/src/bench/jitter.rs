@@ -1,44 +1,242 @@
-//! `supervisor bench-jitter [--duration-s N] [--baseline] [--json]`: runs the realtime stack
-//! for N seconds (no recorder) and prints min / p50 / p99 / p99.9 / p99.99 / max of every
-//! timing stage (`crate::timing`), with the cycles over 100 us, 500 us and the period. With
-//! `--baseline` it first measures the machine itself (`crate::bench::baseline`) with two bare
-//! loops at the controller's period, priority and core, dma latency held at 0, one after the
-//! other:
-//! 1. plain: an absolute-time sleep loop, like `cyclictest -m -p 80 -i 1000 -a 1 -t 1`;
-//! 2. same method: the controller's own wake-up, sleep-then-spin
-//!    (`realtime.spin_before_wake_us`; with 0 the stack sleeps plainly and loop 1 serves);
+//! `supervisor bench-jitter [--duration-s N] [--baseline] [--blocks B] [--json]`: runs the
+//! realtime stack for N seconds (no recorder) and prints min / p50 / p99 / p99.9 / p99.99 /
+//! max of every timing stage (`crate::timing`), with the cycles over 100 us, 500 us and the
+//! period, and the late and missed cycles by stage.
 //!
-//! and prints two ratios of the stack's wake-up latency (the same definition in the bare loops
-//! and the controller): stack / same-method loop, what the stack adds to its own wake-up
-//! method (the fair overhead figure, the issue's target: p99.9 within 1.2x), and
-//! stack / plain loop, the comparison with cyclictest.
+//! With `--baseline` it measures the machine itself (`crate::bench::baseline`) beside the
+//! stack, in one invocation:
+//! 1. once, first: a plain bare loop at the controller's period, priority and core, an
+//!    absolute-time sleep like `cyclictest -m -p 80 -i 1000 -a 1 -t 1`;
+//! 2. then B blocks (default 4) of N/B seconds each, interleaved so a change in the host's
+//!    load hits both sides alike: a *pair* of bare loops at once, one at the controller's
+//!    core, priority and wake-up method (sleep-then-spin, `realtime.spin_before_wake_us`),
+//!    one at the plant's, then the stack.
+//!
+//! It prints the miss rates ([`MissRate`]): the stack's late + missed cycles per minute, the
+//! pair's over-deadline periods per minute (a period in which either loop woke more than
+//! `safety.deadline_us` after its planned time, or skipped it: what the machine alone would
+//! make the stack lose; same deadline, same cores), and their ratio (issue 16's target: <=
+//! 2); and two ratios of the stack's wake-up latency (the same definition in the bare loops
+//! and the controller), per block: stack / the pair's controller loop (same method: what
+//! the stack adds to its own wake-up, target p99.9 within 1.2x), and, for the first block,
+//! stack / plain loop (the comparison with cyclictest).
 
 use serde::Serialize;
 
-use crate::bench::baseline::{BaselineConfig, BaselineReport, LatencyRatio, run_baseline};
+use crate::bench::baseline::{
+    BaselineConfig, BaselineReport, LatencyRatio, PairReport, run_baseline, run_pair,
+};
 use crate::cli::ArgsBenchJitter;
 use crate::outcome::{CommandError, CommandResult, Outcome, print_report};
 use crate::run::{RunOptions, run_stack};
 use crate::summary::RunSummary;
-use delta_core::config::ClockMode;
+use delta_core::config::{ClockMode, StackConfig};
+use delta_rt::attribution::{Stage, StageCounts};
 
 /// What `bench-jitter --json` prints.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchJitterReport {
     /// The bare loop with a plain absolute sleep, cyclictest's method (with --baseline).
     pub baseline_plain: Option<BaselineReport>,
-    /// The bare loop with the stack's wake-up method, sleep-then-spin (with --baseline; the
-    /// plain loop itself when the stack sleeps plainly).
-    pub baseline_same_method: Option<BaselineReport>,
-    /// The stack's run.
-    pub run: RunSummary,
-    /// Stack wake-up latency / same-method bare loop: the stack's overhead (target: p99.9
-    /// <= 1.2; with --baseline).
-    pub ratio_to_same_method: Option<LatencyRatio>,
-    /// Stack wake-up latency / plain bare loop: the comparison with cyclictest (with
-    /// --baseline).
+    /// The blocks, in the order run (one without --baseline unless --blocks says more).
+    pub blocks: Vec<JitterBlock>,
+    /// The miss rates of the stack and of the bare loops over all blocks (with --baseline).
+    pub misses: Option<MissRate>,
+    /// The stack's wake-up latency of the first block / the plain bare loop's: the comparison
+    /// with cyclictest (with --baseline).
     pub ratio_to_plain: Option<LatencyRatio>,
 }
+
+/// One block: the bare pair (with --baseline), then the stack.
+#[derive(Debug, Clone, Serialize)]
+pub struct JitterBlock {
+    /// The two bare loops, run at once just before the stack (with --baseline).
+    pub bare: Option<PairReport>,
+    /// The stack's run.
+    pub run: RunSummary,
+    /// The stack's wake-up latency / the pair's controller loop (the same wake-up method):
+    /// the stack's overhead (target: p99.9 <= 1.2; with --baseline).
+    pub ratio_to_same_method: Option<LatencyRatio>,
+}
+
+/// Late and missed cycles per minute, the stack against the bare loops, over all blocks.
+#[derive(Debug, Clone, Serialize)]
+pub struct MissRate {
+    /// The deadline both sides are held to, us (`safety.deadline_us`).
+    pub deadline_us: f64,
+    /// The stack's cycles reached (the cycles never reached because a run ended on a fault
+    /// are left out; they are in `stack_runs_faulted`).
+    pub stack_cycles: u64,
+    /// The stack's late + missed cycles among them.
+    pub stack_late_missed: u64,
+    /// `stack_late_missed` per minute of cycles reached.
+    pub stack_per_min: f64,
+    /// The bare pairs' periods.
+    pub bare_periods: u64,
+    /// The bare pairs' over-deadline periods.
+    pub bare_over_deadline: u64,
+    /// `bare_over_deadline` per minute of periods.
+    pub bare_per_min: f64,
+    /// `stack_per_min / bare_per_min` (`None` when the bare loops had none: no ratio, not
+    /// infinity; the stack's own rate says it then). Issue 16's target: <= 2.
+    pub ratio: Option<f64>,
+    /// The stack's late and missed cycles by stage, summed over the blocks.
+    pub late_by_stage: StageCounts,
+    /// Blocks whose stack run ended on a fault (its reasons are in its summary).
+    pub stack_runs_faulted: u64,
+}
+
+/// The stack's late + missed cycles of a run, and its cycles reached (without the cycles
+/// never reached because the run ended first).
+fn late_missed_reached(run: &RunSummary) -> (u64, u64) {
+    let ended = run.late_by_stage.get(Stage::RunEnded);
+    (
+        (run.cycles_late + run.cycles_missed).saturating_sub(ended),
+        run.cycles.saturating_sub(ended),
+    )
+}
+
+impl MissRate {
+    /// The rates of `blocks` (those with a bare pair), periods of `period_ns`.
+    pub fn of(blocks: &[JitterBlock], period_ns: u64, deadline_us: f64) -> Self {
+        let per_min = |n: u64, cycles: u64| {
+            let minutes = cycles as f64 * period_ns as f64 / 60e9;
+            if minutes > 0.0 {
+                n as f64 / minutes
+            } else {
+                0.0
+            }
+        };
+        let (mut stack_cycles, mut stack_late_missed, mut bare_periods, mut bare_over) =
+            (0, 0, 0, 0);
+        let mut late_by_stage = StageCounts::default();
+        let mut stack_runs_faulted = 0;
+        for b in blocks {
+            let (lm, reached) = late_missed_reached(&b.run);
+            stack_cycles += reached;
+            stack_late_missed += lm;
+            for (i, n) in b.run.late_by_stage.0.iter().enumerate() {
+                late_by_stage.0[i] += n;
+            }
+            stack_runs_faulted += u64::from(!b.run.faults.is_empty());
+            if let Some(p) = &b.bare {
+                bare_periods += p.periods;
+                bare_over += p.over_deadline;
+            }
+        }
+        let stack_per_min = per_min(stack_late_missed, stack_cycles);
+        let bare_per_min = per_min(bare_over, bare_periods);
+        Self {
+            deadline_us,
+            stack_cycles,
+            stack_late_missed,
+            stack_per_min,
+            bare_periods,
+            bare_over_deadline: bare_over,
+            bare_per_min,
+            ratio: (bare_per_min > 0.0).then(|| stack_per_min / bare_per_min),
+            late_by_stage,
+            stack_runs_faulted,
+        }
+    }
+
+    /// The text lines.
+    pub fn render_text(&self) -> String {
+        let ratio = self.ratio.map_or_else(
+            || "n/a (the bare loops had none)".to_owned(),
+            |r| format!("{r:.2} (target <= 2)"),
+        );
+        format!(
+            "miss rate, deadline {} us: stack {:.1}/min ({} late+missed of {} cycles), bare \
+             loops {:.1}/min ({} over-deadline of {} periods), ratio {}\n  stack late/missed \
+             by stage: {}\n  stack runs ended on a fault: {}\n",
+            self.deadline_us,
+            self.stack_per_min,
+            self.stack_late_missed,
+            self.stack_cycles,
+            self.bare_per_min,
+            self.bare_over_deadline,
+            self.bare_periods,
+            ratio,
+            self.late_by_stage.line(),
+            self.stack_runs_faulted
+        )
+    }
+}
+
+/// The bare pair of a block: the controller's loop and the plant's, at their cores,
+/// priorities and the stack's wake-up method.
+fn pair_configs(cfg: &StackConfig, block_s: f64) -> (BaselineConfig, BaselineConfig) {
+    let mut controller = BaselineConfig::from_stack(cfg, block_s);
+    controller.hold_dma_latency = true;
+    let plant = BaselineConfig {
+        core: cfg.realtime.plant_core,
+        priority: cfg.realtime.plant_priority,
+        ..controller.clone()
+    };
+    (controller, plant)
+}
+
+/// Runs the command: prints the report; [`Outcome::Failure`] when a stack run faulted.
+pub fn run(args: &ArgsBenchJitter) -> CommandResult {
+    let mut cfg = crate::cli::load_config(&args.config).map_err(CommandError::bad_input)?;
+    cfg.run.clock = ClockMode::Realtime;
+    let blocks = args
+        .blocks
+        .unwrap_or(if args.baseline { DEFAULT_BLOCKS } else { 1 });
+    if blocks == 0 || !args.duration_s.is_finite() || args.duration_s <= 0.0 {
+        return Err(CommandError::bad_input(
+            "--blocks must be at least 1 and --duration-s positive",
+        ));
+    }
+    let block_s = args.duration_s / blocks as f64;
+    cfg.run.duration_s = block_s;
+    cfg.validate().map_err(CommandError::bad_input)?;
+    let failed = |e: crate::bench::baseline::BaselineError| {
+        CommandError::failed(format!("baseline failed: {e}"))
+    };
+    let baseline_plain = if args.baseline {
+        let (controller, _) = pair_configs(&cfg, block_s);
+        Some(run_baseline(&controller.plain()).map_err(failed)?)
+    } else {
+        None
+    };
+    let deadline_ns = cfg.safety.deadline_us * 1000;
+    let mut out = Vec::new();
+    for _ in 0..blocks {
+        let bare = if args.baseline {
+            let (controller, plant) = pair_configs(&cfg, block_s);
+            Some(run_pair(&controller, &plant, deadline_ns).map_err(failed)?)
+        } else {
+            None
+        };
+        let run = run_stack(&cfg, &RunOptions::default()).map_err(CommandError::failed)?;
+        let ratio_to_same_method = bare.as_ref().and_then(|p| ratio(&run, &p.controller));
+        out.push(JitterBlock {
+            bare,
+            run,
+            ratio_to_same_method,
+        });
+    }
+    let ratio_to_plain = baseline_plain
+        .as_ref()
+        .and_then(|b| ratio(&out.first()?.run, b));
+    let misses = args
+        .baseline
+        .then(|| MissRate::of(&out, cfg.run.period_ns, cfg.safety.deadline_us as f64));
+    let outcome = Outcome::success_if(out.iter().all(|b| b.run.exit_code == 0));
+    let report = BenchJitterReport {
+        baseline_plain,
+        blocks: out,
+        misses,
+        ratio_to_plain,
+    };
+    print_report(args.json, &report, render_text)?;
+    Ok(outcome)
+}
+
+/// Blocks of `--baseline` when `--blocks` is not given.
+pub const DEFAULT_BLOCKS: u64 = 4;
 
 /// The stack's wake-up latency / the baseline's (`None`: no wake-up latency in the run).
 fn ratio(stack: &RunSummary, base: &BaselineReport) -> Option<LatencyRatio> {
@@ -48,77 +246,44 @@ fn ratio(stack: &RunSummary, base: &BaselineReport) -> Option<LatencyRatio> {
     ))
 }
 
-/// Runs the two bare loops of `--baseline`: (plain, same method).
-fn run_baselines(
-    same: &BaselineConfig,
-) -> Result<(BaselineReport, BaselineReport), crate::bench::baseline::BaselineError> {
-    let plain = run_baseline(&same.plain())?;
-    if same.spin_before_wake_ns == 0 {
-        return Ok((plain.clone(), plain));
-    }
-    Ok((plain, run_baseline(same)?))
-}
-
-/// Runs the command: prints the report; [`Outcome::Failure`] when the run faulted.
-pub fn run(args: &ArgsBenchJitter) -> CommandResult {
-    let mut cfg = crate::cli::load_config(&args.config).map_err(CommandError::bad_input)?;
-    cfg.run.clock = ClockMode::Realtime;
-    cfg.run.duration_s = args.duration_s;
-    cfg.validate().map_err(CommandError::bad_input)?;
-    let (baseline_plain, baseline_same_method) = if args.baseline {
-        let mut b = BaselineConfig::from_stack(&cfg, args.duration_s);
-        b.hold_dma_latency = true;
-        let (plain, same) =
-            run_baselines(&b).map_err(|e| CommandError::failed(format!("baseline failed: {e}")))?;
-        (Some(plain), Some(same))
-    } else {
-        (None, None)
-    };
-    let run = run_stack(&cfg, &RunOptions::default()).map_err(CommandError::failed)?;
-    let ratio_to_same_method = baseline_same_method.as_ref().and_then(|b| ratio(&run, b));
-    let ratio_to_plain = baseline_plain.as_ref().and_then(|b| ratio(&run, b));
-    let outcome = Outcome::success_if(run.exit_code == 0);
-    let report = BenchJitterReport {
-        baseline_plain,
-        baseline_same_method,
-        run,
-        ratio_to_same_method,
-        ratio_to_plain,
-    };
-    print_report(args.json, &report, render_text)?;
-    Ok(outcome)
-}
-
 /// The text report.
 pub fn render_text(r: &BenchJitterReport) -> String {
     let mut s = String::new();
     if let Some(b) = &r.baseline_plain {
         s += &b.render_text();
     }
-    if let Some(b) = &r.baseline_same_method {
-        if b.config.spin_before_wake_ns == 0 {
-            s += "(the stack wakes by a plain sleep too: the loop above is its same-method baseline)\n";
-        } else {
-            s += &b.render_text();
+    for (i, b) in r.blocks.iter().enumerate() {
+        s += &format!("== block {} of {}\n", i + 1, r.blocks.len());
+        if let Some(p) = &b.bare {
+            s += &format!(
+                "bare pair (controller's and plant's loops at once): {} over-deadline \
+                 ({} us) of {} periods\n",
+                p.over_deadline, p.deadline_us, p.periods
+            );
+            s += &p.controller.render_text();
+            s += &p.plant.render_text();
         }
-    }
-    s += &format!(
-        "stack (realtime, {} cycles, late {}, missed {}, {:.1} s):\n",
-        r.run.cycles, r.run.cycles_late, r.run.cycles_missed, r.run.wall_s
-    );
-    s += &r.run.timing.to_text();
-    s += &format!("late/missed by stage: {}\n", r.run.late_by_stage.line());
-    if let Some(w) = &r.ratio_to_same_method {
         s += &format!(
-            "wake latency stack / same-method bare loop (the stack's overhead): {}\n",
-            w.line()
+            "stack (realtime, {} cycles, late {}, missed {}, {:.1} s):\n",
+            b.run.cycles, b.run.cycles_late, b.run.cycles_missed, b.run.wall_s
         );
+        s += &b.run.timing.to_text();
+        s += &format!("late/missed by stage: {}\n", b.run.late_by_stage.line());
+        if let Some(w) = &b.ratio_to_same_method {
+            s += &format!(
+                "wake latency stack / same-method bare loop (the stack's overhead): {}\n",
+                w.line()
+            );
+        }
     }
     if let Some(w) = &r.ratio_to_plain {
         s += &format!(
-            "wake latency stack / plain bare loop (vs cyclictest's method):     {}\n",
+            "wake latency stack (block 1) / plain bare loop (vs cyclictest's method): {}\n",
             w.line()
         );
+    }
+    if let Some(m) = &r.misses {
+        s += &m.render_text();
     }
     s += "compare with: cyclictest -m -p 80 -i 1000 -a 1 -t 1 -D <N> -q (see docs/BENCHMARKS.md)\n";
     s
@@ -127,36 +292,44 @@ pub fn render_text(r: &BenchJitterReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bench::baseline::run_pair;
 
-    fn short(spin_before_wake_ns: u64) -> BaselineConfig {
+    fn short(core: Option<usize>) -> BaselineConfig {
         BaselineConfig {
             period_ns: 500_000,
             duration_s: 0.01,
-            core: None,
+            core,
             lock_memory: false,
             hold_dma_latency: false,
-            spin_before_wake_ns,
+            spin_before_wake_ns: 50_000,
             ..BaselineConfig::default()
         }
     }
 
     #[test]
-    fn when_stack_sleeps_then_spins_expect_plain_and_same_method_loops() {
-        let Ok((plain, same)) = run_baselines(&short(50_000)) else {
-            panic!("baseline failed");
+    fn when_a_pair_runs_expect_both_loops_over_every_period_and_the_union_counted() {
+        let (c, p) = (short(None), short(None));
+        // A 0 ns deadline: every period is over in both loops, and counted once.
+        let Ok(sut) = run_pair(&c, &p, 0) else {
+            panic!("pair failed");
         };
-        assert_eq!(plain.config.spin_before_wake_ns, 0);
-        assert_eq!(same.config.spin_before_wake_ns, 50_000);
-        assert_eq!((plain.latency.samples, same.latency.samples), (20, 20));
-        assert!(same.render_text().contains("sleep-then-spin 50 us"));
-        assert!(plain.render_text().contains("compare with: cyclictest"));
+        assert_eq!(sut.periods, 20);
+        assert_eq!(sut.over_deadline, 20);
+        for l in [&sut.controller, &sut.plant] {
+            assert_eq!(l.latency.samples + l.missed_periods, 20);
+            assert!(l.render_text().contains("sleep-then-spin 50 us"));
+        }
+        // A deadline of a whole second: nothing is over.
+        let Ok(sut) = run_pair(&c, &p, 1_000_000_000) else {
+            panic!("pair failed");
+        };
+        assert_eq!(sut.over_deadline, 0);
     }
 
     #[test]
-    fn when_stack_sleeps_plainly_expect_one_loop_for_both() {
-        let Ok((plain, same)) = run_baselines(&short(0)) else {
-            panic!("baseline failed");
-        };
-        assert_eq!(plain, same);
+    fn when_the_pair_loops_differ_in_duration_expect_an_error() {
+        let mut p = short(None);
+        p.duration_s = 0.02;
+        assert!(run_pair(&short(None), &p, 0).is_err());
     }
 }
