@@ -129,8 +129,11 @@ pub fn setup_realtime(req: &RtRequest) -> Result<RtObtained, RtError> {
     }
 
     if let Some(core) = req.core {
-        let ids = core_affinity::get_core_ids().unwrap_or_default();
-        let ok = ids.iter().any(|c| c.id == core)
+        // Checked against the cores on line, not against this thread's current mask: a thread
+        // started from one pinned elsewhere (a child of a pinned parent) may still move.
+        let online = online_cores();
+        let ok = core < online
+            && core < libc::CPU_SETSIZE as usize
             && core_affinity::set_for_current(core_affinity::CoreId { id: core });
         if ok {
             out.pinned_core = Some(core);
@@ -139,7 +142,7 @@ pub fn setup_realtime(req: &RtRequest) -> Result<RtObtained, RtError> {
                 &mut out,
                 RtError::Pin {
                     core,
-                    available: ids.len(),
+                    available: online,
                 },
             )?;
         }
@@ -186,9 +189,111 @@ pub fn setup_realtime(req: &RtRequest) -> Result<RtObtained, RtError> {
     Ok(out)
 }
 
+/// Cores on line (`sysconf(_SC_NPROCESSORS_ONLN)`, at least 1).
+pub fn online_cores() -> usize {
+    // SAFETY: plain sysconf.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    usize::try_from(n).unwrap_or(1).max(1)
+}
+
+/// A CPU set of every core on line: what a new process should start with.
+pub fn all_cores_set() -> libc::cpu_set_t {
+    // SAFETY: cpu_set_t is plain data; all zeros is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for c in 0..online_cores().min(libc::CPU_SETSIZE as usize) {
+        // SAFETY: c is inside the set.
+        unsafe { libc::CPU_SET(c, &mut set) };
+    }
+    set
+}
+
+/// The calling thread's scheduling (policy, priority, cores), restored when dropped: a
+/// thread that takes SCHED_FIFO and a core for a while (the supervisor's gate, one run of
+/// several in one process) gives them back, so the threads and processes it starts later do
+/// not inherit them.
+#[derive(Debug)]
+pub struct SchedulingGuard {
+    policy: libc::c_int,
+    param: libc::sched_param,
+    cores: libc::cpu_set_t,
+}
+
+impl SchedulingGuard {
+    /// Saves the calling thread's scheduling.
+    pub fn save() -> Self {
+        // SAFETY: queries of the calling thread (0) into live, initialised storage.
+        unsafe {
+            let mut param: libc::sched_param = std::mem::zeroed();
+            let policy = libc::sched_getscheduler(0);
+            libc::sched_getparam(0, &mut param);
+            let mut cores: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut cores) != 0 {
+                cores = all_cores_set();
+            }
+            Self {
+                policy: policy.max(libc::SCHED_OTHER),
+                param,
+                cores,
+            }
+        }
+    }
+}
+
+impl Drop for SchedulingGuard {
+    fn drop(&mut self) {
+        // SAFETY: sets the calling thread's (0) scheduling from values it had.
+        unsafe {
+            libc::sched_setscheduler(0, self.policy, &self.param);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.cores);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn when_a_guard_drops_expect_the_threads_cores_and_policy_back() {
+        std::thread::spawn(|| {
+            let before = SchedulingGuard::save();
+            {
+                let _g = SchedulingGuard::save();
+                // Pin to core 0 (always on line); FIFO only where permitted.
+                assert!(core_affinity::set_for_current(core_affinity::CoreId {
+                    id: 0
+                }));
+            }
+            let after = SchedulingGuard::save();
+            // SAFETY: comparing plain data.
+            let same = unsafe { libc::CPU_EQUAL(&before.cores, &after.cores) };
+            assert!(same, "the cores are restored");
+            assert_eq!(before.policy, after.policy);
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn when_pinning_to_a_core_outside_the_threads_mask_expect_it_still_pinned() {
+        if online_cores() < 2 {
+            return;
+        }
+        std::thread::spawn(|| {
+            // As a child of a parent pinned to core 1: its mask holds core 1 only.
+            assert!(core_affinity::set_for_current(core_affinity::CoreId {
+                id: 1
+            }));
+            let sut = setup_realtime(&RtRequest {
+                core: Some(0),
+                ..RtRequest::NONE
+            })
+            .unwrap();
+            assert_eq!(sut.pinned_core, Some(0), "{:?}", sut.warnings);
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn when_nothing_is_requested_expect_nothing_obtained_and_no_warning() {

@@ -259,6 +259,10 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
             Ok(match t0_ns {
                 Some(t0) => {
                     let r = &cfg.realtime;
+                    // Given back at the end of the run: the next run of this process (the
+                    // blocks of bench-jitter) starts its watcher and children from a
+                    // thread of normal scheduling on every core.
+                    let _restore = delta_rt::rt::SchedulingGuard::save();
                     let obtained = setup_realtime(&RtRequest {
                         core: r.supervisor_core,
                         fifo_priority: Some(r.supervisor_priority),

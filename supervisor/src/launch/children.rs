@@ -153,11 +153,18 @@ fn spawn(name: &'static str, args: &[String], lock_fd: RawFd) -> Result<Child, L
         .stdout(Stdio::null())
         // A process group of its own: the terminal's SIGINT goes to the supervisor only.
         .process_group(0);
-    // SAFETY: only async-signal-safe calls (prctl, getppid, signal, fcntl, _exit) between
-    // fork and exec.
+    // A child starts on every core under normal scheduling, whatever the thread that starts
+    // it holds (a gate that ran a realtime run before, at SCHED_FIFO on one core): it sets
+    // up its own real time.
+    let all_cores = delta_rt::rt::all_cores_set();
+    // SAFETY: only async-signal-safe calls (prctl, getppid, signal, fcntl, sched_*, _exit)
+    // between fork and exec.
     unsafe {
         let parent = libc::getpid();
         cmd.pre_exec(move || {
+            let normal = libc::sched_param { sched_priority: 0 };
+            libc::sched_setscheduler(0, libc::SCHED_OTHER, &normal);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &all_cores);
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
             if libc::getppid() != parent {
                 libc::_exit(1); // the parent died before prctl took effect
