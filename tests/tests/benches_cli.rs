@@ -195,10 +195,19 @@ fn when_bench_jitter_runs_blocks_with_baseline_expect_interleaved_pairs_and_cons
         .map(|(_, v)| v.as_u64().unwrap())
         .sum();
     assert_eq!(by_stage, late_missed, "{m}");
-    let (stack, bare) = (finite(m, "stack_per_min"), finite(m, "bare_per_min"));
-    match m["ratio"].as_f64() {
-        None => assert_eq!(bare, 0.0, "no ratio only when the bare loops had none: {m}"),
-        Some(r) => assert!((r - stack / bare).abs() <= 1e-9 * r.abs().max(1.0), "{m}"),
+    assert_eq!(m["clean_blocks"], 2 - faulted);
+    for (stack, bare, ratio) in [
+        ("stack_per_min", "bare_per_min", "ratio_all"),
+        ("stack_per_min_clean", "bare_per_min_clean", "ratio"),
+    ] {
+        let (stack, bare) = (finite(m, stack), finite(m, bare));
+        match m[ratio].as_f64() {
+            None => assert_eq!(
+                bare, 0.0,
+                "{ratio}: none only when the bare loops had none: {m}"
+            ),
+            Some(r) => assert!((r - stack / bare).abs() <= 1e-9 * r.abs().max(1.0), "{m}"),
+        }
     }
     assert!(j["baseline_plain"]["latency"]["samples"].as_u64().is_some());
     println!("MISS RATE: {m}");

@@ -77,8 +77,20 @@ pub struct MissRate {
     pub bare_over_deadline: u64,
     /// `bare_over_deadline` per minute of periods.
     pub bare_per_min: f64,
-    /// `stack_per_min / bare_per_min` (`None` when the bare loops had none: no ratio, not
-    /// infinity; the stack's own rate says it then). Issue 16's target: <= 2.
+    /// `stack_per_min / bare_per_min` over all blocks (`None` when the bare loops had none:
+    /// no ratio, not infinity).
+    pub ratio_all: Option<f64>,
+    /// Blocks whose stack run did not fault: the fair comparison. A host stall long enough
+    /// to fault the stack (`max_consecutive_misses` in a row) ends its run, so the rest of
+    /// that stall is not counted for the stack, while the bare loops of the block count
+    /// every period they lost: such a block is left out of both sides here.
+    pub clean_blocks: u64,
+    /// The stack's late + missed per minute over the clean blocks.
+    pub stack_per_min_clean: f64,
+    /// The bare pairs' over-deadline periods per minute over the clean blocks.
+    pub bare_per_min_clean: f64,
+    /// `stack_per_min_clean / bare_per_min_clean` (`None`: no clean block, or the bare loops
+    /// had none). Issue 16's target: <= 2.
     pub ratio: Option<f64>,
     /// The stack's late and missed cycles by stage, summed over the blocks.
     pub late_by_stage: StageCounts,
@@ -107,34 +119,46 @@ impl MissRate {
                 0.0
             }
         };
-        let (mut stack_cycles, mut stack_late_missed, mut bare_periods, mut bare_over) =
-            (0, 0, 0, 0);
+        // [all blocks, clean blocks]: (stack cycles, stack late+missed, bare periods, over)
+        let mut sums = [[0u64; 4]; 2];
         let mut late_by_stage = StageCounts::default();
         let mut stack_runs_faulted = 0;
         for b in blocks {
             let (lm, reached) = late_missed_reached(&b.run);
-            stack_cycles += reached;
-            stack_late_missed += lm;
+            let (periods, over) = b
+                .bare
+                .as_ref()
+                .map_or((0, 0), |p| (p.periods, p.over_deadline));
+            let clean = b.run.faults.is_empty();
+            for (i, s) in sums.iter_mut().enumerate() {
+                if i == 0 || clean {
+                    for (acc, v) in s.iter_mut().zip([reached, lm, periods, over]) {
+                        *acc += v;
+                    }
+                }
+            }
             for (i, n) in b.run.late_by_stage.0.iter().enumerate() {
                 late_by_stage.0[i] += n;
             }
-            stack_runs_faulted += u64::from(!b.run.faults.is_empty());
-            if let Some(p) = &b.bare {
-                bare_periods += p.periods;
-                bare_over += p.over_deadline;
-            }
+            stack_runs_faulted += u64::from(!clean);
         }
-        let stack_per_min = per_min(stack_late_missed, stack_cycles);
-        let bare_per_min = per_min(bare_over, bare_periods);
+        let rate = |s: [u64; 4]| (per_min(s[1], s[0]), per_min(s[3], s[2]));
+        let ratio = |(stack, bare): (f64, f64)| (bare > 0.0).then(|| stack / bare);
+        let (stack_per_min, bare_per_min) = rate(sums[0]);
+        let (stack_per_min_clean, bare_per_min_clean) = rate(sums[1]);
         Self {
             deadline_us,
-            stack_cycles,
-            stack_late_missed,
+            stack_cycles: sums[0][0],
+            stack_late_missed: sums[0][1],
             stack_per_min,
-            bare_periods,
-            bare_over_deadline: bare_over,
+            bare_periods: sums[0][2],
+            bare_over_deadline: sums[0][3],
             bare_per_min,
-            ratio: (bare_per_min > 0.0).then(|| stack_per_min / bare_per_min),
+            ratio_all: ratio((stack_per_min, bare_per_min)),
+            clean_blocks: blocks.len() as u64 - stack_runs_faulted,
+            stack_per_min_clean,
+            bare_per_min_clean,
+            ratio: ratio((stack_per_min_clean, bare_per_min_clean)),
             late_by_stage,
             stack_runs_faulted,
         }
@@ -142,14 +166,13 @@ impl MissRate {
 
     /// The text lines.
     pub fn render_text(&self) -> String {
-        let ratio = self.ratio.map_or_else(
-            || "n/a (the bare loops had none)".to_owned(),
-            |r| format!("{r:.2} (target <= 2)"),
-        );
+        let r = |v: Option<f64>| v.map_or_else(|| "n/a".to_owned(), |r| format!("{r:.2}"));
         format!(
-            "miss rate, deadline {} us: stack {:.1}/min ({} late+missed of {} cycles), bare \
-             loops {:.1}/min ({} over-deadline of {} periods), ratio {}\n  stack late/missed \
-             by stage: {}\n  stack runs ended on a fault: {}\n",
+            "miss rate, deadline {} us, all blocks: stack {:.1}/min ({} late+missed of {} \
+             cycles reached), bare loops {:.1}/min ({} over-deadline of {} periods), ratio {}\n\
+             miss rate, the {} blocks whose stack run did not fault: stack {:.1}/min, bare \
+             loops {:.1}/min, ratio {} (target <= 2)\n  stack late/missed by stage: {}\n  \
+             stack runs ended on a fault: {}\n",
             self.deadline_us,
             self.stack_per_min,
             self.stack_late_missed,
@@ -157,7 +180,11 @@ impl MissRate {
             self.bare_per_min,
             self.bare_over_deadline,
             self.bare_periods,
-            ratio,
+            r(self.ratio_all),
+            self.clean_blocks,
+            self.stack_per_min_clean,
+            self.bare_per_min_clean,
+            r(self.ratio),
             self.late_by_stage.line(),
             self.stack_runs_faulted
         )
@@ -269,6 +296,12 @@ pub fn render_text(r: &BenchJitterReport) -> String {
         );
         s += &b.run.timing.to_text();
         s += &format!("late/missed by stage: {}\n", b.run.late_by_stage.line());
+        for f in &b.run.faults {
+            s += &format!(
+                "fault: {} at cycle {} ({}); the rest of the block is not reached\n",
+                f.reason, f.cycle, f.message
+            );
+        }
         if let Some(w) = &b.ratio_to_same_method {
             s += &format!(
                 "wake latency stack / same-method bare loop (the stack's overhead): {}\n",
