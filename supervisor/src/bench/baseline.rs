@@ -216,13 +216,17 @@ impl SleepLoop {
             // As the controller: a wake-up a whole period late or more skips the periods
             // already past and runs the last one that has begun.
             if t_wake >= planned.saturating_add(period) {
-                let behind = (t_wake - planned) / period;
+                // Not past the run's last period (as the controller stops at its last cycle).
+                let behind = ((t_wake - planned) / period).min(cycles - k);
                 self.missed_periods += behind;
                 if let Some(o) = over {
-                    (k..k.saturating_add(behind)).for_each(|i| o.mark(i));
+                    (k..k + behind).for_each(|i| o.mark(i));
                 }
                 planned = planned.saturating_add(behind.saturating_mul(period));
-                k = k.saturating_add(behind);
+                k += behind;
+                if k >= cycles {
+                    break;
+                }
             }
             let latency_ns = t_wake.saturating_sub(planned);
             self.latency.record_ns(latency_ns);
@@ -851,6 +855,20 @@ mod tests {
     }
 
     #[test]
+    fn when_wake_ups_come_periods_late_expect_the_run_to_end_at_its_last_period() {
+        // 1 us periods: every wake-up is periods late, so skips reach the run's end.
+        let Ok(mut sut) = SleepLoop::new(1_000, 0) else {
+            panic!("loop");
+        };
+        let over = OverDeadline::new(500, 0);
+        let first = monotonic_ns() + 1_000;
+        assert_eq!(sut.run_from(first, 500, Some(&over)), Ok(()));
+        assert!(sut.missed_periods() > 0, "1 us periods skip");
+        assert_eq!(sut.latency().len() + sut.missed_periods(), 500);
+        assert_eq!(over.count(), 500, "every period woken late or skipped");
+    }
+
+    #[test]
     fn when_over_deadline_marks_repeat_expect_each_period_counted_once() {
         let sut = OverDeadline::new(130, 500_000);
         for k in [0, 0, 63, 64, 64, 129, 130, 1000] {
@@ -892,8 +910,9 @@ mod tests {
         let Ok(sut) = run_baseline(&cfg) else {
             panic!("baseline failed");
         };
-        assert_eq!(sut.latency.samples, 40);
-        assert_eq!(sut.latency_cyclictest.samples, 40);
+        // 40 periods, each woken or skipped (a loaded machine skips some).
+        assert_eq!(sut.latency.samples + sut.missed_periods, 40);
+        assert_eq!(sut.latency_cyclictest.samples, sut.latency.samples);
         // Every refused setting is reported as a warning.
         let refused = usize::from(sut.obtained.priority.is_none())
             + usize::from(sut.obtained.core.is_none())

@@ -352,11 +352,17 @@ mod tests {
             assert_eq!(l.latency.samples + l.missed_periods, 20);
             assert!(l.render_text().contains("sleep-then-spin 50 us"));
         }
-        // A deadline of a whole second: nothing is over.
+        // A deadline of a whole second: only the periods a loop skipped (a wake-up a period
+        // late or more, which a loaded machine gives) are over, each counted once.
         let Ok(sut) = run_pair(&c, &p, 1_000_000_000) else {
             panic!("pair failed");
         };
-        assert_eq!(sut.over_deadline, 0);
+        let (mc, mp) = (sut.controller.missed_periods, sut.plant.missed_periods);
+        assert!(
+            mc.max(mp) <= sut.over_deadline && sut.over_deadline <= mc + mp,
+            "over {} for skipped {mc} and {mp}",
+            sut.over_deadline
+        );
     }
 
     #[test]
