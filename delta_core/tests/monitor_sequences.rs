@@ -537,6 +537,36 @@ fn when_a_sample_carries_the_plants_watchdog_flag_expect_plant_watchdog_at_that_
 }
 
 #[test]
+fn when_a_sample_carries_the_hardware_fault_flag_expect_torque_off_acknowledged_under_the_flag() {
+    let mut sut = realtime(&StackConfig::default());
+    rt_clean(&mut sut, 0, 40);
+    let faulted = |k: u64, ack: Option<u64>| {
+        Input::Sensor(SensorIn {
+            seq: k,
+            t_sample_ns: t(k),
+            q_rad: q_home(),
+            hardware_fault: true,
+            applied_gate_seq: ack.or(Some(39)),
+            applied_off: ack.is_some(),
+            ..SensorIn::default()
+        })
+    };
+    let s = sut.step(t(40), faulted(40, None));
+    let f = s.fault.unwrap();
+    assert_eq!((f.reason, f.cycle), (FaultReason::HardwareFault, 40));
+    assert!(!s.notes.safe_stop_started, "category 0: no safe stop");
+    let off_seq = match sut.step(t(40), Input::Answer).action {
+        Action::TorqueOff { seq, .. } => seq,
+        a => panic!("{a:?} after a hardware fault"),
+    };
+    // The driver latches the flag: every later sample carries it, the acknowledgement too.
+    sut.step(t(41), faulted(41, Some(off_seq)));
+    let s = sut.step(t(41), Input::Answer);
+    assert_eq!(s.notes.off_acknowledged, Some(true));
+    assert!(sut.is_done() && sut.off_acknowledged());
+}
+
+#[test]
 fn when_a_sample_has_a_non_finite_angle_expect_sensor_invalid_on_that_joint() {
     let mut sut = realtime(&StackConfig::default());
     let mut q = q_home();

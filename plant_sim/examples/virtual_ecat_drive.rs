@@ -1,46 +1,108 @@
-//! `virtual_ecat_drive --interface IF [--config FILE]`: test-only. Three virtual CiA 402
-//! drives on EtherCAT (the emulator of `tests/support/virtual_drive.rs`) answering the frames
-//! on `IF` (one end of a veth pair), moving the simulated Delta robot of the configuration.
-//! Runs until killed. Used by `tests/tests/ethercat_stack.rs` to run `supervisor run --plant
+//! `virtual_ecat_drive --interface IF [--config FILE] [--drive-fault-after-ms N]
+//! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]`: test-only. Three
+//! virtual CiA 402 drives on EtherCAT (the emulator of `tests/support/virtual_drive.rs`)
+//! answering the frames on `IF` (one end of a veth pair), moving the simulated Delta robot of
+//! the configuration. Runs until SIGTERM or SIGINT, then prints what each drive saw. Used by
+//! `tests/tests/ethercat_stack.rs` and `ethercat_faults.rs` to run `supervisor run --plant
 //! ethercat` over real frames without hardware.
+//!
+//! The faults and foreign drives:
+//! - `--drive-fault-after-ms N`: drive 1 goes to Fault N ms after the three drives first
+//!   reached Operation enabled, and stays there. The frame that first carried it is printed
+//!   (`drive 1 fault injected at monotonic_ns=T frame=F`, T on CLOCK_MONOTONIC, the stack's
+//!   time base).
+//! - `--device-type 0xHEX`: every drive reports this device type (0x1000).
+//! - `--pdo fixed`: the drives accept the mapping SDOs but keep a fixed mapping of their own
+//!   (TxPDO without torque actual, 10 bytes); `--pdo refuse`: they abort them (read only).
+//! - `--refuse-op`: the ESCs stay in SAFE-OP (AL status code 0x001D) when OP is requested.
+//!
+//! On exit, per drive (stderr): `drive P: last controlword 0xCCCC, enable operation seen
+//! B, max |target torque| N per mille, state S, controlwords [..]`.
 
 #[path = "../tests/support/virtual_drive.rs"]
 mod virtual_drive;
 
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, AtomicU32};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::time::Duration;
 
 use delta_core::config::StackConfig;
 
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().collect();
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
-    let Some(interface) = value("--interface") else {
-        eprintln!("virtual_ecat_drive: --interface IF is required");
-        return ExitCode::from(2);
-    };
-    let cfg = match value("--config") {
-        Some(p) => match StackConfig::from_file(std::path::Path::new(&p)) {
-            Ok(c) => c,
-            Err(e) => {
-                eprintln!("virtual_ecat_drive: {e}");
-                return ExitCode::from(2);
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err((code, msg)) => {
+            eprintln!("virtual_ecat_drive: {msg}");
+            ExitCode::from(code)
+        }
+    }
+}
+
+fn run() -> Result<(), (u8, String)> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut interface = None;
+    let mut config = None;
+    let mut fault_after = None;
+    let mut device_type = None;
+    let mut pdo = virtual_drive::PdoMode::Configurable;
+    let mut refuse_op = false;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        let mut value = || {
+            it.next()
+                .cloned()
+                .ok_or_else(|| (2, format!("{a} needs a value")))
+        };
+        match a.as_str() {
+            "--interface" => interface = Some(value()?),
+            "--config" => config = Some(value()?),
+            "--drive-fault-after-ms" => {
+                let v = value()?;
+                let ms: u64 = v
+                    .parse()
+                    .map_err(|_| (2, format!("--drive-fault-after-ms {v:?}: not a number")))?;
+                fault_after = Some(Duration::from_millis(ms));
             }
-        },
+            "--device-type" => {
+                let v = value()?;
+                let hex = v.trim_start_matches("0x").trim_start_matches("0X");
+                device_type = Some(
+                    u32::from_str_radix(hex, 16)
+                        .map_err(|_| (2, format!("--device-type {v:?}: not a hex u32")))?,
+                );
+            }
+            "--pdo" => {
+                pdo = match value()?.as_str() {
+                    "configurable" => virtual_drive::PdoMode::Configurable,
+                    "fixed" => virtual_drive::PdoMode::Fixed,
+                    "refuse" => virtual_drive::PdoMode::Refuse,
+                    other => {
+                        return Err((
+                            2,
+                            format!("--pdo {other:?}: one of configurable, fixed, refuse"),
+                        ));
+                    }
+                }
+            }
+            "--refuse-op" => refuse_op = true,
+            other => return Err((2, format!("unknown argument {other:?}"))),
+        }
+    }
+    let interface = interface.ok_or((2, "--interface IF is required".to_string()))?;
+    let cfg = match config {
+        Some(p) => {
+            StackConfig::from_file(std::path::Path::new(&p)).map_err(|e| (2, e.to_string()))?
+        }
         None => StackConfig::default(),
     };
-    let fd = match virtual_drive::raw_socket(&interface) {
-        Ok(fd) => fd,
-        Err(e) => {
-            eprintln!("virtual_ecat_drive: raw socket on {interface}: {e}");
-            return ExitCode::from(1);
-        }
-    };
+    let fd = virtual_drive::raw_socket(&interface)
+        .map_err(|e| (1, format!("raw socket on {interface}: {e}")))?;
     // Hardware answers within microseconds whatever the host runs: the stand-in gets
     // SCHED_FIFO above the stack (it sleeps in recv between frames), when permitted.
     let param = libc::sched_param { sched_priority: 90 };
@@ -48,9 +110,41 @@ fn main() -> ExitCode {
     if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
         eprintln!("virtual_ecat_drive: no SCHED_FIFO (runs at normal priority)");
     }
+    let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+    // SAFETY: the handler only stores to an atomic (async-signal-safe).
+    unsafe {
+        libc::signal(libc::SIGTERM, handler);
+        libc::signal(libc::SIGINT, handler);
+    }
+    let mut bus = virtual_drive::Bus::with_robot(&cfg);
+    for s in &mut bus.slaves {
+        if let Some(t) = device_type {
+            s.set_device_type(t);
+        }
+        s.set_pdo_mode(pdo);
+        s.refuse_op = refuse_op;
+    }
     eprintln!("virtual_ecat_drive: three drives on {interface}");
-    let (stop, faults) = (AtomicBool::new(false), AtomicU32::new(0));
-    let bus = virtual_drive::serve(fd, virtual_drive::Bus::with_robot(&cfg), &stop, &faults);
+    let faults = AtomicU32::new(0);
+    let scheduled = fault_after.map(|d| (d, virtual_drive::inject::DRIVE1_FAULT));
+    let bus = virtual_drive::serve_with(fd, bus, &STOP, &faults, scheduled);
     eprintln!("virtual_ecat_drive: {} frames", bus.frames);
-    ExitCode::SUCCESS
+    if let Some(m) = bus.drive1_fault_at {
+        eprintln!(
+            "virtual_ecat_drive: drive 1 fault injected at monotonic_ns={} frame={}",
+            m.monotonic_ns, m.frame
+        );
+    }
+    for (p, s) in bus.slaves.iter().enumerate() {
+        eprintln!(
+            "virtual_ecat_drive: drive {p}: last controlword {:#06x}, enable operation seen {}, \
+             max |target torque| {} per mille, state {:?}, controlwords {:04x?}",
+            s.cw_history.last().copied().unwrap_or(0),
+            s.enable_operation_seen,
+            s.max_abs_target,
+            s.state(),
+            s.cw_history,
+        );
+    }
+    Ok(())
 }

@@ -216,8 +216,10 @@ impl Cycle {
     where
         PlantSimError: From<H::Error>,
     {
-        let flags = self.flags(hw.status().fault_code != 0);
         let reading = hw.read(t_sample_ns)?;
+        // The status after this read: a fault seen in this sample's frame flags this sample,
+        // not the next one.
+        let flags = self.flags(hw.status().fault_code != 0);
         let sample = sensor_sample(
             k,
             t_sample_ns,

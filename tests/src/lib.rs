@@ -767,3 +767,106 @@ pub fn number_before(line: &str, key: &str) -> Option<u64> {
     let i = line.find(key)?;
     line[..i].split_whitespace().last()?.parse().ok()
 }
+
+/// `ip` (iproute2) for the veth pairs of the EtherCAT tests: installed here when the machine
+/// lacks it (the tests run as root; a fresh CI machine may not have it).
+pub fn ensure_ip_tool() {
+    let has_ip = || {
+        Command::new("ip")
+            .arg("-V")
+            .stdout(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !has_ip() {
+        let _ = Command::new("sh")
+            .args([
+                "-c",
+                "apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
+                 --no-install-recommends iproute2",
+            ])
+            .status();
+    }
+    assert!(
+        has_ip(),
+        "ip (iproute2) is needed for the veth pair and could not be installed"
+    );
+}
+
+/// True when the tests run as root (veth pairs, raw sockets).
+pub fn is_root() -> bool {
+    // SAFETY: no preconditions.
+    unsafe { libc::geteuid() == 0 }
+}
+
+/// `ip ARGS`, true on success (stderr discarded).
+pub fn ip(args: &[&str]) -> bool {
+    Command::new("ip")
+        .args(args)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// A veth pair of its own for one test (`e<tag><pid>a` the master's end, `...b` the drives'),
+/// up, without IPv6 chatter; removed on drop (deleting one end deletes both).
+#[derive(Debug)]
+pub struct VethPair {
+    /// The master's end (the stack's `--ethercat-interface`).
+    pub master: String,
+    /// The drives' end (the emulator's `--interface`).
+    pub slave: String,
+}
+
+impl VethPair {
+    /// Creates the pair; `tag` (1-3 characters) keeps the tests of one process apart.
+    pub fn new(tag: &str) -> Self {
+        ensure_ip_tool();
+        let id = std::process::id() % 100_000;
+        let (master, slave) = (format!("e{tag}{id}a"), format!("e{tag}{id}b"));
+        assert!(master.len() <= 15, "interface name {master} too long");
+        let _ = ip(&["link", "del", &master]);
+        assert!(
+            ip(&[
+                "link", "add", &master, "type", "veth", "peer", "name", &slave
+            ]),
+            "ip link add {master} type veth peer name {slave}"
+        );
+        let pair = Self { master, slave };
+        for i in [&pair.master, &pair.slave] {
+            let _ = std::fs::write(format!("/proc/sys/net/ipv6/conf/{i}/disable_ipv6"), "1");
+            assert!(ip(&["link", "set", i, "up"]), "ip link set {i} up");
+        }
+        pair
+    }
+}
+
+impl Drop for VethPair {
+    fn drop(&mut self) {
+        let _ = ip(&["link", "del", &self.master]);
+    }
+}
+
+/// The `--t0-ns` a supervisor gave its plant process (the realtime start time T0, on
+/// CLOCK_MONOTONIC): read from the plant's command line once it runs, within `timeout`.
+pub fn plant_t0_ns(supervisor_pid: u32, timeout: Duration) -> Option<u64> {
+    let mut t0 = None;
+    eventually(timeout, || {
+        t0 = child_named(supervisor_pid, "plant_sim").and_then(|p| {
+            let c = std::fs::read(format!("/proc/{p}/cmdline")).ok()?;
+            let args: Vec<String> = c
+                .split(|b| *b == 0)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect();
+            let i = args.iter().position(|a| a == "--t0-ns")?;
+            args.get(i + 1)?.parse().ok()
+        });
+        t0.is_some()
+    });
+    t0
+}
+
+/// CLOCK_MONOTONIC now, ns (the stack's time base).
+pub fn monotonic_ns() -> u64 {
+    delta_rt::clock::monotonic_ns()
+}

@@ -4,69 +4,20 @@
 //! on a veth pair this test creates (as root, uniquely named) and removes. Without root the
 //! test says so and passes vacuously.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 
-use delta_tests::{MAX_ATTEMPTS, example_bin, run, stack_processes, unique_instance};
-
-struct Veth(String);
-
-impl Drop for Veth {
-    fn drop(&mut self) {
-        let _ = Command::new("ip").args(["link", "del", &self.0]).status();
-    }
-}
-
-/// `ip` (iproute2) for the veth pair: installed here when the machine lacks it (the test runs
-/// as root; a fresh CI machine may not have it).
-fn ensure_ip_tool() {
-    let has_ip = || {
-        Command::new("ip")
-            .arg("-V")
-            .stdout(std::process::Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if !has_ip() {
-        let _ = Command::new("sh")
-            .args([
-                "-c",
-                "apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
-                 --no-install-recommends iproute2",
-            ])
-            .status();
-    }
-    assert!(
-        has_ip(),
-        "ip (iproute2) is needed for the veth pair and could not be installed"
-    );
-}
+use delta_tests::{
+    MAX_ATTEMPTS, VethPair, example_bin, is_root, run, stack_processes, unique_instance,
+};
 
 #[test]
 fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
-    // SAFETY: no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
+    if !is_root() {
         eprintln!("SKIPPED: creating a veth pair needs root");
         return;
     }
-    ensure_ip_tool();
-    let id = std::process::id() % 100_000;
-    let (master, slave) = (format!("ecs{id}a"), format!("ecs{id}b"));
-    let ip = |args: &[&str]| {
-        Command::new("ip")
-            .args(args)
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    let _ = ip(&["link", "del", &master]);
-    assert!(ip(&[
-        "link", "add", &master, "type", "veth", "peer", "name", &slave
-    ]));
-    let veth = Veth(master.clone());
-    for i in [&master, &slave] {
-        let _ = std::fs::write(format!("/proc/sys/net/ipv6/conf/{i}/disable_ipv6"), "1");
-        assert!(ip(&["link", "set", i, "up"]));
-    }
+    let veth = VethPair::new("s");
+    let (master, slave) = (veth.master.clone(), veth.slave.clone());
     // A realtime run on a shared VM can miss 20 deadlines in a row whatever the code does
     // (docs/PLATFORM.md): such a run is inconclusive and retried, at most MAX_ATTEMPTS.
     let mut last = None;

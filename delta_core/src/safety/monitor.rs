@@ -1029,6 +1029,19 @@ impl Monitor {
             })
     }
 
+    /// The acknowledgement of the torque off: a sample that holds zero under the gate's
+    /// torque-off message (or later), or under the plant's own watchdog.
+    fn observe_off_ack(&mut self, s: &SensorIn) {
+        if self.phase == Phase::TorqueOff
+            && let Some(off) = self.off_gate_seq
+            && s.applied_off
+            && s.tau_applied_nm.iter().all(|v| *v == 0.0)
+            && (s.watchdog_tripped || s.applied_gate_seq.is_some_and(|g| g >= off))
+        {
+            self.acknowledged = true;
+        }
+    }
+
     fn on_sensor(&mut self, now_ns: u64, s: SensorIn, notes: &mut Notes) {
         self.prev = self.last;
         self.last = Some(s);
@@ -1052,6 +1065,9 @@ impl Monitor {
                 Evidence::HardwareFault,
                 notes,
             );
+            // The flag stays set in every later sample (latched by the driver): the other
+            // checks are moot, but the torque off must still be acknowledged by them.
+            self.observe_off_ack(&s);
             return;
         } else if let Some(joint) = s.q_rad.iter().position(|v| !v.is_finite()) {
             self.latch(
@@ -1067,16 +1083,7 @@ impl Monitor {
             self.refused_torques = s.refused_torques;
             notes.foreign_torques = Some(s.refused_torques);
         }
-        // The acknowledgement of the torque off: a sample that holds zero under the gate's
-        // torque-off message (or later), or under the plant's own watchdog.
-        if self.phase == Phase::TorqueOff
-            && let Some(off) = self.off_gate_seq
-            && s.applied_off
-            && s.tau_applied_nm.iter().all(|v| *v == 0.0)
-            && (s.watchdog_tripped || s.applied_gate_seq.is_some_and(|g| g >= off))
-        {
-            self.acknowledged = true;
-        }
+        self.observe_off_ack(&s);
         if let Some(a) = self.cfg.applied {
             match self.applied_mismatch(&s, a.tolerance_nm) {
                 None => self.mismatch_run = 0,

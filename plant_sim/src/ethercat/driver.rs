@@ -133,6 +133,24 @@ pub enum EthercatError {
         /// 0x1000.
         device_type: u32,
     },
+    /// The drive refused an SDO of the PDO mapping (a drive with a fixed mapping, or another
+    /// layout): the driver needs its own mapping.
+    #[error(
+        "EtherCAT: drive at position {position} refused the PDO mapping (SDO {index:#06x}:{sub} \
+         write: {source}); the driver needs a configurable mapping: RxPDO 0x1600 = controlword \
+         0x6040, target torque 0x6071, mode 0x6060; TxPDO 0x1A00 = statusword 0x6041, \
+         position 0x6064, velocity 0x606C, torque 0x6077"
+    )]
+    PdoMapping {
+        /// The drive.
+        position: u16,
+        /// Object.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// ethercrab's error.
+        source: ethercrab::error::Error,
+    },
     /// The drive's process data are not the mapped sizes.
     #[error(
         "EtherCAT: drive at position {position} maps {inputs} input and {outputs} output bytes, expected {TXPDO_LEN} and {RXPDO_LEN}"
@@ -144,6 +162,21 @@ pub enum EthercatError {
         inputs: usize,
         /// Output bytes.
         outputs: usize,
+    },
+    /// A drive did not reach the EtherCAT state OP (its ESC refused it) in time.
+    #[error(
+        "EtherCAT: drive at position {position} did not reach OP within {timeout_ms} ms: it \
+         is in {state} (AL status code {al_status}); no torque was sent"
+    )]
+    NotOp {
+        /// The drive.
+        position: u16,
+        /// The limit (`hardware.ethercat.enable_timeout_ms`).
+        timeout_ms: u64,
+        /// Its EtherCAT state.
+        state: String,
+        /// Its AL status code (why, by the ESC).
+        al_status: String,
     },
     /// The drives did not reach Operation enabled in time.
     #[error("EtherCAT: drives not in Operation enabled within {timeout_ms} ms (states {states:?})")]
@@ -221,6 +254,8 @@ pub struct EthercatHardware {
     axes: [Axis; 3],
     drives: [Drive; 3],
     states: [State; 3],
+    /// Each drive's EtherCAT state, as of the last frame.
+    al_states: [ethercrab::SubDeviceState; 3],
     torque_permille: [i16; 3],
     reading: Reading,
     /// The drives' torque actual (0x6077) of the last frame, joint N m.
@@ -388,7 +423,7 @@ impl EthercatHardware {
                     device_type,
                 });
             }
-            block_on(async {
+            let mapping = block_on(async {
                 let w8 = |idx: u16, sub: u8, v: u8| sd.sdo_write(idx, sub, v);
                 w8(0x1C12, 0, 0).await.map_err(sdo_err(0x1C12, 0))?;
                 w8(0x1C13, 0, 0).await.map_err(sdo_err(0x1C13, 0))?;
@@ -420,6 +455,24 @@ impl EthercatHardware {
                     .await
                     .map_err(sdo_err(0x1C13, 1))?;
                 w8(0x1C13, 0, 1).await.map_err(sdo_err(0x1C13, 0))?;
+                Ok::<(), EthercatError>(())
+            });
+            // A refused mapping object says what is wrong: the drive's layout is not ours.
+            mapping.map_err(|err| match err {
+                EthercatError::Sdo {
+                    position,
+                    index,
+                    sub,
+                    source,
+                } => EthercatError::PdoMapping {
+                    position,
+                    index,
+                    sub,
+                    source,
+                },
+                other => other,
+            })?;
+            block_on(async {
                 sd.sdo_write(0x6060, 0, MODE_CST)
                     .await
                     .map_err(sdo_err(0x6060, 0))?;
@@ -471,6 +524,7 @@ impl EthercatHardware {
             axes,
             drives: [Drive::new(); 3],
             states: [State::NotReadyToSwitchOn; 3],
+            al_states: [ethercrab::SubDeviceState::None; 3],
             torque_permille: [0; 3],
             reading: Reading {
                 q_rad: Vector3::zeros(),
@@ -544,6 +598,13 @@ impl EthercatHardware {
                 self.max_sync0_offset_ns = self
                     .max_sync0_offset_ns
                     .max(resp.extra.cycle_start_offset.as_nanos() as u64);
+                for (i, axis) in self.axes.iter().enumerate() {
+                    self.al_states[i] = resp
+                        .subdevice_states
+                        .get(axis.index)
+                        .copied()
+                        .unwrap_or(ethercrab::SubDeviceState::None);
+                }
                 let mut q = self.reading.q_rad;
                 for (i, axis) in self.axes.iter().enumerate() {
                     let Ok(sd) = self.group.subdevice(md, axis.index) else {
@@ -566,6 +627,34 @@ impl EthercatHardware {
                 self.reading.q_rad = q;
             }
         }
+    }
+
+    /// The error of the first drive that is not in OP, with its state and AL status code
+    /// (read now; start-up only).
+    fn not_op_error(&self) -> Option<EthercatError> {
+        let md = self.md();
+        let (i, axis) = self
+            .axes
+            .iter()
+            .enumerate()
+            .find(|(i, _)| self.al_states[*i] != ethercrab::SubDeviceState::Op)?;
+        // ethercrab reports a drive with the AL error indication as an error that carries
+        // the AL status code.
+        let al_status = match self.group.subdevice(md, axis.index) {
+            Ok(sd) => match block_on(sd.status()) {
+                Ok((_, code)) => code.to_string(),
+                Err(ethercrab::error::Error::SubDevice(code)) => code.to_string(),
+                Err(e) => format!("not readable: {e}"),
+            },
+            Err(e) => format!("not readable: {e}"),
+        };
+        Some(EthercatError::NotOp {
+            // The group holds every drive of the bus, in bus order.
+            position: axis.index as u16,
+            timeout_ms: self.enable_timeout.as_millis() as u64,
+            state: self.al_states[i].to_string(),
+            al_status,
+        })
     }
 
     /// Drives the state machines one step from the last states and writes the commands.
@@ -606,6 +695,9 @@ impl Hardware for EthercatHardware {
                 break;
             }
             if start.elapsed() > self.enable_timeout {
+                if let Some(err) = self.not_op_error() {
+                    return Err(err);
+                }
                 return Err(EthercatError::EnableTimeout {
                     timeout_ms: self.enable_timeout.as_millis() as u64,
                     states: self.states,

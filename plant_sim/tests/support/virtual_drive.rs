@@ -54,6 +54,32 @@ pub struct Slave {
     pub cw_history: Vec<u16>,
     /// The motion comes from [`Bus`]'s robot, not the drive's own motor.
     external_motion: bool,
+    /// How the drive answers the master's PDO mapping ([`PdoMode`]).
+    pdo_mode: PdoMode,
+    /// The ESC refuses OP: a request for it leaves the AL state in SAFE-OP with the error
+    /// indication and an AL status code.
+    pub refuse_op: bool,
+    /// Largest |target torque| the master sent in any process data (per mille).
+    pub max_abs_target: i16,
+    /// The master ever sent enable operation (controlword 0x000F in the low bits).
+    pub enable_operation_seen: bool,
+}
+
+/// How a drive answers the master's PDO mapping SDOs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PdoMode {
+    /// Stores what the master writes (a configurable mapping).
+    Configurable,
+    /// Accepts the writes but keeps its own fixed mapping: the TxPDO 0x1A00 without torque
+    /// actual (statusword, position, velocity: 10 input bytes, not 12).
+    Fixed,
+    /// Aborts every write to 0x1600, 0x1A00, 0x1C12, 0x1C13 (read only objects).
+    Refuse,
+}
+
+/// The mapping objects of the PDO configuration.
+fn is_mapping_object(index: u16) -> bool {
+    matches!(index, 0x1600 | 0x1A00 | 0x1C12 | 0x1C13)
 }
 
 fn put16(m: &mut [u8], a: usize, v: u16) {
@@ -157,7 +183,38 @@ impl Slave {
             mbx_counter: 0,
             cw_history: Vec::new(),
             external_motion: false,
+            pdo_mode: PdoMode::Configurable,
+            refuse_op: false,
+            max_abs_target: 0,
+            enable_operation_seen: false,
         }
+    }
+
+    /// Answers the PDO mapping SDOs per `mode`; [`PdoMode::Fixed`] sets its own mapping now.
+    pub fn set_pdo_mode(&mut self, mode: PdoMode) {
+        self.pdo_mode = mode;
+        if mode == PdoMode::Fixed {
+            let rx = [0x6040_0010u32, 0x6071_0010, 0x6060_0008];
+            let tx = [0x6041_0010u32, 0x6064_0020, 0x606C_0020];
+            for (idx, entries) in [(0x1600u16, &rx), (0x1A00, &tx)] {
+                self.od.insert((idx, 0), vec![entries.len() as u8]);
+                for (k, e) in entries.iter().enumerate() {
+                    self.od.insert((idx, k as u8 + 1), e.to_le_bytes().to_vec());
+                }
+            }
+            self.od.insert((0x1C12, 0), vec![1]);
+            self.od
+                .insert((0x1C12, 1), 0x1600u16.to_le_bytes().to_vec());
+            self.od.insert((0x1C13, 0), vec![1]);
+            self.od
+                .insert((0x1C13, 1), 0x1A00u16.to_le_bytes().to_vec());
+        }
+    }
+
+    /// Sets the device type 0x1000 (profile in the low word).
+    pub fn set_device_type(&mut self, device_type: u32) {
+        self.od
+            .insert((0x1000, 0), device_type.to_le_bytes().to_vec());
     }
 
     /// The CiA 402 state of the drive.
@@ -183,8 +240,15 @@ impl Slave {
         let hit = |a: usize| ado <= a && a < ado + len;
         if hit(0x0120) {
             let req = get16(&self.mem, 0x0120) & 0x0F;
-            put16(&mut self.mem, 0x0130, req);
-            put16(&mut self.mem, 0x0134, 0);
+            if req == 8 && self.refuse_op {
+                // SAFE-OP with the error indication; AL status code 0x001D, invalid output
+                // configuration.
+                put16(&mut self.mem, 0x0130, 0x04 | 0x10);
+                put16(&mut self.mem, 0x0134, 0x001D);
+            } else {
+                put16(&mut self.mem, 0x0130, req);
+                put16(&mut self.mem, 0x0134, 0);
+            }
         }
         if hit(0x0502) || hit(0x0503) {
             let ctl = get16(&self.mem, 0x0502);
@@ -248,7 +312,12 @@ impl Slave {
                 } else {
                     4
                 };
+                let mapping = is_mapping_object(index);
                 match self.od.get_mut(&(index, sub)) {
+                    Some(_) if mapping && self.pdo_mode == PdoMode::Refuse => {
+                        abort(&mut resp, 0x0601_0002); // attempt to write a read only object
+                    }
+                    Some(_) if mapping && self.pdo_mode == PdoMode::Fixed => resp[2] = 0x60,
                     Some(v) => {
                         let l = v.len().min(n).max(1);
                         v.clear();
@@ -302,6 +371,8 @@ impl Slave {
         if self.cw_history.last() != Some(&cw) {
             self.cw_history.push(cw);
         }
+        self.max_abs_target = self.max_abs_target.max(target.saturating_abs());
+        self.enable_operation_seen |= cw & 0x008F == 0x000F;
         self.last_cw = cw;
         self.state = drive_transition(self.state, cw, edge);
         let dt = self.last_t.map_or(0.0, |l| (t_s - l).clamp(0.0, 0.05));
@@ -397,6 +468,17 @@ pub struct Bus {
     positions: [usize; 3],
     /// The simulated Delta robot behind the three drives, with each axis's scale.
     robot: Option<Robot>,
+    /// When the frame that first carried drive 1's injected fault was processed.
+    pub drive1_fault_at: Option<FaultMark>,
+}
+
+/// The instant of an injection, as the emulator saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FaultMark {
+    /// CLOCK_MONOTONIC when the frame was processed, ns (the stack's time base).
+    pub monotonic_ns: u64,
+    /// Its index among the frames processed.
+    pub frame: u64,
 }
 
 /// The simulated robot the drives move (`Bus::with_robot`).
@@ -424,6 +506,7 @@ impl Bus {
             inject: 0,
             positions: [0, 1, 2],
             robot: None,
+            drive1_fault_at: None,
         }
     }
 
@@ -593,10 +676,20 @@ impl Bus {
                             continue;
                         }
                         if pos == 1 && self.inject & inject::DRIVE1_FAULT != 0 {
+                            if !s.state.is_fault() && self.drive1_fault_at.is_none() {
+                                self.drive1_fault_at = Some(FaultMark {
+                                    monotonic_ns: delta_rt::clock::monotonic_ns(),
+                                    frame: self.frames,
+                                });
+                            }
                             s.fault();
                         }
-                        let (r, w) = s.logical(cmd, laddr, data);
-                        if w {
+                        // An ESC takes the outputs only in OP (SAFE-OP: inputs only).
+                        let op = get16(&s.mem, 0x0130) & 0x0F == 8;
+                        let (r, w) = s.logical(if op { cmd } else { 10 }, laddr, data);
+                        // The drive runs its cycle on every exchange (with the outputs it
+                        // holds when they were not taken).
+                        if w || (!op && r && cmd == 12) {
                             s.drive_cycle(now_ns as f64 * 1e-9);
                             lrw = true;
                         }
@@ -704,12 +797,38 @@ pub fn raw_socket(interface: &str) -> std::io::Result<i32> {
 /// Serves frames on `fd` until `stop`; returns the bus.
 pub fn serve(
     fd: i32,
-    mut bus: Bus,
+    bus: Bus,
     stop: &std::sync::atomic::AtomicBool,
     faults: &std::sync::atomic::AtomicU32,
 ) -> Bus {
+    serve_with(fd, bus, stop, faults, None)
+}
+
+/// [`serve`], and `scheduled = Some((after, bits))`: the faults `bits` are injected (and
+/// stay) `after` the three drives first reached Operation enabled.
+pub fn serve_with(
+    fd: i32,
+    mut bus: Bus,
+    stop: &std::sync::atomic::AtomicBool,
+    faults: &std::sync::atomic::AtomicU32,
+    scheduled: Option<(std::time::Duration, u32)>,
+) -> Bus {
     let mut buf = vec![0u8; 2048];
+    let mut enabled_at: Option<Instant> = None;
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        if let Some((after, bits)) = scheduled {
+            if enabled_at.is_none()
+                && bus
+                    .slaves
+                    .iter()
+                    .all(|s| s.state() == State::OperationEnabled)
+            {
+                enabled_at = Some(Instant::now());
+            }
+            if enabled_at.is_some_and(|t| t.elapsed() >= after) {
+                faults.fetch_or(bits, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
         // SAFETY: buf is ours and large enough.
         let n = unsafe { libc::recv(fd, buf.as_mut_ptr() as *mut libc::c_void, buf.len(), 0) };
         if n <= 0 {

@@ -1,0 +1,403 @@
+//! The EtherCAT faults through the whole stack: `supervisor run --plant ethercat` against the
+//! `virtual_ecat_drive` example (three emulated CiA 402 drives) on a veth pair of each test's
+//! own (as root; removed on drop). Mid-run: a drive's fault bit, the link going down. At
+//! start: a device of another profile, another PDO layout (fixed, or the mapping refused),
+//! an ESC that refuses OP. Without root every test says so and passes vacuously.
+//!
+//! The emulator prints, when it ends (SIGTERM, after the run), what each drive saw: its last
+//! controlword, whether enable operation or any non-zero target torque ever came, and the
+//! instant (CLOCK_MONOTONIC, the stack's time base) of the frame that first carried an
+//! injected drive fault. The cycle of an instant `t` is `(t - T0) / period`, T0 the
+//! `--t0-ns` the supervisor gave the plant (read from its command line): the plant's read of
+//! cycle k exchanges its frame at `T0 + k period` (plus its wake-up), so a frame processed at
+//! `t` is that of cycle `floor((t - T0) / period)` unless the plant was more than a period
+//! late (then the run is late and the comparison is looser by that lateness, which the
+//! retry rule catches when it is systematic).
+
+use std::process::{Child, Command, Output, Stdio};
+use std::time::Duration;
+
+use delta_tests::{
+    Attempt, RunResult, Supervisor, VethPair, conclusive, config_file, delay_cycles, example_bin,
+    first_fault, is_root, monotonic_ns, plant_t0_ns, preempted_before, report_fault, run,
+    send_signal, stack_processes, unique_instance,
+};
+use serde_json::Value;
+
+/// `run.period_ns` of the default configuration the runs use.
+const PERIOD_NS: u64 = 1_000_000;
+/// Fault code of `hardware-fault` (`delta_core::safety::FaultReason::HardwareFault`).
+const HARDWARE_FAULT_CODE: u64 = 18;
+
+/// The emulator process, stopped (SIGTERM, so it prints what it saw) or killed on drop.
+struct Drives(Option<Child>);
+
+impl Drives {
+    fn spawn(interface: &str, extra: &[&str]) -> Self {
+        let child = Command::new(example_bin("virtual_ecat_drive"))
+            .args(["--interface", interface])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("virtual_ecat_drive");
+        // Its socket is bound before discovery starts.
+        std::thread::sleep(Duration::from_millis(200));
+        Self(Some(child))
+    }
+
+    /// Stops it with SIGTERM and returns what it printed.
+    fn finish(mut self) -> Seen {
+        let c = self.0.take().expect("child");
+        send_signal(c.id(), libc::SIGTERM);
+        let out: Output = c.wait_with_output().expect("wait virtual_ecat_drive");
+        Seen::parse(&String::from_utf8_lossy(&out.stderr))
+    }
+}
+
+impl Drop for Drives {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// What the emulator's drives saw (its exit lines).
+#[derive(Debug)]
+struct Seen {
+    text: String,
+    /// Per drive: last controlword, enable operation seen, max |target torque| per mille,
+    /// every controlword in order.
+    drives: Vec<(u16, bool, i64, Vec<u16>)>,
+    /// CLOCK_MONOTONIC of the frame that first carried drive 1's injected fault.
+    fault_at_ns: Option<u64>,
+}
+
+impl Seen {
+    fn parse(text: &str) -> Self {
+        let mut drives = Vec::new();
+        let mut fault_at_ns = None;
+        for line in text.lines() {
+            if let Some(i) = line.find("monotonic_ns=") {
+                fault_at_ns = line[i + 13..]
+                    .split_whitespace()
+                    .next()
+                    .and_then(|v| v.parse().ok());
+            }
+            let Some(rest) = line.split("last controlword 0x").nth(1) else {
+                continue;
+            };
+            let last = u16::from_str_radix(&rest[..4], 16).expect("controlword");
+            let enable = line.contains("enable operation seen true");
+            let max = delta_tests::number_after(line, "max |target torque|").expect("max") as i64;
+            let cws = line
+                .split("controlwords [")
+                .nth(1)
+                .and_then(|r| r.split(']').next())
+                .unwrap_or("")
+                .split(", ")
+                .filter_map(|v| u16::from_str_radix(v.trim(), 16).ok())
+                .collect();
+            drives.push((last, enable, max, cws));
+        }
+        Self {
+            text: text.to_string(),
+            drives,
+            fault_at_ns,
+        }
+    }
+
+    /// Asserts the emulator reported its three drives.
+    fn assert_three(&self) {
+        assert_eq!(self.drives.len(), 3, "the emulator's report: {}", self.text);
+    }
+
+    /// Asserts no drive was ever enabled nor sent a torque.
+    fn assert_nothing_moved(&self) {
+        self.assert_three();
+        for (p, (_, enable, max, _)) in self.drives.iter().enumerate() {
+            assert!(!enable, "drive {p} got enable operation: {}", self.text);
+            assert_eq!(*max, 0, "drive {p} got a target torque: {}", self.text);
+        }
+    }
+}
+
+fn ethercat_args<'a>(master: &'a str, inst: &'a str, duration_s: &'a str) -> Vec<&'a str> {
+    vec![
+        "run",
+        "--plant",
+        "ethercat",
+        "--ethercat-interface",
+        master,
+        "--duration-s",
+        duration_s,
+        "--no-record",
+        "--instance",
+        inst,
+        "--json",
+    ]
+}
+
+/// The cycle of instant `t_ns` for a run started at `t0_ns`.
+fn cycle_of(t_ns: u64, t0_ns: u64) -> u64 {
+    t_ns.saturating_sub(t0_ns) / PERIOD_NS
+}
+
+/// Inconclusive when the machine made the run late on its own before the injection.
+fn late_before(j: &Value, k: u64) -> Option<String> {
+    preempted_before(j, k, &["hardware-fault"]).or_else(|| {
+        (first_fault(j)["reason"] == "deadline-misses")
+            .then(|| format!("deadline-misses first: {}", j["faults"]))
+    })
+}
+
+/// Asserts the run ended with a latched `hardware-fault`, torque off, nothing left.
+fn assert_hardware_fault(sut: &RunResult, inst: &str) -> Value {
+    assert_ne!(sut.code, 0, "a faulted run exits non-zero: {}", sut.stderr);
+    let j = sut.summary().clone();
+    let f = first_fault(&j);
+    assert_eq!(f["reason"], "hardware-fault", "{j}");
+    assert_eq!(f["code"].as_u64(), Some(HARDWARE_FAULT_CODE), "{j}");
+    // hardware-fault is a category 0 stop (docs/SAFETY.md): a faulted drive cannot hold the
+    // robot, so the gate turns the torque off at once instead of the safe stop.
+    assert_eq!(j["final_state"], "torque-off", "{j}");
+    delta_tests::assert_torque_kept(&j);
+    assert!(stack_processes(inst).is_empty(), "processes left");
+    j
+}
+
+#[test]
+fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_disabled() {
+    if !is_root() {
+        eprintln!("SKIPPED: creating a veth pair needs root");
+        return;
+    }
+    let veth = VethPair::new("fd");
+    let (j, seen, inj) = conclusive("ethercat drive fault", |_| {
+        let drives = Drives::spawn(&veth.slave, &["--drive-fault-after-ms", "1000"]);
+        let inst = unique_instance("ecat-drive-fault");
+        let sup = Supervisor::spawn(&ethercat_args(&veth.master, &inst, "3"));
+        let t0 = plant_t0_ns(sup.pid(), Duration::from_secs(10)).expect("the plant's --t0-ns");
+        let sut = sup.wait_result();
+        let seen = drives.finish();
+        assert!(stack_processes(&inst).is_empty(), "processes left");
+        let Some(at) = seen.fault_at_ns else {
+            return Attempt::Preempted(format!(
+                "the run ended before the injection: {}\n{}",
+                sut.stdout, seen.text
+            ));
+        };
+        let k = cycle_of(at, t0);
+        let Some(j) = sut.json.clone() else {
+            panic!("no summary: {} {}", sut.stdout, sut.stderr);
+        };
+        if let Some(why) = late_before(&j, k) {
+            return Attempt::Preempted(why);
+        }
+        let j = assert_hardware_fault(&sut, &inst);
+        Attempt::Conclusive((j, seen, k))
+    });
+    let f = first_fault(&j);
+    let (cycle, detected) = (
+        f["cycle"].as_u64().expect("cycle"),
+        f["detected_cycle"].as_u64().expect("detected_cycle"),
+    );
+    assert!(
+        cycle >= inj,
+        "latched for cycle {cycle}, before the injection in cycle {inj}: {j}"
+    );
+    assert!(
+        detected <= inj + 2,
+        "detected in cycle {detected}, more than 2 cycles after the injection in cycle {inj}: \
+         {j}"
+    );
+    report_fault("ethercat drive fault", &j);
+    println!(
+        "ETHERCAT DRIVE FAULT: injected in cycle {inj}, latched for cycle {cycle}, detected in \
+         cycle {detected} ({} after the injection; delay field {})",
+        detected - inj,
+        delay_cycles(f)
+    );
+    // The drives were quick-stopped then disabled: every drive's last controlword is disable
+    // voltage, the healthy ones got the quick stop after enable operation, and no fault reset
+    // was ever sent to the faulted one.
+    seen.assert_three();
+    for (p, (last, enable, _, cws)) in seen.drives.iter().enumerate() {
+        assert_eq!(*last, 0x0000, "drive {p} not disabled: {}", seen.text);
+        assert!(enable, "drive {p} was never enabled: {}", seen.text);
+        assert!(
+            cws.iter().all(|c| c & 0x0080 == 0),
+            "drive {p} got a fault reset: {}",
+            seen.text
+        );
+        if p != 1 {
+            let enabled = cws.iter().rposition(|c| *c == 0x000F).expect("enabled");
+            assert!(
+                cws[enabled..].contains(&0x0002),
+                "drive {p} was not quick-stopped before the disable: {}",
+                seen.text
+            );
+        }
+    }
+    drop(veth);
+}
+
+/// Sets `interface` down (SIOCSIFFLAGS, what `ip link set IF down` does, without a process
+/// start between the two time stamps).
+fn set_down(interface: &str) {
+    // SAFETY: a socket of our own and an ifreq we fill; both ioctls only read/write it.
+    unsafe {
+        let fd = libc::socket(libc::AF_INET, libc::SOCK_DGRAM, 0);
+        assert!(fd >= 0, "socket for SIOCSIFFLAGS");
+        let mut req: libc::ifreq = std::mem::zeroed();
+        for (d, s) in req.ifr_name.iter_mut().zip(interface.bytes()) {
+            *d = s as libc::c_char;
+        }
+        assert!(
+            libc::ioctl(fd, libc::SIOCGIFFLAGS, &mut req) == 0,
+            "SIOCGIFFLAGS"
+        );
+        req.ifr_ifru.ifru_flags &= !(libc::IFF_UP as libc::c_short);
+        assert!(
+            libc::ioctl(fd, libc::SIOCSIFFLAGS, &req) == 0,
+            "SIOCSIFFLAGS"
+        );
+        libc::close(fd);
+    }
+}
+
+#[test]
+fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the_stack_stopped() {
+    if !is_root() {
+        eprintln!("SKIPPED: creating a veth pair needs root");
+        return;
+    }
+    let veth = VethPair::new("ld");
+    // A lost frame is flagged after frame_timeout_us x (1 + frame_retries): 2 ms x 3 by
+    // default, six cycles, during which the plant's read waits. The bound of 3 cycles holds
+    // for a bus configured to give up on a frame within about two cycles: 700 us, two
+    // resends (2.1 ms). (300 us was too short for this machine: replies came later than that
+    // often enough to fault runs before the injection.)
+    let cfg = config_file(
+        "ecat-link-down",
+        "[hardware.ethercat]\nframe_timeout_us = 700\nframe_retries = 2\n",
+    );
+    let cfg_path = cfg.path_str();
+    let (j, before, after) = conclusive("ethercat link down", |_| {
+        let _ = delta_tests::ip(&["link", "set", &veth.slave, "up"]);
+        let drives = Drives::spawn(&veth.slave, &[]);
+        let inst = unique_instance("ecat-link-down");
+        let mut args = ethercat_args(&veth.master, &inst, "4");
+        args.extend(["--config", &cfg_path]);
+        let sup = Supervisor::spawn(&args);
+        let t0 = plant_t0_ns(sup.pid(), Duration::from_secs(10)).expect("the plant's --t0-ns");
+        // 1.5 s into the run (the enable is done by then).
+        let at = t0 + 1_500_000_000;
+        while monotonic_ns() < at {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let before = cycle_of(monotonic_ns(), t0);
+        set_down(&veth.slave);
+        let after = cycle_of(monotonic_ns(), t0);
+        let sut = sup.wait_result();
+        drop(drives);
+        assert!(stack_processes(&inst).is_empty(), "processes left");
+        let j = sut.summary().clone();
+        if let Some(why) = late_before(&j, before) {
+            let err = sut
+                .stderr
+                .lines()
+                .filter(|l| l.contains("ERROR"))
+                .collect::<Vec<_>>();
+            return Attempt::Preempted(format!("{why}; {err:?}"));
+        }
+        let j = assert_hardware_fault(&sut, &inst);
+        Attempt::Conclusive((j, before, after))
+    });
+    let f = first_fault(&j);
+    let detected = f["detected_cycle"].as_u64().expect("detected_cycle");
+    // The link went down between cycles `before` and `after` (the ioctl's two sides).
+    assert!(
+        detected <= after + 3,
+        "detected in cycle {detected}, more than 3 cycles after the link went down (cycle \
+         {before}..={after}): {j}"
+    );
+    report_fault("ethercat link down", &j);
+    println!(
+        "ETHERCAT LINK DOWN: link down in cycle {before}..={after}, latched for cycle {}, \
+         detected in cycle {detected}",
+        f["cycle"]
+    );
+    drop(veth);
+}
+
+/// A start-up refusal: non-zero exit, stderr naming `must_mention`, nothing moved, no process
+/// left. Start-up happens before the loop: the run is not realtime-sensitive, no retry.
+fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) {
+    if !is_root() {
+        eprintln!("SKIPPED: creating a veth pair needs root");
+        return;
+    }
+    let veth = VethPair::new(tag);
+    let drives = Drives::spawn(&veth.slave, emulator);
+    let inst = unique_instance(&format!("ecat-{tag}"));
+    let sut = run(&ethercat_args(&veth.master, &inst, "2"));
+    let seen = drives.finish();
+    assert_ne!(sut.code, 0, "{tag}: accepted: {}", sut.stdout);
+    for m in must_mention {
+        assert!(
+            sut.stderr.contains(m),
+            "{tag}: stderr does not name {m:?}: {}",
+            sut.stderr
+        );
+    }
+    seen.assert_nothing_moved();
+    assert!(stack_processes(&inst).is_empty(), "{tag}: processes left");
+    println!(
+        "ETHERCAT REFUSED {tag}: exit {}; {}",
+        sut.code,
+        sut.stderr
+            .lines()
+            .find(|l| l.contains(must_mention[0]))
+            .unwrap_or("")
+    );
+    drop(veth);
+}
+
+#[test]
+fn when_a_device_is_not_a_cia402_drive_expect_a_refusal_naming_its_device_type() {
+    refused_at_start(
+        "dt",
+        &["--device-type", "0x00020191"],
+        &["device type 0x00020191", "not profile 402"],
+    );
+}
+
+#[test]
+fn when_a_drive_keeps_another_pdo_layout_expect_a_refusal_naming_the_sizes() {
+    refused_at_start(
+        "pf",
+        &["--pdo", "fixed"],
+        &["maps 10 input and 5 output bytes, expected 12 and 5"],
+    );
+}
+
+#[test]
+fn when_a_drive_refuses_the_pdo_mapping_expect_a_refusal_naming_the_mapping() {
+    refused_at_start(
+        "pr",
+        &["--pdo", "refuse"],
+        &["refused the PDO mapping", "0x1c12"],
+    );
+}
+
+#[test]
+fn when_a_drive_refuses_op_expect_a_refusal_naming_its_state() {
+    refused_at_start(
+        "op",
+        &["--refuse-op"],
+        &["did not reach OP", "Safe-Operational", "0x001d"],
+    );
+}
