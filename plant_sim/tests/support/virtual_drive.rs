@@ -583,7 +583,13 @@ impl Bus {
         let total = usize::from(hdr & 0x07FF);
         let mut at = 16;
         let end = (16 + total).min(frame.len());
-        let mut lrw = false;
+        // SYNC0 comes just before the frame: the robot moves up to now under the torques
+        // applied since the last frame, and the drives latch their inputs at this instant;
+        // the outputs of this frame then apply from now on (a real drive in CST applies them
+        // at the next SYNC0, within microseconds here).
+        if self.robot.is_some() && frame_has_logical(frame, end_of(frame)) {
+            self.step_robot(now_ns, self.positions);
+        }
         while at + 12 <= end {
             let cmd = frame[at];
             let mut adp = u16::from_le_bytes([frame[at + 2], frame[at + 3]]);
@@ -691,7 +697,6 @@ impl Bus {
                         // holds when they were not taken).
                         if w || (!op && r && cmd == 12) {
                             s.drive_cycle(now_ns as f64 * 1e-9);
-                            lrw = true;
                         }
                         wkc += u16::from(r)
                             + 2 * u16::from(w && cmd == 12)
@@ -710,12 +715,31 @@ impl Bus {
                 break;
             }
         }
-        if lrw {
-            self.step_robot(now_ns, self.positions);
-        }
         self.frames += 1;
         true
     }
+}
+
+/// The end of the datagrams of an EtherCAT frame.
+fn end_of(frame: &[u8]) -> usize {
+    let hdr = u16::from_le_bytes([frame[14], frame[15]]);
+    (16 + usize::from(hdr & 0x07FF)).min(frame.len())
+}
+
+/// Whether the frame holds a logical datagram (LRD / LWR / LRW: the process data).
+fn frame_has_logical(frame: &[u8], end: usize) -> bool {
+    let mut at = 16;
+    while at + 12 <= end {
+        if matches!(frame[at], 10..=12) {
+            return true;
+        }
+        let lenf = u16::from_le_bytes([frame[at + 6], frame[at + 7]]);
+        at += 10 + usize::from(lenf & 0x07FF) + 2;
+        if lenf & 0x8000 == 0 {
+            break;
+        }
+    }
+    false
 }
 
 /// Read, write or read-write (`kind` 0, 1, 2) of a register range; the working counter's
