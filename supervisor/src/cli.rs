@@ -290,7 +290,7 @@ pub struct ModelArgs {
     pub json: bool,
 }
 
-/// `supervisor doctor [--json]`.
+/// `supervisor doctor [--json] [--ethercat IF]`.
 #[derive(Debug, Clone, Default, Args)]
 pub struct ArgsDoctor {
     /// Print the findings as JSON (`{"ready", "summary", "controller_core", "checks"}`).
@@ -306,6 +306,11 @@ pub struct ArgsDoctor {
     /// memory locking); replaces the configuration passed to [`run`].
     #[arg(long, value_name = "FILE")]
     pub config: Option<std::path::PathBuf>,
+    /// Check the EtherCAT bus's network interface too: a raw socket for EtherType 0x88A4,
+    /// the link (operstate, carrier), the NIC's interrupt coalescing. An interface that does
+    /// not exist exits 2.
+    #[arg(long, value_name = "IF")]
+    pub ethercat: Option<String>,
 }
 
 /// `supervisor study [--duration-s S] [--sweeps] [--out FILE]`.

@@ -56,3 +56,90 @@ fn when_ethercat_is_asked_in_lockstep_expect_exit_2_naming_the_clock() {
         "run.clock",
     );
 }
+
+/// `supervisor doctor --ethercat IF --json`: exit code and the EtherCAT findings by id.
+fn doctor_ethercat(interface: &str) -> (i32, Vec<serde_json::Value>) {
+    let sut = run(&["doctor", "--ethercat", interface, "--json"]);
+    let j = sut.summary();
+    let checks = j["checks"]
+        .as_array()
+        .expect("checks")
+        .iter()
+        .filter(|c| c["id"].as_str().is_some_and(|i| i.starts_with("ethercat-")))
+        .cloned()
+        .collect();
+    (sut.code, checks)
+}
+
+fn finding<'a>(checks: &'a [serde_json::Value], id: &str) -> &'a serde_json::Value {
+    checks
+        .iter()
+        .find(|c| c["id"] == id)
+        .unwrap_or_else(|| panic!("no {id} finding: {checks:?}"))
+}
+
+#[test]
+fn when_doctor_checks_a_nonexistent_ethercat_interface_expect_exit_2_naming_it() {
+    let sut = run(&["doctor", "--ethercat", "nosuchecat0"]);
+    assert_eq!(sut.code, 2, "{}", sut.stderr);
+    assert!(
+        sut.stderr.contains("\"nosuchecat0\"") && sut.stderr.contains("no such network interface"),
+        "{}",
+        sut.stderr
+    );
+    let sut = run(&["doctor", "--ethercat", "bad/name"]);
+    assert_eq!(sut.code, 2, "{}", sut.stderr);
+    assert!(sut.stderr.contains("bad/name"), "{}", sut.stderr);
+}
+
+#[test]
+fn when_doctor_checks_a_veth_down_then_up_expect_the_link_to_fail_then_pass() {
+    if !delta_tests::is_root() {
+        eprintln!("SKIPPED: creating a veth pair needs root");
+        return;
+    }
+    let veth = delta_tests::VethPair::new("dr");
+    // The drives' end down: the master's end has no carrier.
+    assert!(delta_tests::ip(&["link", "set", &veth.slave, "down"]));
+    let (code, checks) = doctor_ethercat(&veth.master);
+    let link = finding(&checks, "ethercat-link");
+    assert_eq!(link["status"], "fail", "{link}");
+    assert!(
+        link["found"]
+            .as_str()
+            .is_some_and(|f| f.contains("carrier no")),
+        "{link}"
+    );
+    assert!(
+        link["fix"]
+            .as_str()
+            .is_some_and(|f| f.contains(&format!("ip link set {} up", veth.master))),
+        "{link}"
+    );
+    assert_eq!(code, 1, "a failed check exits 1");
+    // Up again: the link passes; the raw socket opens (root); veth has no interrupt
+    // coalescing, a finding, not a failure.
+    assert!(delta_tests::ip(&["link", "set", &veth.slave, "up"]));
+    assert!(delta_tests::eventually(
+        std::time::Duration::from_secs(5),
+        || {
+            std::fs::read_to_string(format!("/sys/class/net/{}/operstate", veth.master))
+                .is_ok_and(|s| s.trim() == "up")
+        }
+    ));
+    let (_, checks) = doctor_ethercat(&veth.master);
+    assert_eq!(
+        finding(&checks, "ethercat-link")["status"],
+        "pass",
+        "{checks:?}"
+    );
+    assert_eq!(
+        finding(&checks, "ethercat-raw-socket")["status"],
+        "pass",
+        "{checks:?}"
+    );
+    let co = finding(&checks, "ethercat-coalescing");
+    assert_ne!(co["status"], "fail", "{co}");
+    println!("DOCTOR ETHERCAT on {}: {checks:?}", veth.master);
+    drop(veth);
+}

@@ -149,7 +149,11 @@ pub fn run(args: &ArgsDoctor, cfg: &StackConfig) -> CommandResult {
     if args.controller_core.is_some() {
         targets.controller_core = args.controller_core;
     }
-    let found = checks_for(&targets);
+    let mut found = checks_for(&targets);
+    if let Some(interface) = &args.ethercat {
+        check_ethercat_interface(interface).map_err(CommandError::bad_input)?;
+        found.extend(ethercat_checks(interface));
+    }
     let summary = Summary::of(&found);
     let ready = summary.fail == 0 && (!args.strict || summary.warn == 0);
     if args.json {
@@ -1207,9 +1211,416 @@ pub fn eval_clocksource(current: Option<&str>, available: Option<&str>) -> Check
     }
 }
 
+// ---------------------------------------------------------------------------------------
+// The EtherCAT interface (`--ethercat IF`)
+// ---------------------------------------------------------------------------------------
+
+/// `--ethercat IF`: a valid interface name of an interface that exists, or why not (exit 2).
+pub fn check_ethercat_interface(interface: &str) -> Result<(), String> {
+    delta_core::config::check_interface_name(interface)
+        .map_err(|e| format!("--ethercat {interface:?}: {e}"))?;
+    if std::path::Path::new("/sys/class/net")
+        .join(interface)
+        .exists()
+    {
+        Ok(())
+    } else {
+        Err(format!(
+            "--ethercat {interface:?}: no such network interface (see `ip link`)"
+        ))
+    }
+}
+
+/// The checks of the EtherCAT bus's interface (it exists: [`check_ethercat_interface`]).
+pub fn ethercat_checks(interface: &str) -> Vec<Check> {
+    let net = format!("/sys/class/net/{interface}");
+    vec![
+        eval_ethercat_raw_socket(interface, open_ethercat_socket(interface)),
+        eval_ethercat_link(
+            interface,
+            read(&format!("{net}/operstate")).ok().as_deref(),
+            // Reading `carrier` of an interface that is down fails (EINVAL): no carrier.
+            read(&format!("{net}/carrier")).ok().as_deref(),
+        ),
+        eval_ethercat_coalescing(interface, gather_coalescing(interface)),
+    ]
+}
+
+/// EtherCAT's EtherType.
+const ETHERTYPE_ETHERCAT: u16 = 0x88A4;
+
+/// Whether a raw `AF_PACKET` socket for EtherCAT frames opens and binds to the interface.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RawSocketAccess {
+    /// Opened and bound (closed again at once).
+    Open,
+    /// `EPERM` / `EACCES`: neither root nor CAP_NET_RAW.
+    Denied,
+    /// Another errno (of `socket`, `if_nametoindex` or `bind`).
+    Other(i32),
+}
+
+fn open_ethercat_socket(interface: &str) -> RawSocketAccess {
+    let errno = || std::io::Error::last_os_error().raw_os_error().unwrap_or(0);
+    let classify = |e: i32| {
+        if e == libc::EPERM || e == libc::EACCES {
+            RawSocketAccess::Denied
+        } else {
+            RawSocketAccess::Other(e)
+        }
+    };
+    let Ok(name) = std::ffi::CString::new(interface) else {
+        return RawSocketAccess::Other(libc::EINVAL);
+    };
+    // SAFETY: plain syscalls on a descriptor of our own (closed on every path) and local
+    // structures of the right size.
+    unsafe {
+        let fd = libc::socket(
+            libc::AF_PACKET,
+            libc::SOCK_RAW,
+            i32::from(ETHERTYPE_ETHERCAT.to_be()),
+        );
+        if fd < 0 {
+            return classify(errno());
+        }
+        let ifindex = libc::if_nametoindex(name.as_ptr());
+        let result = if ifindex == 0 {
+            classify(errno())
+        } else {
+            let mut sll: libc::sockaddr_ll = std::mem::zeroed();
+            sll.sll_family = libc::AF_PACKET as u16;
+            sll.sll_protocol = ETHERTYPE_ETHERCAT.to_be();
+            sll.sll_ifindex = ifindex as i32;
+            if libc::bind(
+                fd,
+                &sll as *const libc::sockaddr_ll as *const libc::sockaddr,
+                std::mem::size_of::<libc::sockaddr_ll>() as u32,
+            ) < 0
+            {
+                classify(errno())
+            } else {
+                RawSocketAccess::Open
+            }
+        };
+        libc::close(fd);
+        result
+    }
+}
+
+/// What `ETHTOOL_GCOALESCE` answered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Coalescing {
+    /// The driver's settings.
+    Settings {
+        /// `rx-usecs`: how long the NIC delays a receive interrupt.
+        rx_usecs: u32,
+        /// `rx-frames`: how many frames it waits for.
+        rx_frames: u32,
+        /// `adaptive-rx`: the driver tunes `rx-usecs` itself.
+        adaptive_rx: bool,
+    },
+    /// `EOPNOTSUPP`: the driver has no interrupt coalescing (veth, other virtual NICs).
+    NotSupported,
+    /// Another errno.
+    Other(i32),
+}
+
+/// `ETHTOOL_GCOALESCE` (linux/ethtool.h).
+const ETHTOOL_GCOALESCE: u32 = 0x0000_000e;
+/// `SIOCETHTOOL` (linux/sockios.h).
+const SIOCETHTOOL: libc::c_ulong = 0x8946;
+
+/// The interrupt coalescing of `interface`, through the SIOCETHTOOL ioctl.
+fn gather_coalescing(interface: &str) -> Coalescing {
+    // struct ethtool_coalesce: cmd then 22 more u32 (rx_coalesce_usecs,
+    // rx_max_coalesced_frames, ..., use_adaptive_rx_coalesce at index 10, ...).
+    let mut ec = [0u32; 23];
+    ec[0] = ETHTOOL_GCOALESCE;
+    // SAFETY: a socket of our own (closed below) and an ifreq whose data pointer points to
+    // `ec`, a buffer of the size of struct ethtool_coalesce that outlives the call.
+    unsafe {
+        let fd = libc::socket(libc::AF_INET, libc::SOCK_DGRAM, 0);
+        if fd < 0 {
+            return Coalescing::Other(std::io::Error::last_os_error().raw_os_error().unwrap_or(0));
+        }
+        let mut req: libc::ifreq = std::mem::zeroed();
+        for (d, s) in req.ifr_name.iter_mut().zip(interface.bytes().take(15)) {
+            *d = s as libc::c_char;
+        }
+        req.ifr_ifru.ifru_data = ec.as_mut_ptr().cast();
+        let rc = libc::ioctl(fd, SIOCETHTOOL as _, &mut req);
+        let e = std::io::Error::last_os_error().raw_os_error().unwrap_or(0);
+        libc::close(fd);
+        if rc < 0 {
+            return if e == libc::EOPNOTSUPP {
+                Coalescing::NotSupported
+            } else {
+                Coalescing::Other(e)
+            };
+        }
+    }
+    Coalescing::Settings {
+        rx_usecs: ec[1],
+        rx_frames: ec[2],
+        adaptive_rx: ec[10] != 0,
+    }
+}
+
+/// The raw socket the EtherCAT master needs (root or CAP_NET_RAW).
+pub fn eval_ethercat_raw_socket(interface: &str, access: RawSocketAccess) -> Check {
+    let id = "ethercat-raw-socket";
+    match access {
+        RawSocketAccess::Open => Check::new(
+            id,
+            Status::Pass,
+            format!("a raw socket for EtherType 0x88A4 opens on {interface}"),
+            "the EtherCAT master can send and receive its frames",
+        ),
+        RawSocketAccess::Denied => Check::new(
+            id,
+            Status::Fail,
+            format!("a raw socket on {interface}: permission denied"),
+            "`supervisor run --plant ethercat` cannot open the bus",
+        )
+        .with_fix(
+            "run as root, or give the binaries the capability: setcap cap_net_raw+ep \
+             target/release/plant_sim target/release/supervisor",
+        ),
+        RawSocketAccess::Other(e) => Check::new(
+            id,
+            Status::Fail,
+            format!(
+                "a raw socket on {interface}: {}",
+                std::io::Error::from_raw_os_error(e)
+            ),
+            "`supervisor run --plant ethercat` cannot open the bus",
+        ),
+    }
+}
+
+/// The link: `operstate` up and a carrier.
+pub fn eval_ethercat_link(
+    interface: &str,
+    operstate: Option<&str>,
+    carrier: Option<&str>,
+) -> Check {
+    let id = "ethercat-link";
+    let state = operstate.unwrap_or("unreadable").trim();
+    let has_carrier = carrier.map(str::trim) == Some("1");
+    let found = format!(
+        "{interface}: operstate {state}, carrier {}",
+        if has_carrier { "yes" } else { "no" }
+    );
+    match (state, has_carrier) {
+        ("up", true) => Check::new(id, Status::Pass, found, "the link is up"),
+        // Some drivers report no operational state; the carrier says the cable is there.
+        ("unknown", true) => Check::new(
+            id,
+            Status::Warn,
+            found,
+            "the driver reports no operational state; the carrier is there",
+        ),
+        (_, _) => Check::new(
+            id,
+            Status::Fail,
+            found,
+            "the link is down: no frame reaches the drives",
+        )
+        .with_fix(format!(
+            "ip link set {interface} up; check the cable to the first drive and that it is \
+             powered"
+        )),
+    }
+}
+
+/// Interrupt coalescing delays every reply frame by up to `rx-usecs`.
+pub fn eval_ethercat_coalescing(interface: &str, c: Coalescing) -> Check {
+    let id = "ethercat-coalescing";
+    match c {
+        Coalescing::Settings {
+            rx_usecs,
+            rx_frames,
+            adaptive_rx,
+        } => {
+            let found = format!(
+                "{interface}: rx-usecs {rx_usecs}, rx-frames {rx_frames}, adaptive-rx {}",
+                if adaptive_rx { "on" } else { "off" }
+            );
+            if adaptive_rx {
+                Check::new(
+                    id,
+                    Status::Warn,
+                    found,
+                    "the driver tunes the receive interrupt delay itself: replies come late by \
+                     a varying amount",
+                )
+                .with_fix(format!("ethtool -C {interface} adaptive-rx off rx-usecs 0"))
+            } else if rx_usecs > 0 {
+                Check::new(
+                    id,
+                    Status::Warn,
+                    found,
+                    format!(
+                        "the NIC delays the receive interrupt by up to {rx_usecs} us: every \
+                         reply frame comes that much later"
+                    ),
+                )
+                .with_fix(format!("ethtool -C {interface} rx-usecs 0"))
+            } else {
+                Check::new(id, Status::Pass, found, "a reply frame interrupts at once")
+            }
+        }
+        Coalescing::NotSupported => Check::new(
+            id,
+            Status::Pass,
+            format!("{interface}: interrupt coalescing not supported by the driver"),
+            "nothing to tune: the driver has no interrupt coalescing (veth and other virtual \
+             NICs)",
+        ),
+        Coalescing::Other(e) => Check::new(
+            id,
+            Status::Warn,
+            format!(
+                "{interface}: ETHTOOL_GCOALESCE failed: {}",
+                std::io::Error::from_raw_os_error(e)
+            ),
+            "cannot tell whether the NIC delays its receive interrupts",
+        )
+        .with_fix(format!(
+            "ethtool -c {interface}; set rx-usecs 0 if it is not"
+        )),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn when_the_ethercat_raw_socket_opens_expect_pass_and_denied_expect_fail_with_the_fix() {
+        let ok = eval_ethercat_raw_socket("eth1", RawSocketAccess::Open);
+        assert_eq!(ok.status, Status::Pass);
+        assert!(ok.found.contains("eth1") && ok.found.contains("0x88A4"));
+        let denied = eval_ethercat_raw_socket("eth1", RawSocketAccess::Denied);
+        assert_eq!(denied.status, Status::Fail);
+        assert!(
+            denied
+                .fix
+                .as_deref()
+                .is_some_and(|f| f.contains("cap_net_raw"))
+        );
+        let other = eval_ethercat_raw_socket("eth1", RawSocketAccess::Other(libc::ENODEV));
+        assert_eq!(other.status, Status::Fail);
+        assert!(other.found.contains("No such device"), "{}", other.found);
+    }
+
+    #[test]
+    fn when_the_ethercat_link_is_up_with_carrier_expect_pass_else_fail_naming_the_state() {
+        assert_eq!(
+            eval_ethercat_link("eth1", Some("up\n"), Some("1\n")).status,
+            Status::Pass
+        );
+        let down = eval_ethercat_link("eth1", Some("down"), None);
+        assert_eq!(down.status, Status::Fail);
+        assert_eq!(down.found, "eth1: operstate down, carrier no");
+        assert!(
+            down.fix
+                .as_deref()
+                .is_some_and(|f| f.contains("ip link set eth1 up"))
+        );
+        // A veth whose peer is down: lowerlayerdown, no carrier.
+        let peer_down = eval_ethercat_link("eth1", Some("lowerlayerdown"), Some("0"));
+        assert_eq!(peer_down.status, Status::Fail);
+        assert!(peer_down.found.contains("lowerlayerdown"));
+        // Up but no carrier (no cable) is down too.
+        assert_eq!(
+            eval_ethercat_link("eth1", Some("up"), Some("0")).status,
+            Status::Fail
+        );
+        assert_eq!(
+            eval_ethercat_link("eth1", Some("unknown"), Some("1")).status,
+            Status::Warn
+        );
+        assert_eq!(eval_ethercat_link("eth1", None, None).status, Status::Fail);
+    }
+
+    #[test]
+    fn when_rx_usecs_is_above_zero_expect_warn_with_the_ethtool_fix() {
+        let c = eval_ethercat_coalescing(
+            "eth1",
+            Coalescing::Settings {
+                rx_usecs: 3,
+                rx_frames: 0,
+                adaptive_rx: false,
+            },
+        );
+        assert_eq!(c.status, Status::Warn);
+        assert_eq!(c.fix.as_deref(), Some("ethtool -C eth1 rx-usecs 0"));
+        assert!(c.reason.contains("3 us"));
+        let zero = eval_ethercat_coalescing(
+            "eth1",
+            Coalescing::Settings {
+                rx_usecs: 0,
+                rx_frames: 1,
+                adaptive_rx: false,
+            },
+        );
+        assert_eq!(zero.status, Status::Pass);
+        let adaptive = eval_ethercat_coalescing(
+            "eth1",
+            Coalescing::Settings {
+                rx_usecs: 0,
+                rx_frames: 0,
+                adaptive_rx: true,
+            },
+        );
+        assert_eq!(adaptive.status, Status::Warn);
+        assert!(
+            adaptive
+                .fix
+                .as_deref()
+                .is_some_and(|f| f.contains("adaptive-rx off"))
+        );
+    }
+
+    #[test]
+    fn when_coalescing_is_not_supported_expect_a_finding_not_a_failure() {
+        let c = eval_ethercat_coalescing("veth0", Coalescing::NotSupported);
+        assert_eq!(c.status, Status::Pass);
+        assert!(c.found.contains("not supported"), "{}", c.found);
+        let other = eval_ethercat_coalescing("veth0", Coalescing::Other(libc::EPERM));
+        assert_eq!(other.status, Status::Warn);
+    }
+
+    #[test]
+    fn when_the_ethercat_interface_does_not_exist_or_is_invalid_expect_the_reason() {
+        let e = check_ethercat_interface("nosuchecat0").unwrap_err();
+        assert!(e.contains("no such network interface"), "{e}");
+        let e = check_ethercat_interface("a/b").unwrap_err();
+        assert!(e.contains("\"a/b\""), "{e}");
+        check_ethercat_interface("lo").unwrap();
+    }
+
+    #[test]
+    fn when_loopback_is_checked_expect_three_ethercat_findings() {
+        // Gathering on a real interface: whatever the machine gives, three findings, none
+        // a panic (loopback has no coalescing, its operstate is "unknown").
+        let found = ethercat_checks("lo");
+        let ids: Vec<&str> = found.iter().map(|c| c.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            [
+                "ethercat-raw-socket",
+                "ethercat-link",
+                "ethercat-coalescing"
+            ]
+        );
+        assert!(
+            found[1].found.starts_with("lo: operstate"),
+            "{}",
+            found[1].found
+        );
+    }
 
     #[test]
     fn when_cpu_list_has_ranges_and_singles_expect_sorted_cpus() {
