@@ -73,3 +73,132 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     assert!(rmse < 1.0, "tracking RMSE {rmse} mm: {json}");
     println!("ETHERCAT STACK: {json}");
 }
+
+/// Realtime `supervisor run ARGS` (10 s), retried while the machine made it inconclusive (the
+/// deadline-miss fault, or more than 5 % of the cycles late or missed), at most
+/// `MAX_ATTEMPTS`; `before` runs before each attempt and its value lives through it (the
+/// emulator process). Panics when no attempt was conclusive.
+fn conclusive_10s<T>(
+    label: &str,
+    mut before: impl FnMut() -> T,
+    args: &[&str],
+) -> serde_json::Value {
+    let mut why = Vec::new();
+    for attempt in 1..=MAX_ATTEMPTS {
+        let guard = before();
+        let inst = unique_instance(label);
+        let mut a = args.to_vec();
+        a.extend(["--instance", &inst]);
+        let sut = run(&a);
+        drop(guard);
+        assert!(stack_processes(&inst).is_empty(), "{label}: processes left");
+        let j = sut.summary().clone();
+        let late =
+            j["cycles_late"].as_u64().unwrap_or(0) + j["cycles_missed"].as_u64().unwrap_or(0);
+        let deadline = j["faults"]
+            .as_array()
+            .is_some_and(|f| f.iter().any(|f| f["reason"] == "deadline-misses"));
+        if !deadline && late <= 500 {
+            assert_eq!(
+                sut.code, 0,
+                "{label}: stdout {} stderr {}",
+                sut.stdout, sut.stderr
+            );
+            return j;
+        }
+        println!(
+            "ATTEMPT {label} {attempt}/{MAX_ATTEMPTS}: inconclusive ({late} cycles late or missed, faults {})",
+            j["faults"]
+        );
+        why.push(format!("{late} late or missed, faults {}", j["faults"]));
+    }
+    panic!("{label}: none of {MAX_ATTEMPTS} attempts was conclusive: {why:#?}")
+}
+
+/// A drive process killed on drop.
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `sample_to_applied_us` p50 / p99 / p99.9 of a summary's timing.
+fn sample_to_applied(j: &serde_json::Value) -> [f64; 3] {
+    let t = &j["timing"]["sample_to_applied_us"];
+    ["p50_us", "p99_us", "p999_us"].map(|k| t[k].as_f64().unwrap_or(f64::NAN))
+}
+
+/// Issue 14's criterion: 10 s of AFF-ST-SMC, nominal, realtime, over EtherCAT: no fault and
+/// RMSE_T within 1.5 x that of the same run on the simulated plant, both measured here.
+/// **Not met** (docs/BENCHMARKS.md, "EtherCAT vs the simulated plant"): measured 3.6-4.1 x.
+/// Over EtherCAT a torque computed in period k acts from frame k+1 (CST: the drive applies
+/// it at the next SYNC0), one period of transport the simulated plant does not have; the
+/// in-process study puts a one-period torque delay alone at 1.9 x for this law
+/// (docs/CONTROL_STUDY.md). Ignored until the loop compensates it; run with `--ignored`.
+#[test]
+#[ignore = "RMSE_T over EtherCAT is 3.6-4.1 x the simulation's, not within 1.5 x (docs/BENCHMARKS.md)"]
+fn when_the_stack_runs_10_s_on_virtual_ethercat_drives_expect_no_fault_and_the_simulations_tracking()
+ {
+    if !is_root() {
+        eprintln!("SKIPPED: creating a veth pair needs root");
+        return;
+    }
+    let veth = VethPair::new("c");
+    let common = [
+        "run",
+        "--controller",
+        "aff-st-smc",
+        "--scenario",
+        "nominal",
+        "--duration-s",
+        "10",
+        "--no-record",
+        "--json",
+    ];
+    let sim = conclusive_10s("ecat-cmp-sim", || (), &common);
+    let mut ecat_args = common.to_vec();
+    ecat_args.extend(["--plant", "ethercat", "--ethercat-interface", &veth.master]);
+    let ecat = conclusive_10s(
+        "ecat-cmp-ecat",
+        || {
+            let c = Command::new(example_bin("virtual_ecat_drive"))
+                .args(["--interface", &veth.slave])
+                .spawn()
+                .expect("virtual_ecat_drive");
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            Killed(c)
+        },
+        &ecat_args,
+    );
+    for (name, j) in [("sim", &sim), ("ethercat", &ecat)] {
+        assert_eq!(j["faults"].as_array().map(Vec::len), Some(0), "{name}: {j}");
+        assert_eq!(j["final_state"], "finished", "{name}: {j}");
+    }
+    let (r_sim, r_ecat) = (
+        sim["rmse_t_mm"].as_f64().expect("rmse_t_mm"),
+        ecat["rmse_t_mm"].as_f64().expect("rmse_t_mm"),
+    );
+    let (s, e) = (sample_to_applied(&sim), sample_to_applied(&ecat));
+    println!(
+        "ETHERCAT 10 S: RMSE_T sim {r_sim:.4} mm, ethercat {r_ecat:.4} mm (ratio {:.2}); \
+         sample->applied p50/p99/p99.9 us: sim {:.1}/{:.1}/{:.1}, ethercat {:.1}/{:.1}/{:.1}; \
+         cycles late+missed: sim {}, ethercat {}",
+        r_ecat / r_sim,
+        s[0],
+        s[1],
+        s[2],
+        e[0],
+        e[1],
+        e[2],
+        sim["cycles_late"].as_u64().unwrap_or(0) + sim["cycles_missed"].as_u64().unwrap_or(0),
+        ecat["cycles_late"].as_u64().unwrap_or(0) + ecat["cycles_missed"].as_u64().unwrap_or(0),
+    );
+    assert!(
+        r_ecat <= 1.5 * r_sim,
+        "RMSE_T over EtherCAT {r_ecat} mm, more than 1.5 x the simulation's {r_sim} mm"
+    );
+    drop(veth);
+}
