@@ -171,7 +171,8 @@ pub enum EthercatError {
     NotOp {
         /// The drive.
         position: u16,
-        /// The limit (`hardware.ethercat.enable_timeout_ms`).
+        /// How long it was waited for (`hardware.ethercat.enable_timeout_ms`, or less when
+        /// the start was stopped).
         timeout_ms: u64,
         /// Its EtherCAT state.
         state: String,
@@ -631,7 +632,7 @@ impl EthercatHardware {
 
     /// The error of the first drive that is not in OP, with its state and AL status code
     /// (read now; start-up only).
-    fn not_op_error(&self) -> Option<EthercatError> {
+    fn not_op_error(&self, waited: Duration) -> Option<EthercatError> {
         let md = self.md();
         let (i, axis) = self
             .axes
@@ -651,7 +652,7 @@ impl EthercatHardware {
         Some(EthercatError::NotOp {
             // The group holds every drive of the bus, in bus order.
             position: axis.index as u16,
-            timeout_ms: self.enable_timeout.as_millis() as u64,
+            timeout_ms: waited.as_millis() as u64,
             state: self.al_states[i].to_string(),
             al_status,
         })
@@ -694,12 +695,15 @@ impl Hardware for EthercatHardware {
             if self.states.iter().all(|s| *s == State::OperationEnabled) {
                 break;
             }
-            if start.elapsed() > self.enable_timeout {
-                if let Some(err) = self.not_op_error() {
+            // A stop (SIGTERM: the supervisor gave up on the start) ends the wait too, with
+            // the same diagnosis, so the reason reaches the log before the process goes.
+            let stopped = delta_ipc::stop::stop_requested();
+            if stopped || start.elapsed() > self.enable_timeout {
+                if let Some(err) = self.not_op_error(start.elapsed()) {
                     return Err(err);
                 }
                 return Err(EthercatError::EnableTimeout {
-                    timeout_ms: self.enable_timeout.as_millis() as u64,
+                    timeout_ms: start.elapsed().as_millis() as u64,
                     states: self.states,
                 });
             }
