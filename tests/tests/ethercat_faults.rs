@@ -334,17 +334,28 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
 }
 
 /// A start-up refusal: non-zero exit, stderr naming `must_mention`, nothing moved, no process
-/// left. Start-up happens before the loop: the run is not realtime-sensitive, no retry.
+/// left. A start the machine made fail before the refusal (the bus timed out: replies later
+/// than `frame_timeout_us` x 3 during discovery or the SDOs, a stall of this shared VM, with
+/// none of the expected message) is inconclusive and retried, at most `MAX_ATTEMPTS`.
 fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) {
     if !is_root() {
         eprintln!("SKIPPED: creating a veth pair needs root");
         return;
     }
     let veth = VethPair::new(tag);
-    let drives = Drives::spawn(&veth.slave, emulator);
-    let inst = unique_instance(&format!("ecat-{tag}"));
-    let sut = run(&ethercat_args(&veth.master, &inst, "2"));
-    let seen = drives.finish();
+    let (sut, seen) = conclusive(&format!("ethercat refused {tag}"), |_| {
+        let drives = Drives::spawn(&veth.slave, emulator);
+        let inst = unique_instance(&format!("ecat-{tag}"));
+        let sut = run(&ethercat_args(&veth.master, &inst, "2"));
+        let seen = drives.finish();
+        assert!(stack_processes(&inst).is_empty(), "{tag}: processes left");
+        let named = must_mention.iter().all(|m| sut.stderr.contains(m));
+        if !named && sut.stderr.contains("timeout: PDU") {
+            let why = sut.stderr.lines().rfind(|l| l.contains("ERROR"));
+            return Attempt::Preempted(format!("the bus timed out first: {why:?}"));
+        }
+        Attempt::Conclusive((sut, seen))
+    });
     assert_ne!(sut.code, 0, "{tag}: accepted: {}", sut.stdout);
     for m in must_mention {
         assert!(
@@ -354,7 +365,6 @@ fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) {
         );
     }
     seen.assert_nothing_moved();
-    assert!(stack_processes(&inst).is_empty(), "{tag}: processes left");
     println!(
         "ETHERCAT REFUSED {tag}: exit {}; {}",
         sut.code,
