@@ -7,6 +7,8 @@
 //! - [`realtime`]: the realtime loop (samples at T0 + k period, applies gated torques as they
 //!   arrive, zero-order hold with the real transport delay, watchdog, skip-ahead).
 //! - [`lockstep`]: publishes sample k, waits for gated torque k, steps exactly one period.
+//! - [`virtual_drive`]: test equipment, three emulated EtherCAT CiA 402 drives moving the
+//!   simulated robot (`plant_sim virtual-drive --interface IF`).
 //!
 //! The plant trusts only the gate (issue 13; [`cycle::Cycle::receive`]):
 //! - a torque that does not come from the gate's publisher (iceoryx2's origin of the sample,
@@ -27,6 +29,7 @@ pub mod fault;
 pub mod hardware;
 pub mod lockstep;
 pub mod realtime;
+pub mod virtual_drive;
 
 pub use hardware::{Hardware, Limits, Reading, SimHardware, Status};
 

@@ -36,7 +36,7 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 pub const STACK_BINARIES: [&str; 4] = ["supervisor", "controller", "plant_sim", "recorder"];
 
 /// The examples the tests spawn (of the packages in [`STACK_BINARIES`]).
-pub const STACK_EXAMPLES: [&str; 2] = ["external_plant", "virtual_ecat_drive"];
+pub const STACK_EXAMPLES: [&str; 1] = ["external_plant"];
 
 /// Torque limit of the gate and the actuators (`safety.torque_limit_nm` default), N m.
 pub const LIMIT_NM: f64 = 23.0;

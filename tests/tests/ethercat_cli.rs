@@ -1,5 +1,6 @@
 //! `supervisor run --plant ethercat`: the refusals before anything starts (exit 2, a message
-//! naming what is wrong, nothing left running). Needs no bus.
+//! naming what is wrong, nothing left running), and those of `plant_sim virtual-drive`. Needs
+//! no bus.
 
 use delta_tests::{run, stack_processes, unique_instance};
 
@@ -142,4 +143,41 @@ fn when_doctor_checks_a_veth_down_then_up_expect_the_link_to_fail_then_pass() {
     assert_ne!(co["status"], "fail", "{co}");
     println!("DOCTOR ETHERCAT on {}: {checks:?}", veth.master);
     drop(veth);
+}
+
+#[test]
+fn when_the_virtual_drive_gets_bad_arguments_expect_exit_2_naming_them() {
+    for (args, must_mention) in [
+        (&[][..], "--interface IF is required"),
+        (&["--interface", "x", "--axes", "2"][..], "3 axes only"),
+        (
+            &["--interface", "x", "--pdo", "nope"][..],
+            "one of configurable, fixed, refuse",
+        ),
+        (
+            &["--interface", "x", "--device-type", "zz"][..],
+            "not a hex u32",
+        ),
+        (&["--interface", "x", "--bogus"][..], "unknown argument"),
+    ] {
+        let out = std::process::Command::new(delta_tests::bin("plant_sim"))
+            .arg("virtual-drive")
+            .args(args)
+            .output()
+            .expect("plant_sim virtual-drive");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(must_mention), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn when_the_virtual_drive_gets_a_missing_interface_expect_exit_1_naming_it() {
+    let out = std::process::Command::new(delta_tests::bin("plant_sim"))
+        .args(["virtual-drive", "--interface", "nosuchecat0"])
+        .output()
+        .expect("plant_sim virtual-drive");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("nosuchecat0"), "{stderr}");
 }

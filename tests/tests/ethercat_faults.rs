@@ -1,5 +1,5 @@
 //! The EtherCAT faults through the whole stack: `supervisor run --plant ethercat` against the
-//! `virtual_ecat_drive` example (three emulated CiA 402 drives) on a veth pair of each test's
+//! `plant_sim virtual-drive` (three emulated CiA 402 drives) on a veth pair of each test's
 //! own (as root; removed on drop). Mid-run: a drive's fault bit, the link going down. At
 //! start: a device of another profile, another PDO layout (fixed, or the mapping refused),
 //! an ESC that refuses OP. Without root every test says so and passes vacuously.
@@ -18,7 +18,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
 
 use delta_tests::{
-    Attempt, RunResult, Supervisor, VethPair, conclusive, config_file, delay_cycles, example_bin,
+    Attempt, RunResult, Supervisor, VethPair, bin, conclusive, config_file, delay_cycles,
     first_fault, is_root, monotonic_ns, plant_t0_ns, preempted_before, report_fault, run,
     send_signal, stack_processes, unique_instance,
 };
@@ -34,13 +34,13 @@ struct Drives(Option<Child>);
 
 impl Drives {
     fn spawn(interface: &str, extra: &[&str]) -> Self {
-        let child = Command::new(example_bin("virtual_ecat_drive"))
-            .args(["--interface", interface])
+        let child = Command::new(bin("plant_sim"))
+            .args(["virtual-drive", "--interface", interface])
             .args(extra)
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
-            .expect("virtual_ecat_drive");
+            .expect("plant_sim virtual-drive");
         // Its socket is bound before discovery starts.
         std::thread::sleep(Duration::from_millis(200));
         Self(Some(child))
@@ -50,7 +50,7 @@ impl Drives {
     fn finish(mut self) -> Seen {
         let c = self.0.take().expect("child");
         send_signal(c.id(), libc::SIGTERM);
-        let out: Output = c.wait_with_output().expect("wait virtual_ecat_drive");
+        let out: Output = c.wait_with_output().expect("wait plant_sim virtual-drive");
         Seen::parse(&String::from_utf8_lossy(&out.stderr))
     }
 }

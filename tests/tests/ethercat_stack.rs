@@ -1,14 +1,12 @@
 //! The whole stack on EtherCAT without hardware: `supervisor run --plant ethercat` (the
 //! supervisor, the controller, the gate, and plant_sim's EtherCAT driver) against the
-//! `virtual_ecat_drive` example (three emulated CiA 402 drives moving the simulated robot)
+//! `plant_sim virtual-drive` (three emulated CiA 402 drives moving the simulated robot)
 //! on a veth pair this test creates (as root, uniquely named) and removes. Without root the
 //! test says so and passes vacuously.
 
 use std::process::Command;
 
-use delta_tests::{
-    MAX_ATTEMPTS, VethPair, example_bin, is_root, run, stack_processes, unique_instance,
-};
+use delta_tests::{MAX_ATTEMPTS, VethPair, bin, is_root, run, stack_processes, unique_instance};
 
 #[test]
 fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
@@ -22,10 +20,10 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     // (docs/PLATFORM.md): such a run is inconclusive and retried, at most MAX_ATTEMPTS.
     let mut last = None;
     for attempt in 1..=MAX_ATTEMPTS {
-        let mut drives = Command::new(example_bin("virtual_ecat_drive"))
-            .args(["--interface", &slave])
+        let mut drives = Command::new(bin("plant_sim"))
+            .args(["virtual-drive", "--interface", &slave])
             .spawn()
-            .expect("virtual_ecat_drive");
+            .expect("plant_sim virtual-drive");
         std::thread::sleep(std::time::Duration::from_millis(200));
         let inst = unique_instance("ecat-stack");
         let sut = run(&[
@@ -164,10 +162,10 @@ fn when_the_stack_runs_10_s_on_virtual_ethercat_drives_expect_no_fault_and_the_s
     let ecat = conclusive_10s(
         "ecat-cmp-ecat",
         || {
-            let c = Command::new(example_bin("virtual_ecat_drive"))
-                .args(["--interface", &veth.slave])
+            let c = Command::new(bin("plant_sim"))
+                .args(["virtual-drive", "--interface", &veth.slave])
                 .spawn()
-                .expect("virtual_ecat_drive");
+                .expect("plant_sim virtual-drive");
             std::thread::sleep(std::time::Duration::from_millis(200));
             Killed(c)
         },

@@ -1,2 +1,2 @@
 //! Test-only helpers.
-pub mod virtual_drive;
+pub use plant_sim::virtual_drive;

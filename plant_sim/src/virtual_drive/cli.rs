@@ -1,6 +1,6 @@
-//! `virtual_ecat_drive --interface IF [--config FILE] [--drive-fault-after-ms N]
-//! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]`: test-only. Three
-//! virtual CiA 402 drives on EtherCAT (the emulator of `tests/support/virtual_drive.rs`)
+//! `plant_sim virtual-drive --interface IF [--axes 3] [--config FILE] [--drive-fault-after-ms N]
+//! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]`: test equipment.
+//! Three virtual CiA 402 drives on EtherCAT (the emulator of [`super`])
 //! answering the frames on `IF` (one end of a veth pair), moving the simulated Delta robot of
 //! the configuration. Runs until SIGTERM or SIGINT, then prints what each drive saw. Used by
 //! `tests/tests/ethercat_stack.rs` and `ethercat_faults.rs` to run `supervisor run --plant
@@ -19,14 +19,13 @@
 //! On exit, per drive (stderr): `drive P: last controlword 0xCCCC, enable operation seen
 //! B, max |target torque| N per mille, state S, controlwords [..]`.
 
-#[path = "../tests/support/virtual_drive.rs"]
-mod virtual_drive;
-
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::time::Duration;
 
 use delta_core::config::StackConfig;
+
+use crate::virtual_drive;
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
@@ -34,18 +33,22 @@ extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::Relaxed);
 }
 
-fn main() -> ExitCode {
-    match run() {
+/// Runs the emulator with `args` (the arguments after `virtual-drive`) until SIGTERM or
+/// SIGINT. Exit codes: 0 done, 1 the socket could not be opened, 2 bad arguments.
+pub fn main_with_args(args: &[String]) -> ExitCode {
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err((code, msg)) => {
-            eprintln!("virtual_ecat_drive: {msg}");
+            eprintln!("{PREFIX}: {msg}");
             ExitCode::from(code)
         }
     }
 }
 
-fn run() -> Result<(), (u8, String)> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+/// The prefix of every line it prints.
+const PREFIX: &str = "plant_sim virtual-drive";
+
+fn run(args: &[String]) -> Result<(), (u8, String)> {
     let mut interface = None;
     let mut config = None;
     let mut fault_after = None;
@@ -91,6 +94,15 @@ fn run() -> Result<(), (u8, String)> {
                 }
             }
             "--refuse-op" => refuse_op = true,
+            "--axes" => {
+                let v = value()?;
+                if v != "3" {
+                    return Err((
+                        2,
+                        format!("--axes {v:?}: the emulator has the Delta robot's 3 axes only"),
+                    ));
+                }
+            }
             other => return Err((2, format!("unknown argument {other:?}"))),
         }
     }
@@ -108,7 +120,7 @@ fn run() -> Result<(), (u8, String)> {
     let param = libc::sched_param { sched_priority: 90 };
     // SAFETY: plain syscall on this thread with a valid parameter.
     if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-        eprintln!("virtual_ecat_drive: no SCHED_FIFO (runs at normal priority)");
+        eprintln!("{PREFIX}: no SCHED_FIFO (runs at normal priority)");
     }
     let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
     // SAFETY: the handler only stores to an atomic (async-signal-safe).
@@ -124,20 +136,20 @@ fn run() -> Result<(), (u8, String)> {
         s.set_pdo_mode(pdo);
         s.refuse_op = refuse_op;
     }
-    eprintln!("virtual_ecat_drive: three drives on {interface}");
+    eprintln!("{PREFIX}: three drives on {interface}");
     let faults = AtomicU32::new(0);
     let scheduled = fault_after.map(|d| (d, virtual_drive::inject::DRIVE1_FAULT));
     let bus = virtual_drive::serve_with(fd, bus, &STOP, &faults, scheduled);
-    eprintln!("virtual_ecat_drive: {} frames", bus.frames);
+    eprintln!("{PREFIX}: {} frames", bus.frames);
     if let Some(m) = bus.drive1_fault_at {
         eprintln!(
-            "virtual_ecat_drive: drive 1 fault injected at monotonic_ns={} frame={}",
+            "{PREFIX}: drive 1 fault injected at monotonic_ns={} frame={}",
             m.monotonic_ns, m.frame
         );
     }
     for (p, s) in bus.slaves.iter().enumerate() {
         eprintln!(
-            "virtual_ecat_drive: drive {p}: last controlword {:#06x}, enable operation seen {}, \
+            "{PREFIX}: drive {p}: last controlword {:#06x}, enable operation seen {}, \
              max |target torque| {} per mille, state {:?}, controlwords {:04x?}",
             s.cw_history.last().copied().unwrap_or(0),
             s.enable_operation_seen,

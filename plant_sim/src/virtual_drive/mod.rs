@@ -1,4 +1,5 @@
-//! A minimal EtherCAT slave emulator on a raw AF_PACKET socket, for tests only: three ESCs in
+//! `plant_sim virtual-drive`: a minimal EtherCAT slave emulator on a raw AF_PACKET socket,
+//! test equipment (not a product claim, and not a conformant ESC): three ESCs in
 //! a chain (a frame passes through each in order, then comes back), each a 64 KiB register
 //! and process RAM space, with a simulated CiA 402 drive behind it.
 //!
@@ -13,18 +14,23 @@
 //! a unit-inertia motor integrated at the frame times, statusword, position, velocity and
 //! torque actual back.
 //!
-//! Shared by the veth test and the `virtual_ecat_drive` example (a process for the stack
-//! test): each uses part of it.
-#![allow(dead_code)]
+//! Used in process by `plant_sim/tests/ethercat_virtual_drive.rs` and as a process by
+//! `plant_sim virtual-drive` ([`cli`]: the stack's tests, and users without hardware).
+//!
+//! Not implemented (docs/ETHERCAT.md, "Not done"): segmented SDO, complete access, SII
+//! writes, mailbox repeat, DC drift (its clock is the host's monotonic clock), the ESC's
+//! watchdog.
+
+pub mod cli;
 
 use std::collections::HashMap;
 use std::time::Instant;
 
+use crate::ethercat::cia402::{State, drive_transition};
+use crate::ethercat::units::AxisScale;
 use delta_core::Vector3;
 use delta_core::config::StackConfig;
 use delta_core::plant::Plant;
-use plant_sim::ethercat::cia402::{State, drive_transition};
-use plant_sim::ethercat::units::AxisScale;
 
 const MEM: usize = 0x1_0000;
 const MBX_OUT: u16 = 0x1000; // SM0: master -> slave
@@ -34,6 +40,7 @@ const PD_OUT: u16 = 0x1100; // SM2
 const PD_IN: u16 = 0x1180; // SM3
 
 /// One emulated drive (ESC + CiA 402 behind it).
+#[derive(Debug)]
 pub struct Slave {
     mem: Vec<u8>,
     sii: Vec<u8>,
@@ -454,6 +461,7 @@ pub mod inject {
 pub const LATE_REPLY_MS: u64 = 50;
 
 /// The chain of slaves and the clock.
+#[derive(Debug)]
 pub struct Bus {
     /// The drives, in bus order.
     pub slaves: Vec<Slave>,
@@ -482,6 +490,7 @@ pub struct FaultMark {
 }
 
 /// The simulated robot the drives move (`Bus::with_robot`).
+#[derive(Debug)]
 struct Robot {
     plant: Plant,
     scales: [AxisScale; 3],
