@@ -44,6 +44,21 @@ pub const LIMIT_NM: f64 = 23.0;
 /// Most runs a realtime fault test makes before it fails ([`conclusive`]).
 pub const MAX_ATTEMPTS: u32 = 3;
 
+/// Most runs an EtherCAT test that needs the cycle's tight frame deadline makes before it
+/// fails ([`conclusive_within`]). More than [`MAX_ATTEMPTS`]: this VM's host stalls a vCPU
+/// for about 10 ms every second or two (measured 2026-12-17: frame round trips of 9.5-10.4 ms
+/// in 4 of 5 runs of 2 s, the steal counter of /proc/stat rising by as much), and a frame of
+/// the default deadline (2 ms, two resends) does not survive one: the run faults on a lost
+/// frame, inconclusive.
+pub const ETHERCAT_ATTEMPTS: u32 = 8;
+
+/// `[hardware.ethercat]` for the EtherCAT tests whose subject is not the frame deadline:
+/// one 20 ms deadline per frame, no resend, which a 10 ms stall of the host does not fault
+/// (the deadline monitor lets it pass too: 20 misses in a row latch). The default (2 ms, two
+/// resends: lost after 6 ms) is for a lab PC, not for this VM ([`ETHERCAT_ATTEMPTS`]).
+pub const ETHERCAT_STALL_TOLERANT: &str =
+    "[hardware.ethercat]\nframe_timeout_us = 20000\nframe_retries = 0\n";
+
 static BUILT: OnceLock<PathBuf> = OnceLock::new();
 
 /// The directory holding the stack's (release) binaries, built once per test process.
@@ -415,21 +430,30 @@ pub enum Attempt<T> {
 /// Runs `attempt` (given the attempt number, from 1) until one is [`Attempt::Conclusive`],
 /// at most [`MAX_ATTEMPTS`] times, printing each; **panics** when no attempt got to the
 /// injected fault, so a test never passes without checking its reaction.
-pub fn conclusive<T>(label: &str, mut attempt: impl FnMut(u32) -> Attempt<T>) -> T {
+pub fn conclusive<T>(label: &str, attempt: impl FnMut(u32) -> Attempt<T>) -> T {
+    conclusive_within(label, MAX_ATTEMPTS, attempt)
+}
+
+/// [`conclusive`] with at most `max_attempts` attempts.
+pub fn conclusive_within<T>(
+    label: &str,
+    max_attempts: u32,
+    mut attempt: impl FnMut(u32) -> Attempt<T>,
+) -> T {
     let mut why = Vec::new();
-    for n in 1..=MAX_ATTEMPTS {
+    for n in 1..=max_attempts {
         match attempt(n) {
             Attempt::Conclusive(t) => {
-                println!("ATTEMPT {label} {n}/{MAX_ATTEMPTS}: got to the injected fault");
+                println!("ATTEMPT {label} {n}/{max_attempts}: got to the injected fault");
                 return t;
             }
             Attempt::Preempted(w) => {
-                println!("ATTEMPT {label} {n}/{MAX_ATTEMPTS}: pre-empted by the machine: {w}");
+                println!("ATTEMPT {label} {n}/{max_attempts}: pre-empted by the machine: {w}");
                 why.push(w);
             }
         }
     }
-    panic!("{label}: none of {MAX_ATTEMPTS} attempts got to the injected fault: {why:#?}")
+    panic!("{label}: none of {max_attempts} attempts got to the injected fault: {why:#?}")
 }
 
 /// `Some(why)` when the run latched a fault before cycle `k` (the injection): the machine

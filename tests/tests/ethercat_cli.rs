@@ -159,6 +159,14 @@ fn when_the_virtual_drive_gets_bad_arguments_expect_exit_2_naming_them() {
             "not a hex u32",
         ),
         (&["--interface", "x", "--bogus"][..], "unknown argument"),
+        (
+            &["--interface", "x", "--stall-ms", "5"][..],
+            "--stall-at-frame and --stall-ms go together",
+        ),
+        (
+            &["--interface", "x", "--stall-at-frame", "-1"][..],
+            "not a number",
+        ),
     ] {
         let out = std::process::Command::new(delta_tests::bin("plant_sim"))
             .arg("virtual-drive")

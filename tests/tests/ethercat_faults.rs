@@ -18,9 +18,9 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
 
 use delta_tests::{
-    Attempt, RunResult, Supervisor, VethPair, bin, conclusive, config_file, delay_cycles,
-    first_fault, is_root, monotonic_ns, plant_t0_ns, preempted_before, report_fault, run,
-    send_signal, stack_processes, unique_instance,
+    Attempt, ETHERCAT_ATTEMPTS, ETHERCAT_STALL_TOLERANT, RunResult, Supervisor, VethPair, bin,
+    conclusive_within, config_file, delay_cycles, first_fault, is_root, monotonic_ns, plant_t0_ns,
+    preempted_before, report_fault, run, send_signal, stack_processes, unique_instance,
 };
 use serde_json::Value;
 
@@ -175,10 +175,16 @@ fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_
         return;
     }
     let veth = VethPair::new("fd");
-    let (j, seen, inj) = conclusive("ethercat drive fault", |_| {
+    // The subject is the drive's fault bit, not the frame deadline: frames that survive a
+    // stall of the host.
+    let cfg = config_file("ecat-drive-fault", ETHERCAT_STALL_TOLERANT);
+    let cfg_path = cfg.path_str();
+    let (j, seen, inj) = conclusive_within("ethercat drive fault", ETHERCAT_ATTEMPTS, |_| {
         let drives = Drives::spawn(&veth.slave, &["--drive-fault-after-ms", "1000"]);
         let inst = unique_instance("ecat-drive-fault");
-        let sup = Supervisor::spawn(&ethercat_args(&veth.master, &inst, "3"));
+        let mut args = ethercat_args(&veth.master, &inst, "3");
+        args.extend(["--config", &cfg_path]);
+        let sup = Supervisor::spawn(&args);
         let t0 = plant_t0_ns(sup.pid(), Duration::from_secs(10)).expect("the plant's --t0-ns");
         let sut = sup.wait_result();
         let seen = drives.finish();
@@ -285,7 +291,8 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
         "[hardware.ethercat]\nframe_timeout_us = 700\nframe_retries = 2\n",
     );
     let cfg_path = cfg.path_str();
-    let (j, before, after) = conclusive("ethercat link down", |_| {
+    // The tight deadline this needs does not survive a stall of the host: more attempts.
+    let (j, before, after) = conclusive_within("ethercat link down", ETHERCAT_ATTEMPTS, |_| {
         let _ = delta_tests::ip(&["link", "set", &veth.slave, "up"]);
         let drives = Drives::spawn(&veth.slave, &[]);
         let inst = unique_instance("ecat-link-down");
@@ -335,15 +342,18 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
 
 /// A start-up refusal: non-zero exit, stderr naming `must_mention`, nothing moved, no process
 /// left. A start the machine made fail before the refusal (the bus timed out: replies later
-/// than `frame_timeout_us` x 3 during discovery or the SDOs, a stall of this shared VM, with
-/// none of the expected message) is inconclusive and retried, at most `MAX_ATTEMPTS`.
+/// than `startup_frame_timeout_ms` x 3 during discovery or the SDOs, 300 ms by default, a
+/// stall of this shared VM, with none of the expected message) is inconclusive and retried,
+/// at most `ETHERCAT_ATTEMPTS`. (Before start-up frames had a deadline of their own, the
+/// cycle's 6 ms, CI's machine failed every discovery so, 9 of 9.)
 fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) {
     if !is_root() {
         eprintln!("SKIPPED: creating a veth pair needs root");
         return;
     }
     let veth = VethPair::new(tag);
-    let (sut, seen) = conclusive(&format!("ethercat refused {tag}"), |_| {
+    let label = format!("ethercat refused {tag}");
+    let (sut, seen) = conclusive_within(&label, ETHERCAT_ATTEMPTS, |_| {
         let drives = Drives::spawn(&veth.slave, emulator);
         let inst = unique_instance(&format!("ecat-{tag}"));
         let sut = run(&ethercat_args(&veth.master, &inst, "2"));

@@ -6,6 +6,9 @@
 //! plant = "ethercat"            # "sim" (default): the simulated robot
 //! [hardware.ethercat]
 //! interface = "enp2s0"
+//! frame_timeout_us = 2000       # the cycle's frame deadline, then a resend
+//! frame_retries = 2             # resends before a frame is lost (cycle and start-up)
+//! startup_frame_timeout_ms = 100 # the start-up's frame deadline (discovery, SDOs)
 //! [[hardware.ethercat.axes]]    # three of them, joint 0, 1, 2 in order
 //! slave_position = 0            # position of the drive on the bus, 0-based
 //! counts_per_rev = 1048576      # encoder counts per motor revolution
@@ -161,11 +164,17 @@ pub const MAX_FRAME_RETRIES: u8 = 10;
 pub struct EthercatConfig {
     /// The network interface of the bus (`supervisor run --ethercat-interface`).
     pub interface: String,
-    /// A frame not back within this is sent again (`frame_retries`), us.
+    /// In the cycle (the enable and the shutdown too): a frame not back within this is sent
+    /// again (`frame_retries`), us.
     pub frame_timeout_us: u64,
-    /// Resends of a frame not back within `frame_timeout_us`; after the last one the frame is
-    /// lost (a hardware fault). A resend in the cycle makes that cycle late, not lost.
+    /// Resends of a frame not back within its timeout; after the last one the frame is
+    /// lost (in the cycle a hardware fault, at start-up the start fails). A resend in the
+    /// cycle makes that cycle late, not lost.
     pub frame_retries: u8,
+    /// At start-up (discovery, the SDOs, the state changes up to SAFE-OP), before any cycle:
+    /// a frame not back within this is sent again (`frame_retries`), ms. Generous: nothing
+    /// waits on a start-up frame but the start, and a stall of the host must not fail it.
+    pub startup_frame_timeout_ms: u64,
     /// Longest wait for the drives to reach Operation enabled, ms.
     pub enable_timeout_ms: u64,
     /// Longest time of each shutdown step (quick stop, then disable voltage), ms.
@@ -186,6 +195,7 @@ impl Default for EthercatConfig {
             interface: String::new(),
             frame_timeout_us: 2000,
             frame_retries: 2,
+            startup_frame_timeout_ms: 100,
             enable_timeout_ms: 3000,
             shutdown_step_ms: 500,
             txrx_priority: 75,
@@ -237,6 +247,12 @@ impl EthercatConfig {
             return bad(format!(
                 "hardware.ethercat.frame_retries must be 0 to {MAX_FRAME_RETRIES}, got {}",
                 self.frame_retries
+            ));
+        }
+        if !(1..=10_000).contains(&self.startup_frame_timeout_ms) {
+            return bad(format!(
+                "hardware.ethercat.startup_frame_timeout_ms must be 1 to 10000, got {}",
+                self.startup_frame_timeout_ms
             ));
         }
         if !(1..=60_000).contains(&self.enable_timeout_ms) {
@@ -379,6 +395,8 @@ mod tests {
         }
         for (k, v) in [
             ("frame_timeout_us", "0"),
+            ("startup_frame_timeout_ms", "0"),
+            ("startup_frame_timeout_ms", "10001"),
             ("enable_timeout_ms", "0"),
             ("shutdown_step_ms", "0"),
             ("txrx_priority", "0"),

@@ -22,7 +22,6 @@
 //! zero torque and a quick stop. [`Hardware::disable`] (every exit path, and `Drop`): quick
 //! stop, then disable voltage ([`cia402::Shutdown`]), one frame per period.
 
-use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use delta_core::Vector3;
@@ -94,7 +93,7 @@ pub enum EthercatError {
         source: std::io::Error,
     },
     /// ethercrab failed at a step.
-    #[error("EtherCAT: {step}: {source}")]
+    #[error("EtherCAT: {step}: {source} ({})", txrx::COUNTERS.summary())]
     Bus {
         /// What was being done.
         step: &'static str,
@@ -267,6 +266,10 @@ pub struct EthercatHardware {
     disabled: bool,
     saturated: bool,
     period: Duration,
+    /// A cyclic frame not back within this is sent again (`hardware.ethercat.frame_timeout_us`).
+    frame_timeout: Duration,
+    /// Resends of a cyclic frame before it is lost (`hardware.ethercat.frame_retries`).
+    frame_retries: u8,
     enable_timeout: Duration,
     shutdown_cycles: u32,
     limits: Limits,
@@ -359,20 +362,24 @@ impl EthercatHardware {
             .try_split()
             .map_err(|_| EthercatError::AlreadyOpen)?;
         spawn_txrx(cfg, e, tx, rx)?;
-        let frame_timeout = Duration::from_micros(e.frame_timeout_us);
+        // ethercrab's own timeout is the start-up one; the cycle's frames have a deadline of
+        // their own (`exchange`).
+        let startup_frame_timeout = Duration::from_millis(e.startup_frame_timeout_ms);
         // One master per process (the storage splits once): it lives as long as the process.
         let md: &'static MainDevice<'static> = Box::leak(Box::new(MainDevice::new(
             pdu_loop,
             Timeouts {
-                pdu: frame_timeout,
+                pdu: startup_frame_timeout,
+                // The EEPROM's busy-wait (frames polling its status) within the same bound:
+                // ethercrab's 10 ms default failed a start on a 30 ms stall of one reply.
+                eeprom: startup_frame_timeout,
                 state_transition: Duration::from_secs(5),
                 mailbox_response: Duration::from_millis(1000),
                 ..Timeouts::default()
             },
             MainDeviceConfig {
-                // A frame lost on the wire is sent again this many times before its sender
-                // sees a timeout. In the cycle a resend makes the cycle late (the deadline
-                // monitor sees it) instead of failing it outright.
+                // At start-up a frame lost on the wire is sent again this many times before
+                // the start fails (in the cycle `exchange` resends on its own deadline).
                 retry_behaviour: RetryBehaviour::Count(usize::from(e.frame_retries)),
                 ..MainDeviceConfig::default()
             },
@@ -538,6 +545,8 @@ impl EthercatHardware {
             disabled: false,
             saturated: false,
             period,
+            frame_timeout: Duration::from_micros(e.frame_timeout_us),
+            frame_retries: e.frame_retries,
             enable_timeout: Duration::from_millis(e.enable_timeout_ms),
             shutdown_cycles,
             limits: Limits {
@@ -585,11 +594,30 @@ impl EthercatHardware {
 
     /// One frame: sends the outputs, reads the inputs, checks the working counter and the
     /// states. Never allocates; a lost frame keeps the last reading.
+    ///
+    /// The frame has `frame_timeout` to come back, and is sent again (a new frame, the same
+    /// outputs) up to `frame_retries` times; then it is lost. This deadline is the cycle's own,
+    /// not ethercrab's PDU timeout, which is the start-up one (`startup_frame_timeout_ms`): the
+    /// frame that missed it is dropped (ethercrab frees its slot; a reply that comes later is
+    /// a stray one, counted by the frame pump).
     fn exchange(&mut self) {
         let md = self.md();
-        match block_on(self.group.tx_rx_dc(md)) {
-            Err(_) => self.fault_code |= fault::FRAME_LOST,
-            Ok(resp) => {
+        let mut reply = None;
+        for _ in 0..=self.frame_retries {
+            let frame = async { Some(self.group.tx_rx_dc(md).await) };
+            let deadline = async {
+                async_io::Timer::after(self.frame_timeout).await;
+                None
+            };
+            // `or` polls the frame first: a reply there at the deadline is taken.
+            reply = block_on(futures_lite::future::or(frame, deadline));
+            if reply.is_some() {
+                break;
+            }
+        }
+        match reply {
+            None | Some(Err(_)) => self.fault_code |= fault::FRAME_LOST,
+            Some(Ok(resp)) => {
                 if resp.working_counter != self.expected_wkc {
                     self.fault_code |= fault::WORKING_COUNTER;
                 }
@@ -794,17 +822,12 @@ impl Hardware for EthercatHardware {
         }
         self.write_outputs(cia402::Controlword::DisableVoltage);
         self.exchange();
-        let c = &txrx::COUNTERS;
         tracing::info!(
             "EtherCAT: drives quick-stopped then voltage disabled (states {:?}); largest frame \
-             delay after SYNC0 {} us; frames sent {}, replies {}, late replies dropped {}, \
-             failed sends {}",
+             delay after SYNC0 {} us; {}",
             self.states,
             self.max_sync0_offset_ns / 1000,
-            c.sent.load(Ordering::Relaxed),
-            c.received.load(Ordering::Relaxed),
-            c.stray_replies.load(Ordering::Relaxed),
-            c.send_errors.load(Ordering::Relaxed),
+            txrx::COUNTERS.summary(),
         );
     }
 }

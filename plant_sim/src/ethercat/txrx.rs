@@ -41,6 +41,55 @@ pub struct TxRxCounters {
     pub stray_replies: AtomicU64,
     /// Sends that failed (retried on the next turn).
     pub send_errors: AtomicU64,
+    /// Replies by round trip (send to receive, on this thread): at most
+    /// [`ROUND_TRIP_BOUNDS_US`]`[i]` us in bucket `i`, longer in the last.
+    pub round_trip: [AtomicU64; ROUND_TRIP_BUCKETS],
+    /// The longest round trip, ns.
+    pub max_round_trip_ns: AtomicU64,
+}
+
+/// Upper bounds of the round-trip buckets but the last, us.
+pub const ROUND_TRIP_BOUNDS_US: [u64; ROUND_TRIP_BUCKETS - 1] = [250, 1_000, 2_000, 5_000, 20_000];
+/// How many round-trip buckets [`TxRxCounters::round_trip`] has.
+pub const ROUND_TRIP_BUCKETS: usize = 6;
+
+/// Offset of the first PDU's index byte in a frame (Ethernet header 14, EtherCAT header 2,
+/// command 1): the reply carries the index of its request.
+const PDU_INDEX_OFFSET: usize = 17;
+
+impl TxRxCounters {
+    /// What the pump saw, for a log line or an error message.
+    pub fn summary(&self) -> String {
+        let r = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        let mut hist = String::new();
+        for (i, n) in self.round_trip.iter().enumerate() {
+            let label = match ROUND_TRIP_BOUNDS_US.get(i) {
+                Some(b) => format!("<={b}us"),
+                None => format!(">{}us", ROUND_TRIP_BOUNDS_US[i - 1]),
+            };
+            hist.push_str(&format!(" {label} {}", r(n)));
+        }
+        format!(
+            "frames sent {}, replies {}, late replies dropped {}, failed sends {}; round trips{}, \
+             longest {} us",
+            r(&self.sent),
+            r(&self.received),
+            r(&self.stray_replies),
+            r(&self.send_errors),
+            hist,
+            r(&self.max_round_trip_ns) / 1000,
+        )
+    }
+
+    fn count_round_trip(&self, ns: u64) {
+        let us = ns / 1000;
+        let i = ROUND_TRIP_BOUNDS_US
+            .iter()
+            .position(|b| us <= *b)
+            .unwrap_or(ROUND_TRIP_BUCKETS - 1);
+        self.round_trip[i].fetch_add(1, Ordering::Relaxed);
+        self.max_round_trip_ns.fetch_max(ns, Ordering::Relaxed);
+    }
 }
 
 /// The pump's counters (one pump per process: ethercrab's storage splits once).
@@ -49,6 +98,8 @@ pub static COUNTERS: TxRxCounters = TxRxCounters {
     received: AtomicU64::new(0),
     stray_replies: AtomicU64::new(0),
     send_errors: AtomicU64::new(0),
+    round_trip: [const { AtomicU64::new(0) }; ROUND_TRIP_BUCKETS],
+    max_round_trip_ns: AtomicU64::new(0),
 };
 
 /// The raw socket and the wake-up eventfd of a pump, opened before its thread starts.
@@ -154,6 +205,8 @@ impl Pump {
         let sock = self.socket.as_raw_fd();
         let efd = self.wake.0.as_raw_fd();
         let mut buf = [0u8; FRAME_BUF_LEN];
+        // When the frame of each PDU index was last sent (CLOCK_MONOTONIC ns, 0: none).
+        let mut sent_at_ns = [0u64; 256];
         loop {
             // Register before looking for frames: a frame queued after the look wakes us.
             tx.replace_waker(&waker);
@@ -166,6 +219,9 @@ impl Pump {
                     let n = unsafe {
                         libc::send(sock, data.as_ptr().cast::<libc::c_void>(), data.len(), 0)
                     };
+                    if let Some(i) = data.get(PDU_INDEX_OFFSET) {
+                        sent_at_ns[usize::from(*i)] = delta_rt::clock::monotonic_ns();
+                    }
                     usize::try_from(n).map_err(|_| ethercrab::error::Error::SendFrame)
                 });
                 if sent.is_ok() {
@@ -207,6 +263,14 @@ impl Pump {
                         )
                     };
                     let Ok(n) = usize::try_from(n) else { break };
+                    if let Some(i) = buf[..n].get(PDU_INDEX_OFFSET) {
+                        let sent = std::mem::take(&mut sent_at_ns[usize::from(*i)]);
+                        if sent != 0 {
+                            COUNTERS.count_round_trip(
+                                delta_rt::clock::monotonic_ns().saturating_sub(sent),
+                            );
+                        }
+                    }
                     match rx.receive_frame(&buf[..n]) {
                         Ok(ReceiveAction::Processed) => {
                             COUNTERS.received.fetch_add(1, Ordering::Relaxed);

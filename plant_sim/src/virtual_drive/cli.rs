@@ -1,5 +1,6 @@
 //! `plant_sim virtual-drive --interface IF [--axes 3] [--config FILE] [--drive-fault-after-ms N]
-//! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]`: test equipment.
+//! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]
+//! [--stall-at-frame N --stall-ms M]`: test equipment.
 //! Three virtual CiA 402 drives on EtherCAT (the emulator of [`super`])
 //! answering the frames on `IF` (one end of a veth pair), moving the simulated Delta robot of
 //! the configuration. Runs until SIGTERM or SIGINT, then prints what each drive saw. Used by
@@ -15,6 +16,8 @@
 //! - `--pdo fixed`: the drives accept the mapping SDOs but keep a fixed mapping of their own
 //!   (TxPDO without torque actual, 10 bytes); `--pdo refuse`: they abort them (read only).
 //! - `--refuse-op`: the ESCs stay in SAFE-OP (AL status code 0x001D) when OP is requested.
+//! - `--stall-at-frame N --stall-ms M`: the answer to the N-th frame received (from 0) comes
+//!   M ms late, once (a stall of the host); printed as `frame N answered M ms late`.
 //!
 //! On exit, per drive (stderr): `drive P: last controlword 0xCCCC, enable operation seen
 //! B, max |target torque| N per mille, state S, controlwords [..]`.
@@ -55,6 +58,8 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     let mut device_type = None;
     let mut pdo = virtual_drive::PdoMode::Configurable;
     let mut refuse_op = false;
+    let mut stall_at: Option<u64> = None;
+    let mut stall_ms: Option<u64> = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = || {
@@ -94,6 +99,17 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
                 }
             }
             "--refuse-op" => refuse_op = true,
+            "--stall-at-frame" | "--stall-ms" => {
+                let v = value()?;
+                let n: u64 = v
+                    .parse()
+                    .map_err(|_| (2, format!("{a} {v:?}: not a number")))?;
+                if a == "--stall-ms" {
+                    stall_ms = Some(n);
+                } else {
+                    stall_at = Some(n);
+                }
+            }
             "--axes" => {
                 let v = value()?;
                 if v != "3" {
@@ -107,6 +123,13 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
         }
     }
     let interface = interface.ok_or((2, "--interface IF is required".to_string()))?;
+    let stall = match (stall_at, stall_ms) {
+        (Some(n), Some(ms)) => Some((n, Duration::from_millis(ms))),
+        (None, None) => None,
+        _ => {
+            return Err((2, "--stall-at-frame and --stall-ms go together".to_string()));
+        }
+    };
     let cfg = match config {
         Some(p) => {
             StackConfig::from_file(std::path::Path::new(&p)).map_err(|e| (2, e.to_string()))?
@@ -138,9 +161,15 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     }
     eprintln!("{PREFIX}: three drives on {interface}");
     let faults = AtomicU32::new(0);
-    let scheduled = fault_after.map(|d| (d, virtual_drive::inject::DRIVE1_FAULT));
-    let bus = virtual_drive::serve_with(fd, bus, &STOP, &faults, scheduled);
+    let schedule = virtual_drive::Schedule {
+        faults_after: fault_after.map(|d| (d, virtual_drive::inject::DRIVE1_FAULT)),
+        stall,
+    };
+    let bus = virtual_drive::serve_with(fd, bus, &STOP, &faults, schedule);
     eprintln!("{PREFIX}: {} frames", bus.frames);
+    if let Some((n, d)) = bus.stalled {
+        eprintln!("{PREFIX}: frame {n} answered {} ms late", d.as_millis());
+    }
     if let Some(m) = bus.drive1_fault_at {
         eprintln!(
             "{PREFIX}: drive 1 fault injected at monotonic_ns={} frame={}",

@@ -468,6 +468,8 @@ pub struct Bus {
     start: Instant,
     /// Frames processed.
     pub frames: u64,
+    /// The frame whose answer [`Schedule::stall`] delayed, and by how much.
+    pub stalled: Option<(u64, std::time::Duration)>,
     /// Datagram commands seen, by command code.
     pub commands: [u64; 16],
     /// The faults injected now ([`inject`]).
@@ -511,6 +513,7 @@ impl Bus {
             slaves,
             start: Instant::now(),
             frames: 0,
+            stalled: None,
             commands: [0; 16],
             inject: 0,
             positions: [0, 1, 2],
@@ -834,22 +837,33 @@ pub fn serve(
     stop: &std::sync::atomic::AtomicBool,
     faults: &std::sync::atomic::AtomicU32,
 ) -> Bus {
-    serve_with(fd, bus, stop, faults, None)
+    serve_with(fd, bus, stop, faults, Schedule::default())
 }
 
-/// [`serve`], and `scheduled = Some((after, bits))`: the faults `bits` are injected (and
-/// stay) `after` the three drives first reached Operation enabled.
+/// What [`serve_with`] injects at given moments.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Schedule {
+    /// `(after, bits)`: the faults `bits` are injected (and stay) `after` the three drives
+    /// first reached Operation enabled.
+    pub faults_after: Option<(std::time::Duration, u32)>,
+    /// `(n, delay)`: the answer to the `n`-th frame (from 0) comes `delay` late, once: a stall
+    /// of the host, as this VM's makes them.
+    pub stall: Option<(u64, std::time::Duration)>,
+}
+
+/// [`serve`], with the injections of `schedule`.
 pub fn serve_with(
     fd: i32,
     mut bus: Bus,
     stop: &std::sync::atomic::AtomicBool,
     faults: &std::sync::atomic::AtomicU32,
-    scheduled: Option<(std::time::Duration, u32)>,
+    schedule: Schedule,
 ) -> Bus {
     let mut buf = vec![0u8; 2048];
     let mut enabled_at: Option<Instant> = None;
+    let mut received: u64 = 0;
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        if let Some((after, bits)) = scheduled {
+        if let Some((after, bits)) = schedule.faults_after {
             if enabled_at.is_none()
                 && bus
                     .slaves
@@ -879,6 +893,13 @@ pub fn serve_with(
             faults.fetch_and(!inject::LATE_REPLY, std::sync::atomic::Ordering::Relaxed);
             std::thread::sleep(std::time::Duration::from_millis(LATE_REPLY_MS));
         }
+        if let Some((n, delay)) = schedule.stall
+            && received == n
+        {
+            std::thread::sleep(delay);
+            bus.stalled = Some((n, delay));
+        }
+        received += 1;
         if bus.process(frame) {
             // SAFETY: as above.
             unsafe { libc::send(fd, frame.as_ptr() as *const libc::c_void, frame.len(), 0) };
