@@ -194,6 +194,11 @@ pub struct RunArgs {
     /// `--plant ethercat`).
     #[arg(long, value_name = "IF")]
     pub ethercat_interface: Option<String>,
+    /// Reset, once at this start, every drive found in Fault (sets
+    /// `hardware.ethercat.fault_reset_at_start`; with `--plant ethercat`). Clear the fault's
+    /// cause first: a drive in Fault is never reset without this request.
+    #[arg(long)]
+    pub fault_reset: bool,
 }
 
 /// The live view's address when `--live` is given without one.
@@ -254,6 +259,9 @@ pub fn run_config(args: &RunArgs) -> Result<StackConfig, delta_core::config::Con
     }
     if let Some(i) = &args.ethercat_interface {
         cfg.hardware.ethercat.interface = i.clone();
+    }
+    if args.fault_reset {
+        cfg.hardware.ethercat.fault_reset_at_start = true;
     }
     cfg.validate()?;
     Ok(cfg)

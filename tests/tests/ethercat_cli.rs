@@ -32,6 +32,27 @@ fn when_no_interface_is_given_expect_exit_2_naming_the_key() {
 }
 
 #[test]
+fn when_a_fault_reset_is_asked_of_the_simulated_plant_expect_exit_2_naming_the_key() {
+    let inst = unique_instance("ecat-reset-sim");
+    let sut = run(&[
+        "run",
+        "--fault-reset",
+        "--instance",
+        &inst,
+        "--json",
+        "--no-record",
+    ]);
+    assert_eq!(sut.code, 2, "{}", sut.stderr);
+    assert!(
+        sut.stderr
+            .contains("hardware.ethercat.fault_reset_at_start (--fault-reset)"),
+        "{}",
+        sut.stderr
+    );
+    assert!(stack_processes(&inst).is_empty(), "processes left");
+}
+
+#[test]
 fn when_the_interface_does_not_exist_expect_exit_2_naming_it() {
     refused(
         "ecat-missing",

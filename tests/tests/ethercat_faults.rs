@@ -346,10 +346,10 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
 /// stall of this shared VM, with none of the expected message) is inconclusive and retried,
 /// at most `ETHERCAT_ATTEMPTS`. (Before start-up frames had a deadline of their own, the
 /// cycle's 6 ms, CI's machine failed every discovery so, 9 of 9.)
-fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) {
+fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) -> Option<Seen> {
     if !is_root() {
         eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
+        return None;
     }
     let veth = VethPair::new(tag);
     let label = format!("ethercat refused {tag}");
@@ -383,6 +383,86 @@ fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) {
             .find(|l| l.contains(must_mention[0]))
             .unwrap_or("")
     );
+    drop(veth);
+    Some(seen)
+}
+
+/// How many fault resets (rising edges of controlword bit 7) `cws` holds.
+fn fault_resets(cws: &[u16]) -> usize {
+    let mut last = 0u16;
+    let mut n = 0;
+    for c in cws {
+        if c & 0x80 != 0 && last & 0x80 == 0 {
+            n += 1;
+        }
+        last = *c;
+    }
+    n
+}
+
+#[test]
+fn when_a_drive_is_in_fault_at_start_expect_a_refusal_naming_it_and_never_a_reset() {
+    let Some(seen) = refused_at_start(
+        "sf",
+        &["--start-in-fault"],
+        &["drive at position 1 is in Fault", "--fault-reset"],
+    ) else {
+        return;
+    };
+    for (p, (_, _, _, cws)) in seen.drives.iter().enumerate() {
+        assert_eq!(
+            fault_resets(cws),
+            0,
+            "drive {p} got a fault reset: {}",
+            seen.text
+        );
+    }
+}
+
+#[test]
+fn when_a_drive_is_in_fault_and_a_reset_is_requested_expect_one_reset_then_a_clean_run() {
+    if !is_root() {
+        eprintln!("SKIPPED: creating a veth pair needs root");
+        return;
+    }
+    let veth = VethPair::new("fr");
+    // The subject is the reset, not the frame deadline.
+    let cfg = config_file("ecat-fault-reset", ETHERCAT_STALL_TOLERANT);
+    let cfg_path = cfg.path_str();
+    let (sut, seen) = conclusive_within("ethercat fault reset", ETHERCAT_ATTEMPTS, |_| {
+        let drives = Drives::spawn(&veth.slave, &["--start-in-fault"]);
+        let inst = unique_instance("ecat-fault-reset");
+        let mut args = ethercat_args(&veth.master, &inst, "2");
+        args.extend(["--config", &cfg_path, "--fault-reset"]);
+        let sut = run(&args);
+        let seen = drives.finish();
+        assert!(stack_processes(&inst).is_empty(), "processes left");
+        if let Some(j) = &sut.json
+            && first_fault(j)["reason"] == "deadline-misses"
+        {
+            return Attempt::Preempted(format!("deadline-misses: {}", j["faults"]));
+        }
+        Attempt::Conclusive((sut, seen))
+    });
+    assert_eq!(sut.code, 0, "stdout {} stderr {}", sut.stdout, sut.stderr);
+    assert!(
+        sut.stderr
+            .contains("drive at position 1 is in Fault: one fault reset (requested)"),
+        "{}",
+        sut.stderr
+    );
+    seen.assert_three();
+    for (p, (_, enable, _, cws)) in seen.drives.iter().enumerate() {
+        let expected = usize::from(p == 1);
+        assert_eq!(
+            fault_resets(cws),
+            expected,
+            "drive {p}: fault resets: {}",
+            seen.text
+        );
+        assert!(enable, "drive {p} was never enabled: {}", seen.text);
+    }
+    println!("ETHERCAT FAULT RESET: {}", sut.summary());
     drop(veth);
 }
 

@@ -181,6 +181,11 @@ pub struct EthercatConfig {
     pub shutdown_step_ms: u64,
     /// SCHED_FIFO priority of the tx/rx thread (pinned to `realtime.plant_core`).
     pub txrx_priority: u8,
+    /// An operator's request (`supervisor run --fault-reset`): at start, every drive found in
+    /// Fault gets one fault reset (a rising edge of controlword bit 7) before the enable.
+    /// Without it a drive in Fault refuses the start, naming the drive: a fault is never
+    /// reset by the stack on its own. In a file it is a standing request for every start.
+    pub fault_reset_at_start: bool,
     /// The three joints' drives, joint 0 first.
     pub axes: [EthercatAxisConfig; 3],
 }
@@ -199,6 +204,7 @@ impl Default for EthercatConfig {
             enable_timeout_ms: 3000,
             shutdown_step_ms: 500,
             txrx_priority: 75,
+            fault_reset_at_start: false,
             axes: [axis(0), axis(1), axis(2)],
         }
     }
@@ -236,6 +242,13 @@ impl EthercatConfig {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         if used || !self.interface.is_empty() {
             check_interface_name(&self.interface)?;
+        }
+        if self.fault_reset_at_start && !used {
+            return bad(
+                "hardware.ethercat.fault_reset_at_start (--fault-reset) resets EtherCAT drives: \
+                 it needs hardware.plant = \"ethercat\" (--plant ethercat)"
+                    .into(),
+            );
         }
         if !(100..=100_000).contains(&self.frame_timeout_us) {
             return bad(format!(
@@ -404,6 +417,18 @@ mod tests {
             let m = message(ethercat(&format!("{k} = {v}\n")));
             assert!(m.contains(&format!("hardware.ethercat.{k}")), "{k}: {m}");
         }
+    }
+
+    #[test]
+    fn when_a_fault_reset_is_asked_without_ethercat_expect_refused_naming_the_key() {
+        let m = message(StackConfig::from_toml_str(
+            "[hardware.ethercat]\nfault_reset_at_start = true\n",
+            None,
+        ));
+        assert!(m.contains("hardware.ethercat.fault_reset_at_start"), "{m}");
+        assert!(m.contains("--plant ethercat"), "{m}");
+        let c = ethercat("fault_reset_at_start = true\n").expect("with ethercat");
+        assert!(c.hardware.ethercat.fault_reset_at_start);
     }
 
     #[test]

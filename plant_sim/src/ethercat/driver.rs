@@ -186,6 +186,15 @@ pub enum EthercatError {
         /// The last states of the three drives.
         states: [State; 3],
     },
+    /// A drive is in Fault at start: refused without a fault reset request, or the requested
+    /// reset did not clear it.
+    #[error("EtherCAT: drive at position {position} is in Fault: {hint}")]
+    DriveInFault {
+        /// The drive.
+        position: u16,
+        /// What to do.
+        hint: &'static str,
+    },
     /// `PduStorage` was split already (one EtherCAT master per process).
     #[error("EtherCAT: the master can be opened once per process")]
     AlreadyOpen,
@@ -271,6 +280,9 @@ pub struct EthercatHardware {
     /// Resends of a cyclic frame before it is lost (`hardware.ethercat.frame_retries`).
     frame_retries: u8,
     enable_timeout: Duration,
+    /// `hardware.ethercat.fault_reset_at_start`: the operator asked for one fault reset of the
+    /// drives found in Fault at this start.
+    fault_reset_at_start: bool,
     shutdown_cycles: u32,
     limits: Limits,
     /// Largest delay of a frame after its SYNC0 seen, ns (the DC phase of the loop).
@@ -548,6 +560,7 @@ impl EthercatHardware {
             frame_timeout: Duration::from_micros(e.frame_timeout_us),
             frame_retries: e.frame_retries,
             enable_timeout: Duration::from_millis(e.enable_timeout_ms),
+            fault_reset_at_start: e.fault_reset_at_start,
             shutdown_cycles,
             limits: Limits {
                 tau_max_nm,
@@ -713,6 +726,10 @@ impl Hardware for EthercatHardware {
 
     fn enable(&mut self, _t_ns: u64) -> Result<(), EthercatError> {
         self.torque_permille = [0; 3];
+        // A drive in Fault (seen in any frame of the enable): reset once when the operator asked
+        // for it, else refused at once. Never reset without the request (CiA 402: the cause
+        // is cleared by someone who knows it).
+        let mut reset = [false; 3];
         for d in &mut self.drives {
             d.set_target(Target::Enabled);
         }
@@ -723,12 +740,38 @@ impl Hardware for EthercatHardware {
             if self.states.iter().all(|s| *s == State::OperationEnabled) {
                 break;
             }
+            for (i, was_reset) in reset.iter_mut().enumerate() {
+                if !self.states[i].is_fault() || *was_reset {
+                    continue;
+                }
+                let position = self.axes[i].index as u16;
+                if !self.fault_reset_at_start {
+                    return Err(EthercatError::DriveInFault {
+                        position,
+                        hint: "clear the fault's cause, then start with `supervisor run \
+                               --fault-reset` (a drive in Fault is never reset without it)",
+                    });
+                }
+                tracing::warn!(
+                    "EtherCAT: drive at position {position} is in Fault: one fault reset \
+                     (requested)"
+                );
+                self.drives[i].request_fault_reset();
+                *was_reset = true;
+            }
             // A stop (SIGTERM: the supervisor gave up on the start) ends the wait too, with
             // the same diagnosis, so the reason reaches the log before the process goes.
             let stopped = delta_ipc::stop::stop_requested();
             if stopped || start.elapsed() > self.enable_timeout {
                 if let Some(err) = self.not_op_error(start.elapsed()) {
                     return Err(err);
+                }
+                if let Some(i) = (0..3).find(|i| reset[*i] && self.states[*i].is_fault()) {
+                    return Err(EthercatError::DriveInFault {
+                        position: self.axes[i].index as u16,
+                        hint: "it stayed in Fault after the requested fault reset: its cause \
+                               is still there",
+                    });
                 }
                 return Err(EthercatError::EnableTimeout {
                     timeout_ms: start.elapsed().as_millis() as u64,

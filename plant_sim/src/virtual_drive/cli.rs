@@ -1,6 +1,6 @@
 //! `plant_sim virtual-drive --interface IF [--axes 3] [--config FILE] [--drive-fault-after-ms N]
 //! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]
-//! [--stall-at-frame N --stall-ms M]`: test equipment.
+//! [--stall-at-frame N --stall-ms M] [--start-in-fault]`: test equipment.
 //! Three virtual CiA 402 drives on EtherCAT (the emulator of [`super`])
 //! answering the frames on `IF` (one end of a veth pair), moving the simulated Delta robot of
 //! the configuration. Runs until SIGTERM or SIGINT, then prints what each drive saw. Used by
@@ -16,6 +16,7 @@
 //! - `--pdo fixed`: the drives accept the mapping SDOs but keep a fixed mapping of their own
 //!   (TxPDO without torque actual, 10 bytes); `--pdo refuse`: they abort them (read only).
 //! - `--refuse-op`: the ESCs stay in SAFE-OP (AL status code 0x001D) when OP is requested.
+//! - `--start-in-fault`: drive 1 starts in Fault, its cause gone (a fault reset clears it).
 //! - `--stall-at-frame N --stall-ms M`: the answer to the N-th frame received (from 0) comes
 //!   M ms late, once (a stall of the host); printed as `frame N answered M ms late`.
 //!
@@ -58,6 +59,7 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     let mut device_type = None;
     let mut pdo = virtual_drive::PdoMode::Configurable;
     let mut refuse_op = false;
+    let mut start_in_fault = false;
     let mut stall_at: Option<u64> = None;
     let mut stall_ms: Option<u64> = None;
     let mut it = args.iter();
@@ -99,6 +101,7 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
                 }
             }
             "--refuse-op" => refuse_op = true,
+            "--start-in-fault" => start_in_fault = true,
             "--stall-at-frame" | "--stall-ms" => {
                 let v = value()?;
                 let n: u64 = v
@@ -158,6 +161,9 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
         }
         s.set_pdo_mode(pdo);
         s.refuse_op = refuse_op;
+    }
+    if start_in_fault {
+        bus.slaves[1].fault();
     }
     eprintln!("{PREFIX}: three drives on {interface}");
     let faults = AtomicU32::new(0);
