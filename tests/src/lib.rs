@@ -832,42 +832,110 @@ pub fn ip(args: &[&str]) -> bool {
         .is_ok_and(|s| s.success())
 }
 
-/// A veth pair of its own for one test (`e<tag><pid>a` the master's end, `...b` the drives'),
-/// up, without IPv6 chatter; removed on drop (deleting one end deletes both).
+/// A veth pair of its own for one test: `e<tag><pid>a`, the master's end, in this
+/// namespace; `e<tag><pid>b`, the drives' end, in a network namespace of its own
+/// (`delta-rt-<tag><pid>`), as a drive is on the far side of a cable. Both up, without IPv6
+/// chatter; removed on drop (deleting one end deletes both, then the namespace).
 #[derive(Debug)]
 pub struct VethPair {
     /// The master's end (the stack's `--ethercat-interface`).
     pub master: String,
-    /// The drives' end (the emulator's `--interface`).
+    /// The drives' end (the emulator's `--interface`), in [`VethPair::netns`].
     pub slave: String,
+    /// The drives' network namespace.
+    pub netns: String,
 }
 
 impl VethPair {
-    /// Creates the pair; `tag` (1-3 characters) keeps the tests of one process apart.
+    /// Creates the namespace and the pair; `tag` (1-3 characters) keeps the tests of one
+    /// process apart.
     pub fn new(tag: &str) -> Self {
         ensure_ip_tool();
         let id = std::process::id() % 100_000;
         let (master, slave) = (format!("e{tag}{id}a"), format!("e{tag}{id}b"));
+        let netns = format!("delta-rt-{tag}{id}");
         assert!(master.len() <= 15, "interface name {master} too long");
+        // Leftovers of an earlier process of the same pid.
         let _ = ip(&["link", "del", &master]);
+        let _ = ip(&["netns", "del", &netns]);
+        assert!(ip(&["netns", "add", &netns]), "ip netns add {netns}");
+        let pair = Self {
+            master,
+            slave,
+            netns,
+        };
         assert!(
             ip(&[
-                "link", "add", &master, "type", "veth", "peer", "name", &slave
+                "link",
+                "add",
+                &pair.master,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                &pair.slave,
+                "netns",
+                &pair.netns,
             ]),
-            "ip link add {master} type veth peer name {slave}"
+            "ip link add {} type veth peer name {} netns {}",
+            pair.master,
+            pair.slave,
+            pair.netns
         );
-        let pair = Self { master, slave };
-        for i in [&pair.master, &pair.slave] {
-            let _ = std::fs::write(format!("/proc/sys/net/ipv6/conf/{i}/disable_ipv6"), "1");
-            assert!(ip(&["link", "set", i, "up"]), "ip link set {i} up");
-        }
+        let _ = std::fs::write(
+            format!("/proc/sys/net/ipv6/conf/{}/disable_ipv6", pair.master),
+            "1",
+        );
+        let slave_sysctl = format!("/proc/sys/net/ipv6/conf/{}/disable_ipv6", pair.slave);
+        pair.in_netns(|| {
+            let _ = std::fs::write(&slave_sysctl, "1");
+        });
+        assert!(ip(&["link", "set", &pair.master, "up"]), "ip link set up");
+        assert!(pair.set_slave_up(true), "ip -n {} link set up", pair.netns);
         pair
+    }
+
+    /// `plant_sim virtual-drive --interface <the drives' end>`, to run in the drives'
+    /// namespace (`ip netns exec`, which execs it: the child's pid is the emulator's).
+    pub fn drives(&self) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.netns])
+            .arg(bin("plant_sim"))
+            .args(["virtual-drive", "--interface", &self.slave]);
+        c
+    }
+
+    /// `ip -n NS link set <the drives' end> up|down`; true on success.
+    pub fn set_slave_up(&self, up: bool) -> bool {
+        let state = if up { "up" } else { "down" };
+        ip(&["-n", &self.netns, "link", "set", &self.slave, state])
+    }
+
+    /// Runs `f` on a thread of its own that entered the drives' namespace (`setns`: the
+    /// sockets it opens are in it), and returns its value.
+    pub fn in_netns<T: Send>(&self, f: impl FnOnce() -> T + Send) -> T {
+        let path = format!("/var/run/netns/{}", self.netns);
+        std::thread::scope(|scope| {
+            scope
+                .spawn(|| {
+                    let ns = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+                    // SAFETY: a namespace descriptor we opened; setns changes this thread only.
+                    let rc = unsafe {
+                        libc::setns(std::os::fd::AsRawFd::as_raw_fd(&ns), libc::CLONE_NEWNET)
+                    };
+                    assert_eq!(rc, 0, "setns {path}: {}", std::io::Error::last_os_error());
+                    f()
+                })
+                .join()
+                .expect("the namespace's thread")
+        })
     }
 }
 
 impl Drop for VethPair {
     fn drop(&mut self) {
         let _ = ip(&["link", "del", &self.master]);
+        let _ = ip(&["netns", "del", &self.netns]);
     }
 }
 

@@ -122,7 +122,7 @@ fn when_doctor_checks_a_veth_down_then_up_expect_the_link_to_fail_then_pass() {
     }
     let veth = delta_tests::VethPair::new("dr");
     // The drives' end down: the master's end has no carrier.
-    assert!(delta_tests::ip(&["link", "set", &veth.slave, "down"]));
+    assert!(veth.set_slave_up(false));
     let (code, checks) = doctor_ethercat(&veth.master);
     let link = finding(&checks, "ethercat-link");
     assert_eq!(link["status"], "fail", "{link}");
@@ -141,7 +141,7 @@ fn when_doctor_checks_a_veth_down_then_up_expect_the_link_to_fail_then_pass() {
     assert_eq!(code, 1, "a failed check exits 1");
     // Up again: the link passes; the raw socket opens (root); veth has no interrupt
     // coalescing, a finding, not a failure.
-    assert!(delta_tests::ip(&["link", "set", &veth.slave, "up"]));
+    assert!(veth.set_slave_up(true));
     assert!(delta_tests::eventually(
         std::time::Duration::from_secs(5),
         || {

@@ -1,6 +1,6 @@
 //! The EtherCAT faults through the whole stack: `supervisor run --plant ethercat` against the
 //! `plant_sim virtual-drive` (three emulated CiA 402 drives) on a veth pair of each test's
-//! own (as root; removed on drop). Mid-run: a drive's fault bit, the link going down. At
+//! own, the drives' end in a network namespace of its own (as root; removed on drop). Mid-run: a drive's fault bit, the link going down. At
 //! start: a device of another profile, another PDO layout (fixed, or the mapping refused),
 //! an ESC that refuses OP. Without root every test says so and passes vacuously.
 //!
@@ -14,11 +14,11 @@
 //! late (then the run is late and the comparison is looser by that lateness, which the
 //! retry rule catches when it is systematic).
 
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Output, Stdio};
 use std::time::Duration;
 
 use delta_tests::{
-    Attempt, ETHERCAT_ATTEMPTS, ETHERCAT_STALL_TOLERANT, RunResult, Supervisor, VethPair, bin,
+    Attempt, ETHERCAT_ATTEMPTS, ETHERCAT_STALL_TOLERANT, RunResult, Supervisor, VethPair,
     conclusive_within, config_file, delay_cycles, first_fault, is_root, monotonic_ns, plant_t0_ns,
     preempted_before, report_fault, run, send_signal, stack_processes, unique_instance,
 };
@@ -33,9 +33,9 @@ const HARDWARE_FAULT_CODE: u64 = 18;
 struct Drives(Option<Child>);
 
 impl Drives {
-    fn spawn(interface: &str, extra: &[&str]) -> Self {
-        let child = Command::new(bin("plant_sim"))
-            .args(["virtual-drive", "--interface", interface])
+    fn spawn(veth: &VethPair, extra: &[&str]) -> Self {
+        let child = veth
+            .drives()
             .args(extra)
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
@@ -180,7 +180,7 @@ fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_
     let cfg = config_file("ecat-drive-fault", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
     let (j, seen, inj) = conclusive_within("ethercat drive fault", ETHERCAT_ATTEMPTS, |_| {
-        let drives = Drives::spawn(&veth.slave, &["--drive-fault-after-ms", "1000"]);
+        let drives = Drives::spawn(&veth, &["--drive-fault-after-ms", "1000"]);
         let inst = unique_instance("ecat-drive-fault");
         let mut args = ethercat_args(&veth.master, &inst, "3");
         args.extend(["--config", &cfg_path]);
@@ -251,7 +251,7 @@ fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_
 }
 
 /// Sets `interface` down (SIOCSIFFLAGS, what `ip link set IF down` does, without a process
-/// start between the two time stamps).
+/// start between the two time stamps), in the calling thread's network namespace.
 fn set_down(interface: &str) {
     // SAFETY: a socket of our own and an ifreq we fill; both ioctls only read/write it.
     unsafe {
@@ -293,8 +293,8 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
     let cfg_path = cfg.path_str();
     // The tight deadline this needs does not survive a stall of the host: more attempts.
     let (j, before, after) = conclusive_within("ethercat link down", ETHERCAT_ATTEMPTS, |_| {
-        let _ = delta_tests::ip(&["link", "set", &veth.slave, "up"]);
-        let drives = Drives::spawn(&veth.slave, &[]);
+        let _ = veth.set_slave_up(true);
+        let drives = Drives::spawn(&veth, &[]);
         let inst = unique_instance("ecat-link-down");
         let mut args = ethercat_args(&veth.master, &inst, "4");
         args.extend(["--config", &cfg_path]);
@@ -305,9 +305,11 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
         while monotonic_ns() < at {
             std::thread::sleep(Duration::from_millis(5));
         }
-        let before = cycle_of(monotonic_ns(), t0);
-        set_down(&veth.slave);
-        let after = cycle_of(monotonic_ns(), t0);
+        let (before, after) = veth.in_netns(|| {
+            let before = cycle_of(monotonic_ns(), t0);
+            set_down(&veth.slave);
+            (before, cycle_of(monotonic_ns(), t0))
+        });
         let sut = sup.wait_result();
         drop(drives);
         assert!(stack_processes(&inst).is_empty(), "processes left");
@@ -354,7 +356,7 @@ fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) -> Opti
     let veth = VethPair::new(tag);
     let label = format!("ethercat refused {tag}");
     let (sut, seen) = conclusive_within(&label, ETHERCAT_ATTEMPTS, |_| {
-        let drives = Drives::spawn(&veth.slave, emulator);
+        let drives = Drives::spawn(&veth, emulator);
         let inst = unique_instance(&format!("ecat-{tag}"));
         let sut = run(&ethercat_args(&veth.master, &inst, "2"));
         let seen = drives.finish();
@@ -430,7 +432,7 @@ fn when_a_drive_is_in_fault_and_a_reset_is_requested_expect_one_reset_then_a_cle
     let cfg = config_file("ecat-fault-reset", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
     let (sut, seen) = conclusive_within("ethercat fault reset", ETHERCAT_ATTEMPTS, |_| {
-        let drives = Drives::spawn(&veth.slave, &["--start-in-fault"]);
+        let drives = Drives::spawn(&veth, &["--start-in-fault"]);
         let inst = unique_instance("ecat-fault-reset");
         let mut args = ethercat_args(&veth.master, &inst, "2");
         args.extend(["--config", &cfg_path, "--fault-reset"]);

@@ -1,14 +1,13 @@
 //! The whole stack on EtherCAT without hardware: `supervisor run --plant ethercat` (the
 //! supervisor, the controller, the gate, and plant_sim's EtherCAT driver) against the
 //! `plant_sim virtual-drive` (three emulated CiA 402 drives moving the simulated robot)
-//! on a veth pair this test creates (as root, uniquely named) and removes. Without root the
+//! on a veth pair this test creates (as root, uniquely named; the drives' end in a network
+//! namespace it creates too) and removes. Without root the
 //! test says so and passes vacuously.
 
-use std::process::Command;
-
 use delta_tests::{
-    ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, bin, config_file, is_root, run,
-    stack_processes, unique_instance,
+    ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, config_file, is_root, run, stack_processes,
+    unique_instance,
 };
 
 #[test]
@@ -18,7 +17,7 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
         return;
     }
     let veth = VethPair::new("s");
-    let (master, slave) = (veth.master.clone(), veth.slave.clone());
+    let master = veth.master.clone();
     // Frames that survive a stall of this VM's host (`ETHERCAT_STALL_TOLERANT`): the subject
     // is the tracked run, not the frame deadline (tests/tests/ethercat_faults.rs has that).
     let cfg = config_file("ecat-stack", ETHERCAT_STALL_TOLERANT);
@@ -27,10 +26,7 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     // (docs/PLATFORM.md): such a run is inconclusive and retried, at most MAX_ATTEMPTS.
     let mut last = None;
     for attempt in 1..=MAX_ATTEMPTS {
-        let mut drives = Command::new(bin("plant_sim"))
-            .args(["virtual-drive", "--interface", &slave])
-            .spawn()
-            .expect("plant_sim virtual-drive");
+        let mut drives = veth.drives().spawn().expect("plant_sim virtual-drive");
         std::thread::sleep(std::time::Duration::from_millis(200));
         let inst = unique_instance("ecat-stack");
         let sut = run(&[
@@ -101,8 +97,8 @@ fn when_a_start_up_reply_comes_30_ms_late_expect_the_start_to_go_on() {
     let cfg = config_file("ecat-stall", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
     for frame in ["100", "3000"] {
-        let drives = Command::new(bin("plant_sim"))
-            .args(["virtual-drive", "--interface", &veth.slave])
+        let drives = veth
+            .drives()
             .args(["--stall-at-frame", frame, "--stall-ms", "30"])
             .stderr(std::process::Stdio::piped())
             .spawn()
@@ -253,10 +249,7 @@ fn when_the_stack_runs_10_s_on_virtual_ethercat_drives_expect_no_fault_and_the_s
     let ecat = conclusive_10s(
         "ecat-cmp-ecat",
         || {
-            let c = Command::new(bin("plant_sim"))
-                .args(["virtual-drive", "--interface", &veth.slave])
-                .spawn()
-                .expect("plant_sim virtual-drive");
+            let c = veth.drives().spawn().expect("plant_sim virtual-drive");
             std::thread::sleep(std::time::Duration::from_millis(200));
             Killed(c)
         },
