@@ -195,6 +195,13 @@ pub fn arm() {
     let _ = ARMED.try_with(|a| a.set(true));
 }
 
+/// Counts the calling thread's allocations too, without resetting the counters: a helper
+/// thread of a loop (the EtherCAT frame pump) arms itself so; what it allocates is added to
+/// the loop thread's figure (the counter is process-wide), from the loop's [`arm`] on.
+pub fn arm_helper_thread() {
+    let _ = ARMED.try_with(|a| a.set(true));
+}
+
 /// Called by a loop with its cycle index `k`: at the first call with
 /// `k >= WARM_UP_CYCLES` the steady state starts (the count so far is the warm-up's).
 /// One relaxed atomic load per call.

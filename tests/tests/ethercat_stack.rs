@@ -52,7 +52,10 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
         let late = sut.json.as_ref().map_or(0, |j| {
             j["cycles_late"].as_u64().unwrap_or(0) + j["cycles_missed"].as_u64().unwrap_or(0)
         });
-        let missed = sut.stdout.contains("\"deadline-misses\"") || late > 100;
+        // Or a frame lost to a stall longer than the 20 ms deadline: its reply came, late.
+        let stalled = sut.stdout.contains("\"hardware-fault\"")
+            && delta_tests::number_after(&sut.stderr, "late replies dropped").unwrap_or(0) > 0;
+        let missed = sut.stdout.contains("\"deadline-misses\"") || late > 100 || stalled;
         if sut.code == 0 || !missed {
             last = Some(sut);
             break;
@@ -70,6 +73,15 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     let json = sut.json.expect("the JSON summary");
     assert_eq!(json["faults"].as_array().map(Vec::len), Some(0), "{json}");
     assert_eq!(json["final_state"], "finished", "{json}");
+    // No allocation in the steady state of any loop; the plant's figure includes the EtherCAT
+    // frame pump's thread (`delta_rt::alloc_count::arm_helper_thread`).
+    for role in ["controller", "plant", "supervisor"] {
+        assert_eq!(
+            json["loop_allocations"][role].as_u64(),
+            Some(0),
+            "{role}: {json}"
+        );
+    }
     // The robot behind the virtual drives followed the trajectory. Measured on this VM
     // (2026-12-17, 7 runs): 0.09-0.24 mm, and up to 1.1 mm in a run the host stalled for
     // 10 ms (the drives hold the last torque meanwhile, as real ones would, and 23 N m held

@@ -358,6 +358,9 @@ fn spawn_txrx(
                 hold_dma_latency: false,
                 require: false,
             });
+            // Its allocations count in the plant loop's figure (`loop_allocations`): the
+            // pump is on the cycle's path.
+            delta_rt::alloc_count::arm_helper_thread();
             pump.run(tx, rx);
         })
         .map_err(socket_err)?;
