@@ -109,6 +109,13 @@ pub struct ControlConfig {
     /// winds the states up (docs/CONTROL_STUDY.md, "After a controller stall"). Without gaps
     /// the value changes nothing.
     pub max_integration_step_periods: u32,
+    /// Periods of torque transport delay the law compensates (0 or 1): with 1 the law is
+    /// evaluated for the state one period ahead, predicted from the measurement, the velocity
+    /// estimate and the nominal model under the torque commanded the cycle before (the one
+    /// acting meanwhile), and for the reference at that instant. For drives that apply a
+    /// torque one period after it was computed (EtherCAT CST at SYNC0, docs/ETHERCAT.md).
+    /// 0 (the default) leaves every law as the paper writes it.
+    pub delay_compensation_periods: u32,
 }
 
 impl Default for ControlConfig {
@@ -122,6 +129,7 @@ impl Default for ControlConfig {
             ff_st_smc: FfStSmcGains::default(),
             aff_st_smc: AffStSmcConfig::default(),
             max_integration_step_periods: 1,
+            delay_compensation_periods: 0,
         }
     }
 }
@@ -197,6 +205,12 @@ impl ControlConfig {
                 "control.max_integration_step_periods must be 1 to \
                  {MAX_INTEGRATION_STEP_PERIODS} periods, got {}",
                 self.max_integration_step_periods
+            ));
+        }
+        if self.delay_compensation_periods > 1 {
+            return bad(format!(
+                "control.delay_compensation_periods must be 0 or 1, got {}",
+                self.delay_compensation_periods
             ));
         }
         finite_nonneg("control.st_smc.k1", self.st_smc.k1)?;

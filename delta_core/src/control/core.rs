@@ -53,6 +53,11 @@ pub struct ControllerCore {
     period_s: f64,
     /// `control.max_integration_step_periods`, at least 1.
     max_integration_step_periods: u64,
+    /// `control.delay_compensation_periods` (0 or 1).
+    delay_compensation: bool,
+    /// The torque commanded the cycle before, N m (acting during this period when the
+    /// transport takes one period).
+    last_tau_nm: Vector3<f64>,
     last_k: Option<u64>,
 }
 
@@ -79,6 +84,11 @@ impl ControllerCore {
                 "control.max_integration_step_periods",
             ));
         }
+        if cfg.control.delay_compensation_periods > 1 {
+            return Err(ControlError::InvalidConfig(
+                "control.delay_compensation_periods",
+            ));
+        }
         let kin = DeltaKinematics::new(&cfg.robot);
         let model = DeltaModel::new(&cfg.robot);
         let trajectory = Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)?;
@@ -92,6 +102,8 @@ impl ControllerCore {
             lambda_per_s,
             period_s,
             max_integration_step_periods: u64::from(cfg.control.max_integration_step_periods),
+            delay_compensation: cfg.control.delay_compensation_periods == 1,
+            last_tau_nm: Vector3::zeros(),
             last_k: None,
         })
     }
@@ -144,16 +156,40 @@ impl ControllerCore {
                 .update(q_meas_rad, &reference.q_rad, &reference.qd_radps, dt_s);
         let e_dot_radps = reference.qd_radps - qdot_est_radps;
         let s_radps = e_dot_radps + self.lambda_per_s * e_rad;
-        let input = LawInput {
-            q_meas_rad: *q_meas_rad,
-            reference,
-            e_rad,
-            e_dot_radps,
-            s_radps,
-            lambda_per_s: self.lambda_per_s,
-            dt_s: integration_dt_s,
+        let input = if self.delay_compensation {
+            // The state one period ahead, when this torque starts to act: the nominal model
+            // under the torque acting meanwhile (the last one commanded), one Taylor step.
+            let h = self.period_s;
+            let qdd =
+                self.model
+                    .forward_dynamics(q_meas_rad, &qdot_est_radps, &self.last_tau_nm)?;
+            let q_p = q_meas_rad + h * qdot_est_radps + 0.5 * h * h * qdd;
+            let qdot_p = qdot_est_radps + h * qdd;
+            let ref_p = self.trajectory.joint(t_s + h)?;
+            let e_p = ref_p.q_rad - q_p;
+            let e_dot_p = ref_p.qd_radps - qdot_p;
+            LawInput {
+                q_meas_rad: q_p,
+                reference: ref_p,
+                e_rad: e_p,
+                e_dot_radps: e_dot_p,
+                s_radps: e_dot_p + self.lambda_per_s * e_p,
+                lambda_per_s: self.lambda_per_s,
+                dt_s: integration_dt_s,
+            }
+        } else {
+            LawInput {
+                q_meas_rad: *q_meas_rad,
+                reference,
+                e_rad,
+                e_dot_radps,
+                s_radps,
+                lambda_per_s: self.lambda_per_s,
+                dt_s: integration_dt_s,
+            }
         };
         let out = self.law.step(&self.model, &input)?;
+        self.last_tau_nm = out.tau_nm;
         self.last_k = Some(k);
         Ok(ControllerStep {
             k,
