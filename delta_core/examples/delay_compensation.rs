@@ -1,19 +1,19 @@
 //! The table of docs/CONTROL_STUDY.md, "Compensating one period of transport": RMSE_T over
 //! 10 s (the study's runs) of the three laws, the torque applied `d` periods late
-//! (`SimOptions::torque_delay_cycles`), with `c` periods compensated
-//! (`control.delay_compensation_periods`). Deterministic.
+//! (`SimOptions::torque_delay_cycles`), with a prediction horizon of `h` periods
+//! (`control.delay_compensation_periods`; 0: none). Deterministic.
 //!
 //! `cargo run --release -p delta_core --example delay_compensation`
 
 use delta_core::config::{ControllerKind, ScenarioKind, StackConfig};
 use delta_core::sim::{SimOptions, simulate_with};
 
-fn cell(kind: ControllerKind, scenario: ScenarioKind, delay: u32, comp: u32) -> String {
+fn cell(kind: ControllerKind, scenario: ScenarioKind, delay: u32, horizon: f64) -> String {
     let mut cfg = StackConfig::default();
     cfg.run.controller = kind;
     cfg.run.scenario = scenario;
     cfg.run.duration_s = 10.0;
-    cfg.control.delay_compensation_periods = comp;
+    cfg.control.delay_compensation_periods = horizon;
     let opts = SimOptions {
         torque_delay_cycles: delay,
         transient_s: 2.0,
@@ -26,12 +26,20 @@ fn cell(kind: ControllerKind, scenario: ScenarioKind, delay: u32, comp: u32) -> 
 }
 
 fn main() {
-    let columns = [(0, 0), (1, 0), (1, 1), (2, 0), (2, 1)];
+    let columns = [
+        (0, 0.0),
+        (1, 0.0),
+        (1, 0.5),
+        (1, 1.0),
+        (2, 0.0),
+        (2, 1.0),
+        (2, 1.5),
+    ];
     println!(
         "| scenario | law | {} |",
         columns
             .iter()
-            .map(|(d, c)| format!("delay {d}, compensated {c}"))
+            .map(|(d, h)| format!("delay {d}, horizon {h}"))
             .collect::<Vec<_>>()
             .join(" | ")
     );
@@ -44,7 +52,7 @@ fn main() {
         ] {
             let cells: Vec<String> = columns
                 .iter()
-                .map(|(d, c)| cell(kind, scenario, *d, *c))
+                .map(|(d, h)| cell(kind, scenario, *d, *h))
                 .collect();
             println!(
                 "| {} | {} | {} |",

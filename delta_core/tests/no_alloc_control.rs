@@ -108,7 +108,7 @@ fn when_every_law_runs_many_cycles_expect_no_allocation() {
             cfg.run.duration_s = 0.4;
             cfg.plant.noise_std_rad = 1e-5;
             cfg.control.velocity = velocity;
-            for compensation in [0, 1] {
+            for compensation in [0.0, 1.0] {
                 cfg.control.delay_compensation_periods = compensation;
                 assert_eq!(
                     allocations_in_loop(&cfg, 400),

@@ -4,6 +4,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{ConfigError, finite_nonneg, finite_pos};
 
+/// Longest prediction horizon `control.delay_compensation_periods` may be, periods.
+pub const MAX_DELAY_COMPENSATION_PERIODS: f64 = 2.0;
 /// Most periods `control.max_integration_step_periods` may be.
 pub const MAX_INTEGRATION_STEP_PERIODS: u32 = 10_000;
 
@@ -109,13 +111,15 @@ pub struct ControlConfig {
     /// winds the states up (docs/CONTROL_STUDY.md, "After a controller stall"). Without gaps
     /// the value changes nothing.
     pub max_integration_step_periods: u32,
-    /// Periods of torque transport delay the law compensates (0 or 1): with 1 the law is
-    /// evaluated for the state one period ahead, predicted from the measurement, the velocity
-    /// estimate and the nominal model under the torque commanded the cycle before (the one
-    /// acting meanwhile), and for the reference at that instant. For drives that apply a
-    /// torque one period after it was computed (EtherCAT CST at SYNC0, docs/ETHERCAT.md).
-    /// 0 (the default) leaves every law as the paper writes it.
-    pub delay_compensation_periods: u32,
+    /// Prediction horizon of the transport-delay compensation, in periods (0 to 2; 0, the
+    /// default, leaves every law as the paper writes it). Above 0 the law is evaluated for
+    /// the state this far ahead, predicted from the measurement, the velocity estimate and the
+    /// nominal model under the torque commanded the cycle before (the one acting meanwhile),
+    /// and for the reference at that instant. For drives that apply a torque periods after it
+    /// was computed (EtherCAT CST at SYNC0, docs/ETHERCAT.md). The best horizon is shorter
+    /// than the delay (the velocity estimate lags): docs/CONTROL_STUDY.md, "Compensating the
+    /// transport delay".
+    pub delay_compensation_periods: f64,
 }
 
 impl Default for ControlConfig {
@@ -129,7 +133,7 @@ impl Default for ControlConfig {
             ff_st_smc: FfStSmcGains::default(),
             aff_st_smc: AffStSmcConfig::default(),
             max_integration_step_periods: 1,
-            delay_compensation_periods: 0,
+            delay_compensation_periods: 0.0,
         }
     }
 }
@@ -207,9 +211,10 @@ impl ControlConfig {
                 self.max_integration_step_periods
             ));
         }
-        if self.delay_compensation_periods > 1 {
+        if !(0.0..=MAX_DELAY_COMPENSATION_PERIODS).contains(&self.delay_compensation_periods) {
             return bad(format!(
-                "control.delay_compensation_periods must be 0 or 1, got {}",
+                "control.delay_compensation_periods must be 0 to \
+                 {MAX_DELAY_COMPENSATION_PERIODS} periods, got {}",
                 self.delay_compensation_periods
             ));
         }

@@ -26,7 +26,8 @@ use thiserror::Error;
 use crate::params::RobotParams;
 
 pub use control::{
-    AdaptMode, AffStSmcConfig, ControlConfig, FfStSmcGains, StSmcGains, VelocityEstimatorConfig,
+    AdaptMode, AffStSmcConfig, ControlConfig, FfStSmcGains, MAX_DELAY_COMPENSATION_PERIODS,
+    StSmcGains, VelocityEstimatorConfig,
 };
 pub use fault_injection::FaultInjectionConfig;
 pub use hardware::{

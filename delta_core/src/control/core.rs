@@ -53,8 +53,8 @@ pub struct ControllerCore {
     period_s: f64,
     /// `control.max_integration_step_periods`, at least 1.
     max_integration_step_periods: u64,
-    /// `control.delay_compensation_periods` (0 or 1).
-    delay_compensation: bool,
+    /// The prediction horizon, `control.delay_compensation_periods` x period, s (0: off).
+    prediction_horizon_s: f64,
     /// The torque commanded the cycle before, N m (acting during this period when the
     /// transport takes one period).
     last_tau_nm: Vector3<f64>,
@@ -84,7 +84,8 @@ impl ControllerCore {
                 "control.max_integration_step_periods",
             ));
         }
-        if cfg.control.delay_compensation_periods > 1 {
+        let horizon = cfg.control.delay_compensation_periods;
+        if !(0.0..=crate::config::MAX_DELAY_COMPENSATION_PERIODS).contains(&horizon) {
             return Err(ControlError::InvalidConfig(
                 "control.delay_compensation_periods",
             ));
@@ -102,7 +103,7 @@ impl ControllerCore {
             lambda_per_s,
             period_s,
             max_integration_step_periods: u64::from(cfg.control.max_integration_step_periods),
-            delay_compensation: cfg.control.delay_compensation_periods == 1,
+            prediction_horizon_s: horizon * period_s,
             last_tau_nm: Vector3::zeros(),
             last_k: None,
         })
@@ -156,10 +157,11 @@ impl ControllerCore {
                 .update(q_meas_rad, &reference.q_rad, &reference.qd_radps, dt_s);
         let e_dot_radps = reference.qd_radps - qdot_est_radps;
         let s_radps = e_dot_radps + self.lambda_per_s * e_rad;
-        let input = if self.delay_compensation {
-            // The state one period ahead, when this torque starts to act: the nominal model
-            // under the torque acting meanwhile (the last one commanded), one Taylor step.
-            let h = self.period_s;
+        let input = if self.prediction_horizon_s > 0.0 {
+            // The state a horizon ahead, about when this torque starts to act: the nominal
+            // model under the torque acting meanwhile (the last one commanded), one Taylor
+            // step.
+            let h = self.prediction_horizon_s;
             let qdd =
                 self.model
                     .forward_dynamics(q_meas_rad, &qdot_est_radps, &self.last_tau_nm)?;
