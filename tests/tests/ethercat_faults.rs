@@ -283,12 +283,14 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
     let veth = VethPair::new("ld");
     // A lost frame is flagged after frame_timeout_us x (1 + frame_retries): 2 ms x 3 by
     // default, six cycles, during which the plant's read waits. The bound of 3 cycles holds
-    // for a bus configured to give up on a frame within about two cycles: 700 us, two
-    // resends (2.1 ms). (300 us was too short for this machine: replies came later than that
-    // often enough to fault runs before the injection.)
+    // for a bus configured to give up on a frame within under two cycles: 500 us, two resends
+    // (1.5 ms, plus the timer's wake-ups). 700 us (2.1 ms) measured 3 cycles in 5 runs of 7
+    // and 4 in 2 (2026-12-17): the read returned just after the gate's check of the third
+    // cycle. 300 us was too short for this machine: replies came later than that often
+    // enough to fault runs before the injection.
     let cfg = config_file(
         "ecat-link-down",
-        "[hardware.ethercat]\nframe_timeout_us = 700\nframe_retries = 2\n",
+        "[hardware.ethercat]\nframe_timeout_us = 500\nframe_retries = 2\n",
     );
     let cfg_path = cfg.path_str();
     // The tight deadline this needs does not survive a stall of the host: more attempts.
@@ -300,8 +302,10 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
         args.extend(["--config", &cfg_path]);
         let sup = Supervisor::spawn(&args);
         let t0 = plant_t0_ns(sup.pid(), Duration::from_secs(10)).expect("the plant's --t0-ns");
-        // 1.5 s into the run (the enable is done by then).
-        let at = t0 + 1_500_000_000;
+        // 0.5 s into the loop (the enable is over before its first cycle). Early: a stall
+        // of the host longer than the 1.5 ms deadline before it makes the attempt
+        // inconclusive, and this VM stalls every second or two.
+        let at = t0 + 500_000_000;
         while monotonic_ns() < at {
             std::thread::sleep(Duration::from_millis(5));
         }
