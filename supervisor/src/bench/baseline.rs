@@ -912,7 +912,14 @@ mod tests {
         };
         // 40 periods, each woken or skipped (a loaded machine skips some).
         assert_eq!(sut.latency.samples + sut.missed_periods, 40);
-        assert_eq!(sut.latency_cyclictest.samples, sut.latency.samples);
+        // cyclictest's records every wake-up; the controller's only those that run a
+        // period: a wake-up past the run's last period (a stall at the end) is in the first
+        // only (seen in CI: 37 against 36).
+        let (cyc, ctl) = (sut.latency_cyclictest.samples, sut.latency.samples);
+        assert!(ctl <= cyc && cyc <= ctl + 1, "{cyc} against {ctl}");
+        if sut.missed_periods == 0 {
+            assert_eq!(cyc, ctl);
+        }
         // Every refused setting is reported as a warning.
         let refused = usize::from(sut.obtained.priority.is_none())
             + usize::from(sut.obtained.core.is_none())
