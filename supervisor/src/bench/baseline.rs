@@ -850,7 +850,12 @@ mod tests {
             assert_eq!(sut.run_cycles(20), Ok(()));
             // One sample per wake-up; a wake-up a period late or more skips the periods past.
             assert_eq!(sut.latency().len() + sut.missed_periods(), 20);
-            assert_eq!(sut.latency_cyclictest().len(), sut.latency().len());
+            // cyclictest's figure has every wake-up, one past the run's last period too.
+            let (cyc, ctl) = (sut.latency_cyclictest().len(), sut.latency().len());
+            assert!(ctl <= cyc && cyc <= ctl + 1, "{cyc} against {ctl}");
+            if sut.missed_periods() == 0 {
+                assert_eq!(cyc, ctl);
+            }
         }
     }
 
