@@ -157,38 +157,30 @@ impl ControllerCore {
                 .update(q_meas_rad, &reference.q_rad, &reference.qd_radps, dt_s);
         let e_dot_radps = reference.qd_radps - qdot_est_radps;
         let s_radps = e_dot_radps + self.lambda_per_s * e_rad;
-        let input = if self.prediction_horizon_s > 0.0 {
-            // The state a horizon ahead, about when this torque starts to act: the nominal
-            // model under the torque acting meanwhile (the last one commanded), one Taylor
-            // step.
+        // The law's view: now, or (transport-delay compensation) the state a horizon ahead,
+        // about when this torque starts to act: the nominal model under the torque acting
+        // meanwhile (the last one commanded), one Taylor step, and the reference there.
+        let (q_law, law_ref, e_law, e_dot_law, s_law) = if self.prediction_horizon_s > 0.0 {
             let h = self.prediction_horizon_s;
             let qdd =
                 self.model
                     .forward_dynamics(q_meas_rad, &qdot_est_radps, &self.last_tau_nm)?;
             let q_p = q_meas_rad + h * qdot_est_radps + 0.5 * h * h * qdd;
-            let qdot_p = qdot_est_radps + h * qdd;
             let ref_p = self.trajectory.joint(t_s + h)?;
             let e_p = ref_p.q_rad - q_p;
-            let e_dot_p = ref_p.qd_radps - qdot_p;
-            LawInput {
-                q_meas_rad: q_p,
-                reference: ref_p,
-                e_rad: e_p,
-                e_dot_radps: e_dot_p,
-                s_radps: e_dot_p + self.lambda_per_s * e_p,
-                lambda_per_s: self.lambda_per_s,
-                dt_s: integration_dt_s,
-            }
+            let e_dot_p = ref_p.qd_radps - (qdot_est_radps + h * qdd);
+            (q_p, ref_p, e_p, e_dot_p, e_dot_p + self.lambda_per_s * e_p)
         } else {
-            LawInput {
-                q_meas_rad: *q_meas_rad,
-                reference,
-                e_rad,
-                e_dot_radps,
-                s_radps,
-                lambda_per_s: self.lambda_per_s,
-                dt_s: integration_dt_s,
-            }
+            (*q_meas_rad, reference, e_rad, e_dot_radps, s_radps)
+        };
+        let input = LawInput {
+            q_meas_rad: q_law,
+            reference: law_ref,
+            e_rad: e_law,
+            e_dot_radps: e_dot_law,
+            s_radps: s_law,
+            lambda_per_s: self.lambda_per_s,
+            dt_s: integration_dt_s,
         };
         let out = self.law.step(&self.model, &input)?;
         self.last_tau_nm = out.tau_nm;
