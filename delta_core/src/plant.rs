@@ -482,6 +482,14 @@ impl Plant {
         Ok(())
     }
 
+    /// The holding brakes hold the joints where they are (actuators off, e.g. a drive not in
+    /// Operation enabled): velocity and applied torque zero, angles unchanged.
+    pub fn hold(&mut self) {
+        self.qd_radps = Vector3::zeros();
+        self.tau_applied_nm = Vector3::zeros();
+        self.saturated = false;
+    }
+
     /// Ends the current period: the cycle counter advances, scheduled events (the payload
     /// step) take effect, and the next cycle's measurement noise is drawn.
     pub fn end_period(&mut self) {

@@ -1,6 +1,6 @@
 //! `plant_sim virtual-drive --interface IF [--axes 3] [--config FILE] [--drive-fault-after-ms N]
 //! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]
-//! [--stall-at-frame N --stall-ms M] [--start-in-fault]`: test equipment.
+//! [--stall-at-frame N | --stall-after-ms A] [--stall-ms M] [--start-in-fault]`: test equipment.
 //! Three virtual CiA 402 drives on EtherCAT (the emulator of [`super`])
 //! answering the frames on `IF` (one end of a veth pair), moving the simulated Delta robot of
 //! the configuration. Runs until SIGTERM or SIGINT, then prints what each drive saw. Used by
@@ -19,6 +19,9 @@
 //! - `--start-in-fault`: drive 1 starts in Fault, its cause gone (a fault reset clears it).
 //! - `--stall-at-frame N --stall-ms M`: the answer to the N-th frame received (from 0) comes
 //!   M ms late, once (a stall of the host); printed as `frame N answered M ms late`.
+//!   `--stall-after-ms A --stall-ms M`: the same for the first frame A ms after the three
+//!   drives first reached Operation enabled (a stall mid-run), printed with its time too
+//!   (`stall at monotonic_ns=T frame=F`).
 //!
 //! On exit, per drive (stderr): `drive P: last controlword 0xCCCC, enable operation seen
 //! B, max |target torque| N per mille, state S, controlwords [..]`.
@@ -29,7 +32,7 @@ use std::time::Duration;
 
 use delta_core::config::StackConfig;
 
-use crate::virtual_drive;
+use crate::virtual_drive::{self, StallAt};
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
@@ -60,7 +63,7 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     let mut pdo = virtual_drive::PdoMode::Configurable;
     let mut refuse_op = false;
     let mut start_in_fault = false;
-    let mut stall_at: Option<u64> = None;
+    let mut stall_at: Option<StallAt> = None;
     let mut stall_ms: Option<u64> = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
@@ -102,15 +105,15 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
             }
             "--refuse-op" => refuse_op = true,
             "--start-in-fault" => start_in_fault = true,
-            "--stall-at-frame" | "--stall-ms" => {
+            "--stall-at-frame" | "--stall-after-ms" | "--stall-ms" => {
                 let v = value()?;
                 let n: u64 = v
                     .parse()
                     .map_err(|_| (2, format!("{a} {v:?}: not a number")))?;
-                if a == "--stall-ms" {
-                    stall_ms = Some(n);
-                } else {
-                    stall_at = Some(n);
+                match a.as_str() {
+                    "--stall-ms" => stall_ms = Some(n),
+                    "--stall-at-frame" => stall_at = Some(StallAt::Frame(n)),
+                    _ => stall_at = Some(StallAt::AfterEnabled(Duration::from_millis(n))),
                 }
             }
             "--axes" => {
@@ -130,7 +133,10 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
         (Some(n), Some(ms)) => Some((n, Duration::from_millis(ms))),
         (None, None) => None,
         _ => {
-            return Err((2, "--stall-at-frame and --stall-ms go together".to_string()));
+            return Err((
+                2,
+                "--stall-ms goes with --stall-at-frame or --stall-after-ms".to_string(),
+            ));
         }
     };
     let cfg = match config {
@@ -173,8 +179,30 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     };
     let bus = virtual_drive::serve_with(fd, bus, &STOP, &faults, schedule);
     eprintln!("{PREFIX}: {} frames", bus.frames);
+    if let Some(r) = bus.robot_stats() {
+        eprintln!(
+            "{PREFIX}: robot: {} process data frames ({} more than 1.5 periods after the last, \
+             longest gap {} us), {} input latches, frames after their SYNC0 by p50 {} us, \
+             moving {:.3} s, held by the brakes {:.3} s, {} integration steps refused",
+            r.frames,
+            r.late_frames,
+            r.longest_gap_ns / 1000,
+            r.latches,
+            r.sync0_to_frame_p50_us()
+                .map_or_else(|| "-".to_string(), |v| v.to_string()),
+            r.moving_s,
+            r.braked_s,
+            r.refused_steps,
+        );
+    }
     if let Some((n, d)) = bus.stalled {
         eprintln!("{PREFIX}: frame {n} answered {} ms late", d.as_millis());
+    }
+    if let Some(m) = bus.stalled_at {
+        eprintln!(
+            "{PREFIX}: stall at monotonic_ns={} frame={}",
+            m.monotonic_ns, m.frame
+        );
     }
     if let Some(m) = bus.drive1_fault_at {
         eprintln!(

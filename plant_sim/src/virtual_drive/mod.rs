@@ -53,6 +53,9 @@ pub struct Slave {
     pub vel: f64,
     /// The torque the drive applies, per mille.
     pub torque: i16,
+    /// The target torque of the last outputs while in Operation enabled (0 otherwise), per
+    /// mille: applied at the next SYNC0 by a drive of the robot (at once without SYNC0).
+    target_torque: i16,
     last_t: Option<f64>,
     /// Counts/s^2 per per mille of torque.
     pub accel_per_permille: f64,
@@ -185,6 +188,7 @@ impl Slave {
             pos: 0.0,
             vel: 0.0,
             torque: 0,
+            target_torque: 0,
             last_t: None,
             accel_per_permille: 1000.0,
             mbx_counter: 0,
@@ -232,6 +236,22 @@ impl Slave {
     /// An object's bytes.
     pub fn object(&self, index: u16, sub: u8) -> Option<&[u8]> {
         self.od.get(&(index, sub)).map(Vec::as_slice)
+    }
+
+    /// The drive's SYNC0, once the master started it (0x0981: cyclic operation and SYNC0
+    /// active; start time 0x0990 and cycle time 0x09A0, in system time: the local time plus
+    /// the offset 0x0920).
+    fn sync0(&self) -> Option<Sync0> {
+        if self.mem[0x0981] & 0x03 != 0x03 {
+            return None;
+        }
+        let offset = u64::from_le_bytes(self.mem[0x0920..0x0928].try_into().unwrap());
+        let start = u64::from_le_bytes(self.mem[0x0990..0x0998].try_into().unwrap());
+        let cycle = u32::from_le_bytes(self.mem[0x09A0..0x09A4].try_into().unwrap());
+        (cycle > 0).then(|| Sync0 {
+            first_ns: start.wrapping_sub(offset),
+            cycle_ns: u64::from(cycle),
+        })
     }
 
     fn before_read(&mut self, ado: usize, len: usize, now_ns: u64) {
@@ -384,11 +404,20 @@ impl Slave {
         self.state = drive_transition(self.state, cw, edge);
         let dt = self.last_t.map_or(0.0, |l| (t_s - l).clamp(0.0, 0.05));
         self.last_t = Some(t_s);
-        self.torque = if self.state == State::OperationEnabled {
+        self.target_torque = if self.state == State::OperationEnabled {
             target
         } else {
             0
         };
+        // A drive of the robot running on SYNC0 applies the target at the next SYNC0 (cyclic
+        // synchronous: `Bus::step_robot`); a drive leaving Operation enabled stops its torque
+        // at once.
+        let at_sync0 = self.external_motion
+            && self.state == State::OperationEnabled
+            && self.mem[0x0981] & 0x03 == 0x03;
+        if !at_sync0 {
+            self.torque = self.target_torque;
+        }
         if self.state == State::QuickStopActive {
             self.vel *= 0.5; // the drive brakes by itself
         }
@@ -470,6 +499,8 @@ pub struct Bus {
     pub frames: u64,
     /// The frame whose answer [`Schedule::stall`] delayed, and by how much.
     pub stalled: Option<(u64, std::time::Duration)>,
+    /// When that frame came (before the delay).
+    pub stalled_at: Option<FaultMark>,
     /// Datagram commands seen, by command code.
     pub commands: [u64; 16],
     /// The faults injected now ([`inject`]).
@@ -491,12 +522,134 @@ pub struct FaultMark {
     pub frame: u64,
 }
 
+/// A drive's SYNC0 pulses, on the emulator's clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Sync0 {
+    /// The first pulse, ns.
+    first_ns: u64,
+    /// The time between two pulses, ns.
+    cycle_ns: u64,
+}
+
+impl Sync0 {
+    /// The first pulse after `t_ns`.
+    fn next_after(self, t_ns: u64) -> u64 {
+        if t_ns < self.first_ns {
+            self.first_ns
+        } else {
+            self.first_ns + ((t_ns - self.first_ns) / self.cycle_ns + 1) * self.cycle_ns
+        }
+    }
+}
+
 /// The simulated robot the drives move (`Bus::with_robot`).
 #[derive(Debug)]
 struct Robot {
     plant: Plant,
     scales: [AxisScale; 3],
+    /// The emulator's time the robot is integrated up to, ns.
     last_ns: Option<u64>,
+    /// The longest step of one integration, ns (the control period: the simulated plant's
+    /// accuracy, whatever the gap between two frames).
+    max_step_ns: u64,
+    /// What the motion of the robot saw (`plant_sim virtual-drive` prints it on exit).
+    stats: RobotStats,
+}
+
+/// What the robot behind the drives went through: the gaps between process data frames, and
+/// the time it spent held by its brakes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotStats {
+    /// Process data frames that moved the robot.
+    pub frames: u64,
+    /// Of which came more than 1.5 control periods after the previous one.
+    pub late_frames: u64,
+    /// The longest gap between two process data frames, ns.
+    pub longest_gap_ns: u64,
+    /// Time integrated with the three drives in Operation enabled, s.
+    pub moving_s: f64,
+    /// Time held by the brakes (a drive not in Operation enabled), s.
+    pub braked_s: f64,
+    /// SYNC0 instants at which the inputs were latched.
+    pub latches: u64,
+    /// Integration steps the plant refused (a state where the dynamics do not exist): the
+    /// robot stays where it was for that step.
+    pub refused_steps: u64,
+    /// How long after the SYNC0 whose inputs it carried each process data frame came, in
+    /// buckets of 10 us (the last: 1 ms or more). The loop's phase against the drives' SYNC0.
+    pub sync0_to_frame_10us: [u32; SYNC0_AGE_BUCKETS],
+}
+
+/// Buckets of [`RobotStats::sync0_to_frame_10us`].
+pub const SYNC0_AGE_BUCKETS: usize = 101;
+
+impl Default for RobotStats {
+    fn default() -> Self {
+        Self {
+            frames: 0,
+            late_frames: 0,
+            longest_gap_ns: 0,
+            moving_s: 0.0,
+            braked_s: 0.0,
+            latches: 0,
+            refused_steps: 0,
+            sync0_to_frame_10us: [0; SYNC0_AGE_BUCKETS],
+        }
+    }
+}
+
+impl RobotStats {
+    /// The median time from a SYNC0 to the frame that carried its inputs, us (the bucket's
+    /// upper edge); none before SYNC0 ran.
+    pub fn sync0_to_frame_p50_us(&self) -> Option<u64> {
+        let n: u64 = self.sync0_to_frame_10us.iter().map(|&c| u64::from(c)).sum();
+        let mut seen = 0;
+        for (i, &c) in self.sync0_to_frame_10us.iter().enumerate() {
+            seen += u64::from(c);
+            if n > 0 && 2 * seen >= n {
+                return Some(10 * (i as u64 + 1));
+            }
+        }
+        None
+    }
+}
+
+impl Robot {
+    /// The drives latch their inputs now: the encoders (with this latch's noise) and the
+    /// velocity of the robot, and the torque they apply.
+    fn latch(&mut self, slaves: &mut [Slave], positions: [usize; 3]) {
+        self.stats.latches += 1;
+        self.plant.end_period();
+        let q = self.plant.measure();
+        let qd = self.plant.qd_radps();
+        for i in 0..3 {
+            let s = &mut slaves[positions[i]];
+            s.pos = f64::from(self.scales[i].rad_to_counts(q[i]));
+            s.vel = f64::from(self.scales[i].radps_to_velocity(qd[i]));
+            s.write_inputs();
+        }
+    }
+
+    /// Integrates `[last_ns, t_ns]` under `tau_nm` in steps of at most `max_step_ns`, or holds
+    /// the robot where it is (`braked`: the brakes of drives not in Operation enabled).
+    fn advance_to(&mut self, tau_nm: &Vector3<f64>, t_ns: u64, braked: bool) {
+        let from = self.last_ns.unwrap_or(t_ns);
+        self.last_ns = Some(t_ns.max(from));
+        let mut left = t_ns.saturating_sub(from);
+        if braked {
+            self.stats.braked_s += left as f64 * 1e-9;
+            self.plant.hold();
+            return;
+        }
+        self.stats.moving_s += left as f64 * 1e-9;
+        while left > 0 {
+            let h = left.min(self.max_step_ns);
+            if self.plant.advance(tau_nm, h as f64 * 1e-9).is_err() {
+                self.stats.refused_steps += 1;
+            }
+            left -= h;
+        }
+    }
 }
 
 impl Bus {
@@ -514,6 +667,7 @@ impl Bus {
             start: Instant::now(),
             frames: 0,
             stalled: None,
+            stalled_at: None,
             commands: [0; 16],
             inject: 0,
             positions: [0, 1, 2],
@@ -553,33 +707,79 @@ impl Bus {
             plant,
             scales,
             last_ns: None,
+            max_step_ns: cfg.run.period_ns,
+            stats: RobotStats::default(),
         });
         bus
     }
 
+    /// A frame now would be the first since the last SYNC0 (false without SYNC0 or a robot).
+    pub fn opens_sync0_period(&self) -> bool {
+        let now_ns = self.start.elapsed().as_nanos() as u64;
+        let (Some(r), Some(sync0)) = (
+            self.robot.as_ref(),
+            self.slaves.get(self.positions[0]).and_then(Slave::sync0),
+        ) else {
+            return false;
+        };
+        r.last_ns
+            .is_some_and(|last| sync0.next_after(last) <= now_ns)
+    }
+
+    /// What the robot behind the drives went through (none without a robot).
+    pub fn robot_stats(&self) -> Option<RobotStats> {
+        self.robot.as_ref().map(|r| r.stats)
+    }
+
+    /// A process data frame at `now_ns`. The robot moves up to now under the torques the
+    /// drives apply, or is held by its brakes while any drive is not in Operation enabled.
+    /// With SYNC0 running (a cyclic synchronous drive), at every SYNC0 instant since the last
+    /// frame the drives latch their inputs and apply the target torque of the last outputs
+    /// they received: this frame carries the inputs of the last SYNC0, and its outputs apply at
+    /// the next one. Without SYNC0 the inputs are latched now and the outputs apply now
+    /// ([`Slave::drive_cycle`]).
     fn step_robot(&mut self, now_ns: u64, positions: [usize; 3]) {
         let Some(r) = self.robot.as_mut() else {
             return;
         };
-        let dt = r
-            .last_ns
-            .map_or(0, |l| now_ns.saturating_sub(l))
-            .min(5_000_000);
-        r.last_ns = Some(now_ns);
-        let tau =
-            Vector3::from_fn(|i, _| r.scales[i].permille_to_nm(self.slaves[positions[i]].torque));
-        if dt > 0 {
-            let _ = r.plant.advance(&tau, dt as f64 * 1e-9);
-            r.plant.end_period();
+        let gap = r.last_ns.map_or(0, |l| now_ns.saturating_sub(l));
+        r.stats.frames += 1;
+        r.stats.longest_gap_ns = r.stats.longest_gap_ns.max(gap);
+        if r.last_ns.is_some() && 2 * gap > 3 * r.max_step_ns {
+            r.stats.late_frames += 1;
         }
-        let q = r.plant.measure();
-        let qd = r.plant.qd_radps();
-        for i in 0..3 {
-            let s = &mut self.slaves[positions[i]];
-            s.pos = f64::from(r.scales[i].rad_to_counts(q[i]));
-            s.vel = f64::from(r.scales[i].radps_to_velocity(qd[i]));
-            s.write_inputs();
+        let braked = positions
+            .iter()
+            .any(|&p| self.slaves[p].state != State::OperationEnabled);
+        let torque_nm = |slaves: &[Slave], r: &Robot| {
+            Vector3::from_fn(|i, _| r.scales[i].permille_to_nm(slaves[positions[i]].torque))
+        };
+        // The reference drive's SYNC0 (the three run on the same system time).
+        match self.slaves[positions[0]].sync0() {
+            Some(sync0) => {
+                let mut s = sync0.next_after(r.last_ns.unwrap_or(now_ns));
+                while s <= now_ns {
+                    r.advance_to(&torque_nm(&self.slaves, r), s, braked);
+                    let next = sync0.next_after(s);
+                    if next > now_ns {
+                        // The last SYNC0 before this frame: the inputs it carries.
+                        r.latch(&mut self.slaves, positions);
+                        let bucket = ((now_ns - s) / 10_000) as usize;
+                        r.stats.sync0_to_frame_10us[bucket.min(SYNC0_AGE_BUCKETS - 1)] += 1;
+                    }
+                    for &p in &positions {
+                        let d = &mut self.slaves[p];
+                        d.torque = d.target_torque;
+                    }
+                    s = next;
+                }
+            }
+            None => {
+                r.advance_to(&torque_nm(&self.slaves, r), now_ns, braked);
+                r.latch(&mut self.slaves, positions);
+            }
         }
+        r.advance_to(&torque_nm(&self.slaves, r), now_ns, braked);
     }
 
     /// Processes an EtherCAT frame (Ethernet header included) in place; false if not one.
@@ -595,10 +795,8 @@ impl Bus {
         let total = usize::from(hdr & 0x07FF);
         let mut at = 16;
         let end = (16 + total).min(frame.len());
-        // SYNC0 comes just before the frame: the robot moves up to now under the torques
-        // applied since the last frame, and the drives latch their inputs at this instant;
-        // the outputs of this frame then apply from now on (a real drive in CST applies them
-        // at the next SYNC0, within microseconds here).
+        // The robot moves up to now, the drives latched their inputs at the last SYNC0, and
+        // the outputs of this frame apply from now on (`step_robot`).
         if self.robot.is_some() && frame_has_logical(frame, end_of(frame)) {
             self.step_robot(now_ns, self.positions);
         }
@@ -846,9 +1044,20 @@ pub struct Schedule {
     /// `(after, bits)`: the faults `bits` are injected (and stay) `after` the three drives
     /// first reached Operation enabled.
     pub faults_after: Option<(std::time::Duration, u32)>,
-    /// `(n, delay)`: the answer to the `n`-th frame (from 0) comes `delay` late, once: a stall
-    /// of the host, as this VM's makes them.
-    pub stall: Option<(u64, std::time::Duration)>,
+    /// `(at, delay)`: the answer to the frame `at` comes `delay` late, once: a stall of the
+    /// host, as this VM's makes them.
+    pub stall: Option<(StallAt, std::time::Duration)>,
+}
+
+/// Which frame [`Schedule::stall`] delays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StallAt {
+    /// The `n`-th frame received, from 0 (start-up frames included).
+    Frame(u64),
+    /// The first frame this long after the three drives first reached Operation enabled that
+    /// is the first since a SYNC0 (the master's sampling frame, not the one carrying the
+    /// torque).
+    AfterEnabled(std::time::Duration),
 }
 
 /// [`serve`], with the injections of `schedule`.
@@ -863,18 +1072,18 @@ pub fn serve_with(
     let mut enabled_at: Option<Instant> = None;
     let mut received: u64 = 0;
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        if let Some((after, bits)) = schedule.faults_after {
-            if enabled_at.is_none()
-                && bus
-                    .slaves
-                    .iter()
-                    .all(|s| s.state() == State::OperationEnabled)
-            {
-                enabled_at = Some(Instant::now());
-            }
-            if enabled_at.is_some_and(|t| t.elapsed() >= after) {
-                faults.fetch_or(bits, std::sync::atomic::Ordering::Relaxed);
-            }
+        if enabled_at.is_none()
+            && bus
+                .slaves
+                .iter()
+                .all(|s| s.state() == State::OperationEnabled)
+        {
+            enabled_at = Some(Instant::now());
+        }
+        if let Some((after, bits)) = schedule.faults_after
+            && enabled_at.is_some_and(|t| t.elapsed() >= after)
+        {
+            faults.fetch_or(bits, std::sync::atomic::Ordering::Relaxed);
         }
         // SAFETY: buf is ours and large enough.
         let n = unsafe { libc::recv(fd, buf.as_mut_ptr() as *mut libc::c_void, buf.len(), 0) };
@@ -893,11 +1102,23 @@ pub fn serve_with(
             faults.fetch_and(!inject::LATE_REPLY, std::sync::atomic::Ordering::Relaxed);
             std::thread::sleep(std::time::Duration::from_millis(LATE_REPLY_MS));
         }
-        if let Some((n, delay)) = schedule.stall
-            && received == n
+        if let Some((at, delay)) = schedule.stall
+            && bus.stalled.is_none()
         {
-            std::thread::sleep(delay);
-            bus.stalled = Some((n, delay));
+            let due = match at {
+                StallAt::Frame(n) => received == n,
+                StallAt::AfterEnabled(after) => {
+                    enabled_at.is_some_and(|t| t.elapsed() >= after) && bus.opens_sync0_period()
+                }
+            };
+            if due {
+                bus.stalled_at = Some(FaultMark {
+                    monotonic_ns: delta_rt::clock::monotonic_ns(),
+                    frame: received,
+                });
+                std::thread::sleep(delay);
+                bus.stalled = Some((received, delay));
+            }
         }
         received += 1;
         if bus.process(frame) {
@@ -906,4 +1127,127 @@ pub fn serve_with(
         }
     }
     bus
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const P: u64 = 1_000_000;
+
+    /// The robot behind the three drives, without encoder noise (so that a plant integrated
+    /// alongside it gives the same angles).
+    fn sut() -> (Bus, StackConfig) {
+        let mut cfg = StackConfig::default();
+        cfg.plant.noise_std_rad = 0.0;
+        (Bus::with_robot(&cfg), cfg)
+    }
+
+    fn enable(bus: &mut Bus, target_permille: i16) {
+        for s in &mut bus.slaves {
+            s.state = State::OperationEnabled;
+            s.target_torque = target_permille;
+            s.torque = target_permille;
+        }
+    }
+
+    /// SYNC0 every period from `first_ns` (system time offset 0: local time).
+    fn start_sync0(bus: &mut Bus, first_ns: u64) {
+        for s in &mut bus.slaves {
+            s.mem[0x0981] = 0x03;
+            s.mem[0x0990..0x0998].copy_from_slice(&first_ns.to_le_bytes());
+            s.mem[0x09A0..0x09A4].copy_from_slice(&(P as u32).to_le_bytes());
+        }
+    }
+
+    fn q(bus: &Bus) -> Vector3<f64> {
+        bus.robot.as_ref().expect("robot").plant.q_rad()
+    }
+
+    /// The position input of drive `i`, counts.
+    fn input_counts(bus: &Bus, i: usize) -> i32 {
+        let at = usize::from(PD_IN) + 2;
+        i32::from_le_bytes(bus.slaves[i].mem[at..at + 4].try_into().unwrap())
+    }
+
+    fn scale(cfg: &StackConfig, i: usize) -> AxisScale {
+        let a = &cfg.hardware.ethercat.axes[i];
+        AxisScale {
+            counts_per_rev: a.counts_per_rev,
+            gear_ratio: a.gear_ratio,
+            direction: a.direction,
+            zero_offset_rad: a.zero_offset_rad,
+            rated_torque_mnm: a.rated_torque_mnm,
+            max_torque_permille: a.max_torque_permille,
+        }
+    }
+
+    #[test]
+    fn when_a_drive_is_not_enabled_expect_the_brakes_hold_the_robot_where_it_is() {
+        let (mut bus, _) = sut();
+        let q0 = q(&bus);
+        bus.step_robot(0, [0, 1, 2]);
+        bus.step_robot(100 * P, [0, 1, 2]);
+        assert_eq!(q(&bus), q0, "held: 100 ms without torque moved it");
+        let stats = bus.robot_stats().expect("stats");
+        assert!((stats.braked_s - 0.1).abs() < 1e-9, "{stats:?}");
+        // Enabled with zero torque, gravity moves it over the same time.
+        enable(&mut bus, 0);
+        bus.step_robot(200 * P, [0, 1, 2]);
+        assert!((q(&bus) - q0).norm() > 1e-3, "enabled: it should fall");
+    }
+
+    #[test]
+    fn when_frames_stop_for_10_ms_expect_the_robot_to_move_through_the_whole_gap() {
+        let (mut bus, cfg) = sut();
+        enable(&mut bus, 100);
+        let tau = Vector3::from_fn(|i, _| scale(&cfg, i).permille_to_nm(100));
+        let mut reference = Plant::new(&cfg).expect("plant");
+        bus.step_robot(0, [0, 1, 2]);
+        bus.step_robot(10 * P, [0, 1, 2]);
+        // The control period's steps, ten of them: the same integration as the simulation's.
+        for _ in 0..10 {
+            reference.advance(&tau, 1e-3).expect("advance");
+        }
+        assert_eq!(q(&bus), reference.q_rad());
+        assert_eq!(bus.robot_stats().expect("stats").longest_gap_ns, 10 * P);
+    }
+
+    #[test]
+    fn with_sync0_expect_the_inputs_of_the_last_sync0_and_the_target_applied_at_the_next() {
+        let (mut bus, cfg) = sut();
+        enable(&mut bus, 0);
+        start_sync0(&mut bus, P);
+        let mut reference = Plant::new(&cfg).expect("plant");
+        // A frame at 0.5 ms: no SYNC0 yet. It brings a target of 200 per mille.
+        bus.step_robot(P / 2, [0, 1, 2]);
+        for s in &mut bus.slaves {
+            s.target_torque = 200;
+        }
+        // The next frame, at 1.3 ms: the inputs are those of the SYNC0 at 1 ms, when the
+        // robot had moved 0.5 ms under zero torque; the 200 per mille act from 1 ms on.
+        bus.step_robot(1_300_000, [0, 1, 2]);
+        reference
+            .advance(&Vector3::zeros(), 0.5e-3)
+            .expect("advance");
+        for i in 0..3 {
+            let want = scale(&cfg, i).rad_to_counts(reference.measure()[i]);
+            assert_eq!(
+                input_counts(&bus, i),
+                want,
+                "drive {i}: not the 1 ms inputs"
+            );
+            assert_eq!(bus.slaves[i].torque, 200, "applied at the SYNC0");
+        }
+        let tau = Vector3::from_fn(|i, _| scale(&cfg, i).permille_to_nm(200));
+        reference.advance(&tau, 0.3e-3).expect("advance");
+        assert_eq!(q(&bus), reference.q_rad());
+        let stats = bus.robot_stats().expect("stats");
+        assert_eq!(stats.sync0_to_frame_p50_us(), Some(310), "{stats:?}");
+        // A frame in the same period reads the same inputs again.
+        let before = input_counts(&bus, 0);
+        bus.step_robot(1_600_000, [0, 1, 2]);
+        assert_eq!(input_counts(&bus, 0), before);
+        assert_eq!(bus.robot_stats().expect("stats").latches, stats.latches);
+    }
 }
