@@ -217,13 +217,27 @@ impl Cycle {
         PlantSimError: From<H::Error>,
     {
         let reading = hw.read(t_sample_ns)?;
+        self.publish_reading(hw, ports, k, t_sample_ns, &reading, publish_it)
+    }
+
+    /// The second half of [`Cycle::read`]: `reading`, just read from `hw`, published as
+    /// sample `k` at `t_sample_ns`.
+    pub fn publish_reading<H: Hardware>(
+        &mut self,
+        hw: &H,
+        ports: &PlantPorts,
+        k: u64,
+        t_sample_ns: u64,
+        reading: &Reading,
+        publish_it: bool,
+    ) -> Result<u64, PlantSimError> {
         // The status after this read: a fault seen in this sample's frame flags this sample,
         // not the next one.
         let flags = self.flags(hw.status().fault_code != 0);
         let sample = sensor_sample(
             k,
             t_sample_ns,
-            &reading,
+            reading,
             self.applied,
             flags,
             self.tracker.dropped,
@@ -474,6 +488,7 @@ mod tests {
         let r = Reading {
             q_rad: Vector3::zeros(),
             tau_applied_nm: Vector3::zeros(),
+            t_valid_ns: 2 * P,
         };
         let s = sensor_sample(2, 2 * P, &r, c.applied, flags, 0, 0);
         assert_eq!(s.tau_applied_mode, TorqueMode::Off as u32);

@@ -31,6 +31,11 @@ pub struct Reading {
     pub q_rad: Vector3<f64>,
     /// The torque in effect at the sampling instant, after the actuators' own limits, N m.
     pub tau_applied_nm: Vector3<f64>,
+    /// The instant the encoders were read at, ns: the sampling instant asked for, unless the
+    /// hardware could only read later (a drive latches its inputs at SYNC0: a frame that came
+    /// back late carries those of a later SYNC0). The realtime loop publishes the reading as
+    /// the sample of the period it belongs to ([`crate::realtime`]).
+    pub t_valid_ns: u64,
 }
 
 /// The hardware's fixed limits, read once before the first period.
@@ -149,12 +154,13 @@ impl Hardware for SimHardware {
         Ok(())
     }
 
-    fn read(&mut self, _t_sample_ns: u64) -> Result<Reading, PlantError> {
+    fn read(&mut self, t_sample_ns: u64) -> Result<Reading, PlantError> {
         // The plant's state is at the start of the period (`end_period` integrated up to it);
         // `measure` is pure and carries the noise drawn for this cycle.
         Ok(Reading {
             q_rad: self.plant.measure(),
             tau_applied_nm: self.plant.applied_torque_nm(),
+            t_valid_ns: t_sample_ns,
         })
     }
 

@@ -19,6 +19,10 @@
 //! the first period past `plant.watchdog_periods` without one. A wake-up late by more than a
 //! period ends the lost periods with the held torque (the robot does not stop while the loop
 //! stalls), each checked by the watchdog like any other, and skips the samples that were due.
+//! A reading valid at a later period than the one asked for ([`crate::hardware::Reading`]'s
+//! `t_valid_ns`: a drive's frame that came back after later SYNC0 instants) is handled the
+//! same way: the periods before it are lost, and it is published as the sample of its own
+//! period, so that a sample's time is always the instant its encoders were read.
 //! The thread sleeps in every period (the RT throttle, docs/PLATFORM.md).
 //!
 //! Generic over [`Hardware`]: the protocol here is the same for the simulation and a drive.
@@ -81,13 +85,27 @@ where
     delta_rt::alloc_count::arm();
     while k < cycles {
         delta_rt::alloc_count::warm_up(k);
-        let t_k = t0_ns + k * period_ns;
+        let mut t_k = t0_ns + k * period_ns;
         if sleep_then_spin_until_ns(t_k, wake_spin_ns) == SleepOutcome::StopRequested {
             cycle.report.stopped = true;
             break;
         }
         // read
-        cycle.read(hw, ports, k, t_k, faults.publishes(k))?;
+        let reading = hw.read(t_k)?;
+        // Read at a later period (a drive's frame that came back after later SYNC0s carries
+        // the inputs latched at the last one): the periods before it are lost, as after a late
+        // wake-up, and the reading is the sample of its own period, stamped with its own time.
+        let late = reading
+            .t_valid_ns
+            .saturating_sub(t_k)
+            .saturating_add(period_ns / 2)
+            / period_ns;
+        for _ in 0..late.min(cycles - 1 - k) {
+            cycle.end_period(hw, t_k + period_ns)?;
+            k += 1;
+            t_k += period_ns;
+        }
+        cycle.publish_reading(hw, ports, k, t_k, &reading, faults.publishes(k))?;
 
         // update + write: apply torques as they arrive until the end of the period.
         let t_next = t_k + period_ns;

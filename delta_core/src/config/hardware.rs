@@ -9,6 +9,7 @@
 //! frame_timeout_us = 2000       # the cycle's frame deadline, then a resend
 //! frame_retries = 2             # resends before a frame is lost (cycle and start-up)
 //! startup_frame_timeout_ms = 100 # the start-up's frame deadline (discovery, SDOs)
+//! sync0_lead_us = 50            # SYNC0 (the drives' sampling) this long before each period
 //! [[hardware.ethercat.axes]]    # three of them, joint 0, 1, 2 in order
 //! slave_position = 0            # position of the drive on the bus, 0-based
 //! counts_per_rev = 1048576      # encoder counts per motor revolution
@@ -155,6 +156,10 @@ impl EthercatAxisConfig {
     }
 }
 
+/// Longest lead of the drives' SYNC0 before the loop's sampling instants
+/// (`hardware.ethercat.sync0_lead_us`), us: less than half the shortest period.
+pub const MAX_SYNC0_LEAD_US: u64 = 400;
+
 /// Most resends of a lost EtherCAT frame (`hardware.ethercat.frame_retries`).
 pub const MAX_FRAME_RETRIES: u8 = 10;
 
@@ -175,6 +180,13 @@ pub struct EthercatConfig {
     /// a frame not back within this is sent again (`frame_retries`), ms. Generous: nothing
     /// waits on a start-up frame but the start, and a stall of the host must not fail it.
     pub startup_frame_timeout_ms: u64,
+    /// The drives' SYNC0, the instant they latch their inputs, comes this long before each
+    /// sampling instant of the loop, us: the frame sent at the sampling instant must pass the
+    /// drives after their SYNC0, or it carries the inputs of the period before. It covers the
+    /// error of the DC clock's alignment to the host's clock at start-up (a few us when the
+    /// bus is quiet) and the frame's early arrival; the samples are this much older than their
+    /// time stamps.
+    pub sync0_lead_us: u64,
     /// Longest wait for the drives to reach Operation enabled, ms.
     pub enable_timeout_ms: u64,
     /// Longest time of each shutdown step (quick stop, then disable voltage), ms.
@@ -201,6 +213,7 @@ impl Default for EthercatConfig {
             frame_timeout_us: 2000,
             frame_retries: 2,
             startup_frame_timeout_ms: 100,
+            sync0_lead_us: 50,
             enable_timeout_ms: 3000,
             shutdown_step_ms: 500,
             txrx_priority: 75,
@@ -266,6 +279,12 @@ impl EthercatConfig {
             return bad(format!(
                 "hardware.ethercat.startup_frame_timeout_ms must be 1 to 10000, got {}",
                 self.startup_frame_timeout_ms
+            ));
+        }
+        if self.sync0_lead_us > MAX_SYNC0_LEAD_US {
+            return bad(format!(
+                "hardware.ethercat.sync0_lead_us must be 0 to {MAX_SYNC0_LEAD_US}, got {}",
+                self.sync0_lead_us
             ));
         }
         if !(1..=60_000).contains(&self.enable_timeout_ms) {
@@ -410,6 +429,7 @@ mod tests {
             ("frame_timeout_us", "0"),
             ("startup_frame_timeout_ms", "0"),
             ("startup_frame_timeout_ms", "10001"),
+            ("sync0_lead_us", "401"),
             ("enable_timeout_ms", "0"),
             ("shutdown_step_ms", "0"),
             ("txrx_priority", "0"),
@@ -417,6 +437,19 @@ mod tests {
             let m = message(ethercat(&format!("{k} = {v}\n")));
             assert!(m.contains(&format!("hardware.ethercat.{k}")), "{k}: {m}");
         }
+    }
+
+    #[test]
+    fn when_the_sync0_lead_is_half_the_period_or_more_expect_refused_naming_both() {
+        let ok = ethercat("sync0_lead_us = 400\n").expect("400 us of 1 ms");
+        assert_eq!(ok.hardware.ethercat.sync0_lead_us, 400);
+        let m = message(StackConfig::from_toml_str(
+            "[run]\nclock = \"realtime\"\nperiod_ns = 500000\n[hardware]\nplant = \"ethercat\"\n\
+             [hardware.ethercat]\ninterface = \"veth0\"\nsync0_lead_us = 250\n",
+            None,
+        ));
+        assert!(m.contains("hardware.ethercat.sync0_lead_us"), "{m}");
+        assert!(m.contains("run.period_ns"), "{m}");
     }
 
     #[test]

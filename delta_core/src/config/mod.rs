@@ -182,6 +182,14 @@ impl StackConfig {
                         .into(),
                 );
             }
+            let lead_us = self.hardware.ethercat.sync0_lead_us;
+            if 2 * lead_us * 1000 >= self.run.period_ns {
+                return bad(format!(
+                    "hardware.ethercat.sync0_lead_us ({lead_us}) must be less than half of \
+                     run.period_ns ({})",
+                    self.run.period_ns
+                ));
+            }
             for (i, a) in self.hardware.ethercat.axes.iter().enumerate() {
                 // The drive rounds to one per mille of rated: half a step must pass the
                 // gate's check of the applied torque.

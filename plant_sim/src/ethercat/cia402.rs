@@ -139,6 +139,8 @@ pub enum Target {
     Enabled,
     /// Quick stop: Operation enabled -> Quick stop active; elsewhere, no power.
     QuickStop,
+    /// Switched on: powered, no torque (the brakes hold), one command from Operation enabled.
+    SwitchedOn,
     /// Switch on disabled (no power).
     Disabled,
 }
@@ -209,12 +211,14 @@ impl Drive {
             (State::OperationEnabled | State::QuickStopActive, Target::QuickStop) => C::QuickStop,
             // Not powered (or about to be): a quick stop request leaves it unpowered.
             (_, Target::QuickStop) => C::DisableVoltage,
-            (State::SwitchOnDisabled, Target::Enabled) => C::Shutdown,
-            (State::ReadyToSwitchOn, Target::Enabled) => C::SwitchOn,
+            (State::SwitchOnDisabled, Target::Enabled | Target::SwitchedOn) => C::Shutdown,
+            (State::ReadyToSwitchOn, Target::Enabled | Target::SwitchedOn) => C::SwitchOn,
             (State::SwitchedOn | State::OperationEnabled, Target::Enabled) => C::EnableOperation,
+            // Disable operation (Operation enabled -> Switched on), or stay there.
+            (State::SwitchedOn | State::OperationEnabled, Target::SwitchedOn) => C::SwitchOn,
             // A quick stop (the drive's own or an earlier one) is left only through Switch on
             // disabled: disable voltage, then the enable sequence again.
-            (State::QuickStopActive, Target::Enabled) => C::DisableVoltage,
+            (State::QuickStopActive, Target::Enabled | Target::SwitchedOn) => C::DisableVoltage,
         };
         self.last = cmd;
         cmd
@@ -410,6 +414,28 @@ mod tests {
         );
         assert_eq!(s, State::OperationEnabled);
         assert_eq!(cmds[3], Controlword::EnableOperation, "held while enabled");
+    }
+
+    #[test]
+    fn when_targeting_switched_on_expect_it_held_there_then_one_command_to_enable() {
+        let mut sut = Drive::new();
+        sut.set_target(Target::SwitchedOn);
+        let mut s = State::SwitchOnDisabled;
+        for _ in 0..6 {
+            s = drive_transition(s, sut.step(s).bits(), false);
+        }
+        assert_eq!(s, State::SwitchedOn, "held in Switched on: no torque");
+        sut.set_target(Target::Enabled);
+        assert_eq!(sut.step(s), Controlword::EnableOperation);
+        s = drive_transition(s, Controlword::EnableOperation.bits(), false);
+        assert_eq!(s, State::OperationEnabled);
+        // And back: disable operation, not a loss of power.
+        sut.set_target(Target::SwitchedOn);
+        assert_eq!(sut.step(s), Controlword::SwitchOn);
+        assert_eq!(
+            drive_transition(s, Controlword::SwitchOn.bits(), false),
+            State::SwitchedOn
+        );
     }
 
     #[test]

@@ -8,14 +8,24 @@
 //! controlword 0x6040, target torque 0x6071, modes of operation 0x6060; TxPDO 0x1A00:
 //! statusword 0x6041, position actual 0x6064, velocity actual 0x606C, torque actual 0x6077;
 //! assigned by 0x1C12 / 0x1C13), mode 10 (0x6060), rated torque 0x6076 and max torque 0x6072;
-//! DC SYNC0 at the control period; PRE-OP -> SAFE-OP. [`Hardware::enable`] requests OP and
-//! runs the CiA 402 enable sequence ([`cia402::Drive`]) with zero torque, one frame per period.
+//! DC SYNC0 at the control period, after the DC clocks are put on the host's clock
+//! ([`align_dc_to_host`]: SYNC0 then fires `hardware.ethercat.sync0_lead_us` before each of
+//! the loop's sampling instants); PRE-OP -> SAFE-OP -> OP requested. [`Hardware::enable`]
+//! switches the drives on (Switched on: no torque, the brakes hold) and keeps the bus cycling
+//! one frame per period until [`ENABLE_LEAD_PERIODS`] before the first sampling instant,
+//! then enables operation with zero torque.
 //!
-//! The cycle: [`Hardware::read`] exchanges one frame (LRW of the process data, the DC
-//! reference time, the AL states) at `t_k`; the supervisor puts `t_k` on SYNC0 instants
-//! ([`delta_core::config::ethercat_aligned_t0`]), when the drives latch their inputs, so the
-//! sample is valid at `t_k`. [`Hardware::write`] puts the target torque (per mille of rated,
-//! [`units`]) in the outputs of the next frame. Every frame is checked: a wrong working
+//! The cycle, two frames per period (LRW of the process data, the DC reference time, the AL
+//! states):
+//! - [`Hardware::read`] at `t_k` ([`delta_core::config::ethercat_aligned_t0`]): the inputs
+//!   the drives latched at the SYNC0 just before. The reading is dated by counting SYNC0
+//!   pulses ([`Reading::t_valid_ns`]): a frame that came back after later SYNC0s carries later
+//!   inputs, and the loop publishes them as the sample of their own period.
+//! - [`Hardware::write`], when the gated torque arrives: the target torque (per mille of
+//!   rated, [`units`]) in a frame of its own, which the drives apply at their next SYNC0,
+//!   one period after the sample (two, if it waited for the next sampling frame).
+//!
+//! Every frame is checked: a wrong working
 //! counter, a lost frame, a drive's fault bit, a drive that leaves Operation enabled, or the
 //! bus leaving OP sets a bit of [`Status::fault_code`] (latched; [`fault`]), which the loop
 //! turns into `SENSOR_FLAG_HARDWARE_FAULT`. [`Hardware::torque_off`] (the plant's watchdog):
@@ -25,10 +35,11 @@
 use std::time::{Duration, Instant};
 
 use delta_core::Vector3;
-use delta_core::config::{EthercatConfig, StackConfig};
+use delta_core::config::{ETHERCRAB_EPOCH_OFFSET_NS, EthercatConfig, StackConfig};
 use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op};
 use ethercrab::{
-    DcSync, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup, Timeouts,
+    DcSync, MainDevice, MainDeviceConfig, PduStorage, RegisterAddress, RetryBehaviour,
+    SubDeviceGroup, Timeouts,
 };
 use futures_lite::future::block_on;
 use thiserror::Error;
@@ -52,6 +63,9 @@ static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
 pub const RXPDO_LEN: usize = 5;
 /// Bytes of the inputs (TxPDO 0x1A00): statusword u16, position i32, velocity i32, torque i16.
 pub const TXPDO_LEN: usize = 12;
+/// Periods before the first sampling instant at which [`Hardware::enable`] enables operation
+/// (the drives are then in Operation enabled, with zero torque, by the first sample).
+pub const ENABLE_LEAD_PERIODS: u64 = 2;
 /// Cyclic synchronous torque mode (0x6060).
 pub const MODE_CST: i8 = 10;
 /// Device type 0x1000, low word: the CiA 402 profile.
@@ -287,6 +301,14 @@ pub struct EthercatHardware {
     limits: Limits,
     /// Largest delay of a frame after its SYNC0 seen, ns (the DC phase of the loop).
     pub max_sync0_offset_ns: u64,
+    /// The SYNC0 instant (DC system time) whose inputs the last frame carried, ns; none if
+    /// it was lost.
+    frame_latch_sys_ns: Option<u64>,
+    /// The last reading's SYNC0 instant (DC system time) and its time on the loop's clock,
+    /// ns: the SYNC0 pulses counted from it date the next reading ([`Hardware::read`]).
+    latch_anchor: Option<(u64, u64)>,
+    /// Readings that came from a later SYNC0 than the one asked for (a frame back late).
+    pub late_latches: u64,
 }
 
 impl core::fmt::Debug for EthercatHardware {
@@ -526,6 +548,16 @@ impl EthercatHardware {
             }
             with_io += 1;
         }
+        // SYNC0 is started on the system time's grid: put that on the loop's grid first.
+        let dc_drives: Vec<_> = group.iter(md).filter(|sd| sd.dc_support().any()).collect();
+        let dc_alignment = align_dc_to_host(&dc_drives, e.sync0_lead_us * 1000)?;
+        drop(dc_drives);
+        tracing::info!(
+            "EtherCAT: DC clock {} us off the host's, {} us lead set (dated by a {} us round trip)",
+            dc_alignment.error_ns / 1000,
+            e.sync0_lead_us,
+            dc_alignment.round_trip_ns / 1000
+        );
         let group = block_on(group.configure_dc_sync(
             md,
             DcConfiguration {
@@ -552,6 +584,7 @@ impl EthercatHardware {
             reading: Reading {
                 q_rad: Vector3::zeros(),
                 tau_applied_nm: Vector3::zeros(),
+                t_valid_ns: 0,
             },
             torque_actual_nm: Vector3::zeros(),
             fault_code: 0,
@@ -571,6 +604,9 @@ impl EthercatHardware {
                 q_max_rad: cfg.plant.q_max_rad,
             },
             max_sync0_offset_ns: 0,
+            frame_latch_sys_ns: None,
+            latch_anchor: None,
+            late_latches: 0,
         };
         hw.write_outputs(Controlword::DisableVoltage);
         Ok(hw)
@@ -632,8 +668,18 @@ impl EthercatHardware {
             }
         }
         match reply {
-            None | Some(Err(_)) => self.fault_code |= fault::FRAME_LOST,
+            None | Some(Err(_)) => {
+                self.fault_code |= fault::FRAME_LOST;
+                self.frame_latch_sys_ns = None;
+            }
             Some(Ok(resp)) => {
+                // The drives latch their inputs at SYNC0: this frame carries those of the
+                // last SYNC0 before it passed the reference clock.
+                self.frame_latch_sys_ns = Some(
+                    resp.extra
+                        .dc_system_time
+                        .saturating_sub(resp.extra.cycle_start_offset.as_nanos() as u64),
+                );
                 if resp.working_counter != self.expected_wkc {
                     self.fault_code |= fault::WORKING_COUNTER;
                 }
@@ -709,6 +755,97 @@ impl EthercatHardware {
     }
 }
 
+/// The time of a reading asked for at `t_sample_ns` whose frame carried the inputs latched
+/// at the SYNC0 instant `latch_sys_ns` (DC system time; none: the frame was lost), dated by
+/// the SYNC0 pulses since the last reading's (`anchor`: its SYNC0 and its time on the loop's
+/// clock). Returns the reading's time and the anchor for the next one.
+///
+/// One pulse since the last reading: `t_sample_ns` itself (the loop's sampling instants follow
+/// SYNC0); `n` pulses: `n - 1` periods later, a frame that came back after later SYNC0s. No
+/// pulse (the same inputs again) or no anchor (the first reading, a lost frame): `t_sample_ns`
+/// (a lost frame keeps the anchor). Counting pulses keeps the drift between the DC clock and
+/// the host's out of the date.
+pub fn date_reading(
+    anchor: Option<(u64, u64)>,
+    latch_sys_ns: Option<u64>,
+    t_sample_ns: u64,
+    period_ns: u64,
+) -> (u64, Option<(u64, u64)>) {
+    let Some(latch) = latch_sys_ns else {
+        return (t_sample_ns, anchor);
+    };
+    let t_valid_ns = match anchor {
+        Some((prev_sys, prev_ns)) if latch >= prev_sys => {
+            let pulses = (latch - prev_sys + period_ns / 2) / period_ns;
+            (prev_ns + pulses * period_ns).max(t_sample_ns)
+        }
+        _ => t_sample_ns,
+    };
+    (t_valid_ns, Some((latch, t_valid_ns)))
+}
+
+/// Reads of the reference clock taken to align it with the host's clock (the one with the
+/// shortest round trip dates it).
+const DC_ALIGN_READS: usize = 64;
+
+/// What [`align_dc_to_host`] found and did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DcAlignment {
+    /// The DC system time minus ethercrab's time (the host's clock, `ethercat_now`) before
+    /// the correction, ns: ethercrab's offsets date the clocks from a frame latched earlier
+    /// than its "now", so the drives' clocks ran ahead by hundreds of us (335 us measured on
+    /// veth): SYNC0 fired that long before the loop's sampling instants.
+    pub error_ns: i64,
+    /// The round trip of the read that dated the reference clock, ns (the error's bound
+    /// is half of it).
+    pub round_trip_ns: u64,
+}
+
+/// Moves the DC system time of every DC drive so that it leads the host's clock by
+/// `lead_ns` (ethercrab's time, `CLOCK_MONOTONIC` less
+/// [`delta_core::config::ETHERCRAB_EPOCH_OFFSET_NS`]): then SYNC0, started on the system
+/// time's grid, fires `lead_ns` before each of the loop's sampling instants
+/// ([`delta_core::config::ethercat_aligned_t0`]), and the frame sent at the sampling instant
+/// reads the inputs latched at it. Start-up only (PRE-OP, before SYNC0 is configured): the
+/// reference clock is read [`DC_ALIGN_READS`] times between two stamps of the host's clock;
+/// the read with the shortest round trip dates it at its midpoint. Drift is not corrected.
+fn align_dc_to_host<S>(
+    drives: &[ethercrab::SubDeviceRef<'_, S>],
+    lead_ns: u64,
+) -> Result<DcAlignment, EthercatError> {
+    let Some(reference) = drives.first() else {
+        return Ok(DcAlignment::default());
+    };
+    let mut best: Option<(u64, i64)> = None;
+    for _ in 0..DC_ALIGN_READS {
+        let before = delta_rt::clock::monotonic_ns();
+        let sys: u64 = block_on(reference.register_read(RegisterAddress::DcSystemTime))
+            .map_err(EthercatError::bus("DC alignment (system time read)"))?;
+        let after = delta_rt::clock::monotonic_ns();
+        let round_trip = after - before;
+        let host = (before + round_trip / 2).saturating_sub(ETHERCRAB_EPOCH_OFFSET_NS);
+        let error = sys as i64 - host as i64;
+        if best.is_none_or(|(rt, _)| round_trip < rt) {
+            best = Some((round_trip, error));
+        }
+    }
+    let (round_trip_ns, error_ns) = best.unwrap_or_default();
+    let correction = lead_ns as i64 - error_ns;
+    for sd in drives {
+        let offset: u64 = block_on(sd.register_read(RegisterAddress::DcSystemTimeOffset))
+            .map_err(EthercatError::bus("DC alignment (offset read)"))?;
+        block_on(sd.register_write(
+            RegisterAddress::DcSystemTimeOffset,
+            offset.wrapping_add_signed(correction),
+        ))
+        .map_err(EthercatError::bus("DC alignment (offset write)"))?;
+    }
+    Ok(DcAlignment {
+        error_ns,
+        round_trip_ns,
+    })
+}
+
 fn scale_of(a: &delta_core::config::EthercatAxisConfig) -> AxisScale {
     AxisScale {
         counts_per_rev: a.counts_per_rev,
@@ -727,20 +864,37 @@ impl Hardware for EthercatHardware {
         self.limits
     }
 
-    fn enable(&mut self, _t_ns: u64) -> Result<(), EthercatError> {
+    /// Switches the drives on at once and keeps the bus cycling, one frame per period on the
+    /// SYNC0 grid of `t_ns`, with the drives in Switched on (powered, no torque: the brakes
+    /// hold the robot) until [`ENABLE_LEAD_PERIODS`] before `t_ns`; then enables operation,
+    /// so that the torque-free time between the release of the brakes and the first gated
+    /// torque is a few periods, not the whole wait for the first sampling instant `t_ns`.
+    fn enable(&mut self, t_ns: u64) -> Result<(), EthercatError> {
         self.torque_permille = [0; 3];
         // A drive in Fault (seen in any frame of the enable): reset once when the operator asked
         // for it, else refused at once. Never reset without the request (CiA 402: the cause
         // is cleared by someone who knows it).
         let mut reset = [false; 3];
-        for d in &mut self.drives {
-            d.set_target(Target::Enabled);
-        }
+        let period_ns = self.period.as_nanos() as u64;
+        let enable_at_ns = t_ns.saturating_sub(ENABLE_LEAD_PERIODS * period_ns);
         let start = Instant::now();
+        // The enable's timeout counts from the enable operation (or from now, if later).
+        let wait_ns = enable_at_ns.saturating_sub(delta_rt::clock::monotonic_ns());
+        let timeout = self.enable_timeout + Duration::from_nanos(wait_ns);
         loop {
-            let t = Instant::now();
+            let now_ns = delta_rt::clock::monotonic_ns();
+            let target = if now_ns < enable_at_ns {
+                Target::SwitchedOn
+            } else {
+                Target::Enabled
+            };
+            for d in &mut self.drives {
+                d.set_target(target);
+            }
             self.exchange();
-            if self.states.iter().all(|s| *s == State::OperationEnabled) {
+            if target == Target::Enabled
+                && self.states.iter().all(|s| *s == State::OperationEnabled)
+            {
                 break;
             }
             for (i, was_reset) in reset.iter_mut().enumerate() {
@@ -765,7 +919,7 @@ impl Hardware for EthercatHardware {
             // A stop (SIGTERM: the supervisor gave up on the start) ends the wait too, with
             // the same diagnosis, so the reason reaches the log before the process goes.
             let stopped = delta_ipc::stop::stop_requested();
-            if stopped || start.elapsed() > self.enable_timeout {
+            if stopped || start.elapsed() > timeout {
                 if let Some(err) = self.not_op_error(start.elapsed()) {
                     return Err(err);
                 }
@@ -782,17 +936,41 @@ impl Hardware for EthercatHardware {
                 });
             }
             self.step_drives();
-            std::thread::sleep(self.period.saturating_sub(t.elapsed()));
+            // The next frame on the SYNC0 grid of `t_ns` (a period from now once past it).
+            let now_ns = delta_rt::clock::monotonic_ns();
+            let next_ns = if now_ns < t_ns {
+                t_ns - (t_ns - now_ns) / period_ns * period_ns
+            } else {
+                now_ns + period_ns
+            };
+            std::thread::sleep(Duration::from_nanos(next_ns.saturating_sub(now_ns)));
         }
         self.step_drives();
+        // The readings are dated from the first one on (`read`).
+        self.latch_anchor = None;
         // Faults of the enable phase (WKC while the bus came up) do not count.
         self.fault_code = 0;
         self.enabled = true;
         Ok(())
     }
 
-    fn read(&mut self, _t_sample_ns: u64) -> Result<Reading, EthercatError> {
+    fn read(&mut self, t_sample_ns: u64) -> Result<Reading, EthercatError> {
         self.exchange();
+        // The time of the inputs: the SYNC0 pulses since the last reading's, counted on the
+        // loop's clock from it (immune to the drift between the two clocks). A frame that came
+        // back after later SYNC0s carries later inputs; a lost frame keeps the last ones.
+        let period_ns = self.period.as_nanos() as u64;
+        let (t_valid_ns, anchor) = date_reading(
+            self.latch_anchor,
+            self.frame_latch_sys_ns,
+            t_sample_ns,
+            period_ns,
+        );
+        self.latch_anchor = anchor;
+        if t_valid_ns > t_sample_ns + period_ns / 2 {
+            self.late_latches += 1;
+        }
+        self.reading.t_valid_ns = t_valid_ns;
         // In effect: the commanded torque as the drive applies it (rounded, clamped), zero
         // for a drive not enabled; computed now, so a lost frame (flagged in the next
         // sample's fault code) never reports a stale torque. Torque actual (0x6077) lags the
@@ -828,6 +1006,10 @@ impl Hardware for EthercatHardware {
                 }
             }
         }
+        // Sent now, in a frame of its own: the drives apply it at their next SYNC0, one
+        // period after the sample it answers (in the next sampling frame it would wait for
+        // the SYNC0 after that one: two periods). Checked like every frame.
+        self.exchange();
         Ok(())
     }
 
@@ -837,6 +1019,8 @@ impl Hardware for EthercatHardware {
             d.set_target(Target::QuickStop);
         }
         self.step_drives();
+        // Sent now, not with the next sample.
+        self.exchange();
         Ok(())
     }
 
@@ -870,9 +1054,10 @@ impl Hardware for EthercatHardware {
         self.exchange();
         tracing::info!(
             "EtherCAT: drives quick-stopped then voltage disabled (states {:?}); largest frame \
-             delay after SYNC0 {} us; {}",
+             delay after SYNC0 {} us; readings from a later SYNC0 than asked {}; {}",
             self.states,
             self.max_sync0_offset_ns / 1000,
+            self.late_latches,
             txrx::COUNTERS.summary(),
         );
     }
@@ -888,6 +1073,50 @@ impl Drop for EthercatHardware {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const P: u64 = 1_000_000;
+    /// A SYNC0 instant in DC system time, far from the loop's clock (another epoch, drift).
+    const SYS: u64 = 777_000_000_000;
+
+    #[test]
+    fn when_readings_follow_sync0_expect_each_dated_at_its_sampling_instant() {
+        let (t, anchor) = date_reading(None, Some(SYS), 10 * P, P);
+        assert_eq!(
+            (t, anchor),
+            (10 * P, Some((SYS, 10 * P))),
+            "the first: as asked"
+        );
+        let (t, anchor) = date_reading(anchor, Some(SYS + P), 11 * P, P);
+        assert_eq!(t, 11 * P);
+        // A latch a few us off the grid (the reference clock's own rounding) still counts one.
+        let (t, _) = date_reading(anchor, Some(SYS + 2 * P + 3_000), 12 * P, P);
+        assert_eq!(t, 12 * P);
+    }
+
+    #[test]
+    fn when_a_frame_comes_back_after_nine_more_sync0s_expect_it_dated_nine_periods_later() {
+        let (_, anchor) = date_reading(None, Some(SYS), 10 * P, P);
+        // Asked at 11 ms; the frame passed the drives after the SYNC0 of 20 ms.
+        let (t, anchor) = date_reading(anchor, Some(SYS + 10 * P), 11 * P, P);
+        assert_eq!(t, 20 * P);
+        // The loop goes on from there: the next reading, asked at 21 ms, is 21 ms.
+        let (t, _) = date_reading(anchor, Some(SYS + 11 * P), 21 * P, P);
+        assert_eq!(t, 21 * P);
+    }
+
+    #[test]
+    fn when_no_sync0_passed_or_the_frame_was_lost_expect_the_time_asked_and_no_jump_later() {
+        let (_, anchor) = date_reading(None, Some(SYS), 10 * P, P);
+        // The same inputs again (no pulse between the two frames): the time asked.
+        let (t, anchor) = date_reading(anchor, Some(SYS), 11 * P, P);
+        assert_eq!((t, anchor), (11 * P, Some((SYS, 11 * P))));
+        // A lost frame: the time asked, the anchor kept.
+        let (t, kept) = date_reading(anchor, None, 12 * P, P);
+        assert_eq!((t, kept), (12 * P, anchor));
+        // The next frame counts its pulses from the last one seen: two, so 13 ms.
+        let (t, _) = date_reading(kept, Some(SYS + 2 * P), 13 * P, P);
+        assert_eq!(t, 13 * P);
+    }
 
     #[test]
     fn when_encoding_the_process_data_expect_the_mapping_order_little_endian() {
