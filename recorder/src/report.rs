@@ -101,6 +101,13 @@ pub struct Report {
     pub rmse_j_deg: Option<f64>,
     /// Controller states the RMSE counts (those before the latched fault, if any).
     pub metric_samples: u64,
+    /// RMSE_T of eq. 24 over the undisturbed cycles only, mm: those of `metric_samples` not
+    /// within [`RECOVERY_CYCLES`] after the start or a late or missed cycle (or a stale
+    /// sample, or a lost controller state), [`undisturbed_tracking`]. The steady tracking of
+    /// the loop, apart from its start and from what the machine's stalls cost.
+    pub rmse_t_undisturbed_mm: Option<f64>,
+    /// Controller states `rmse_t_undisturbed_mm` counts.
+    pub undisturbed_samples: u64,
     /// Largest |applied torque| (`/delta/torque`) over all joints, N m.
     pub max_abs_torque_nm: Option<f64>,
     /// Largest |commanded torque| (`/delta/torque_cmd`) over all joints, N m.
@@ -204,6 +211,85 @@ pub fn tracking_rmse(c: &LogContents) -> Option<(f64, f64)> {
     Some((m.rmse_t_mm()?, m.rmse_j_deg()?))
 }
 
+/// Cycles after a disturbed one that [`undisturbed_tracking`] leaves out too: the loop's
+/// recovery (after a 10 ms stall the error is back to its level in 20-30 cycles on the virtual
+/// EtherCAT drives and the simulated plant; docs/BENCHMARKS.md).
+pub const RECOVERY_CYCLES: u64 = 100;
+
+/// The tracking metrics over the cycles before [`metric_end_cycle`] that neither were
+/// disturbed nor follow a disturbed one by less than [`RECOVERY_CYCLES`]. Disturbed: the first
+/// cycle (the start), late or missed ones (the rule of [`late_by_stage`]: no gated torque
+/// within `safety.deadline_us`), those run on a stale sample, and those without a logged
+/// controller state. Lockstep logs have no deadline: only the others count.
+pub fn undisturbed_tracking(c: &LogContents) -> TrackingMetrics {
+    let end = metric_end_cycle(c).min(
+        c.controller_state
+            .iter()
+            .map(|r| r.seq + 1)
+            .max()
+            .unwrap_or(0),
+    );
+    let cfg = run_config(c).unwrap_or_default();
+    let states: HashMap<u64, &crate::messages::ControllerStateRecord> =
+        c.controller_state.iter().map(|s| (s.seq, s)).collect();
+    let mut disturbed: std::collections::BTreeSet<u64> = late_or_missed(c, &cfg).collect();
+    disturbed.extend(
+        c.torque_cmd
+            .iter()
+            .filter(|m| m.sensor_stale)
+            .map(|m| m.seq),
+    );
+    disturbed.extend((0..end).filter(|k| !states.contains_key(k)));
+    // The start is one too: the first cycles' transient depends on the plant (the EtherCAT
+    // drives release their brakes two periods before the first sample, and its torque acts a
+    // period after it; the simulated robot is held until the first torque).
+    disturbed.insert(0);
+    let mut m = TrackingMetrics::new();
+    for k in 0..end {
+        let recent = disturbed
+            .range(k.saturating_sub(RECOVERY_CYCLES)..=k)
+            .next_back()
+            .is_some();
+        if let (false, Some(r)) = (recent, states.get(&k)) {
+            m.add_arrays(&r.e_x_m, &r.e_q_rad);
+        }
+    }
+    m
+}
+
+/// The gated torques of normal operation, by seq.
+fn normal_torques(c: &LogContents) -> HashMap<u64, &crate::messages::GatedTorqueRecord> {
+    c.torque
+        .iter()
+        .filter(|t| t.mode == "normal")
+        .map(|t| (t.seq, t))
+        .collect()
+}
+
+/// The cycles of a realtime log, up to the last one the gate forwarded, whose gated torque
+/// came after `safety.deadline_us` or never (none in a lockstep log: no deadline).
+fn late_or_missed<'a>(
+    c: &'a LogContents,
+    cfg: &delta_core::config::StackConfig,
+) -> impl Iterator<Item = u64> + 'a {
+    let lockstep = c
+        .metadata
+        .get(METADATA_RUN)
+        .and_then(|m| m.get("clock"))
+        .is_some_and(|v| v == "lockstep");
+    let deadline_ns = cfg.safety.deadline_us * 1000;
+    let normal = normal_torques(c);
+    let end = match normal.keys().max() {
+        Some(&m) if !lockstep => m + 1,
+        _ => 0,
+    };
+    (0..end).filter(move |k| {
+        normal
+            .get(k)
+            .is_none_or(|g| g.t_gate_recv_ns.saturating_sub(g.t_sample_ns) > deadline_ns)
+    })
+}
+
 fn max_abs(v: impl Iterator<Item = [f64; 3]>) -> Option<f64> {
     v.flat_map(|t| t.into_iter())
         .map(f64::abs)
@@ -242,23 +328,9 @@ pub fn late_by_stage(c: &LogContents) -> StageCounts {
     let last_sup = c.supervisor_state.iter().max_by_key(|s| s.seq);
     let total = last_sup.map_or(0, |s| s.deadline_late_total + s.deadline_missed_total);
     let cfg = run_config(c).unwrap_or_default();
-    let lockstep = c
-        .metadata
-        .get(METADATA_RUN)
-        .and_then(|m| m.get("clock"))
-        .is_some_and(|v| v == "lockstep");
     let deadline_ns = cfg.safety.deadline_us * 1000;
     let phase_ns = cfg.realtime.phase_offset_us * 1000;
-    let normal: HashMap<u64, &crate::messages::GatedTorqueRecord> = c
-        .torque
-        .iter()
-        .filter(|t| t.mode == "normal")
-        .map(|t| (t.seq, t))
-        .collect();
-    let end = match normal.keys().max() {
-        Some(&m) if !lockstep => m + 1,
-        _ => 0,
-    };
+    let normal = normal_torques(c);
     let sensor: HashMap<u64, &crate::messages::SensorRecord> =
         c.sensor.iter().map(|s| (s.seq, s)).collect();
     let cmd: HashMap<u64, &crate::messages::TorqueCmdRecord> =
@@ -270,13 +342,8 @@ pub fn late_by_stage(c: &LogContents) -> StageCounts {
         .iter()
         .map(|s| s.t_sample_ns.saturating_sub(s.seq * cfg.run.period_ns))
         .min();
-    for k in 0..end {
+    for k in late_or_missed(c, &cfg) {
         let gated = normal.get(&k);
-        if let Some(g) = gated
-            && g.t_gate_recv_ns.saturating_sub(g.t_sample_ns) <= deadline_ns
-        {
-            continue;
-        }
         let s = sensor.get(&k);
         let m = cmd.get(&k);
         // The planned t_k (a stale command carries an older sample's time).
@@ -351,6 +418,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         Some((t, j)) => (Some(t), Some(j)),
         None => (None, None),
     };
+    let undisturbed = undisturbed_tracking(c);
 
     let last_sup = c.supervisor_state.iter().max_by_key(|s| s.seq);
     let deadline_late = last_sup.map_or(0, |s| s.deadline_late_total);
@@ -457,6 +525,8 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         rmse_t_mm,
         rmse_j_deg,
         metric_samples,
+        rmse_t_undisturbed_mm: undisturbed.rmse_t_mm(),
+        undisturbed_samples: undisturbed.samples(),
         max_abs_torque_nm: max_abs(c.torque.iter().map(|t| t.tau_nm)),
         max_abs_torque_cmd_nm: max_abs(c.torque_cmd.iter().map(|t| t.tau_nm)),
         saturated_cycles,
@@ -548,6 +618,14 @@ pub fn render_text(r: &Report) -> String {
         "tracking       RMSE_T {} mm, RMSE_J {} deg",
         opt(r.rmse_t_mm, 4),
         opt(r.rmse_j_deg, 4)
+    );
+    let _ = writeln!(
+        s,
+        "  undisturbed  RMSE_T {} mm over {} of {} cycles (none within {RECOVERY_CYCLES} \
+         after the start or a late or missed one)",
+        opt(r.rmse_t_undisturbed_mm, 4),
+        r.undisturbed_samples,
+        r.metric_samples
     );
     let _ = writeln!(
         s,
