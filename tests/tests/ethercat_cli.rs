@@ -182,7 +182,22 @@ fn when_the_virtual_drive_gets_bad_arguments_expect_exit_2_naming_them() {
         (&["--interface", "x", "--bogus"][..], "unknown argument"),
         (
             &["--interface", "x", "--stall-ms", "5"][..],
-            "--stall-at-frame and --stall-ms go together",
+            "--stall-ms goes with --stall-at-frame or --stall-after-ms",
+        ),
+        (
+            &["--interface", "x", "--stall-after-ms", "100"][..],
+            "--stall-ms goes with --stall-at-frame or --stall-after-ms",
+        ),
+        (
+            &[
+                "--interface",
+                "x",
+                "--stall-after-ms",
+                "x",
+                "--stall-ms",
+                "5",
+            ][..],
+            "not a number",
         ),
         (
             &["--interface", "x", "--stall-at-frame", "-1"][..],

@@ -94,17 +94,18 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
 }
 
 /// A sampling frame that comes back 10 ms late mid-run (the emulator holds it 10 ms, 1.15 s
-/// into the run, as a stall of the host does; the joints move at up to 6.5 rad/s then). The drives latch their inputs at every SYNC0
-/// meanwhile, and the frame carries the last ones: the plant dates them by the SYNC0 pulses
-/// and publishes them as the sample of their own period, the periods between lost. The robot
-/// behind the drives moves all along under the torque they hold.
+/// into the run, as a stall of the host does; the joints move at up to 6.5 rad/s then). The
+/// drives latch their inputs every period meanwhile, and the frame carries the last ones: the
+/// plant dates them by the latch pulses and publishes them as the sample of their own period,
+/// the periods between lost. The robot behind the drives moves all along under the torque they
+/// hold.
 ///
 /// Before 2026-12-17 such a reading was stamped with the time asked for, 9 periods early: the
 /// joint velocity across it tripped the supervisor's joint-velocity limit ("joint 2 moved at
 /// 64.43 rad/s"), and the emulator's robot lost every gap beyond 5 ms (a 10 ms stall put it
-/// 10 mm behind the trajectory). Also checked here: the drives' SYNC0 comes just before the
-/// sampling frame (the DC clocks aligned on the host's; before, ethercrab's offsets put SYNC0
-/// 300-335 us early, so the inputs were that much older than their time stamps).
+/// 10 mm behind the trajectory). Also checked here: the drives' input latch comes just before
+/// the sampling frame (the DC clocks aligned on the host's; before, ethercrab's offsets put
+/// SYNC0 300-335 us early, so the inputs were that much older than their time stamps).
 #[test]
 fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_clean_run() {
     if !is_root() {
@@ -171,7 +172,7 @@ fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_c
     let exit_line = sut
         .stderr
         .lines()
-        .find(|l| l.contains("readings from a later SYNC0"))
+        .find(|l| l.contains("readings from a later latch"))
         .unwrap_or_else(|| panic!("no plant exit line: {}", sut.stderr));
     let dated_later = delta_tests::number_after(exit_line, "than asked").expect("count");
     assert!(
@@ -195,7 +196,7 @@ fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_c
     let p50_us = delta_tests::number_after(robot, "by p50").expect("p50");
     assert!(
         p50_us <= 250,
-        "the sampling frames come {p50_us} us after the drives' SYNC0 (median), not just \
+        "the sampling frames come {p50_us} us after the drives' input latch (median), not just \
          after it: {robot}"
     );
     println!("ETHERCAT LATE FRAME: {exit_line}\n{robot}");
@@ -338,16 +339,17 @@ fn sample_to_applied(j: &serde_json::Value) -> [f64; 3] {
 
 /// The full stack, AFF-ST-SMC, nominal scenario, 10 s, over EtherCAT to the virtual drives:
 /// no fault, and RMSE_T within 1.5 x that of the same run on the simulated plant, both
-/// measured here, each on its default configuration (over EtherCAT: the stall-tolerant frame
-/// deadline, and the delay compensation's EtherCAT default, half a period).
+/// measured here, each on its default configuration (over EtherCAT, the stall-tolerant frame
+/// deadline).
 ///
 /// Judged on the undisturbed cycles (`recorder report`'s `rmse_t_undisturbed_mm`: none within
 /// 100 cycles after the start or a late or missed one). This VM's host stalls a vCPU for about
 /// 10 ms every second or two: a 10 s run has 100-150 late or missed cycles, and their recovery
-/// makes most of the whole-run RMSE_T, more or less by chance (measured 2026-12-17: simulated
-/// plant 0.023-0.030 mm, EtherCAT 0.034-0.051 mm; undisturbed: 0.0139-0.0150 mm and
-/// 0.0189-0.0200 mm, ratio 1.26-1.42). On a machine without stalls the two figures are the
-/// same; the whole-run ratio is printed beside it. An attempt with fewer than 2000
+/// makes most of the whole-run RMSE_T, more or less by chance (measured 2026-12-17, the
+/// torque applied 400 us after its sample: simulated plant 0.021-0.027 mm, EtherCAT
+/// 0.031-0.040 mm; undisturbed 0.0141-0.0143 mm and 0.0139-0.0147 mm, ratio 0.98-1.04). On a
+/// machine without stalls the two figures are the same; the whole-run ratio is printed beside
+/// it. An attempt with fewer than 2000
 /// undisturbed cycles in either run is inconclusive, and retried.
 #[test]
 fn when_the_stack_runs_10_s_on_virtual_ethercat_drives_expect_no_fault_and_the_simulations_tracking()

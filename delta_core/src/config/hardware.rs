@@ -9,7 +9,8 @@
 //! frame_timeout_us = 2000       # the cycle's frame deadline, then a resend
 //! frame_retries = 2             # resends before a frame is lost (cycle and start-up)
 //! startup_frame_timeout_ms = 100 # the start-up's frame deadline (discovery, SDOs)
-//! sync0_lead_us = 50            # SYNC0 (the drives' sampling) this long before each period
+//! input_latch_lead_us = 50      # SYNC1: the drives latch their inputs this long before t_k
+//! output_shift_us = 400         # SYNC0: they apply the target torque this long after t_k
 //! [[hardware.ethercat.axes]]    # three of them, joint 0, 1, 2 in order
 //! slave_position = 0            # position of the drive on the bus, 0-based
 //! counts_per_rev = 1048576      # encoder counts per motor revolution
@@ -156,9 +157,9 @@ impl EthercatAxisConfig {
     }
 }
 
-/// Longest lead of the drives' SYNC0 before the loop's sampling instants
-/// (`hardware.ethercat.sync0_lead_us`), us: less than half the shortest period.
-pub const MAX_SYNC0_LEAD_US: u64 = 400;
+/// Longest lead of the drives' input latch before the loop's sampling instants
+/// (`hardware.ethercat.input_latch_lead_us`), us.
+pub const MAX_INPUT_LATCH_LEAD_US: u64 = 400;
 
 /// Most resends of a lost EtherCAT frame (`hardware.ethercat.frame_retries`).
 pub const MAX_FRAME_RETRIES: u8 = 10;
@@ -180,13 +181,19 @@ pub struct EthercatConfig {
     /// a frame not back within this is sent again (`frame_retries`), ms. Generous: nothing
     /// waits on a start-up frame but the start, and a stall of the host must not fail it.
     pub startup_frame_timeout_ms: u64,
-    /// The drives' SYNC0, the instant they latch their inputs, comes this long before each
-    /// sampling instant of the loop, us: the frame sent at the sampling instant must pass the
-    /// drives after their SYNC0, or it carries the inputs of the period before. It covers the
-    /// error of the DC clock's alignment to the host's clock at start-up (a few us when the
-    /// bus is quiet) and the frame's early arrival; the samples are this much older than their
-    /// time stamps.
-    pub sync0_lead_us: u64,
+    /// The drives latch their inputs (at SYNC1) this long before each sampling instant of
+    /// the loop, us: the frame sent at the sampling instant must pass the drives after the
+    /// latch, or it carries the inputs of the period before. It covers the error of the DC
+    /// clocks' alignment to the host's clock at start-up (a few us when the bus is quiet);
+    /// the samples are this much older than their time stamps.
+    pub input_latch_lead_us: u64,
+    /// The drives apply the target torque (at SYNC0) this long after each sampling instant,
+    /// us: the torque frame of a cycle must reach them by then, or its torque acts a period
+    /// later. The shorter, the less transport between a sample and its torque (the
+    /// simulated plant applies it at its arrival); long enough for the sample -> controller
+    /// -> gate -> plant -> frame path of nearly every cycle (its p99 is 250-350 us on this VM,
+    /// docs/BENCHMARKS.md).
+    pub output_shift_us: u64,
     /// Longest wait for the drives to reach Operation enabled, ms.
     pub enable_timeout_ms: u64,
     /// Longest time of each shutdown step (quick stop, then disable voltage), ms.
@@ -213,7 +220,8 @@ impl Default for EthercatConfig {
             frame_timeout_us: 2000,
             frame_retries: 2,
             startup_frame_timeout_ms: 100,
-            sync0_lead_us: 50,
+            input_latch_lead_us: 50,
+            output_shift_us: 400,
             enable_timeout_ms: 3000,
             shutdown_step_ms: 500,
             txrx_priority: 75,
@@ -281,11 +289,15 @@ impl EthercatConfig {
                 self.startup_frame_timeout_ms
             ));
         }
-        if self.sync0_lead_us > MAX_SYNC0_LEAD_US {
+        if self.input_latch_lead_us > MAX_INPUT_LATCH_LEAD_US {
             return bad(format!(
-                "hardware.ethercat.sync0_lead_us must be 0 to {MAX_SYNC0_LEAD_US}, got {}",
-                self.sync0_lead_us
+                "hardware.ethercat.input_latch_lead_us must be 0 to {MAX_INPUT_LATCH_LEAD_US}, \
+                 got {}",
+                self.input_latch_lead_us
             ));
+        }
+        if self.output_shift_us == 0 {
+            return bad("hardware.ethercat.output_shift_us must be more than 0".into());
         }
         if !(1..=60_000).contains(&self.enable_timeout_ms) {
             return bad(format!(
@@ -429,7 +441,8 @@ mod tests {
             ("frame_timeout_us", "0"),
             ("startup_frame_timeout_ms", "0"),
             ("startup_frame_timeout_ms", "10001"),
-            ("sync0_lead_us", "401"),
+            ("input_latch_lead_us", "401"),
+            ("output_shift_us", "0"),
             ("enable_timeout_ms", "0"),
             ("shutdown_step_ms", "0"),
             ("txrx_priority", "0"),
@@ -440,16 +453,29 @@ mod tests {
     }
 
     #[test]
-    fn when_the_sync0_lead_is_half_the_period_or_more_expect_refused_naming_both() {
-        let ok = ethercat("sync0_lead_us = 400\n").expect("400 us of 1 ms");
-        assert_eq!(ok.hardware.ethercat.sync0_lead_us, 400);
-        let m = message(StackConfig::from_toml_str(
-            "[run]\nclock = \"realtime\"\nperiod_ns = 500000\n[hardware]\nplant = \"ethercat\"\n\
-             [hardware.ethercat]\ninterface = \"veth0\"\nsync0_lead_us = 250\n",
-            None,
-        ));
-        assert!(m.contains("hardware.ethercat.sync0_lead_us"), "{m}");
-        assert!(m.contains("run.period_ns"), "{m}");
+    fn when_the_latch_lead_and_output_shift_leave_no_room_in_the_period_expect_refused() {
+        let ok = ethercat("input_latch_lead_us = 300\noutput_shift_us = 600\n")
+            .expect("300 + 600 us of 1 ms");
+        assert_eq!(ok.hardware.ethercat.output_shift_us, 600);
+        let period = |extra: &str| {
+            StackConfig::from_toml_str(
+                &format!(
+                    "[run]\nclock = \"realtime\"\nperiod_ns = 500000\n[hardware]\n\
+                     plant = \"ethercat\"\n[hardware.ethercat]\ninterface = \"veth0\"\n{extra}"
+                ),
+                None,
+            )
+        };
+        // The default 400 us shift and 50 us lead fill 0.5 ms but for 50 us: refused.
+        let m = message(period(""));
+        for key in [
+            "hardware.ethercat.input_latch_lead_us",
+            "hardware.ethercat.output_shift_us",
+            "run.period_ns",
+        ] {
+            assert!(m.contains(key), "{key}: {m}");
+        }
+        period("output_shift_us = 200\n").expect("50 + 200 us of 0.5 ms");
     }
 
     #[test]

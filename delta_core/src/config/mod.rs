@@ -30,6 +30,10 @@ pub use control::{
     StSmcGains, VelocityEstimatorConfig,
 };
 pub use fault_injection::FaultInjectionConfig;
+
+/// Least time between the drives' output (SYNC0) of a period and their input latch (SYNC1)
+/// of the next, ns (`hardware.ethercat.output_shift_us`, `input_latch_lead_us`).
+pub const MIN_ETHERCAT_SYNC_GAP_NS: u64 = 100_000;
 pub use hardware::{
     ETHERCRAB_EPOCH_OFFSET_NS, EthercatAxisConfig, EthercatConfig, HardwareConfig,
     MAX_INTERFACE_NAME, PlantKind, check_interface_name, ethercat_aligned_t0,
@@ -182,11 +186,18 @@ impl StackConfig {
                         .into(),
                 );
             }
-            let lead_us = self.hardware.ethercat.sync0_lead_us;
-            if 2 * lead_us * 1000 >= self.run.period_ns {
+            let e = &self.hardware.ethercat;
+            // The latch, the sampling frame and the torque's path all fit between the output
+            // of one period and the latch of the next (ethercat::driver's SYNC1 and SYNC0).
+            let (lead_ns, shift_ns) = (e.input_latch_lead_us * 1000, e.output_shift_us * 1000);
+            if lead_ns + shift_ns + MIN_ETHERCAT_SYNC_GAP_NS > self.run.period_ns {
                 return bad(format!(
-                    "hardware.ethercat.sync0_lead_us ({lead_us}) must be less than half of \
+                    "hardware.ethercat.input_latch_lead_us ({}) + \
+                     hardware.ethercat.output_shift_us ({}) must leave at least {} us of \
                      run.period_ns ({})",
+                    e.input_latch_lead_us,
+                    e.output_shift_us,
+                    MIN_ETHERCAT_SYNC_GAP_NS / 1000,
                     self.run.period_ns
                 ));
             }

@@ -8,22 +8,26 @@
 //! controlword 0x6040, target torque 0x6071, modes of operation 0x6060; TxPDO 0x1A00:
 //! statusword 0x6041, position actual 0x6064, velocity actual 0x606C, torque actual 0x6077;
 //! assigned by 0x1C12 / 0x1C13), mode 10 (0x6060), rated torque 0x6076 and max torque 0x6072;
-//! DC SYNC0 at the control period, after the DC clocks are put on the host's clock
-//! ([`align_dc_to_host`]: SYNC0 then fires `hardware.ethercat.sync0_lead_us` before each of
-//! the loop's sampling instants); PRE-OP -> SAFE-OP -> OP requested. [`Hardware::enable`]
-//! switches the drives on (Switched on: no torque, the brakes hold) and keeps the bus cycling
-//! one frame per period until [`ENABLE_LEAD_PERIODS`] before the first sampling instant,
-//! then enables operation with zero torque.
+//! DC SYNC0 and SYNC1 at the control period, after the DC clocks are put on the host's clock
+//! ([`align_dc_to_host`]): SYNC0, when the drives take the target torque, fires
+//! `hardware.ethercat.output_shift_us` (400) after each of the loop's sampling instants, and
+//! SYNC1, when they latch their inputs, `input_latch_lead_us` (50) before each; PRE-OP ->
+//! SAFE-OP -> OP requested. [`Hardware::enable`] switches the drives on (Switched on: no
+//! torque, the brakes hold) and keeps the bus cycling one frame per period until
+//! [`ENABLE_LEAD_PERIODS`] before the first sampling instant, then enables operation with
+//! zero torque.
 //!
 //! The cycle, two frames per period (LRW of the process data, the DC reference time, the AL
 //! states):
 //! - [`Hardware::read`] at `t_k` ([`delta_core::config::ethercat_aligned_t0`]): the inputs
-//!   the drives latched at the SYNC0 just before. The reading is dated by counting SYNC0
-//!   pulses ([`Reading::t_valid_ns`]): a frame that came back after later SYNC0s carries later
-//!   inputs, and the loop publishes them as the sample of their own period.
+//!   the drives latched at the SYNC1 just before. The reading is dated by counting SYNC1
+//!   pulses ([`Reading::t_valid_ns`]): a frame that came back after later latches carries
+//!   later inputs, and the loop publishes them as the sample of their own period.
 //! - [`Hardware::write`], when the gated torque arrives: the target torque (per mille of
-//!   rated, [`units`]) in a frame of its own, which the drives apply at their next SYNC0,
-//!   one period after the sample (two, if it waited for the next sampling frame).
+//!   rated, [`units`]) in a frame of its own, which the drives apply at the SYNC0
+//!   `output_shift_us` after the sample (a torque later than that acts a period later).
+//!   Sample to torque: 450 us, where one frame per period gave two periods (the torque waits
+//!   for the next sampling frame, then for the SYNC0 after it).
 //!
 //! Every frame is checked: a wrong working
 //! counter, a lost frame, a drive's fault bit, a drive that leaves Operation enabled, or the
@@ -301,13 +305,15 @@ pub struct EthercatHardware {
     limits: Limits,
     /// Largest delay of a frame after its SYNC0 seen, ns (the DC phase of the loop).
     pub max_sync0_offset_ns: u64,
-    /// The SYNC0 instant (DC system time) whose inputs the last frame carried, ns; none if
+    /// The SYNC1 instant (DC system time) whose inputs the last frame carried, ns; none if
     /// it was lost.
     frame_latch_sys_ns: Option<u64>,
-    /// The last reading's SYNC0 instant (DC system time) and its time on the loop's clock,
-    /// ns: the SYNC0 pulses counted from it date the next reading ([`Hardware::read`]).
+    /// SYNC1 (the input latch) comes this long after each SYNC0 (the outputs), ns.
+    sync1_after_sync0_ns: u64,
+    /// The last reading's SYNC1 instant (DC system time) and its time on the loop's clock,
+    /// ns: the pulses counted from it date the next reading ([`Hardware::read`]).
     latch_anchor: Option<(u64, u64)>,
-    /// Readings that came from a later SYNC0 than the one asked for (a frame back late).
+    /// Readings that came from a later latch than the one asked for (a frame back late).
     pub late_latches: u64,
 }
 
@@ -422,6 +428,7 @@ impl EthercatHardware {
             },
         )));
         let period = Duration::from_nanos(cfg.run.period_ns);
+        let sync1_after_sync0_ns = sync1_after_sync0_ns(e, cfg.run.period_ns);
         let mut group =
             block_on(md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercrab::std::ethercat_now))
                 .map_err(EthercatError::bus("discovery (INIT -> PRE-OP)"))?;
@@ -529,7 +536,11 @@ impl EthercatHardware {
                     .map_err(sdo_err(0x6072, 0))?;
                 Ok::<(), EthercatError>(())
             })?;
-            sd.set_dc_sync(DcSync::Sync0);
+            // SYNC0: the drives apply the target; SYNC1, this long after it: they latch
+            // their inputs (just before the next sampling instant).
+            sd.set_dc_sync(DcSync::Sync01 {
+                sync1_period: Duration::from_nanos(sync1_after_sync0_ns),
+            });
         }
         let group = block_on(group.into_pre_op_pdi(md))
             .map_err(EthercatError::bus("process data mapping (PRE-OP with PDI)"))?;
@@ -550,13 +561,16 @@ impl EthercatHardware {
         }
         // SYNC0 is started on the system time's grid: put that on the loop's grid first.
         let dc_drives: Vec<_> = group.iter(md).filter(|sd| sd.dc_support().any()).collect();
-        let dc_alignment = align_dc_to_host(&dc_drives, e.sync0_lead_us * 1000)?;
+        // SYNC0 (the outputs) output_shift_us after each sampling instant.
+        let dc_alignment = align_dc_to_host(&dc_drives, -((e.output_shift_us * 1000) as i64))?;
         drop(dc_drives);
         tracing::info!(
-            "EtherCAT: DC clock {} us off the host's, {} us lead set (dated by a {} us round trip)",
+            "EtherCAT: DC clock {} us off the host's, put on it (dated by a {} us round trip): \
+             SYNC0 (outputs) {} us after each sampling instant, SYNC1 (inputs) {} us before",
             dc_alignment.error_ns / 1000,
-            e.sync0_lead_us,
-            dc_alignment.round_trip_ns / 1000
+            dc_alignment.round_trip_ns / 1000,
+            e.output_shift_us,
+            e.input_latch_lead_us,
         );
         let group = block_on(group.configure_dc_sync(
             md,
@@ -605,6 +619,7 @@ impl EthercatHardware {
             },
             max_sync0_offset_ns: 0,
             frame_latch_sys_ns: None,
+            sync1_after_sync0_ns,
             latch_anchor: None,
             late_latches: 0,
         };
@@ -673,12 +688,12 @@ impl EthercatHardware {
                 self.frame_latch_sys_ns = None;
             }
             Some(Ok(resp)) => {
-                // The drives latch their inputs at SYNC0: this frame carries those of the
-                // last SYNC0 before it passed the reference clock.
-                self.frame_latch_sys_ns = Some(
-                    resp.extra
-                        .dc_system_time
-                        .saturating_sub(resp.extra.cycle_start_offset.as_nanos() as u64),
+                // The drives latch their inputs at SYNC1: this frame carries those of the
+                // last SYNC1 before it passed the reference clock.
+                self.frame_latch_sys_ns = last_sync1_sys_ns(
+                    resp.extra.dc_system_time,
+                    self.period.as_nanos() as u64,
+                    self.sync1_after_sync0_ns,
                 );
                 if resp.working_counter != self.expected_wkc {
                     self.fault_code |= fault::WORKING_COUNTER;
@@ -756,12 +771,12 @@ impl EthercatHardware {
 }
 
 /// The time of a reading asked for at `t_sample_ns` whose frame carried the inputs latched
-/// at the SYNC0 instant `latch_sys_ns` (DC system time; none: the frame was lost), dated by
-/// the SYNC0 pulses since the last reading's (`anchor`: its SYNC0 and its time on the loop's
+/// at the latch instant `latch_sys_ns` (SYNC1, DC system time; none: the frame was lost), dated
+/// by the latch pulses since the last reading's (`anchor`: its latch and its time on the loop's
 /// clock). Returns the reading's time and the anchor for the next one.
 ///
 /// One pulse since the last reading: `t_sample_ns` itself (the loop's sampling instants follow
-/// SYNC0); `n` pulses: `n - 1` periods later, a frame that came back after later SYNC0s. No
+/// the latches); `n` pulses: `n - 1` periods later, a frame that came back after later ones. No
 /// pulse (the same inputs again) or no anchor (the first reading, a lost frame): `t_sample_ns`
 /// (a lost frame keeps the anchor). Counting pulses keeps the drift between the DC clock and
 /// the host's out of the date.
@@ -784,6 +799,24 @@ pub fn date_reading(
     (t_valid_ns, Some((latch, t_valid_ns)))
 }
 
+/// SYNC1 (the drives' input latch) after each SYNC0 (their outputs), ns: the latch comes
+/// `input_latch_lead_us` before the next sampling instant, SYNC0 `output_shift_us` after one.
+pub fn sync1_after_sync0_ns(e: &EthercatConfig, period_ns: u64) -> u64 {
+    period_ns.saturating_sub((e.output_shift_us + e.input_latch_lead_us) * 1000)
+}
+
+/// The last SYNC1 instant at or before the DC system time `dc_time_ns`, SYNC0 firing at whole
+/// multiples of `period_ns` (ethercrab starts it so) and SYNC1 `sync1_after_sync0_ns` after
+/// each; none before the first.
+pub fn last_sync1_sys_ns(
+    dc_time_ns: u64,
+    period_ns: u64,
+    sync1_after_sync0_ns: u64,
+) -> Option<u64> {
+    let since = dc_time_ns.checked_sub(sync1_after_sync0_ns)?;
+    Some(dc_time_ns - since % period_ns.max(1))
+}
+
 /// Reads of the reference clock taken to align it with the host's clock (the one with the
 /// shortest round trip dates it).
 const DC_ALIGN_READS: usize = 64;
@@ -794,7 +827,7 @@ pub struct DcAlignment {
     /// The DC system time minus ethercrab's time (the host's clock, `ethercat_now`) before
     /// the correction, ns: ethercrab's offsets date the clocks from a frame latched earlier
     /// than its "now", so the drives' clocks ran ahead by hundreds of us (335 us measured on
-    /// veth): SYNC0 fired that long before the loop's sampling instants.
+    /// veth): the drives' DC events fired that long before the times set for them.
     pub error_ns: i64,
     /// The round trip of the read that dated the reference clock, ns (the error's bound
     /// is half of it).
@@ -802,16 +835,16 @@ pub struct DcAlignment {
 }
 
 /// Moves the DC system time of every DC drive so that it leads the host's clock by
-/// `lead_ns` (ethercrab's time, `CLOCK_MONOTONIC` less
+/// `lead_ns` (negative: lags; the host's clock is ethercrab's time, `CLOCK_MONOTONIC` less
 /// [`delta_core::config::ETHERCRAB_EPOCH_OFFSET_NS`]): then SYNC0, started on the system
 /// time's grid, fires `lead_ns` before each of the loop's sampling instants
-/// ([`delta_core::config::ethercat_aligned_t0`]), and the frame sent at the sampling instant
-/// reads the inputs latched at it. Start-up only (PRE-OP, before SYNC0 is configured): the
+/// ([`delta_core::config::ethercat_aligned_t0`]; `-output_shift_us` puts it after them), and
+/// SYNC1 at its fixed time after SYNC0. Start-up only (PRE-OP, before SYNC0 is configured): the
 /// reference clock is read [`DC_ALIGN_READS`] times between two stamps of the host's clock;
 /// the read with the shortest round trip dates it at its midpoint. Drift is not corrected.
 fn align_dc_to_host<S>(
     drives: &[ethercrab::SubDeviceRef<'_, S>],
-    lead_ns: u64,
+    lead_ns: i64,
 ) -> Result<DcAlignment, EthercatError> {
     let Some(reference) = drives.first() else {
         return Ok(DcAlignment::default());
@@ -830,7 +863,7 @@ fn align_dc_to_host<S>(
         }
     }
     let (round_trip_ns, error_ns) = best.unwrap_or_default();
-    let correction = lead_ns as i64 - error_ns;
+    let correction = lead_ns - error_ns;
     for sd in drives {
         let offset: u64 = block_on(sd.register_read(RegisterAddress::DcSystemTimeOffset))
             .map_err(EthercatError::bus("DC alignment (offset read)"))?;
@@ -956,9 +989,9 @@ impl Hardware for EthercatHardware {
 
     fn read(&mut self, t_sample_ns: u64) -> Result<Reading, EthercatError> {
         self.exchange();
-        // The time of the inputs: the SYNC0 pulses since the last reading's, counted on the
-        // loop's clock from it (immune to the drift between the two clocks). A frame that came
-        // back after later SYNC0s carries later inputs; a lost frame keeps the last ones.
+        // The time of the inputs: the latch (SYNC1) pulses since the last reading's, counted
+        // on the loop's clock from it (immune to the drift between the two clocks). A frame that
+        // came back after later latches carries later inputs; a lost frame keeps the last ones.
         let period_ns = self.period.as_nanos() as u64;
         let (t_valid_ns, anchor) = date_reading(
             self.latch_anchor,
@@ -1006,9 +1039,9 @@ impl Hardware for EthercatHardware {
                 }
             }
         }
-        // Sent now, in a frame of its own: the drives apply it at their next SYNC0, one
-        // period after the sample it answers (in the next sampling frame it would wait for
-        // the SYNC0 after that one: two periods). Checked like every frame.
+        // Sent now, in a frame of its own: the drives apply it at their SYNC0,
+        // `output_shift_us` after the sample it answers (in the next sampling frame it would
+        // wait for the SYNC0 after that one: two periods). Checked like every frame.
         self.exchange();
         Ok(())
     }
@@ -1054,7 +1087,7 @@ impl Hardware for EthercatHardware {
         self.exchange();
         tracing::info!(
             "EtherCAT: drives quick-stopped then voltage disabled (states {:?}); largest frame \
-             delay after SYNC0 {} us; readings from a later SYNC0 than asked {}; {}",
+             delay after SYNC0 {} us; readings from a later latch than asked {}; {}",
             self.states,
             self.max_sync0_offset_ns / 1000,
             self.late_latches,
@@ -1077,6 +1110,23 @@ mod tests {
     const P: u64 = 1_000_000;
     /// A SYNC0 instant in DC system time, far from the loop's clock (another epoch, drift).
     const SYS: u64 = 777_000_000_000;
+
+    #[test]
+    fn when_a_frame_passes_expect_the_last_sync1_before_it() {
+        // SYNC0 on whole periods, SYNC1 550 us after each.
+        let s1 = 550_000;
+        assert_eq!(last_sync1_sys_ns(SYS + 600_000, P, s1), Some(SYS + s1));
+        assert_eq!(
+            last_sync1_sys_ns(SYS + s1, P, s1),
+            Some(SYS + s1),
+            "at the pulse"
+        );
+        assert_eq!(last_sync1_sys_ns(SYS + 500_000, P, s1), Some(SYS - P + s1));
+        assert_eq!(last_sync1_sys_ns(100, P, s1), None, "before the first");
+        let mut e = EthercatConfig::default();
+        (e.output_shift_us, e.input_latch_lead_us) = (400, 50);
+        assert_eq!(sync1_after_sync0_ns(&e, P), s1);
+    }
 
     #[test]
     fn when_readings_follow_sync0_expect_each_dated_at_its_sampling_instant() {

@@ -182,13 +182,13 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     if let Some(r) = bus.robot_stats() {
         eprintln!(
             "{PREFIX}: robot: {} process data frames ({} more than 1.5 periods after the last, \
-             longest gap {} us), {} input latches, frames after their SYNC0 by p50 {} us, \
+             longest gap {} us), {} input latches, frames after their latch by p50 {} us, \
              moving {:.3} s, held by the brakes {:.3} s, {} integration steps refused",
             r.frames,
             r.late_frames,
             r.longest_gap_ns / 1000,
             r.latches,
-            r.sync0_to_frame_p50_us()
+            r.latch_to_frame_p50_us()
                 .map_or_else(|| "-".to_string(), |v| v.to_string()),
             r.moving_s,
             r.braked_s,

@@ -248,9 +248,14 @@ impl Slave {
         let offset = u64::from_le_bytes(self.mem[0x0920..0x0928].try_into().unwrap());
         let start = u64::from_le_bytes(self.mem[0x0990..0x0998].try_into().unwrap());
         let cycle = u32::from_le_bytes(self.mem[0x09A0..0x09A4].try_into().unwrap());
+        let cycle1 = u32::from_le_bytes(self.mem[0x09A4..0x09A8].try_into().unwrap());
+        // SYNC1 (0x0981 bit 2) fires its cycle time after each SYNC0 pulse when shorter
+        // than SYNC0's.
+        let sync1 = self.mem[0x0981] & 0x04 != 0 && cycle1 > 0 && cycle1 < cycle;
         (cycle > 0).then(|| Sync0 {
             first_ns: start.wrapping_sub(offset),
             cycle_ns: u64::from(cycle),
+            sync1_after_ns: sync1.then_some(u64::from(cycle1)),
         })
     }
 
@@ -522,13 +527,15 @@ pub struct FaultMark {
     pub frame: u64,
 }
 
-/// A drive's SYNC0 pulses, on the emulator's clock.
+/// A drive's SYNC0 pulses (and SYNC1's, if active), on the emulator's clock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Sync0 {
     /// The first pulse, ns.
     first_ns: u64,
     /// The time between two pulses, ns.
     cycle_ns: u64,
+    /// SYNC1 fires this long after each SYNC0 pulse, ns.
+    sync1_after_ns: Option<u64>,
 }
 
 impl Sync0 {
@@ -539,6 +546,16 @@ impl Sync0 {
         } else {
             self.first_ns + ((t_ns - self.first_ns) / self.cycle_ns + 1) * self.cycle_ns
         }
+    }
+
+    /// The first input latch after `t_ns`: a SYNC1 pulse, or without SYNC1 a SYNC0 pulse.
+    fn next_latch_after(self, t_ns: u64) -> u64 {
+        let d = self.sync1_after_ns.unwrap_or(0);
+        Sync0 {
+            first_ns: self.first_ns + d,
+            ..self
+        }
+        .next_after(t_ns)
     }
 }
 
@@ -570,18 +587,20 @@ pub struct RobotStats {
     pub moving_s: f64,
     /// Time held by the brakes (a drive not in Operation enabled), s.
     pub braked_s: f64,
-    /// SYNC0 instants at which the inputs were latched.
+    /// Input latches that frames carried (at SYNC1, or SYNC0 without it; at each frame
+    /// before SYNC0 runs).
     pub latches: u64,
     /// Integration steps the plant refused (a state where the dynamics do not exist): the
     /// robot stays where it was for that step.
     pub refused_steps: u64,
-    /// How long after the SYNC0 whose inputs it carried each process data frame came, in
-    /// buckets of 10 us (the last: 1 ms or more). The loop's phase against the drives' SYNC0.
-    pub sync0_to_frame_10us: [u32; SYNC0_AGE_BUCKETS],
+    /// How long after the DC latch (SYNC1, or SYNC0 without it) whose inputs it carried each
+    /// process data frame came, in buckets of 10 us (the last: 1 ms or more): the loop's phase
+    /// against the drives' sampling.
+    pub latch_to_frame_10us: [u32; LATCH_AGE_BUCKETS],
 }
 
-/// Buckets of [`RobotStats::sync0_to_frame_10us`].
-pub const SYNC0_AGE_BUCKETS: usize = 101;
+/// Buckets of [`RobotStats::latch_to_frame_10us`].
+pub const LATCH_AGE_BUCKETS: usize = 101;
 
 impl Default for RobotStats {
     fn default() -> Self {
@@ -593,18 +612,18 @@ impl Default for RobotStats {
             braked_s: 0.0,
             latches: 0,
             refused_steps: 0,
-            sync0_to_frame_10us: [0; SYNC0_AGE_BUCKETS],
+            latch_to_frame_10us: [0; LATCH_AGE_BUCKETS],
         }
     }
 }
 
 impl RobotStats {
-    /// The median time from a SYNC0 to the frame that carried its inputs, us (the bucket's
+    /// The median time from a DC latch to the frame that carried its inputs, us (the bucket's
     /// upper edge); none before SYNC0 ran.
-    pub fn sync0_to_frame_p50_us(&self) -> Option<u64> {
-        let n: u64 = self.sync0_to_frame_10us.iter().map(|&c| u64::from(c)).sum();
+    pub fn latch_to_frame_p50_us(&self) -> Option<u64> {
+        let n: u64 = self.latch_to_frame_10us.iter().map(|&c| u64::from(c)).sum();
         let mut seen = 0;
-        for (i, &c) in self.sync0_to_frame_10us.iter().enumerate() {
+        for (i, &c) in self.latch_to_frame_10us.iter().enumerate() {
             seen += u64::from(c);
             if n > 0 && 2 * seen >= n {
                 return Some(10 * (i as u64 + 1));
@@ -733,10 +752,11 @@ impl Bus {
 
     /// A process data frame at `now_ns`. The robot moves up to now under the torques the
     /// drives apply, or is held by its brakes while any drive is not in Operation enabled.
-    /// With SYNC0 running (a cyclic synchronous drive), at every SYNC0 instant since the last
-    /// frame the drives latch their inputs and apply the target torque of the last outputs
-    /// they received: this frame carries the inputs of the last SYNC0, and its outputs apply at
-    /// the next one. Without SYNC0 the inputs are latched now and the outputs apply now
+    /// With SYNC0 running (cyclic synchronous drives), the DC events since the last frame
+    /// happen in order: at each SYNC1 (each SYNC0 without SYNC1) the drives latch their inputs,
+    /// at each SYNC0 they take the target torque of the last outputs they received. This
+    /// frame carries the inputs of the last latch, and its outputs apply at the next SYNC0.
+    /// Without SYNC0 the inputs are latched now and the outputs apply now
     /// ([`Slave::drive_cycle`]).
     fn step_robot(&mut self, now_ns: u64, positions: [usize; 3]) {
         let Some(r) = self.robot.as_mut() else {
@@ -757,21 +777,29 @@ impl Bus {
         // The reference drive's SYNC0 (the three run on the same system time).
         match self.slaves[positions[0]].sync0() {
             Some(sync0) => {
-                let mut s = sync0.next_after(r.last_ns.unwrap_or(now_ns));
-                while s <= now_ns {
-                    r.advance_to(&torque_nm(&self.slaves, r), s, braked);
-                    let next = sync0.next_after(s);
-                    if next > now_ns {
-                        // The last SYNC0 before this frame: the inputs it carries.
+                // The DC events since the last frame, in order: the input latches (SYNC1, or
+                // SYNC0 without it) and the outputs taken (SYNC0).
+                let mut t = r.last_ns.unwrap_or(now_ns);
+                loop {
+                    let (out, latch) = (sync0.next_after(t), sync0.next_latch_after(t));
+                    let at = out.min(latch);
+                    if at > now_ns {
+                        break;
+                    }
+                    r.advance_to(&torque_nm(&self.slaves, r), at, braked);
+                    if latch == at && sync0.next_latch_after(at) > now_ns {
+                        // The last latch before this frame: the inputs it carries.
                         r.latch(&mut self.slaves, positions);
-                        let bucket = ((now_ns - s) / 10_000) as usize;
-                        r.stats.sync0_to_frame_10us[bucket.min(SYNC0_AGE_BUCKETS - 1)] += 1;
+                        let bucket = ((now_ns - at) / 10_000) as usize;
+                        r.stats.latch_to_frame_10us[bucket.min(LATCH_AGE_BUCKETS - 1)] += 1;
                     }
-                    for &p in &positions {
-                        let d = &mut self.slaves[p];
-                        d.torque = d.target_torque;
+                    if out == at {
+                        for &p in &positions {
+                            let d = &mut self.slaves[p];
+                            d.torque = d.target_torque;
+                        }
                     }
-                    s = next;
+                    t = at;
                 }
             }
             None => {
@@ -1160,6 +1188,14 @@ mod tests {
         }
     }
 
+    /// And SYNC1 `after_ns` after each SYNC0.
+    fn start_sync1(bus: &mut Bus, after_ns: u32) {
+        for s in &mut bus.slaves {
+            s.mem[0x0981] |= 0x04;
+            s.mem[0x09A4..0x09A8].copy_from_slice(&after_ns.to_le_bytes());
+        }
+    }
+
     fn q(bus: &Bus) -> Vector3<f64> {
         bus.robot.as_ref().expect("robot").plant.q_rad()
     }
@@ -1243,11 +1279,46 @@ mod tests {
         reference.advance(&tau, 0.3e-3).expect("advance");
         assert_eq!(q(&bus), reference.q_rad());
         let stats = bus.robot_stats().expect("stats");
-        assert_eq!(stats.sync0_to_frame_p50_us(), Some(310), "{stats:?}");
+        assert_eq!(stats.latch_to_frame_p50_us(), Some(310), "{stats:?}");
         // A frame in the same period reads the same inputs again.
         let before = input_counts(&bus, 0);
         bus.step_robot(1_600_000, [0, 1, 2]);
         assert_eq!(input_counts(&bus, 0), before);
         assert_eq!(bus.robot_stats().expect("stats").latches, stats.latches);
+    }
+
+    #[test]
+    fn with_sync1_expect_the_inputs_of_the_last_sync1_and_the_target_applied_at_sync0() {
+        let (mut bus, cfg) = sut();
+        enable(&mut bus, 0);
+        // SYNC0 (outputs) at 1.4, 2.4 ms...; SYNC1 (inputs) 550 us after each: 1.95, 2.95 ms.
+        start_sync0(&mut bus, 1_400_000);
+        start_sync1(&mut bus, 550_000);
+        let mut reference = Plant::new(&cfg).expect("plant");
+        bus.step_robot(P, [0, 1, 2]);
+        for s in &mut bus.slaves {
+            s.target_torque = 200;
+        }
+        // A frame at 2.0 ms: the inputs latched at 1.95 ms; the target acts from 1.4 ms.
+        bus.step_robot(2 * P, [0, 1, 2]);
+        let tau = Vector3::from_fn(|i, _| scale(&cfg, i).permille_to_nm(200));
+        reference
+            .advance(&Vector3::zeros(), 0.4e-3)
+            .expect("advance");
+        reference.advance(&tau, 0.55e-3).expect("advance");
+        for i in 0..3 {
+            let want = scale(&cfg, i).rad_to_counts(reference.measure()[i]);
+            assert_eq!(
+                input_counts(&bus, i),
+                want,
+                "drive {i}: not the 1.95 ms inputs"
+            );
+            assert_eq!(bus.slaves[i].torque, 200);
+        }
+        reference.advance(&tau, 0.05e-3).expect("advance");
+        assert_eq!(q(&bus), reference.q_rad());
+        let stats = bus.robot_stats().expect("stats");
+        assert_eq!(stats.latches, 1, "one latch (1.95 ms) between the frames");
+        assert_eq!(stats.latch_to_frame_p50_us(), Some(60), "{stats:?}");
     }
 }
