@@ -335,3 +335,40 @@ fn when_cycles_are_late_or_missed_expect_each_attributed_to_its_stage_in_the_rep
         "{text}"
     );
 }
+
+#[test]
+fn when_cycles_are_late_or_missed_expect_the_undisturbed_rmse_to_leave_out_their_recovery() {
+    use delta_rt::attribution::Stage;
+    let dir = Scratch::new("undisturbed");
+    let path = dir.path("run.mcap");
+    let s = Synthetic {
+        // 300: late (800 us); 700: missed (no controller state); 1200: within the deadline.
+        late: vec![
+            (300, Stage::Compute, 800_000),
+            (1200, Stage::Compute, 100_000),
+        ],
+        missed: vec![700],
+        fault_at: None,
+        unseen_late: 0,
+        ..Synthetic::default()
+    };
+    write_synthetic(&path, &s);
+    let contents = recorder::reader::read_log(&path).unwrap();
+    let sut = recorder::report::build_report("run.mcap", &contents);
+    // Left out: the start and the 100 cycles after it, and each disturbed cycle with its 100.
+    let r = recorder::report::RECOVERY_CYCLES;
+    let kept: Vec<u64> = (0..s.cycles)
+        .filter(|k| [0, 300, 700].iter().all(|d| !(*d..=d + r).contains(k)))
+        .collect();
+    let sum_sq: f64 = kept
+        .iter()
+        .map(|&k| errors(k).0.iter().map(|e| e * e).sum::<f64>())
+        .sum();
+    let want_mm = (sum_sq / kept.len() as f64).sqrt() * 1e3;
+    assert_eq!(sut.undisturbed_samples, kept.len() as u64);
+    let got = sut.rmse_t_undisturbed_mm.expect("undisturbed RMSE");
+    assert!((got - want_mm).abs() < 1e-12, "{got} vs {want_mm}");
+    assert_ne!(sut.rmse_t_mm, Some(got), "the whole run's differs");
+    let text = recorder::report::render_text(&sut);
+    assert!(text.contains("undisturbed  RMSE_T"), "{text}");
+}
