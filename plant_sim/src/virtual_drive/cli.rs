@@ -183,7 +183,9 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
         eprintln!(
             "{PREFIX}: robot: {} process data frames ({} more than 1.5 periods after the last, \
              longest gap {} us), {} input latches, frames after their latch by p50 {} us, \
-             moving {:.3} s, held by the brakes {:.3} s, {} integration steps refused",
+             moving {:.3} s, held by the brakes {:.3} s, {} integration steps refused; \
+             outputs taken at {} SYNC0s in operation, {} of them without a torque frame since \
+             the last",
             r.frames,
             r.late_frames,
             r.longest_gap_ns / 1000,
@@ -193,6 +195,8 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
             r.moving_s,
             r.braked_s,
             r.refused_steps,
+            r.outputs_taken,
+            r.outputs_without_torque_frame,
         );
     }
     if let Some((n, d)) = bus.stalled {

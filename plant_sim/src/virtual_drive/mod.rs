@@ -597,6 +597,15 @@ pub struct RobotStats {
     /// process data frame came, in buckets of 10 us (the last: 1 ms or more): the loop's phase
     /// against the drives' sampling.
     pub latch_to_frame_10us: [u32; LATCH_AGE_BUCKETS],
+    /// SYNC0 instants in operation (every drive in Operation enabled) at which the drives
+    /// took their outputs.
+    pub outputs_taken: u64,
+    /// Of which found no frame since the SYNC0 before but one (the sampling frame, which
+    /// carries the torque already taken): the cycle's torque frame came after this SYNC0,
+    /// and its torque acts a period later.
+    pub outputs_without_torque_frame: u64,
+    /// Frames since the last SYNC0.
+    frames_since_sync0: u32,
 }
 
 /// Buckets of [`RobotStats::latch_to_frame_10us`].
@@ -613,6 +622,9 @@ impl Default for RobotStats {
             latches: 0,
             refused_steps: 0,
             latch_to_frame_10us: [0; LATCH_AGE_BUCKETS],
+            outputs_taken: 0,
+            outputs_without_torque_frame: 0,
+            frames_since_sync0: 0,
         }
     }
 }
@@ -798,9 +810,18 @@ impl Bus {
                             let d = &mut self.slaves[p];
                             d.torque = d.target_torque;
                         }
+                        if !braked {
+                            r.stats.outputs_taken += 1;
+                            if r.stats.frames_since_sync0 < 2 {
+                                r.stats.outputs_without_torque_frame += 1;
+                            }
+                        }
+                        r.stats.frames_since_sync0 = 0;
                     }
                     t = at;
                 }
+                // This frame's outputs: taken at the next SYNC0.
+                r.stats.frames_since_sync0 = r.stats.frames_since_sync0.saturating_add(1);
             }
             None => {
                 r.advance_to(&torque_nm(&self.slaves, r), now_ns, braked);
@@ -1320,5 +1341,27 @@ mod tests {
         let stats = bus.robot_stats().expect("stats");
         assert_eq!(stats.latches, 1, "one latch (1.95 ms) between the frames");
         assert_eq!(stats.latch_to_frame_p50_us(), Some(60), "{stats:?}");
+    }
+
+    #[test]
+    fn when_a_torque_frame_misses_its_sync0_expect_it_counted() {
+        let (mut bus, _) = sut();
+        enable(&mut bus, 0);
+        // SYNC0 (outputs) 400 us after each sampling instant k ms, SYNC1 (inputs) 50 us before.
+        start_sync0(&mut bus, 400_000);
+        start_sync1(&mut bus, 550_000);
+        for k in 1..=4u64 {
+            // The sampling frame just after the latch, the torque frame 100 us after t_k
+            // (in period 3: 500 us after, past its SYNC0).
+            bus.step_robot(k * P + 15_000, [0, 1, 2]);
+            let torque_at = if k == 3 { 500_000 } else { 100_000 };
+            bus.step_robot(k * P + torque_at, [0, 1, 2]);
+        }
+        bus.step_robot(5 * P + 15_000, [0, 1, 2]);
+        let stats = bus.robot_stats().expect("stats");
+        // SYNC0s at 1.4, 2.4, 3.4, 4.4 ms: since 2.4 ms, the one at 3.4 saw only period 3's
+        // sampling frame (its torque frame came at 3.5 ms).
+        assert_eq!(stats.outputs_taken, 4, "{stats:?}");
+        assert_eq!(stats.outputs_without_torque_frame, 1, "{stats:?}");
     }
 }
