@@ -122,15 +122,7 @@ fn when_the_driver_runs_virtual_drives_over_veth_expect_enable_torque_following_
         let mut hw = EthercatHardware::open(&cfg).expect("discovery, PDO mapping, DC, SAFE-OP");
         hw.enable(0).expect("OP and Operation enabled");
         assert_eq!(hw.states(), [State::OperationEnabled; 3]);
-        let a = &cfg.hardware.ethercat.axes[0];
-        let scale = AxisScale {
-            counts_per_rev: a.counts_per_rev,
-            gear_ratio: a.gear_ratio,
-            direction: a.direction,
-            zero_offset_rad: a.zero_offset_rad,
-            rated_torque_mnm: a.rated_torque_mnm,
-            max_torque_permille: a.max_torque_permille,
-        };
+        let scale = AxisScale::of(&cfg.hardware.ethercat.axes[0]);
         let tau = Vector3::new(2.0, -3.0, 0.5);
         let q0 = hw.read(0).unwrap().q_rad;
         let mut last = None;

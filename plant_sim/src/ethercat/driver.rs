@@ -435,7 +435,7 @@ impl EthercatHardware {
         let found = group.len();
         let mut axes = [Axis {
             index: 0,
-            scale: scale_of(&e.axes[0]),
+            scale: AxisScale::of(&e.axes[0]),
         }; 3];
         for (i, a) in e.axes.iter().enumerate() {
             let index = usize::from(a.slave_position);
@@ -447,7 +447,7 @@ impl EthercatHardware {
             }
             axes[i] = Axis {
                 index,
-                scale: scale_of(a),
+                scale: AxisScale::of(a),
             };
         }
         for mut sd in group.iter_mut(md) {
@@ -877,17 +877,6 @@ fn align_dc_to_host<S>(
         error_ns,
         round_trip_ns,
     })
-}
-
-fn scale_of(a: &delta_core::config::EthercatAxisConfig) -> AxisScale {
-    AxisScale {
-        counts_per_rev: a.counts_per_rev,
-        gear_ratio: a.gear_ratio,
-        direction: a.direction,
-        zero_offset_rad: a.zero_offset_rad,
-        rated_torque_mnm: a.rated_torque_mnm,
-        max_torque_permille: a.max_torque_permille,
-    }
 }
 
 impl Hardware for EthercatHardware {

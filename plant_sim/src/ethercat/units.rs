@@ -32,6 +32,18 @@ pub struct AxisScale {
 }
 
 impl AxisScale {
+    /// The scale of the axis `a` of `[hardware.ethercat]`.
+    pub fn of(a: &delta_core::config::EthercatAxisConfig) -> Self {
+        Self {
+            counts_per_rev: a.counts_per_rev,
+            gear_ratio: a.gear_ratio,
+            direction: a.direction,
+            zero_offset_rad: a.zero_offset_rad,
+            rated_torque_mnm: a.rated_torque_mnm,
+            max_torque_permille: a.max_torque_permille,
+        }
+    }
+
     fn dir(&self) -> f64 {
         if self.direction < 0 { -1.0 } else { 1.0 }
     }

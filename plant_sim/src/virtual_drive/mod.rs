@@ -712,14 +712,7 @@ impl Bus {
     /// integrates the robot under the drives' torques since the last one.
     pub fn with_robot(cfg: &StackConfig) -> Self {
         let mut bus = Self::new(3);
-        let scales = cfg.hardware.ethercat.axes.clone().map(|a| AxisScale {
-            counts_per_rev: a.counts_per_rev,
-            gear_ratio: a.gear_ratio,
-            direction: a.direction,
-            zero_offset_rad: a.zero_offset_rad,
-            rated_torque_mnm: a.rated_torque_mnm,
-            max_torque_permille: a.max_torque_permille,
-        });
+        let scales = cfg.hardware.ethercat.axes.each_ref().map(AxisScale::of);
         let plant = Plant::new(cfg).expect("the simulated robot");
         // Drive i is at bus position axes[i].slave_position.
         for (i, a) in cfg.hardware.ethercat.axes.iter().enumerate() {
@@ -1228,15 +1221,7 @@ mod tests {
     }
 
     fn scale(cfg: &StackConfig, i: usize) -> AxisScale {
-        let a = &cfg.hardware.ethercat.axes[i];
-        AxisScale {
-            counts_per_rev: a.counts_per_rev,
-            gear_ratio: a.gear_ratio,
-            direction: a.direction,
-            zero_offset_rad: a.zero_offset_rad,
-            rated_torque_mnm: a.rated_torque_mnm,
-            max_torque_permille: a.max_torque_permille,
-        }
+        AxisScale::of(&cfg.hardware.ethercat.axes[i])
     }
 
     #[test]
