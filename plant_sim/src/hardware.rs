@@ -32,9 +32,9 @@ pub struct Reading {
     /// The torque in effect at the sampling instant, after the actuators' own limits, N m.
     pub tau_applied_nm: Vector3<f64>,
     /// The instant the encoders were read at, ns: the sampling instant asked for, unless the
-    /// hardware could only read later (a drive latches its inputs at SYNC0: a frame that came
-    /// back late carries those of a later SYNC0). The realtime loop publishes the reading as
-    /// the sample of the period it belongs to ([`crate::realtime`]).
+    /// hardware could only read later (a drive latches its inputs at a DC event, SYNC1 here: a
+    /// frame that came back late carries those of a later one). The realtime loop publishes
+    /// the reading as the sample of the period it belongs to ([`crate::realtime`]).
     pub t_valid_ns: u64,
 }
 

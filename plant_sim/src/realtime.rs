@@ -20,7 +20,7 @@
 //! period ends the lost periods with the held torque (the robot does not stop while the loop
 //! stalls), each checked by the watchdog like any other, and skips the samples that were due.
 //! A reading valid at a later period than the one asked for ([`crate::hardware::Reading`]'s
-//! `t_valid_ns`: a drive's frame that came back after later SYNC0 instants) is handled the
+//! `t_valid_ns`: a drive's frame that came back after later input latches) is handled the
 //! same way: the periods before it are lost, and it is published as the sample of its own
 //! period, so that a sample's time is always the instant its encoders were read.
 //! The thread sleeps in every period (the RT throttle, docs/PLATFORM.md).
@@ -92,8 +92,8 @@ where
         }
         // read
         let reading = hw.read(t_k)?;
-        // Read at a later period (a drive's frame that came back after later SYNC0s carries
-        // the inputs latched at the last one): the periods before it are lost, as after a late
+        // Read at a later period (a drive's frame that came back after later input latches
+        // carries the last one's): the periods before it are lost, as after a late
         // wake-up, and the reading is the sample of its own period, stamped with its own time.
         let late = reading
             .t_valid_ns
