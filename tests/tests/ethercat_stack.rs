@@ -117,35 +117,13 @@ fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_c
     let cfg_path = cfg.path_str();
     let mut last = None;
     for attempt in 1..=MAX_ATTEMPTS {
-        let drives = veth
-            .drives()
-            .args(["--stall-after-ms", "1150", "--stall-ms", "10"])
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("plant_sim virtual-drive");
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        let inst = unique_instance("ecat-late");
-        let sut = run(&[
-            "run",
-            "--plant",
-            "ethercat",
-            "--ethercat-interface",
-            &veth.master,
-            "--duration-s",
+        let (sut, seen) = run_against_drives(
+            &veth,
+            &["--stall-after-ms", "1150", "--stall-ms", "10"],
+            "ecat-late",
             "2",
-            "--no-record",
-            "--instance",
-            &inst,
-            "--json",
-            "--config",
             &cfg_path,
-        ]);
-        delta_tests::send_signal(drives.id(), libc::SIGTERM);
-        let seen = drives
-            .wait_with_output()
-            .expect("wait plant_sim virtual-drive");
-        let seen = String::from_utf8_lossy(&seen.stderr).into_owned();
-        assert!(stack_processes(&inst).is_empty(), "processes left");
+        );
         // Inconclusive: the host's own stalls on top of ours (the deadline-miss fault, or
         // more than 5 % of the cycles late or missed).
         let late = sut.json.as_ref().map_or(0, |j| {
@@ -218,35 +196,13 @@ fn when_a_start_up_reply_comes_30_ms_late_expect_the_start_to_go_on() {
     let cfg = config_file("ecat-stall", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
     for frame in ["100", "3000"] {
-        let drives = veth
-            .drives()
-            .args(["--stall-at-frame", frame, "--stall-ms", "30"])
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("plant_sim virtual-drive");
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        let inst = unique_instance("ecat-stall");
-        let sut = run(&[
-            "run",
-            "--plant",
-            "ethercat",
-            "--ethercat-interface",
-            &veth.master,
-            "--duration-s",
+        let (sut, seen) = run_against_drives(
+            &veth,
+            &["--stall-at-frame", frame, "--stall-ms", "30"],
+            "ecat-stall",
             "1",
-            "--no-record",
-            "--instance",
-            &inst,
-            "--json",
-            "--config",
             &cfg_path,
-        ]);
-        delta_tests::send_signal(drives.id(), libc::SIGTERM);
-        let seen = drives
-            .wait_with_output()
-            .expect("wait plant_sim virtual-drive");
-        let seen = String::from_utf8_lossy(&seen.stderr);
-        assert!(stack_processes(&inst).is_empty(), "processes left");
+        );
         assert!(
             seen.contains(&format!("frame {frame} answered 30 ms late")),
             "the emulator did not stall frame {frame}: {seen}"
@@ -278,6 +234,47 @@ fn when_a_start_up_reply_comes_30_ms_late_expect_the_start_to_go_on() {
         println!("ETHERCAT START-UP STALL at frame {frame}: {exit_line}");
     }
     drop(veth);
+}
+
+/// `supervisor run --plant ethercat` for `duration_s` with the configuration `cfg_path`,
+/// without a log, against virtual drives started with `drive_args`; returns the run and what
+/// the emulator printed (its stderr, after SIGTERM). No stack process may be left.
+fn run_against_drives(
+    veth: &VethPair,
+    drive_args: &[&str],
+    label: &str,
+    duration_s: &str,
+    cfg_path: &str,
+) -> (delta_tests::RunResult, String) {
+    let drives = veth
+        .drives()
+        .args(drive_args)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("plant_sim virtual-drive");
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    let inst = unique_instance(label);
+    let sut = run(&[
+        "run",
+        "--plant",
+        "ethercat",
+        "--ethercat-interface",
+        &veth.master,
+        "--duration-s",
+        duration_s,
+        "--no-record",
+        "--instance",
+        &inst,
+        "--json",
+        "--config",
+        cfg_path,
+    ]);
+    delta_tests::send_signal(drives.id(), libc::SIGTERM);
+    let seen = drives
+        .wait_with_output()
+        .expect("wait plant_sim virtual-drive");
+    assert!(stack_processes(&inst).is_empty(), "processes left");
+    (sut, String::from_utf8_lossy(&seen.stderr).into_owned())
 }
 
 /// Realtime `supervisor run ARGS` (10 s), retried while the machine made it inconclusive (the

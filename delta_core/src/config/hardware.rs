@@ -191,8 +191,8 @@ pub struct EthercatConfig {
     /// us: the torque frame of a cycle must reach them by then, or its torque acts a period
     /// later. The shorter, the less transport between a sample and its torque (the
     /// simulated plant applies it at its arrival); long enough for the sample -> controller
-    /// -> gate -> plant -> frame path of nearly every cycle (its p99 is 250-350 us on this VM,
-    /// docs/BENCHMARKS.md).
+    /// -> gate -> plant -> frame path of nearly every cycle (on this VM its p50 is 60-75 us,
+    /// its p99 390-1400 us: 2 % of the torques came after a 400 us shift, docs/BENCHMARKS.md).
     pub output_shift_us: u64,
     /// Longest wait for the drives to reach Operation enabled, ms.
     pub enable_timeout_ms: u64,

@@ -303,11 +303,13 @@ pub struct EthercatHardware {
     fault_reset_at_start: bool,
     shutdown_cycles: u32,
     limits: Limits,
-    /// Largest delay of a frame after its SYNC0 seen, ns (the DC phase of the loop).
-    pub max_sync0_offset_ns: u64,
-    /// The SYNC1 instant (DC system time) whose inputs the last frame carried, ns; none if
-    /// it was lost.
-    frame_latch_sys_ns: Option<u64>,
+    /// Largest time from the input latch (SYNC1) to the sampling frame that read it, ns: the
+    /// loop's phase against the drives' (`input_latch_lead_us` plus the frame's own time, and
+    /// the stalls).
+    pub max_latch_to_sample_ns: u64,
+    /// The SYNC1 instant (DC system time) whose inputs the last frame carried, and the DC
+    /// time at which that frame passed the reference clock, ns; none if it was lost.
+    frame_latch_sys_ns: Option<(u64, u64)>,
     /// SYNC1 (the input latch) comes this long after each SYNC0 (the outputs), ns.
     sync1_after_sync0_ns: u64,
     /// The last reading's SYNC1 instant (DC system time) and its time on the loop's clock,
@@ -617,7 +619,7 @@ impl EthercatHardware {
                 q_min_rad: cfg.plant.q_min_rad,
                 q_max_rad: cfg.plant.q_max_rad,
             },
-            max_sync0_offset_ns: 0,
+            max_latch_to_sample_ns: 0,
             frame_latch_sys_ns: None,
             sync1_after_sync0_ns,
             latch_anchor: None,
@@ -690,20 +692,19 @@ impl EthercatHardware {
             Some(Ok(resp)) => {
                 // The drives latch their inputs at SYNC1: this frame carries those of the
                 // last SYNC1 before it passed the reference clock.
+                let dc_time_ns = resp.extra.dc_system_time;
                 self.frame_latch_sys_ns = last_sync1_sys_ns(
-                    resp.extra.dc_system_time,
+                    dc_time_ns,
                     self.period.as_nanos() as u64,
                     self.sync1_after_sync0_ns,
-                );
+                )
+                .map(|latch| (latch, dc_time_ns));
                 if resp.working_counter != self.expected_wkc {
                     self.fault_code |= fault::WORKING_COUNTER;
                 }
                 if self.enabled && !resp.all_op() {
                     self.fault_code |= fault::LEFT_OP;
                 }
-                self.max_sync0_offset_ns = self
-                    .max_sync0_offset_ns
-                    .max(resp.extra.cycle_start_offset.as_nanos() as u64);
                 for (i, axis) in self.axes.iter().enumerate() {
                     self.al_states[i] = resp
                         .subdevice_states
@@ -982,12 +983,11 @@ impl Hardware for EthercatHardware {
         // on the loop's clock from it (immune to the drift between the two clocks). A frame that
         // came back after later latches carries later inputs; a lost frame keeps the last ones.
         let period_ns = self.period.as_nanos() as u64;
-        let (t_valid_ns, anchor) = date_reading(
-            self.latch_anchor,
-            self.frame_latch_sys_ns,
-            t_sample_ns,
-            period_ns,
-        );
+        let latch = self.frame_latch_sys_ns.map(|(latch, _)| latch);
+        let (t_valid_ns, anchor) = date_reading(self.latch_anchor, latch, t_sample_ns, period_ns);
+        if let Some((latch, passed)) = self.frame_latch_sys_ns {
+            self.max_latch_to_sample_ns = self.max_latch_to_sample_ns.max(passed - latch);
+        }
         self.latch_anchor = anchor;
         if t_valid_ns > t_sample_ns + period_ns / 2 {
             self.late_latches += 1;
@@ -1075,10 +1075,11 @@ impl Hardware for EthercatHardware {
         self.write_outputs(cia402::Controlword::DisableVoltage);
         self.exchange();
         tracing::info!(
-            "EtherCAT: drives quick-stopped then voltage disabled (states {:?}); largest frame \
-             delay after SYNC0 {} us; readings from a later latch than asked {}; {}",
+            "EtherCAT: drives quick-stopped then voltage disabled (states {:?}); largest time \
+             from an input latch to its sampling frame {} us; readings from a later latch than \
+             asked {}; {}",
             self.states,
-            self.max_sync0_offset_ns / 1000,
+            self.max_latch_to_sample_ns / 1000,
             self.late_latches,
             txrx::COUNTERS.summary(),
         );

@@ -569,6 +569,8 @@ struct Robot {
     /// The longest step of one integration, ns (the control period: the simulated plant's
     /// accuracy, whatever the gap between two frames).
     max_step_ns: u64,
+    /// Frames since the last SYNC0.
+    frames_since_sync0: u32,
     /// What the motion of the robot saw (`plant_sim virtual-drive` prints it on exit).
     stats: RobotStats,
 }
@@ -604,8 +606,6 @@ pub struct RobotStats {
     /// carries the torque already taken): the cycle's torque frame came after this SYNC0,
     /// and its torque acts a period later.
     pub outputs_without_torque_frame: u64,
-    /// Frames since the last SYNC0.
-    frames_since_sync0: u32,
 }
 
 /// Buckets of [`RobotStats::latch_to_frame_10us`].
@@ -624,7 +624,6 @@ impl Default for RobotStats {
             latch_to_frame_10us: [0; LATCH_AGE_BUCKETS],
             outputs_taken: 0,
             outputs_without_torque_frame: 0,
-            frames_since_sync0: 0,
         }
     }
 }
@@ -732,6 +731,7 @@ impl Bus {
             scales,
             last_ns: None,
             max_step_ns: cfg.run.period_ns,
+            frames_since_sync0: 0,
             stats: RobotStats::default(),
         });
         bus
@@ -805,16 +805,16 @@ impl Bus {
                         }
                         if !braked {
                             r.stats.outputs_taken += 1;
-                            if r.stats.frames_since_sync0 < 2 {
+                            if r.frames_since_sync0 < 2 {
                                 r.stats.outputs_without_torque_frame += 1;
                             }
                         }
-                        r.stats.frames_since_sync0 = 0;
+                        r.frames_since_sync0 = 0;
                     }
                     t = at;
                 }
                 // This frame's outputs: taken at the next SYNC0.
-                r.stats.frames_since_sync0 = r.stats.frames_since_sync0.saturating_add(1);
+                r.frames_since_sync0 = r.frames_since_sync0.saturating_add(1);
             }
             None => {
                 r.advance_to(&torque_nm(&self.slaves, r), now_ns, braked);
