@@ -12,9 +12,10 @@
 use delta_core::Vector3;
 use delta_core::config::StackConfig;
 use delta_core::control::{ControlError, ControllerCore, ControllerStep};
+use delta_core::phases::RunPhase;
 use delta_ipc::{
-    CMD_FLAG_LAW_ERROR, CMD_FLAG_SENSOR_STALE, ControllerPorts, ControllerState, IpcError,
-    SensorSample, TorqueCmd, services::publish,
+    CMD_FLAG_LAW_ERROR, CMD_FLAG_PARK_REQUESTED, CMD_FLAG_SENSOR_STALE, ControllerPorts,
+    ControllerState, IpcError, SensorSample, TorqueCmd, services::publish,
 };
 
 use crate::LoopReport;
@@ -59,6 +60,8 @@ pub struct Cycle {
     core: ControllerCore,
     faults: ControllerFaults,
     last_step: Option<ControllerStep>,
+    /// The gate asked for the park (sticky: a stop request during the run's phases).
+    park_requested: bool,
 }
 
 impl Cycle {
@@ -68,7 +71,18 @@ impl Cycle {
             core: ControllerCore::new(cfg)?,
             faults: ControllerFaults::new(&cfg.fault_injection),
             last_step: None,
+            park_requested: false,
         })
+    }
+
+    /// read: takes the gate's park request (`<instance>/park`), without blocking.
+    pub fn read_park_request(&mut self, ports: &ControllerPorts) {
+        self.park_requested |= delta_ipc::control::take_park_request(&ports.park.port);
+    }
+
+    /// The phase of the last step: the loop ends once it published [`RunPhase::Done`].
+    pub fn done(&self) -> bool {
+        self.last_step.is_some_and(|s| s.phase == RunPhase::Done)
     }
 
     /// update: one law step on `sample` when it is `fresh` and newer than the last step (so
@@ -85,7 +99,10 @@ impl Cycle {
         if fresh && self.last_step.as_ref().is_none_or(|s| s.k < sample.seq) {
             let q = Vector3::from(sample.q_rad);
             let t_c = delta_rt::clock::monotonic_ns();
-            match self.core.step(sample.seq, &q) {
+            if self.park_requested {
+                u.flags |= CMD_FLAG_PARK_REQUESTED;
+            }
+            match self.core.step_with(sample.seq, &q, self.park_requested) {
                 Ok(st) => self.last_step = Some(st),
                 Err(_) => {
                     u.flags |= CMD_FLAG_LAW_ERROR;
@@ -128,6 +145,8 @@ pub fn publish_cycle(
     stamps: &CycleStamps,
 ) -> Result<(), IpcError> {
     let tau = step.map(|s| arr(&s.tau_cmd_nm)).unwrap_or([0.0; 3]);
+    // No step (a law error): no phase (0), the gate does not take it as a transition.
+    let (phase, phase_start_seq) = step.map_or((0, 0), |s| (s.phase.code(), s.phase_start));
     let cmd = TorqueCmd {
         seq: k,
         t_sample_ns: stamps.t_sample_ns,
@@ -136,7 +155,8 @@ pub fn publish_cycle(
         t_publish_ns: delta_rt::clock::monotonic_ns(),
         tau_nm: tau,
         flags: stamps.flags,
-        reserved: 0,
+        phase,
+        phase_start_seq,
     };
     publish(
         &ports.torque_cmd.publisher,
@@ -152,6 +172,8 @@ pub fn publish_cycle(
         compute_ns: stamps.compute_ns,
         flags: stamps.flags,
         sensor_gaps: stamps.sensor_gaps,
+        phase,
+        phase_start_seq,
         ..ControllerState::default()
     };
     if let Some(s) = step {

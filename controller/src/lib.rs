@@ -47,6 +47,33 @@ pub enum ControllerError {
 
 delta_ipc::ipc_error_from!(ControllerError);
 
+/// After the last phase ([`delta_core::phases::RunPhase::Done`]) the gate makes the final
+/// stop with the plant. The controller keeps its ports meanwhile (a peer that leaves mid-run
+/// makes the others' iceoryx2 ports update their connections, which allocates on their loop
+/// threads) and drains its sensor subscriber (in lockstep the plant's publisher waits for
+/// every subscriber), until the plant's publisher is gone (the plant ends once it has
+/// acknowledged the final torque off), a stop request, or the final stop's longest time.
+pub fn linger_until_plant_ends(
+    cfg: &delta_core::config::StackConfig,
+    ports: &delta_ipc::ControllerPorts,
+) {
+    use delta_rt::clock::monotonic_ns;
+    let stop_ns = cfg.safety.safe_stop.duration_ns().unwrap_or(0);
+    let end = monotonic_ns() + stop_ns + cfg.safety.ack_timeout_ns() + LINGER_MARGIN_NS;
+    loop {
+        while let Ok(Some(_)) = ports.sensor.subscriber.receive() {}
+        delta_ipc::services::drain_events(&ports.sensor_ready.port);
+        let gone = delta_ipc::services::publisher_count(&ports.sensor.service) == 0;
+        if gone || delta_rt::signal::stop_requested() || monotonic_ns() >= end {
+            return;
+        }
+        std::thread::sleep(core::time::Duration::from_micros(200));
+    }
+}
+
+/// Wall time [`linger_until_plant_ends`] allows beyond the final stop's own, ns.
+const LINGER_MARGIN_NS: u64 = 5_000_000_000;
+
 /// What a loop did, for the log after the run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LoopReport {

@@ -9,7 +9,7 @@ use delta_rt::clock::monotonic_ns;
 use crate::cycle::{Cycle, CycleStamps};
 use crate::{ControllerError, LoopReport};
 
-/// Runs cycles `0..cfg.cycles()` in lockstep.
+/// Runs cycles `0..cfg.max_cycles()` in lockstep, until the run's phases are done.
 pub fn run_lockstep(
     cfg: &StackConfig,
     ports: &ControllerPorts,
@@ -23,7 +23,7 @@ pub fn run_lockstep(
     let mut report = LoopReport::default();
     let mut tracker = SeqTracker::expecting(0);
     delta_rt::alloc_count::arm();
-    for k in 0..cfg.cycles() {
+    for k in 0..cfg.max_cycles() {
         delta_rt::alloc_count::warm_up(k);
         // read: wait for sample k.
         let got = receive_seq(
@@ -50,6 +50,7 @@ pub fn run_lockstep(
         };
         let t_recv = monotonic_ns();
         // update: every lockstep sample is new, so the law steps in every cycle.
+        cycle.read_park_request(ports);
         let update = cycle.update(&sample, true, &mut report);
         // write
         let stamps = CycleStamps {
@@ -63,8 +64,14 @@ pub fn run_lockstep(
         };
         cycle.write(ports, k, &sample, &stamps)?;
         report.cycles_done += 1;
+        if cycle.done() {
+            break; // parked: the gate makes the category-1 stop
+        }
     }
     report.loop_allocations = delta_rt::alloc_count::disarm_steady();
     report.sensor_gaps = tracker.dropped;
+    if cycle.done() {
+        crate::linger_until_plant_ends(cfg, ports);
+    }
     Ok(report)
 }

@@ -16,7 +16,8 @@ use delta_rt::clock::{SleepOutcome, monotonic_ns, sleep_then_spin_until_ns};
 use crate::cycle::{Cycle, CycleStamps};
 use crate::{ControllerError, LoopReport};
 
-/// Runs cycles `0..cfg.cycles()` against the wall clock, starting at `t0_ns`.
+/// Runs cycles `0..cfg.max_cycles()` against the wall clock, starting at `t0_ns`, until the
+/// run's phases are done.
 pub fn run_realtime(
     cfg: &StackConfig,
     ports: &ControllerPorts,
@@ -32,7 +33,7 @@ pub fn run_realtime(
     let phase_ns = cfg.realtime.phase_offset_us * 1000;
     let wait_ns = cfg.realtime.sensor_wait_us * 1000;
     let spin_ns = cfg.realtime.spin_before_wake_us * 1000;
-    let cycles = cfg.cycles();
+    let cycles = cfg.max_cycles();
 
     let mut report = LoopReport::default();
     let mut tracker = SeqTracker::expecting(0);
@@ -92,6 +93,7 @@ pub fn run_realtime(
             k = sample.seq;
         }
         // update: a law step on a new measurement, else the last command held (stale).
+        cycle.read_park_request(ports);
         let update = cycle.update(&sample, fresh, &mut report);
         // write
         let stamps = CycleStamps {
@@ -105,9 +107,15 @@ pub fn run_realtime(
         };
         cycle.write(ports, k, &sample, &stamps)?;
         report.cycles_done += 1;
+        if cycle.done() {
+            break; // parked: the gate makes the category-1 stop
+        }
         k += 1;
     }
     report.loop_allocations = delta_rt::alloc_count::disarm_steady();
     report.sensor_gaps = tracker.dropped;
+    if cycle.done() {
+        crate::linger_until_plant_ends(cfg, ports);
+    }
     Ok(report)
 }

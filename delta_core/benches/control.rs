@@ -28,6 +28,7 @@ fn bench_laws(c: &mut Criterion) {
         s_radps: e_dot_radps + cfg.control.lambda_per_s * e_rad,
         lambda_per_s: cfg.control.lambda_per_s,
         dt_s: cfg.period_s(),
+        adapt: true,
     };
     for kind in ControllerKind::ALL {
         let mut law = ControlLaw::new(kind, &cfg.control, &model.theta);
@@ -41,6 +42,9 @@ fn bench_core(c: &mut Criterion) {
     for kind in ControllerKind::ALL {
         let mut cfg = StackConfig::default();
         cfg.run.controller = kind;
+        // The run's phases, in the task for the whole bench (a task of a day; the hold, the
+        // empty approach and the settle are its first 600 steps).
+        cfg.run.duration_s = 86_400.0;
         let mut core = ControllerCore::new(&cfg).unwrap();
         let q0 = core.trajectory().start_q_rad();
         let mut k = 0u64;

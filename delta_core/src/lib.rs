@@ -19,6 +19,7 @@ pub mod dynamics;
 pub mod kinematics;
 pub mod metrics;
 pub mod params;
+pub mod phases;
 pub mod plant;
 pub mod safety;
 pub mod sim;

@@ -307,12 +307,14 @@ pub struct Plant {
     noise_rad: Vector3<f64>,
     payload_kg: f64,
     step_at_cycle: Option<u64>,
+    /// The payload step's cycle from the task's start (`payload-step`).
+    step_after_task_cycles: Option<u64>,
     step_kg: f64,
 }
 
 impl Plant {
-    /// The plant of `cfg`, at rest at the trajectory's start point plus
-    /// `plant.initial_offset_m`.
+    /// The plant of `cfg`, at rest at `plant.initial_q_rad`, or else at the trajectory's start
+    /// point plus `plant.initial_offset_m`.
     pub fn new(cfg: &StackConfig) -> Result<Self, PlantError> {
         let p = &cfg.plant;
         let period_s = cfg.period_s();
@@ -358,16 +360,28 @@ impl Plant {
         let dynamics = TrueDynamics::new(&robot, p, theta);
         let kin = DeltaKinematics::new(&robot);
         let trajectory = Trajectory::new(&cfg.trajectory, cfg.run.scenario, &robot)?;
-        let x0 = trajectory.cartesian(0.0).x_m + Vector3::from(p.initial_offset_m);
-        let q_rad = kin.inverse(&x0)?;
+        let q_rad = match p.initial_q_rad {
+            Some(q) => {
+                let q = Vector3::from(q);
+                kin.forward(&q)?;
+                q
+            }
+            None => {
+                let x0 = trajectory.cartesian(0.0).x_m + Vector3::from(p.initial_offset_m);
+                kin.inverse(&x0)?
+            }
+        };
         if q_rad.iter().any(|q| *q < p.q_min_rad || *q > p.q_max_rad) {
             return Err(PlantError::InvalidConfig(
                 "the start point is outside the joint stops plant.q_min_rad / plant.q_max_rad",
             ));
         }
-        let step_at_cycle = (cfg.run.scenario == ScenarioKind::PayloadStep).then(|| {
+        let step_after_task_cycles = (cfg.run.scenario == ScenarioKind::PayloadStep).then(|| {
             (cfg.trajectory.payload_step_at_fraction * cfg.cycles() as f64).round() as u64
         });
+        // With the run's phases the task starts when the robot has settled
+        // ([`Plant::set_task_start`]); the paper's protocol starts it at cycle 0.
+        let step_at_cycle = step_after_task_cycles.filter(|_| !cfg.run.phases);
         let quantum_rad =
             (p.encoder_bits > 0).then(|| std::f64::consts::TAU / 2f64.powi(p.encoder_bits as i32));
         let mut sut = Self {
@@ -390,6 +404,7 @@ impl Plant {
             noise_rad: Vector3::zeros(),
             payload_kg,
             step_at_cycle,
+            step_after_task_cycles,
             step_kg: cfg.trajectory.payload_step_kg,
         };
         sut.draw_noise();
@@ -397,6 +412,23 @@ impl Plant {
             sut.set_payload(sut.payload_kg + sut.step_kg);
         }
         Ok(sut)
+    }
+
+    /// The task starts at cycle `k_task` (the run's phases): the `payload-step` scenario's
+    /// payload comes `payload_step_at_fraction` of the task later. Once; no effect without
+    /// the scenario.
+    pub fn set_task_start(&mut self, k_task: u64) {
+        if self.step_at_cycle.is_some() {
+            return;
+        }
+        if let Some(after) = self.step_after_task_cycles {
+            let at = k_task + after;
+            self.step_at_cycle = Some(at);
+            if at <= self.cycle {
+                self.step_after_task_cycles = None;
+                self.set_payload(self.payload_kg + self.step_kg);
+            }
+        }
     }
 
     fn theta_with(theta_base: &Vector3<f64>, payload_kg: f64) -> Vector3<f64> {
@@ -637,6 +669,7 @@ mod tests {
         let mut cfg = StackConfig::default();
         cfg.run.scenario = ScenarioKind::PayloadStep;
         cfg.run.duration_s = 0.1;
+        cfg.run.phases = false;
         let mut sut = Plant::new(&cfg).unwrap();
         let hold = crate::dynamics::DeltaModel::new(&cfg.robot);
         let before = sut.payload_kg();
@@ -648,6 +681,34 @@ mod tests {
             }
         }
         assert!((sut.payload_kg() - before - cfg.trajectory.payload_step_kg).abs() < 1e-15);
+    }
+
+    #[test]
+    fn when_the_task_starts_late_expect_the_payload_step_that_far_into_the_task() {
+        let mut cfg = StackConfig::default();
+        cfg.run.scenario = ScenarioKind::PayloadStep;
+        cfg.run.duration_s = 0.1;
+        let mut sut = Plant::new(&cfg).unwrap();
+        let before = sut.payload_kg();
+        for _ in 0..30 {
+            sut.end_period(); // phases before the task: no step
+        }
+        assert_eq!(sut.payload_kg(), before);
+        sut.set_task_start(30);
+        for k in 30..90u64 {
+            assert_eq!(sut.payload_kg() == before, k < 80, "cycle {k}");
+            sut.end_period();
+        }
+        assert!((sut.payload_kg() - before - cfg.trajectory.payload_step_kg).abs() < 1e-15);
+    }
+
+    #[test]
+    fn when_initial_q_is_set_expect_the_plant_at_rest_there() {
+        let mut cfg = StackConfig::default();
+        cfg.plant.initial_q_rad = Some([-0.3, -0.2, -0.1]);
+        let sut = Plant::new(&cfg).unwrap();
+        assert_eq!(sut.q_rad(), Vector3::new(-0.3, -0.2, -0.1));
+        assert_eq!(sut.qd_radps(), Vector3::zeros());
     }
 
     #[test]

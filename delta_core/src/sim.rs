@@ -5,9 +5,16 @@
 //! 1. `y = plant.measure()` (sensor sample k),
 //! 2. `st = core.step(k, &y)` (the controller),
 //! 3. the supervisor's [`Monitor`] (the same one the gate runs, lockstep time `k * period`):
-//!    sample k, then command k, which it forwards through the limiter,
+//!    sample k, the controller's phase when it changed, then command k, which it forwards
+//!    through the limiter,
 //! 4. `plant.step(&tau)` (one period with the forwarded torque held),
-//! 5. metrics from `st.e_x_m`, `st.e_q_rad` ([`TrackingMetrics`], paper eq. 24-25).
+//! 5. metrics from `st.e_x_m`, `st.e_q_rad` ([`TrackingMetrics`], paper eq. 24-25), in the
+//!    task phase only.
+//!
+//! With `run.phases` ([`crate::phases`]) the run lasts until the controller is done (at
+//! most [`StackConfig::max_cycles`]); the gate's final stop is not simulated. The paper's
+//! protocol (`run.phases = false`, what the study and `supervisor compare` run) is the task
+//! alone, from cycle 0.
 //!
 //! A latched fault ends the run with [`SimError::GateFault`] (the stack would start its safe
 //! stop there; a tracking figure after that point would mean nothing).
@@ -20,9 +27,10 @@ use crate::control::{ControlError, ControllerCore};
 use crate::dynamics::DeltaModel;
 use crate::metrics::TrackingMetrics;
 use crate::params::THETA_M_TP;
+use crate::phases::{PhasePlan, RunPhase};
 use crate::plant::{Plant, PlantError};
 use crate::safety::limiter::FaultReason;
-use crate::safety::monitor::{Action, CommandIn, Input, Monitor, MonitorConfig, SensorIn};
+use crate::safety::monitor::{Action, CommandIn, Input, Monitor, MonitorConfig, PhaseIn, SensorIn};
 
 /// Default length of the initial transient excluded from the "after transient" RMSE, s.
 /// Two seconds cover most of the adaptive estimate's convergence with the default gains
@@ -33,7 +41,7 @@ pub const DEFAULT_TRANSIENT_S: f64 = 2.0;
 pub const SETTLING_BAND_FRACTION: f64 = 0.05;
 
 /// Why a simulation stopped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
 pub enum SimError {
     /// The controller could not be built.
     #[error("controller setup: {0}")]
@@ -150,8 +158,11 @@ pub struct SimResult {
     pub controller: ControllerKind,
     /// The scenario.
     pub scenario: ScenarioKind,
-    /// Number of cycles run.
+    /// Number of cycles run (every phase).
     pub cycles: u64,
+    /// Cycles of each run phase, by [`RunPhase::index`] (the paper's protocol: the task's
+    /// only).
+    pub phase_cycles: [u64; 6],
     /// RMSE_T over the whole run, mm (eq. 24).
     pub rmse_t_mm: f64,
     /// RMSE_J over the whole run, deg (eq. 25).
@@ -193,6 +204,8 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
     // torque gate only: the motion limits and the applied-torque check guard a robot and its
     // plant process (this model applies exactly what is gated, after `torque_delay_cycles`),
     // and a study of bad gains must see the torque limit's verdict, as before.
+    let plan =
+        PhasePlan::new(cfg).map_err(|e| SimError::ControllerSetup(ControlError::Trajectory(e)))?;
     let mut monitor = Monitor::new(
         MonitorConfig {
             motion: None,
@@ -200,9 +213,10 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
             ..MonitorConfig::lockstep(cfg, u64::MAX)
         },
         DeltaModel::new(&cfg.robot),
-    );
+    )
+    .with_phases(plan);
     let period_ns = cfg.run.period_ns;
-    let cycles = cfg.cycles();
+    let cycles = cfg.max_cycles();
     let period_s = cfg.period_s();
     let transient_cycles = (opts.transient_s / period_s).round().max(0.0) as u64;
 
@@ -223,8 +237,12 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
 
     // The torque applied in the last period, held through an emulated controller stall.
     let mut held_nm = Vector3::zeros();
+    let mut phase: Option<(RunPhase, u64)> = None;
+    let mut phase_cycles = [0u64; 6];
+    let mut cycles_run = 0;
 
     for k in 0..cycles {
+        cycles_run = k + 1;
         if opts.controller_stall.is_some_and(|s| s.covers(k)) {
             plant
                 .step(&held_nm)
@@ -245,6 +263,25 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
         let st = core
             .step(k, &y)
             .map_err(|source| SimError::Control { cycle: k, source })?;
+        if phase != Some((st.phase, st.phase_start)) {
+            phase = Some((st.phase, st.phase_start));
+            let p = PhaseIn {
+                seq: k,
+                phase: st.phase,
+                start: st.phase_start,
+            };
+            if let Some(f) = monitor.step(t_ns, Input::Phase(p)).fault {
+                return Err(gate_fault(&f));
+            }
+            if st.phase == RunPhase::Task {
+                plant.set_task_start(st.phase_start);
+            }
+        }
+        if st.phase == RunPhase::Done {
+            cycles_run = k;
+            break; // the controller is done: the gate's final stop follows
+        }
+        phase_cycles[st.phase.index()] += 1;
         let cmd = CommandIn {
             seq: k,
             t_sample_ns: t_ns,
@@ -277,16 +314,6 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
             .map_err(|source| SimError::Plant { cycle: k, source })?;
         held_nm = applied;
 
-        all.add(&st.e_x_m, &st.e_q_rad);
-        if k >= transient_cycles {
-            after.add(&st.e_x_m, &st.e_q_rad);
-        }
-        max_tau = max_tau.max(gated_nm.amax());
-        max_cmd = max_cmd.max(st.tau_cmd_nm.amax());
-        theta_hat_final = st.theta_hat;
-        if adaptive {
-            m_tp_history.push(st.theta_hat[THETA_M_TP]);
-        }
         if let (Some(tr), Some(d)) = (trace.as_mut(), opts.trace_decimation)
             && k % u64::from(d.max(1)) == 0
         {
@@ -301,6 +328,19 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
                 theta_hat: st.theta_hat,
             });
         }
+        if st.phase != RunPhase::Task {
+            continue;
+        }
+        all.add(&st.e_x_m, &st.e_q_rad);
+        if k - st.phase_start >= transient_cycles {
+            after.add(&st.e_x_m, &st.e_q_rad);
+        }
+        max_tau = max_tau.max(gated_nm.amax());
+        max_cmd = max_cmd.max(st.tau_cmd_nm.amax());
+        theta_hat_final = st.theta_hat;
+        if adaptive {
+            m_tp_history.push(st.theta_hat[THETA_M_TP]);
+        }
     }
 
     let m_tp_settling_s = adaptive
@@ -309,7 +349,8 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
     Ok(SimResult {
         controller: kind,
         scenario: cfg.run.scenario,
-        cycles,
+        cycles: cycles_run,
+        phase_cycles,
         rmse_t_mm: all.rmse_t_mm().unwrap_or(0.0),
         rmse_j_deg: all.rmse_j_deg().unwrap_or(0.0),
         transient_s: opts.transient_s,

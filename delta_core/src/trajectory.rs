@@ -78,7 +78,7 @@ pub struct Trajectory {
 }
 
 /// The quintic rest-to-rest law and its first two derivatives with respect to `tau`.
-fn quintic(tau: f64) -> (f64, f64, f64) {
+pub(crate) fn quintic(tau: f64) -> (f64, f64, f64) {
     let t2 = tau * tau;
     let t3 = t2 * tau;
     let s = t3 * (10.0 - 15.0 * tau + 6.0 * t2);
@@ -114,7 +114,9 @@ impl Trajectory {
     ) -> Result<Self, TrajectoryError> {
         let kin = DeltaKinematics::new(robot);
         let peak_g = match scenario {
-            ScenarioKind::Nominal | ScenarioKind::PayloadStep => cfg.nominal_peak_accel_g,
+            ScenarioKind::Nominal | ScenarioKind::PayloadStep | ScenarioKind::Hold => {
+                cfg.nominal_peak_accel_g
+            }
             ScenarioKind::HighSpeed => cfg.high_speed_peak_accel_g,
         };
         let positive = |v: f64| v.is_finite() && v > 0.0;

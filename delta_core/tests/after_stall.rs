@@ -71,7 +71,7 @@ const DEFAULT: Variant = Variant {
 };
 
 fn cfg(kind: ControllerKind, scenario: ScenarioKind, max_int_periods: u32) -> StackConfig {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.controller = kind;
     cfg.run.scenario = scenario;
     cfg.control.max_integration_step_periods = max_int_periods;
@@ -269,7 +269,7 @@ fn integral_change_after_gap(
     gap: u64,
     max_int_periods: u32,
 ) -> Result<IntegralChange, ControlError> {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.control.max_integration_step_periods = max_int_periods;
     let mut core = ControllerCore::with_kind(&cfg, kind)?;
     // Off the reference on every joint, so that every component of s is non-zero.
@@ -286,7 +286,7 @@ fn integral_change_after_gap(
 
 #[test]
 fn when_a_gap_expect_the_integral_states_to_advance_by_one_period_by_default() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let period_s = cfg.period_s();
     for kind in ControllerKind::ALL {
         let gain = match kind {
@@ -328,7 +328,7 @@ fn when_the_cap_is_raised_expect_the_integral_states_to_advance_over_the_whole_g
 fn when_no_gap_expect_the_integration_cap_to_change_nothing() {
     for kind in ControllerKind::ALL {
         let mut a = cfg(kind, ScenarioKind::Nominal, 1);
-        a.safety = StackConfig::default().safety;
+        a.safety = StackConfig::paper_protocol().safety;
         a.run.duration_s = 1.0;
         let mut b = a.clone();
         b.control.max_integration_step_periods = 1000;
@@ -353,7 +353,7 @@ const PEAK_ERROR_BOUND_MM: f64 = 2.0;
 
 #[test]
 fn when_stalled_at_2_5_g_expect_the_command_under_the_limit_and_the_error_to_recover() {
-    let limit_nm = StackConfig::default().safety.torque_limit_nm;
+    let limit_nm = StackConfig::paper_protocol().safety.torque_limit_nm;
     for kind in ControllerKind::ALL {
         for n in [5, 10, STALL_UNDER_LIMIT_CYCLES] {
             let f = measure(kind, ScenarioKind::Nominal, n, DEFAULT, 4).expect("stall runs");
@@ -378,7 +378,7 @@ fn when_stalled_at_2_5_g_expect_the_command_under_the_limit_and_the_error_to_rec
 
 #[test]
 fn when_the_integration_cap_is_zero_expect_config_and_controller_to_reject_it() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.control.max_integration_step_periods = 0;
     assert!(cfg.validate().is_err());
     assert_eq!(

@@ -5,7 +5,7 @@ use delta_core::params::THETA_M_TP;
 use delta_core::sim::{SimOptions, simulate, simulate_with};
 
 fn cfg(kind: ControllerKind, scenario: ScenarioKind, duration_s: f64) -> StackConfig {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.controller = kind;
     cfg.run.scenario = scenario;
     cfg.run.duration_s = duration_s;

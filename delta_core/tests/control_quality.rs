@@ -14,6 +14,7 @@ fn duration_s(scenario: ScenarioKind) -> f64 {
         ScenarioKind::Nominal => 5.0,
         ScenarioKind::HighSpeed => 4.0,
         ScenarioKind::PayloadStep => 8.0,
+        ScenarioKind::Hold => unreachable!("not a scenario of the paper"),
     }
 }
 
@@ -27,7 +28,7 @@ fn transient_s(scenario: ScenarioKind) -> f64 {
 }
 
 fn cfg(kind: ControllerKind, scenario: ScenarioKind) -> StackConfig {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.controller = kind;
     cfg.run.scenario = scenario;
     cfg.run.duration_s = duration_s(scenario);

@@ -15,7 +15,7 @@ fn rmse_t_mm(
     delay: u32,
     horizon: f64,
 ) -> Option<f64> {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.controller = kind;
     cfg.run.scenario = scenario;
     cfg.run.duration_s = 5.0;
@@ -67,7 +67,7 @@ fn when_aff_runs_one_period_late_at_2_5_g_expect_half_a_period_of_horizon_to_hel
 #[test]
 fn when_the_horizon_is_out_of_range_expect_config_and_controller_to_reject_it() {
     for bad in [-0.5, 2.5, f64::NAN, f64::INFINITY] {
-        let mut cfg = StackConfig::default();
+        let mut cfg = StackConfig::paper_protocol();
         cfg.control.delay_compensation_periods = bad;
         let e = cfg.validate().expect_err("refused").to_string();
         assert!(

@@ -126,7 +126,7 @@ proptest! {
         su in setup(),
         events in proptest::collection::vec((dt(), event()), 1..400),
     ) {
-        let mut cfg = StackConfig::default();
+        let mut cfg = StackConfig::paper_protocol();
         cfg.run.duration_s = 0.3;
         cfg.safety.safe_stop = su.safe_stop;
         cfg.safety.max_consecutive_misses = su.max_misses;

@@ -25,7 +25,9 @@ fn t(k: u64) -> u64 {
 
 /// A physically valid joint configuration (the plant's first measurement).
 fn q_home() -> [f64; 3] {
-    let y = Plant::new(&StackConfig::default()).unwrap().measure();
+    let y = Plant::new(&StackConfig::paper_protocol())
+        .unwrap()
+        .measure();
     [y[0], y[1], y[2]]
 }
 
@@ -124,7 +126,7 @@ fn rt_answer_until_off(sut: &mut Monitor, from: u64, delay_ns: u64) -> (u64, u64
 
 #[test]
 fn when_commands_are_on_time_and_within_the_limit_expect_each_forwarded_unchanged() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 200);
     let c = sut.counts();
     assert_eq!(
@@ -137,7 +139,7 @@ fn when_commands_are_on_time_and_within_the_limit_expect_each_forwarded_unchange
 
 #[test]
 fn when_a_command_is_within_the_tolerance_over_the_limit_expect_clamped_and_one_note_per_run() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     let (c, _) = rt_cycle(&mut sut, 0, ON_TIME, [23.5, 0.0, -23.9]);
     assert_eq!(
         c.action,
@@ -160,7 +162,7 @@ fn when_a_command_is_within_the_tolerance_over_the_limit_expect_clamped_and_one_
 
 #[test]
 fn when_a_command_is_nan_expect_non_finite_latched_at_its_cycle_and_nothing_forwarded() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 300);
     let (c, a) = rt_cycle(&mut sut, 300, ON_TIME, [f64::NAN, 0.0, 0.0]);
     assert_eq!(c.action, Action::Hold);
@@ -187,7 +189,7 @@ fn when_a_command_is_nan_expect_non_finite_latched_at_its_cycle_and_nothing_forw
 
 #[test]
 fn when_a_command_is_infinite_expect_non_finite_latched_on_that_joint() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     let (c, _) = rt_cycle(&mut sut, 0, ON_TIME, [0.0, f64::INFINITY, 0.0]);
     let f = c.fault.unwrap();
     assert_eq!(
@@ -198,7 +200,7 @@ fn when_a_command_is_infinite_expect_non_finite_latched_on_that_joint() {
 
 #[test]
 fn when_a_command_is_far_over_the_limit_expect_torque_limit_exceeded_with_its_value() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 10);
     let (c, _) = rt_cycle(&mut sut, 10, ON_TIME, [0.0, 0.0, 1e6]);
     assert_eq!(c.action, Action::Hold);
@@ -212,7 +214,7 @@ fn when_a_command_is_far_over_the_limit_expect_torque_limit_exceeded_with_its_va
 
 #[test]
 fn when_the_law_reports_an_error_expect_controller_error_latched() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     sut.step(t(0), sample(0, t(0)));
     let c = sut.step(
         t(0) + ON_TIME,
@@ -232,7 +234,7 @@ fn when_the_law_reports_an_error_expect_controller_error_latched() {
 
 #[test]
 fn when_max_commands_in_a_row_are_late_expect_deadline_misses_latched_at_the_last_one() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let max = u64::from(cfg.safety.max_consecutive_misses);
     let mut sut = realtime(&cfg);
     rt_clean(&mut sut, 0, 100);
@@ -253,7 +255,7 @@ fn when_max_commands_in_a_row_are_late_expect_deadline_misses_latched_at_the_las
 
 #[test]
 fn when_a_late_streak_is_broken_by_an_on_time_command_expect_no_fault() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let max = u64::from(cfg.safety.max_consecutive_misses);
     let mut sut = realtime(&cfg);
     for round in 0..5 {
@@ -270,7 +272,7 @@ fn when_a_late_streak_is_broken_by_an_on_time_command_expect_no_fault() {
 
 #[test]
 fn when_commands_stop_coming_expect_deadline_misses_once_max_deadlines_passed() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let max = u64::from(cfg.safety.max_consecutive_misses);
     let deadline = cfg.safety.deadline_us * 1000;
     let mut sut = realtime(&cfg);
@@ -294,7 +296,7 @@ fn when_commands_stop_coming_expect_deadline_misses_once_max_deadlines_passed() 
 
 #[test]
 fn when_the_next_deadline_is_asked_expect_the_first_open_cycles_deadline() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let deadline = cfg.safety.deadline_us * 1000;
     let mut sut = realtime(&cfg);
     assert_eq!(sut.next_deadline_ns(T0), Some(t(0) + deadline + 1));
@@ -310,7 +312,7 @@ fn when_the_next_deadline_is_asked_expect_the_first_open_cycles_deadline() {
 
 #[test]
 fn when_the_plant_stops_publishing_expect_plant_dead_after_the_sensor_timeout_and_torque_off() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let timeout = cfg.safety.sensor_timeout_ms * 1_000_000;
     let mut sut = realtime(&cfg);
     rt_clean(&mut sut, 0, 300);
@@ -370,7 +372,7 @@ fn ack_sample(k: u64, gate_seq: u64) -> Input {
 
 #[test]
 fn when_the_controller_is_silent_expect_controller_silent_after_its_timeout_and_safe_stop() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.safety.max_consecutive_misses = 10_000; // only the silence is under test
     let timeout = cfg.safety.controller_timeout_ms * 1_000_000;
     let mut sut = realtime(&cfg);
@@ -398,7 +400,7 @@ fn when_the_controller_is_silent_expect_controller_silent_after_its_timeout_and_
 
 #[test]
 fn when_the_run_has_just_started_expect_no_silence_before_the_timeouts() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = realtime(&cfg);
     // No command, no sample yet; only the deadline streak may speak first (20 cycles).
     for k in 0..19 {
@@ -408,7 +410,7 @@ fn when_the_run_has_just_started_expect_no_silence_before_the_timeouts() {
 
 #[test]
 fn when_lockstep_waits_for_the_peer_timeout_expect_controller_silent_at_that_cycle() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = lockstep(&cfg);
     for k in 0..7 {
         sut.step(k * P, sample(k, 0));
@@ -440,7 +442,7 @@ fn death(reason: FaultReason, finished: bool) -> Input {
 
 #[test]
 fn when_the_controller_dies_expect_controller_dead_at_the_first_uncommanded_cycle_and_safe_stop() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 300);
     let s = sut.step(t(300) + 2 * P, death(FaultReason::ControllerDead, false));
     let f = s.fault.unwrap();
@@ -454,7 +456,7 @@ fn when_the_controller_dies_expect_controller_dead_at_the_first_uncommanded_cycl
 
 #[test]
 fn when_the_plant_dies_expect_plant_dead_and_torque_off_at_once() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 300);
     let s = sut.step(t(300), death(FaultReason::PlantDead, false));
     assert_eq!(s.fault.map(|f| f.reason), Some(FaultReason::PlantDead));
@@ -469,7 +471,7 @@ fn when_the_plant_dies_expect_plant_dead_and_torque_off_at_once() {
 
 #[test]
 fn when_a_child_exits_zero_once_the_last_cycle_is_due_expect_the_end_of_the_run_not_a_death() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.duration_s = 0.1; // 100 cycles
     let mut sut = realtime(&cfg);
     rt_clean(&mut sut, 0, 99);
@@ -493,7 +495,7 @@ fn when_a_child_exits_zero_once_the_last_cycle_is_due_expect_the_end_of_the_run_
 
 #[test]
 fn when_the_recorder_dies_expect_no_fault_unless_it_is_required() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     let mut sut = realtime(&cfg);
     rt_clean(&mut sut, 0, 10);
     let s = sut.step(t(10), death(FaultReason::RecorderDead, false));
@@ -515,7 +517,7 @@ fn when_the_recorder_dies_expect_no_fault_unless_it_is_required() {
 
 #[test]
 fn when_a_sample_carries_the_plants_watchdog_flag_expect_plant_watchdog_at_that_sample() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 40);
     let s = sut.step(
         t(40),
@@ -538,7 +540,7 @@ fn when_a_sample_carries_the_plants_watchdog_flag_expect_plant_watchdog_at_that_
 
 #[test]
 fn when_a_sample_carries_the_hardware_fault_flag_expect_torque_off_acknowledged_under_the_flag() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 40);
     let faulted = |k: u64, ack: Option<u64>| {
         Input::Sensor(SensorIn {
@@ -568,7 +570,7 @@ fn when_a_sample_carries_the_hardware_fault_flag_expect_torque_off_acknowledged_
 
 #[test]
 fn when_a_sample_has_a_non_finite_angle_expect_sensor_invalid_on_that_joint() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     let mut q = q_home();
     q[2] = f64::NAN;
     let s = sut.step(
@@ -592,7 +594,7 @@ fn when_a_sample_has_a_non_finite_angle_expect_sensor_invalid_on_that_joint() {
 
 #[test]
 fn when_a_stop_is_requested_expect_the_safe_stop_then_torque_off_and_no_fault() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = realtime(&cfg);
     rt_clean(&mut sut, 0, 100);
     let s = sut.step(t(100), Input::StopRequest);
@@ -618,7 +620,7 @@ fn when_a_stop_is_requested_expect_the_safe_stop_then_torque_off_and_no_fault() 
 
 #[test]
 fn when_a_second_sigint_comes_during_the_stop_expect_torque_off_at_once() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 100);
     sut.step(t(100), Input::StopRequest);
     rt_answer_until_off_for(&mut sut, 100, 5);
@@ -634,7 +636,7 @@ fn when_a_second_sigint_comes_during_the_stop_expect_torque_off_at_once() {
 #[test]
 fn when_a_stop_is_requested_during_a_safe_stop_expect_the_first_fault_kept_and_the_stop_not_cut_short()
  {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 100);
     rt_cycle(&mut sut, 100, ON_TIME, [f64::NAN; 3]);
     rt_answer_until_off_for(&mut sut, 101, 10);
@@ -660,14 +662,14 @@ fn rt_answer_until_off_for(sut: &mut Monitor, from: u64, n: u64) {
 }
 
 fn estop_category_0() -> StackConfig {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.safety.estop_category = delta_core::config::EStopCategory::Immediate;
     cfg
 }
 
 #[test]
 fn when_the_estop_fires_with_category_1_expect_emergency_stop_and_the_safe_stop() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 50);
     let s = sut.step(t(50), Input::EStop);
     assert_eq!(
@@ -679,7 +681,7 @@ fn when_the_estop_fires_with_category_1_expect_emergency_stop_and_the_safe_stop(
 
 #[test]
 fn when_the_estop_fires_during_a_requested_stop_expect_it_latched() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 50);
     sut.step(t(50), Input::StopRequest);
     let s = sut.step(t(51), Input::EStop);
@@ -728,7 +730,7 @@ fn when_the_estop_fires_during_a_safe_stop_with_category_0_expect_torque_off_and
 
 #[test]
 fn when_a_fault_latches_in_realtime_expect_safe_stop_torque_for_the_duration_then_torque_off() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let SafeStopConfig::GravityDamping { duration_ms, .. } = cfg.safety.safe_stop else {
         panic!("the default is gravity-damping");
     };
@@ -756,7 +758,7 @@ fn when_a_fault_latches_in_realtime_expect_safe_stop_torque_for_the_duration_the
 
 #[test]
 fn when_a_fault_latches_in_lockstep_expect_safe_stop_for_whole_periods_then_torque_off() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.safety.safe_stop = SafeStopConfig::GravityDamping {
         duration_ms: 500,
         damping_nms_per_rad: 0.5,
@@ -794,7 +796,7 @@ fn when_a_fault_latches_in_lockstep_expect_safe_stop_for_whole_periods_then_torq
 
 #[test]
 fn when_the_safe_stop_is_torque_off_expect_torque_off_at_the_first_answer() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.safety.safe_stop = SafeStopConfig::TorqueOff;
     let mut sut = realtime(&cfg);
     let (c, a) = rt_cycle(&mut sut, 0, ON_TIME, [f64::NAN; 3]);
@@ -805,7 +807,7 @@ fn when_the_safe_stop_is_torque_off_expect_torque_off_at_the_first_answer() {
 
 #[test]
 fn when_no_sample_comes_in_a_safe_stop_expect_no_answer_until_its_end_then_torque_off() {
-    let mut sut = realtime(&StackConfig::default());
+    let mut sut = realtime(&StackConfig::paper_protocol());
     rt_clean(&mut sut, 0, 10);
     let latch_at = t(10) + ON_TIME;
     sut.step(latch_at, cmd(10, t(10), [f64::NAN; 3]));
@@ -827,7 +829,7 @@ fn when_no_sample_comes_in_a_safe_stop_expect_no_answer_until_its_end_then_torqu
 
 #[test]
 fn when_the_plant_is_gone_in_a_lockstep_safe_stop_expect_done_after_the_plant_timeout() {
-    let mut sut = lockstep(&StackConfig::default());
+    let mut sut = lockstep(&StackConfig::paper_protocol());
     sut.step(0, sample(0, 0));
     sut.step(0, cmd(0, 0, [f64::NAN; 3]));
     assert!(matches!(
@@ -851,7 +853,7 @@ fn when_the_plant_is_gone_in_a_lockstep_safe_stop_expect_done_after_the_plant_ti
 
 #[test]
 fn when_a_command_is_stale_or_after_the_run_expect_it_ignored() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.duration_s = 0.01;
     let mut sut = realtime(&cfg);
     rt_clean(&mut sut, 0, 5);
@@ -868,13 +870,11 @@ fn when_a_command_is_stale_or_after_the_run_expect_it_ignored() {
 
 /// A monitor with every check on (motion limits with the run's reference, applied torque).
 fn full(cfg: &StackConfig) -> Monitor {
-    let r = delta_core::trajectory::Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)
-        .unwrap();
     Monitor::new(
         MonitorConfig::lockstep(cfg, 10_000_000_000),
         DeltaModel::new(&cfg.robot),
     )
-    .with_reference(r)
+    .with_phases(delta_core::phases::PhasePlan::new(cfg).unwrap())
 }
 
 /// The reference angles at cycle `k`.
@@ -913,7 +913,7 @@ fn honest_cycle(
 
 #[test]
 fn when_everything_is_honest_and_on_the_reference_expect_no_limit_trips() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = full(&cfg);
     let mut applied = None;
     for k in 0..500 {
@@ -925,7 +925,7 @@ fn when_everything_is_honest_and_on_the_reference_expect_no_limit_trips() {
 
 #[test]
 fn when_a_joint_leaves_the_soft_limits_expect_joint_position_limit() {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.safety.motion.q_max_rad[1] = q_ref(&cfg, 0)[1] + 0.01;
     let mut sut = full(&cfg);
     honest_cycle(&mut sut, 0, q_ref(&cfg, 0), None, TAU_OK);
@@ -943,7 +943,7 @@ fn when_a_joint_leaves_the_soft_limits_expect_joint_position_limit() {
 
 #[test]
 fn when_a_joint_moves_too_fast_expect_joint_velocity_limit() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = full(&cfg);
     honest_cycle(&mut sut, 0, q_ref(&cfg, 0), None, TAU_OK);
     let mut q = q_ref(&cfg, 0);
@@ -960,7 +960,7 @@ fn when_a_joint_moves_too_fast_expect_joint_velocity_limit() {
 
 #[test]
 fn when_the_following_error_stays_above_the_bound_expect_following_error_at_the_nth_sample() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let n = u64::from(cfg.safety.motion.following_error_cycles);
     let bound = cfg.safety.motion.following_error_rad;
     let mut sut = full(&cfg);
@@ -988,7 +988,7 @@ fn when_the_following_error_stays_above_the_bound_expect_following_error_at_the_
 
 #[test]
 fn when_the_torque_steps_faster_than_the_rate_limit_expect_torque_rate_limit() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = full(&cfg);
     honest_cycle(&mut sut, 0, q_ref(&cfg, 0), None, [0.0; 3]);
     // 21 N m in one period: 21 000 N m/s, above the default 20 000.
@@ -1009,7 +1009,7 @@ fn when_the_torque_steps_faster_than_the_rate_limit_expect_torque_rate_limit() {
 
 #[test]
 fn when_the_plant_applies_something_else_expect_applied_mismatch_and_torque_off() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let n = u64::from(cfg.safety.applied_mismatch_cycles);
     let mut sut = full(&cfg);
     honest_cycle(&mut sut, 0, q_ref(&cfg, 0), None, TAU_OK);
@@ -1034,7 +1034,7 @@ fn when_the_plant_applies_something_else_expect_applied_mismatch_and_torque_off(
 
 #[test]
 fn when_the_plant_acknowledges_a_message_never_sent_expect_applied_mismatch() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let n = u64::from(cfg.safety.applied_mismatch_cycles);
     let mut sut = full(&cfg);
     honest_cycle(&mut sut, 0, q_ref(&cfg, 0), None, TAU_OK);
@@ -1064,7 +1064,7 @@ fn when_the_plant_acknowledges_a_message_never_sent_expect_applied_mismatch() {
 
 #[test]
 fn when_the_plant_reports_refused_torques_expect_a_note_with_the_total() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = full(&cfg);
     let s = sut.step(
         0,
@@ -1082,7 +1082,7 @@ fn when_the_plant_reports_refused_torques_expect_a_note_with_the_total() {
 
 #[test]
 fn when_the_plant_holds_off_under_a_torque_the_gate_sent_expect_applied_mismatch() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let n = u64::from(cfg.safety.applied_mismatch_cycles);
     let mut sut = full(&cfg);
     honest_cycle(&mut sut, 0, q_ref(&cfg, 0), None, TAU_OK);
@@ -1112,7 +1112,7 @@ fn when_the_plant_holds_off_under_a_torque_the_gate_sent_expect_applied_mismatch
 
 #[test]
 fn when_the_hardware_reports_a_fault_expect_hardware_fault_and_torque_off_at_once() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let mut sut = full(&cfg);
     honest_cycle(&mut sut, 0, q_ref(&cfg, 0), None, TAU_OK);
     let s = sut.step(

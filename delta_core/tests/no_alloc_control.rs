@@ -102,7 +102,7 @@ fn when_every_law_runs_many_cycles_expect_no_allocation() {
                 lipschitz_radps2: 2000.0,
             },
         ] {
-            let mut cfg = StackConfig::default();
+            let mut cfg = StackConfig::paper_protocol();
             cfg.run.controller = kind;
             cfg.run.scenario = ScenarioKind::PayloadStep;
             cfg.run.duration_s = 0.4;
@@ -122,7 +122,7 @@ fn when_every_law_runs_many_cycles_expect_no_allocation() {
 
 #[test]
 fn when_the_monitor_gates_faults_and_safe_stops_expect_no_allocation() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let period_ns = cfg.run.period_ns;
     let t0_ns = 1_000_000_000;
     let q_rad = {
@@ -193,7 +193,7 @@ fn when_the_monitor_gates_faults_and_safe_stops_expect_no_allocation() {
 
 #[test]
 fn when_the_monitor_checks_motion_reference_and_applied_torque_expect_no_allocation() {
-    let cfg = StackConfig::default();
+    let cfg = StackConfig::paper_protocol();
     let period_ns = cfg.run.period_ns;
     let reference =
         delta_core::trajectory::Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)
@@ -202,7 +202,7 @@ fn when_the_monitor_checks_motion_reference_and_applied_torque_expect_no_allocat
         MonitorConfig::lockstep(&cfg, u64::MAX),
         DeltaModel::new(&cfg.robot),
     )
-    .with_reference(reference.clone());
+    .with_phases(delta_core::phases::PhasePlan::new(&cfg).unwrap());
     let mut applied: Option<(u64, [f64; 3])> = None;
     let mut forwarded = 0u64;
     let before = ALLOCATIONS.load(Ordering::Relaxed);

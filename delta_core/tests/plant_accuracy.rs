@@ -10,7 +10,7 @@ use nalgebra::Vector3;
 
 /// The gated torques of 1 s of the AFF-ST-SMC closed loop on a 100-substep plant.
 fn closed_loop_torques(scenario: ScenarioKind) -> Vec<Vector3<f64>> {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.scenario = scenario;
     cfg.run.controller = ControllerKind::AffStSmc;
     cfg.plant.substeps = 100;
@@ -28,7 +28,7 @@ fn closed_loop_torques(scenario: ScenarioKind) -> Vec<Vector3<f64>> {
 }
 
 fn replay(scenario: ScenarioKind, substeps: u32, taus: &[Vector3<f64>]) -> Plant {
-    let mut cfg = StackConfig::default();
+    let mut cfg = StackConfig::paper_protocol();
     cfg.run.scenario = scenario;
     cfg.plant.substeps = substeps;
     let mut plant = Plant::new(&cfg).unwrap();
@@ -49,7 +49,11 @@ fn when_default_substeps_replay_1_s_of_closed_loop_torque_expect_the_reference_s
     ] {
         let taus = closed_loop_torques(scenario);
         let reference = replay(scenario, 100, &taus);
-        let sut = replay(scenario, StackConfig::default().plant.substeps, &taus);
+        let sut = replay(
+            scenario,
+            StackConfig::paper_protocol().plant.substeps,
+            &taus,
+        );
         let dq = (sut.q_rad() - reference.q_rad()).amax();
         let dqd = (sut.qd_radps() - reference.qd_radps()).amax();
         assert!(dq < bound_rad, "{scenario:?}: |dq| = {dq} rad");
@@ -64,7 +68,7 @@ fn when_default_substeps_run_the_closed_loop_expect_the_reference_rmse_within_1_
     // whatever the substeps: measured 0.5 % at most (FF-ST-SMC, 2.5 G), for 10 substeps and
     // for 4 alike.
     for kind in ControllerKind::ALL {
-        let mut cfg = StackConfig::default();
+        let mut cfg = StackConfig::paper_protocol();
         cfg.run.controller = kind;
         cfg.run.duration_s = 3.0;
         let sut = simulate(&cfg).unwrap();

@@ -9,6 +9,13 @@
 //! | [`CONTROL_ESTOP`] (2) | the e-stop input | `emergency-stop` latched for the run, stop category `safety.estop_category` |
 //!
 //! Other ids are ignored (the safe side of a peer built against another contract).
+//!
+//! The gate's own request to the controller is the event service `<instance>/park`
+//! ([`PARK_REQUEST`]): a stop request during the run's phases (`delta_core::phases`) asks the
+//! controller to park before the category-1 stop. The gate notifies it once per wake-up
+//! while the park is requested; the controller takes it once per cycle
+//! ([`take_park_request`]), without blocking (an event never blocks its notifier, so a hung
+//! controller cannot hold the gate up).
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -57,6 +64,14 @@ pub fn control_name(instance: &str) -> String {
     format!("{instance}/control")
 }
 
+/// Event id of the gate's park request on `<instance>/park`.
+pub const PARK_REQUEST: usize = 1;
+
+/// `<instance>/park`.
+pub fn park_name(instance: &str) -> String {
+    format!("{instance}/park")
+}
+
 impl StackNode {
     /// Opens (or creates) the control event service of this node's instance.
     pub fn open_control(&self) -> Result<EventService, OpenError> {
@@ -91,6 +106,55 @@ impl StackNode {
             .map_err(|e| self.open_error(Endpoint::Control, "creating a notifier", e))?;
         Ok(Wake { service, port })
     }
+}
+
+impl StackNode {
+    /// Opens (or creates) the park event service of this node's instance.
+    fn open_park(&self) -> Result<EventService, OpenError> {
+        let name = park_name(self.instance());
+        let sn: ServiceName = name
+            .as_str()
+            .try_into()
+            .map_err(|e| self.open_error(Endpoint::Park, "naming the service", e))?;
+        self.node()
+            .service_builder(&sn)
+            .event()
+            .open_or_create()
+            .map_err(|e| self.open_error(Endpoint::Park, "opening the event service", e))
+    }
+
+    /// The park request's listener (the controller).
+    pub fn park_listener(&self) -> Result<Wake<Listener<Ipc>>, OpenError> {
+        let service = self.open_park()?;
+        let port = service
+            .listener_builder()
+            .create()
+            .map_err(|e| self.open_error(Endpoint::Park, "creating a listener", e))?;
+        Ok(Wake { service, port })
+    }
+
+    /// The park request's notifier (the supervisor's gate).
+    pub fn park_notifier(&self) -> Result<Wake<Notifier<Ipc>>, OpenError> {
+        let service = self.open_park()?;
+        let port = service
+            .notifier_builder()
+            .create()
+            .map_err(|e| self.open_error(Endpoint::Park, "creating a notifier", e))?;
+        Ok(Wake { service, port })
+    }
+}
+
+/// The gate asks the controller to park (nothing happens without a listener).
+pub fn send_park_request(notifier: &Notifier<Ipc>) {
+    let _ = notifier.notify_with_custom_event_id(EventId::new(PARK_REQUEST));
+}
+
+/// The controller takes the pending park requests without blocking: true if one came.
+/// Allocation-free.
+pub fn take_park_request(listener: &Listener<Ipc>) -> bool {
+    let mut park = false;
+    let _ = listener.try_wait(|a| park |= a.id.as_value() == PARK_REQUEST);
+    park
 }
 
 /// Sends `request` on `notifier`; the number of listeners it reached (0: no supervisor runs

@@ -76,6 +76,8 @@ pub enum Endpoint {
     Event(Topic),
     /// The control event service `<instance>/control` (stop, e-stop).
     Control,
+    /// The gate's park request to the controller, `<instance>/park`.
+    Park,
 }
 
 /// The name of `at` in `instance`, for messages.
@@ -88,6 +90,7 @@ impl fmt::Display for Named {
             Endpoint::Topic(t) => write!(f, "{}/{}", self.0, t.as_str()),
             Endpoint::Event(t) => write!(f, "{}/{}/ready", self.0, t.as_str()),
             Endpoint::Control => write!(f, "{}/control", self.0),
+            Endpoint::Park => write!(f, "{}/park", self.0),
         }
     }
 }

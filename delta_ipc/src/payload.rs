@@ -69,7 +69,7 @@ pub struct SensorSample {
 /// the supervisor's gate).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.TorqueCmd.v1")]
+#[type_name("delta_rt.TorqueCmd.v2")]
 pub struct TorqueCmd {
     /// Cycle index k (same as the sensor sample it answers).
     pub seq: u64,
@@ -85,8 +85,11 @@ pub struct TorqueCmd {
     pub tau_nm: [f64; 3],
     /// Bit set of `CMD_FLAG_*`.
     pub flags: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// The run's phase of this cycle (`delta_core::phases::RunPhase::code`: 1 hold,
+    /// 2 approach, 3 settle, 4 task, 5 park, 6 done; the paper's protocol: always 4).
+    pub phase: u32,
+    /// The first cycle of that phase (the gate checks each transition against its own plan).
+    pub phase_start_seq: u64,
 }
 
 /// `TorqueCmd::flags` / `ControllerState::flags`: sensor sample k did not arrive in time; the
@@ -95,6 +98,10 @@ pub const CMD_FLAG_SENSOR_STALE: u32 = 1 << 0;
 /// `TorqueCmd::flags` / `ControllerState::flags`: the control law failed (e.g. a kinematic
 /// error); the torque is zero and the supervisor treats it as a fault.
 pub const CMD_FLAG_LAW_ERROR: u32 = 1 << 1;
+/// `TorqueCmd::flags` / `ControllerState::flags`: the supervisor asks for the park (a stop
+/// request during the run's phases), as the controller saw it when it stepped this cycle
+/// (`supervisor replay` steps the law with it again).
+pub const CMD_FLAG_PARK_REQUESTED: u32 = 1 << 2;
 
 /// Mode of a gated torque.
 #[repr(u32)]
@@ -136,7 +143,7 @@ pub enum GateVerdictCode {
 /// Topic `torque`: the torque the plant must apply from now on (zero-order hold).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.GatedTorque.v2")]
+#[type_name("delta_rt.GatedTorque.v3")]
 pub struct GatedTorque {
     /// Cycle index k of the sensor sample this torque answers (safe stop and torque off: the
     /// last sample the gate had).
@@ -160,12 +167,25 @@ pub struct GatedTorque {
     pub mode: u32,
     /// [`GateVerdictCode`] as `u32`.
     pub verdict: u32,
+    /// The run's phase as the gate accepted it (`delta_core::phases::RunPhase::code`; 0: none
+    /// yet).
+    pub run_phase: u32,
+    /// Bit set of `GATED_FLAG_*`.
+    pub flags: u32,
+    /// The task's first cycle ([`NO_SEQ`] until it started; the paper's protocol: 0): the
+    /// simulated plant times the `payload-step` scenario's step from it.
+    pub task_start_seq: u64,
 }
+
+/// `GatedTorque::flags`: the last message of a complete run (the torque off after the
+/// controller's park): once the plant has applied it and acknowledged it in one more sample,
+/// its loop ends.
+pub const GATED_FLAG_FINAL: u32 = 1 << 0;
 
 /// Topic `controller_state`: everything the controller computed in cycle `seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.ControllerState.v1")]
+#[type_name("delta_rt.ControllerState.v2")]
 pub struct ControllerState {
     /// Cycle index k.
     pub seq: u64,
@@ -203,6 +223,12 @@ pub struct ControllerState {
     pub flags: u32,
     /// Sensor samples that arrived with a seq gap, total.
     pub sensor_gaps: u32,
+    /// The run's phase of this cycle (as [`TorqueCmd::phase`]).
+    pub phase: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// The first cycle of that phase.
+    pub phase_start_seq: u64,
 }
 
 /// State of the supervisor's state machine.
@@ -237,7 +263,7 @@ impl SupervisorMode {
 /// Topic `supervisor_state`: the supervisor's state after gating cycle `seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.SupervisorState.v1")]
+#[type_name("delta_rt.SupervisorState.v2")]
 pub struct SupervisorState {
     /// Cycle index k.
     pub seq: u64,
@@ -263,7 +289,19 @@ pub struct SupervisorState {
     pub cycles_clamped: u64,
     /// `torque_cmd` samples that arrived with a seq gap, total.
     pub cmd_gaps: u64,
+    /// The run's phase as the gate accepted it (`delta_core::phases::RunPhase::code`; 0: none
+    /// yet).
+    pub run_phase: u32,
+    /// Bit set of `SUPERVISOR_FLAG_*`.
+    pub flags: u32,
 }
+
+/// `SupervisorState::flags`: a stop was requested during the run's phases; the controller
+/// is asked to park (it reads this topic every cycle).
+pub const SUPERVISOR_FLAG_PARK_REQUESTED: u32 = 1 << 0;
+/// `SupervisorState::flags`: the controller is done (parked); the category-1 stop that ends a
+/// complete run is running.
+pub const SUPERVISOR_FLAG_RUN_COMPLETE: u32 = 1 << 1;
 
 /// Length of the fixed text field of an [`Event`], bytes.
 pub const EVENT_MESSAGE_LEN: usize = 64;
@@ -293,6 +331,8 @@ pub enum EventKind {
     /// The plant acknowledged the torque off (`value` 1), or did not within the time
     /// (`value` 0).
     TorqueOffAcknowledged = 10,
+    /// The run entered a phase (`reason`: its `RunPhase::code`, `cycle`: its first cycle).
+    PhaseChanged = 11,
 }
 
 impl EventKind {
@@ -309,6 +349,7 @@ impl EventKind {
             8 => Self::StopRequested,
             9 => Self::ForeignTorque,
             10 => Self::TorqueOffAcknowledged,
+            11 => Self::PhaseChanged,
             _ => return None,
         })
     }
@@ -326,6 +367,7 @@ impl EventKind {
             Self::StopRequested => "stop-requested",
             Self::ForeignTorque => "foreign-torque",
             Self::TorqueOffAcknowledged => "torque-off-acknowledged",
+            Self::PhaseChanged => "phase-changed",
         }
     }
 }
@@ -458,8 +500,16 @@ mod tests {
             core::mem::size_of::<SensorSample>(),
             8 * 3 + 8 * 6 + 8 + 8 + 8 + 8
         );
-        assert_eq!(core::mem::size_of::<TorqueCmd>(), 8 * 5 + 8 * 3 + 8);
-        assert_eq!(core::mem::size_of::<GatedTorque>(), 8 * 6 + 8 * 3 + 8);
+        assert_eq!(core::mem::size_of::<TorqueCmd>(), 8 * 5 + 8 * 3 + 8 + 8);
+        assert_eq!(
+            core::mem::size_of::<GatedTorque>(),
+            8 * 6 + 8 * 3 + 8 + 8 + 8
+        );
+        assert_eq!(
+            core::mem::size_of::<ControllerState>(),
+            8 * 2 + 8 * 3 * 12 + 8 * 2 + 8 + 8 + 8
+        );
+        assert_eq!(core::mem::size_of::<SupervisorState>(), 8 * 11 + 8);
         assert_eq!(
             core::mem::size_of::<Event>(),
             8 * 3 + 16 + 8 + EVENT_MESSAGE_LEN

@@ -139,6 +139,8 @@ pub struct ControllerPorts {
     pub torque_cmd_ready: Wake<Notifier<Ipc>>,
     /// Publishes `controller_state`.
     pub state: Outgoing<ControllerState>,
+    /// Listens for the gate's park request (`<instance>/park`, [`crate::control`]).
+    pub park: Wake<Listener<Ipc>>,
 }
 
 /// Opens the controller's ports.
@@ -149,6 +151,7 @@ pub fn open_controller_ports(node: &StackNode) -> Result<ControllerPorts, OpenEr
         torque_cmd: outgoing(node, Topic::TorqueCmd)?,
         torque_cmd_ready: notifier(node, Topic::TorqueCmd)?,
         state: outgoing(node, Topic::ControllerState)?,
+        park: node.park_listener()?,
     })
 }
 
@@ -175,6 +178,8 @@ pub struct SupervisorPorts {
     pub events: Outgoing<Event>,
     /// Listens on the control input (`delta_ipc::control`: stop, e-stop).
     pub control: Wake<Listener<Ipc>>,
+    /// Asks the controller to park (`<instance>/park`, [`crate::control`]).
+    pub park: Wake<Notifier<Ipc>>,
 }
 
 /// Opens the supervisor's ports.
@@ -190,6 +195,7 @@ pub fn open_supervisor_ports(node: &StackNode) -> Result<SupervisorPorts, OpenEr
         state: outgoing(node, Topic::SupervisorState)?,
         events: outgoing(node, Topic::Events)?,
         control: node.control_listener()?,
+        park: node.park_notifier()?,
     })
 }
 

@@ -18,7 +18,7 @@ use delta_core::Vector3;
 use delta_core::config::StackConfig;
 use delta_ipc::services::publish;
 use delta_ipc::{
-    GatedTorque, NO_SEQ, PlantPorts, PublisherId, SENSOR_FLAG_FOREIGN_TORQUE,
+    GATED_FLAG_FINAL, GatedTorque, NO_SEQ, PlantPorts, PublisherId, SENSOR_FLAG_FOREIGN_TORQUE,
     SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_NO_TORQUE_YET, SENSOR_FLAG_TORQUE_NON_FINITE,
     SENSOR_FLAG_WATCHDOG, SensorSample, SeqTracker, TorqueMode,
 };
@@ -131,6 +131,12 @@ pub struct Cycle {
     watchdog: Watchdog,
     /// A non-finite gated torque arrived: torque off for the rest of the run.
     non_finite: bool,
+    /// The gate's last message of a complete run was applied: the loop publishes one more
+    /// sample (its acknowledgement) and ends.
+    final_applied: bool,
+    /// The task's first cycle, as the gate forwarded it, once it is known (for
+    /// [`Hardware::task_started`]); whether the hardware was told.
+    task_start: Option<(u64, bool)>,
 }
 
 impl Cycle {
@@ -153,7 +159,15 @@ impl Cycle {
             t_start_ns,
             watchdog: Watchdog::new(cfg.plant.watchdog_ns(period_ns), t_start_ns),
             non_finite: false,
+            final_applied: false,
+            task_start: None,
         }
+    }
+
+    /// The gate's last message of a complete run is in effect: once the sample after it is
+    /// published (the acknowledgement), the loop ends.
+    pub fn final_applied(&self) -> bool {
+        self.final_applied
     }
 
     /// The period of the plant's clock that `t_ns` falls in.
@@ -292,6 +306,10 @@ impl Cycle {
             mode: TorqueMode::from_code(g.mode),
         });
         self.report.torques_applied += 1;
+        self.final_applied |= g.flags & GATED_FLAG_FINAL != 0;
+        if self.task_start.is_none() && g.task_start_seq != NO_SEQ {
+            self.task_start = Some((g.task_start_seq, false));
+        }
         // The watchdog first: an arrival that ends a gap longer than the limit (the plant
         // itself stalled, or the gate was silent) does not hide the gap, it trips.
         self.watchdog_check(t_plant_ns);
@@ -321,6 +339,10 @@ impl Cycle {
     /// the trip is recorded in this period), then the hardware ends the period and it is
     /// counted. Called for every period, those a stalled loop lost included.
     pub fn end_period<H: Hardware>(&mut self, hw: &mut H, t_end_ns: u64) -> Result<(), H::Error> {
+        if let Some((k_task, false)) = self.task_start {
+            hw.task_started(k_task);
+            self.task_start = Some((k_task, true));
+        }
         if let Some(t_trip_ns) = self.watchdog_check(t_end_ns) {
             hw.torque_off(t_trip_ns)?;
         }
@@ -374,6 +396,9 @@ mod tests {
             tau_nm,
             mode: TorqueMode::Normal as u32,
             verdict: GateVerdictCode::Pass as u32,
+            run_phase: u32::MAX,
+            flags: u32::MAX,
+            task_start_seq: u64::MAX,
         }
     }
 

@@ -91,6 +91,11 @@ pub trait Hardware {
     }
 
     /// Faults and saturation of the last period.
+    /// The run's task started at cycle `k_task` (the gate forwards the controller's
+    /// announcement): scenario events of a simulation count from it. Real hardware ignores it
+    /// (the default).
+    fn task_started(&mut self, _k_task: u64) {}
+
     fn status(&self) -> Status;
 
     /// Torque off and the actuators disabled. Called once, on every exit path.
@@ -176,6 +181,10 @@ impl Hardware for SimHardware {
         self.advance_to(t_end_ns)?;
         self.plant.end_period();
         Ok(())
+    }
+
+    fn task_started(&mut self, k_task: u64) {
+        self.plant.set_task_start(k_task);
     }
 
     fn status(&self) -> Status {

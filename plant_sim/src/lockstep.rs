@@ -23,7 +23,8 @@ use crate::cycle::{Cycle, Verdict};
 use crate::hardware::Hardware;
 use crate::{PlantReport, PlantSimError};
 
-/// Runs `0..cfg.cycles()` periods of `hw` in lockstep, applying the torques of the publisher
+/// Runs `0..cfg.max_cycles()` periods of `hw` in lockstep (a complete run ends after the
+/// acknowledgement of the gate's final torque off), applying the torques of the publisher
 /// of `gate` only ([`crate::connect`]): enables it, runs the loop, and disables it on every
 /// exit path.
 pub fn run_lockstep<H: Hardware>(
@@ -56,11 +57,14 @@ where
     let period_ns = cfg.run.period_ns;
     let mut cycle = Cycle::new(cfg, gate_id, 0);
     delta_rt::alloc_count::arm();
-    for k in 0..cfg.cycles() {
+    for k in 0..cfg.max_cycles() {
         delta_rt::alloc_count::warm_up(k);
         let t_k = k * period_ns;
         // read
         let t_sample_publish_ns = cycle.read(hw, ports, k, t_k, true)?;
+        if cycle.final_applied() {
+            break; // sample k acknowledged the run's final torque off
+        }
         // update: every sample until the gate's answer to sample k (seq >= k). Refused and
         // stale ones change nothing; a fresh one is held from t_k (all at the same virtual
         // instant: the last one wins).

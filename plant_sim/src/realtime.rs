@@ -41,7 +41,8 @@ use crate::{PlantReport, PlantSimError};
 /// sample late, ns.
 pub const INTEGRATION_MARGIN_NS: u64 = 50_000;
 
-/// Runs `0..cfg.cycles()` periods of `hw` against the wall clock from `t0_ns`, applying the
+/// Runs `0..cfg.max_cycles()` periods of `hw` against the wall clock from `t0_ns` (a complete
+/// run ends after the acknowledgement of the gate's final torque off), applying the
 /// torques of the publisher of `gate` only ([`crate::connect`]): enables it, runs the loop,
 /// and disables it on every exit path.
 pub fn run_realtime<H: Hardware>(
@@ -74,7 +75,7 @@ where
     PlantSimError: From<H::Error>,
 {
     let period_ns = cfg.run.period_ns;
-    let cycles = cfg.cycles();
+    let cycles = cfg.max_cycles();
     let mut cycle = Cycle::new(cfg, gate_id, t0_ns);
     let faults = crate::fault::PlantFaults::new(&cfg.fault_injection);
 
@@ -106,6 +107,9 @@ where
             t_k += period_ns;
         }
         cycle.publish_reading(hw, ports, k, t_k, &reading, faults.publishes(k))?;
+        if cycle.final_applied() {
+            break; // this sample acknowledged the run's final torque off
+        }
 
         // update + write: apply torques as they arrive until the end of the period.
         let t_next = t_k + period_ns;

@@ -281,6 +281,16 @@ pub struct TorqueCmdRecord {
     pub sensor_stale: bool,
     /// The control law failed; the torque is zero.
     pub law_error: bool,
+    /// The run's phase of this cycle (`delta_core::phases::RunPhase::code`: 1 hold, 2
+    /// approach, 3 settle, 4 task, 5 park, 6 done; 0: none).
+    #[serde(default)]
+    pub phase: u32,
+    /// The first cycle of that phase.
+    #[serde(default)]
+    pub phase_start_seq: u64,
+    /// The supervisor had asked for the park when the controller stepped this cycle.
+    #[serde(default)]
+    pub park_requested: bool,
 }
 
 impl LogRecord for TorqueCmdRecord {
@@ -309,6 +319,17 @@ impl LogRecord for TorqueCmdRecord {
             "The sensor sample was late; the last one was reused",
         ),
         f("law_error", Bool, "The control law failed"),
+        f(
+            "phase",
+            Integer,
+            "Run phase: 1 hold, 2 approach, 3 settle, 4 task, 5 park, 6 done",
+        ),
+        f("phase_start_seq", Integer, "First cycle of the phase"),
+        f(
+            "park_requested",
+            Bool,
+            "The supervisor had asked for the park (a stop request)",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -356,6 +377,13 @@ pub struct GatedTorqueRecord {
     /// Minus the gate's limit, N m (the lower limit line).
     #[serde(deserialize_with = "nullable_f64")]
     pub neg_limit_nm: f64,
+    /// The run's phase as the gate accepted it (`hold`, `approach`, `settle`, `task`, `park`,
+    /// `done`; empty: none yet).
+    #[serde(default)]
+    pub run_phase: String,
+    /// The last message of a complete run (the torque off after the park).
+    #[serde(default)]
+    pub final_stop: bool,
 }
 
 impl LogRecord for GatedTorqueRecord {
@@ -392,6 +420,16 @@ impl LogRecord for GatedTorqueRecord {
             "Per-joint torque limit of the gate, N m",
         ),
         f("neg_limit_nm", Number, "Minus the torque limit, N m"),
+        f(
+            "run_phase",
+            Text,
+            "Run phase the gate accepted: hold, approach, settle, task, park, done",
+        ),
+        f(
+            "final_stop",
+            Bool,
+            "The last message of a complete run (torque off after the park)",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -470,6 +508,21 @@ pub struct ControllerStateRecord {
     pub law_error: bool,
     /// Sensor samples the controller saw lost (seq gaps), total.
     pub sensor_gaps: u64,
+    /// The run's phase of this cycle (as `/delta/torque_cmd`'s; the paper's protocol: 4, the
+    /// task). The tracking figures of `recorder report` are the task's.
+    #[serde(default = "task_phase")]
+    pub phase: u32,
+    /// The first cycle of that phase.
+    #[serde(default)]
+    pub phase_start_seq: u64,
+    /// The supervisor had asked for the park when the controller stepped this cycle.
+    #[serde(default)]
+    pub park_requested: bool,
+}
+
+/// A log written before the run's phases is the task alone.
+fn task_phase() -> u32 {
+    delta_core::phases::RunPhase::Task.code()
 }
 
 impl LogRecord for ControllerStateRecord {
@@ -520,6 +573,17 @@ impl LogRecord for ControllerStateRecord {
             Integer,
             "Sensor samples lost on the way, total",
         ),
+        f(
+            "phase",
+            Integer,
+            "Run phase: 1 hold, 2 approach, 3 settle, 4 task, 5 park, 6 done",
+        ),
+        f("phase_start_seq", Integer, "First cycle of the phase"),
+        f(
+            "park_requested",
+            Bool,
+            "The supervisor had asked for the park (a stop request)",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -563,6 +627,16 @@ pub struct SupervisorStateRecord {
     pub cycles_clamped: u64,
     /// Commands the supervisor saw lost on the way (seq gaps), total.
     pub cmd_gaps: u64,
+    /// The run's phase as the gate accepted it (`hold`, `approach`, `settle`, `task`, `park`,
+    /// `done`; empty: none yet). Foxglove's state-transition panel shows it.
+    #[serde(default)]
+    pub run_phase: String,
+    /// A stop request asked the controller to park.
+    #[serde(default)]
+    pub park_requested: bool,
+    /// The controller is done (parked); the final stop runs.
+    #[serde(default)]
+    pub run_complete: bool,
 }
 
 impl LogRecord for SupervisorStateRecord {
@@ -616,6 +690,21 @@ impl LogRecord for SupervisorStateRecord {
         f("cycles_gated", Integer, "Cycles gated so far"),
         f("cycles_clamped", Integer, "Cycles clamped so far"),
         f("cmd_gaps", Integer, "Commands lost on the way, total"),
+        f(
+            "run_phase",
+            Text,
+            "Run phase the gate accepted: hold, approach, settle, task, park, done",
+        ),
+        f(
+            "park_requested",
+            Bool,
+            "A stop request asked the controller to park",
+        ),
+        f(
+            "run_complete",
+            Bool,
+            "The controller is done (parked); the final stop runs",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq

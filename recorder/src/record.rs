@@ -163,7 +163,15 @@ pub fn torque_cmd_record(t: &TorqueCmd) -> TorqueCmdRecord {
         tau_nm: t.tau_nm,
         sensor_stale: t.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
         law_error: t.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
+        phase: t.phase,
+        phase_start_seq: t.phase_start_seq,
+        park_requested: t.flags & delta_ipc::CMD_FLAG_PARK_REQUESTED != 0,
     }
+}
+
+/// The name of a run phase code (`""`: none or unknown).
+pub fn phase_name(code: u32) -> &'static str {
+    delta_core::phases::RunPhase::from_code(code).map_or("", |p| p.as_str())
 }
 
 /// `/delta/torque` record of a payload; `limit_nm` is the gate's limit of the run.
@@ -181,6 +189,8 @@ pub fn torque_record(t: &GatedTorque, limit_nm: f64) -> GatedTorqueRecord {
         clamped: t.verdict == 1,
         limit_nm,
         neg_limit_nm: -limit_nm,
+        run_phase: phase_name(t.run_phase).into(),
+        final_stop: t.flags & delta_ipc::GATED_FLAG_FINAL != 0,
     }
 }
 
@@ -209,6 +219,9 @@ pub fn controller_state_record(c: &ControllerState) -> ControllerStateRecord {
         sensor_stale: c.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
         law_error: c.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
         sensor_gaps: u64::from(c.sensor_gaps),
+        phase: c.phase,
+        phase_start_seq: c.phase_start_seq,
+        park_requested: c.flags & delta_ipc::CMD_FLAG_PARK_REQUESTED != 0,
     }
 }
 
@@ -231,6 +244,9 @@ pub fn supervisor_state_record(s: &SupervisorState) -> SupervisorStateRecord {
         cycles_gated: s.cycles_gated,
         cycles_clamped: s.cycles_clamped,
         cmd_gaps: s.cmd_gaps,
+        run_phase: phase_name(s.run_phase).into(),
+        park_requested: s.flags & delta_ipc::SUPERVISOR_FLAG_PARK_REQUESTED != 0,
+        run_complete: s.flags & delta_ipc::SUPERVISOR_FLAG_RUN_COMPLETE != 0,
     }
 }
 
@@ -246,7 +262,12 @@ pub fn event_record(e: &Event) -> EventRecord {
             |k| k.as_str().to_owned(),
         ),
         reason: u64::from(e.reason),
-        reason_name: reason_name(e.reason),
+        // A phase change's reason is the phase's code.
+        reason_name: if kind == Some(EventKind::PhaseChanged) {
+            phase_name(e.reason).to_owned()
+        } else {
+            reason_name(e.reason)
+        },
         joint: if e.joint < 3 {
             u64::from(e.joint) + 1
         } else {
@@ -322,6 +343,8 @@ pub fn run_metadata(cfg: &StackConfig, config_path: &Path) -> BTreeMap<String, S
     m.insert("duration_s".into(), cfg.run.duration_s.to_string());
     m.insert("period_ns".into(), cfg.run.period_ns.to_string());
     m.insert("cycles".into(), cfg.cycles().to_string());
+    m.insert("phases".into(), cfg.run.phases.to_string());
+    m.insert("max_cycles".into(), cfg.max_cycles().to_string());
     m.insert(
         "gains".into(),
         match cfg.run.controller {

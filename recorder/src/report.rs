@@ -9,6 +9,8 @@
 use std::collections::{BTreeMap, HashMap};
 
 use delta_core::metrics::TrackingMetrics;
+use delta_core::phases::RunPhase;
+use delta_ipc::EventKind;
 use delta_rt::attribution::{CycleStamps, Shares, Stage, StageCounts, attribute};
 use serde::Serialize;
 
@@ -99,8 +101,12 @@ pub struct Report {
     pub rmse_t_mm: Option<f64>,
     /// RMSE_J of eq. 25, deg.
     pub rmse_j_deg: Option<f64>,
-    /// Controller states the RMSE counts (those before the latched fault, if any).
+    /// Controller states the RMSE counts (the task's, before the latched fault, if any).
     pub metric_samples: u64,
+    /// The run's phases and the time spent in each (from the `phase-changed` events; empty
+    /// for a log of the paper's protocol, which is the task alone). The tracking figures are
+    /// the task's.
+    pub phases: Vec<PhaseEntry>,
     /// RMSE_T of eq. 24 over the undisturbed cycles only, mm: those of `metric_samples` not
     /// within [`RECOVERY_CYCLES`] after the start or a late or missed cycle (or a stale
     /// sample, or a lost controller state), [`undisturbed_tracking`]. The steady tracking of
@@ -159,6 +165,61 @@ pub struct Report {
     pub index_problems: Vec<String>,
 }
 
+/// One phase of the run (`delta_core::phases`), as the gate accepted it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PhaseEntry {
+    /// `hold`, `approach`, `settle`, `task` or `park`.
+    pub phase: &'static str,
+    /// Its first cycle.
+    pub start_cycle: u64,
+    /// Its cycles.
+    pub cycles: u64,
+    /// Its robot time, s.
+    pub s: f64,
+}
+
+/// The run's phases from the log: the gate's `phase-changed` events, up to the first cycle of
+/// `done` (or the last controller state).
+pub fn phases(c: &LogContents, period_s: f64) -> Vec<PhaseEntry> {
+    let mut starts: [Option<u64>; 6] = [None; 6];
+    for e in c
+        .events
+        .iter()
+        .filter(|e| e.kind == EventKind::PhaseChanged.as_str())
+    {
+        if let Some(p) = u32::try_from(e.reason).ok().and_then(RunPhase::from_code) {
+            starts[p.index()].get_or_insert(e.cycle);
+        }
+    }
+    let end = starts[RunPhase::Done.index()].unwrap_or_else(|| {
+        c.controller_state
+            .iter()
+            .map(|r| r.seq + 1)
+            .max()
+            .unwrap_or(0)
+    });
+    delta_core::phases::phase_spans(&starts, end)
+        .map(|p| PhaseEntry {
+            phase: p.phase.as_str(),
+            start_cycle: p.start,
+            cycles: p.cycles,
+            s: p.cycles as f64 * period_s,
+        })
+        .collect()
+}
+
+/// The log is of a run with phases (some controller state outside the task).
+fn phased(c: &LogContents) -> bool {
+    c.controller_state
+        .iter()
+        .any(|r| r.phase != RunPhase::Task.code())
+}
+
+/// A controller state the tracking figures count: the task's, before `end`.
+fn counts_for_tracking(r: &crate::messages::ControllerStateRecord, end: u64) -> bool {
+    r.seq < end && r.phase == RunPhase::Task.code()
+}
+
 /// Missing `seq` values in a sequence meant to increase by one per message.
 pub fn seq_gaps(seqs: impl IntoIterator<Item = u64>) -> u64 {
     let mut gaps = 0u64;
@@ -175,9 +236,10 @@ pub fn seq_gaps(seqs: impl IntoIterator<Item = u64>) -> u64 {
 }
 
 /// The last control cycle the run's metrics count, exclusive: the cycle of the first
-/// latched fault (what follows is the robot stopping, not tracking), else the run's
-/// `cycles` (from the `delta.run` metadata), else no limit. The supervisor's summary uses
-/// the same rule, so the report's RMSE equals the summary's whenever both saw the same
+/// latched fault (what follows is the robot stopping, not tracking), else (the paper's
+/// protocol) the run's `cycles` (from the `delta.run` metadata), else no limit. With the
+/// run's phases the task phase bounds them ([`counts_for_tracking`]). The supervisor's summary
+/// uses the same rule, so the report's RMSE equals the summary's whenever both saw the same
 /// controller states.
 pub fn metric_end_cycle(c: &LogContents) -> u64 {
     let fault = c
@@ -190,7 +252,8 @@ pub fn metric_end_cycle(c: &LogContents) -> u64 {
         .metadata
         .get(METADATA_RUN)
         .and_then(|m| m.get("cycles"))
-        .and_then(|v| v.parse::<u64>().ok());
+        .and_then(|v| v.parse::<u64>().ok())
+        .filter(|_| !phased(c));
     match (fault, cycles) {
         (Some(f), Some(n)) => f.min(n),
         (Some(f), None) => f,
@@ -205,7 +268,11 @@ pub fn metric_end_cycle(c: &LogContents) -> u64 {
 pub fn tracking_rmse(c: &LogContents) -> Option<(f64, f64)> {
     let end = metric_end_cycle(c);
     let mut m = TrackingMetrics::new();
-    for r in c.controller_state.iter().filter(|r| r.seq < end) {
+    for r in c
+        .controller_state
+        .iter()
+        .filter(|r| counts_for_tracking(r, end))
+    {
         m.add_arrays(&r.e_x_m, &r.e_q_rad);
     }
     Some((m.rmse_t_mm()?, m.rmse_j_deg()?))
@@ -242,15 +309,25 @@ pub fn undisturbed_tracking(c: &LogContents) -> TrackingMetrics {
     disturbed.extend((0..end).filter(|k| !states.contains_key(k)));
     // The start is one too: the first cycles' transient depends on the plant (the EtherCAT
     // drives release their brakes two periods before the first sample, and its torque acts a
-    // period after it; the simulated robot is held until the first torque).
-    disturbed.insert(0);
+    // period after it; the simulated robot is held until the first torque). With the run's
+    // phases, the start of the task.
+    let task_start = c
+        .controller_state
+        .iter()
+        .filter(|r| r.phase == RunPhase::Task.code())
+        .map(|r| r.seq)
+        .min()
+        .unwrap_or(0);
+    disturbed.insert(task_start);
     let mut m = TrackingMetrics::new();
-    for k in 0..end {
+    for k in task_start..end {
         let recent = disturbed
             .range(k.saturating_sub(RECOVERY_CYCLES)..=k)
             .next_back()
             .is_some();
-        if let (false, Some(r)) = (recent, states.get(&k)) {
+        if let (false, Some(r)) = (recent, states.get(&k))
+            && counts_for_tracking(r, end)
+        {
             m.add_arrays(&r.e_x_m, &r.e_q_rad);
         }
     }
@@ -412,7 +489,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
     let metric_samples = c
         .controller_state
         .iter()
-        .filter(|r| r.seq < metric_end)
+        .filter(|r| counts_for_tracking(r, metric_end))
         .count() as u64;
     let (rmse_t_mm, rmse_j_deg) = match tracking_rmse(c) {
         Some((t, j)) => (Some(t), Some(j)),
@@ -525,6 +602,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         rmse_t_mm,
         rmse_j_deg,
         metric_samples,
+        phases: phases(c, run_config(c).map_or(1e-3, |cfg| cfg.period_s())),
         rmse_t_undisturbed_mm: undisturbed.rmse_t_mm(),
         undisturbed_samples: undisturbed.samples(),
         max_abs_torque_nm: max_abs(c.torque.iter().map(|t| t.tau_nm)),
@@ -612,6 +690,14 @@ pub fn render_text(r: &Report) -> String {
         for p in &r.index_problems {
             let _ = writeln!(s, "  {p}");
         }
+    }
+    if !r.phases.is_empty() {
+        let spans: Vec<String> = r
+            .phases
+            .iter()
+            .map(|p| format!("{} {:.3} s", p.phase, p.s))
+            .collect();
+        let _ = writeln!(s, "phases         {} (tracking: task)", spans.join(", "));
     }
     let _ = writeln!(
         s,

@@ -86,8 +86,11 @@ pub enum ScenarioArg {
     Nominal,
     /// 10 G pick-and-place.
     HighSpeed,
-    /// Nominal with a payload added halfway.
+    /// Nominal with a payload added halfway through the task.
     PayloadStep,
+    /// No task motion: enable, approach the task's start pose and hold it until stopped
+    /// (without `--duration-s`), then park. The first power-up of a commissioning.
+    Hold,
 }
 
 /// `--controller`.
@@ -116,6 +119,7 @@ impl From<ScenarioArg> for ScenarioKind {
             ScenarioArg::Nominal => ScenarioKind::Nominal,
             ScenarioArg::HighSpeed => ScenarioKind::HighSpeed,
             ScenarioArg::PayloadStep => ScenarioKind::PayloadStep,
+            ScenarioArg::Hold => ScenarioKind::Hold,
         }
     }
 }
@@ -201,6 +205,10 @@ pub struct RunArgs {
     pub fault_reset: bool,
 }
 
+/// `supervisor run --scenario hold` without `--duration-s` holds this long: until stopped,
+/// in practice (the longest `run.duration_s`), s.
+pub const HOLD_UNTIL_STOPPED_S: f64 = 86_400.0;
+
 /// The live view's address when `--live` is given without one.
 pub const DEFAULT_LIVE_ADDRESS: &str = "127.0.0.1:8765";
 
@@ -242,6 +250,10 @@ pub fn run_config(args: &RunArgs) -> Result<StackConfig, delta_core::config::Con
     }
     if let Some(s) = args.scenario {
         cfg.run.scenario = s.into();
+        if s == ScenarioArg::Hold && args.duration_s.is_none() {
+            // "Until stopped": the longest run the configuration allows.
+            cfg.run.duration_s = HOLD_UNTIL_STOPPED_S;
+        }
     }
     if let Some(c) = args.controller {
         cfg.run.controller = c.into();

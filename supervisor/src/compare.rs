@@ -18,6 +18,16 @@ pub fn command(args: &crate::cli::CompareArgs) -> CommandResult {
     if let Some(d) = args.duration_s {
         cfg.run.duration_s = d;
     }
+    if cfg.run.scenario == ScenarioKind::Hold {
+        return Err(CommandError::bad_input(
+            "supervisor compare: the hold scenario has no task motion to compare (use \
+             nominal, high-speed or payload-step)",
+        ));
+    }
+    // The paper's protocol, whatever the configuration says of the phases: the robot at rest
+    // at the start point, the task only (README, "Control quality").
+    cfg.run.phases = false;
+    cfg.plant.initial_q_rad = None;
     cfg.validate().map_err(CommandError::bad_input)?;
     crate::launch::preflight::check_fault_injection(&cfg, false)
         .map_err(CommandError::bad_input)?;
@@ -93,7 +103,7 @@ pub fn paper_figures(s: ScenarioKind) -> Option<PaperTable> {
             [76.48, 75.94],
             [6.0, 5.69],
         )),
-        ScenarioKind::PayloadStep => None,
+        ScenarioKind::PayloadStep | ScenarioKind::Hold => None,
     }
 }
 

@@ -44,7 +44,11 @@ fn dispatch(command: &Command) -> (&'static str, CommandResult) {
         Command::Run(a) => ("run", run::command(a)),
         Command::Compare(a) => ("compare", compare::command(a)),
         Command::Model(a) => ("model", tools::model::run(a, &defaults())),
-        Command::Study(a) => ("study", tools::study::run(a, &defaults())),
+        // The study is the paper's protocol (the robot at rest at the start, the task only).
+        Command::Study(a) => (
+            "study",
+            tools::study::run(a, &StackConfig::paper_protocol()),
+        ),
         Command::Doctor(a) => ("doctor", tools::doctor::run(a, &defaults())),
         Command::BenchJitter(a) => ("bench-jitter", bench::jitter::run(a)),
         Command::BenchIpc(a) => ("bench-ipc", bench::ipc::run(a)),

@@ -357,6 +357,11 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         clock: cfg.run.clock.as_str().into(),
         instance: cfg.run.instance.clone(),
         cycles: outcome.cycles,
+        phases: if cfg.run.phases {
+            crate::summary::PhaseTime::of_run(&outcome.phase_starts, outcome.cycles, cfg.period_s())
+        } else {
+            Vec::new()
+        },
         cycles_completed: outcome.completed,
         cycles_late: outcome.late,
         cycles_missed: outcome.missed,
@@ -372,7 +377,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         theta_hat_final: outcome.theta_hat_final,
         wall_s,
         speed_x_realtime: if wall_s > 0.0 {
-            cfg.run.duration_s / wall_s
+            outcome.cycles as f64 * cfg.period_s() / wall_s
         } else {
             0.0
         },

@@ -147,6 +147,33 @@ impl PlantApplied {
     }
 }
 
+/// One phase of the run (`delta_core::phases`), as the gate accepted it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PhaseTime {
+    /// `hold`, `approach`, `settle`, `task` or `park`.
+    pub phase: &'static str,
+    /// Its first cycle.
+    pub start_cycle: u64,
+    /// Its cycles.
+    pub cycles: u64,
+    /// Its robot time, s.
+    pub s: f64,
+}
+
+impl PhaseTime {
+    /// The phases of a run (`starts` by `RunPhase::index`, ended at cycle `end`).
+    pub fn of_run(starts: &[Option<u64>; 6], end: u64, period_s: f64) -> Vec<Self> {
+        delta_core::phases::phase_spans(starts, end)
+            .map(|p| Self {
+                phase: p.phase.as_str(),
+                start_cycle: p.start,
+                cycles: p.cycles,
+                s: p.cycles as f64 * period_s,
+            })
+            .collect()
+    }
+}
+
 /// The summary of one run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
@@ -158,8 +185,12 @@ pub struct RunSummary {
     pub clock: String,
     /// Instance name.
     pub instance: String,
-    /// Cycles of the run (duration / period).
+    /// Cycles of the run: with the run's phases every phase's (the task's are
+    /// `run.duration_s / period`); the paper's protocol: duration / period.
     pub cycles: u64,
+    /// The run's phases and the time spent in each (empty in the paper's protocol, which is
+    /// the task alone). The tracking figures are the task's.
+    pub phases: Vec<PhaseTime>,
     /// Cycles whose command reached the gate within the deadline.
     pub cycles_completed: u64,
     /// Cycles whose command arrived after the deadline (still gated and forwarded).
@@ -253,6 +284,14 @@ impl RunSummary {
             self.cycles, self.cycles_completed, self.cycles_late, self.cycles_missed
         );
         s += &format!("  late/missed by   {}\n", self.late_by_stage.line());
+        if !self.phases.is_empty() {
+            let spans: Vec<String> = self
+                .phases
+                .iter()
+                .map(|p| format!("{} {:.3} s", p.phase, p.s))
+                .collect();
+            s += &format!("  phases           {} (figures: task)\n", spans.join(", "));
+        }
         s += &format!(
             "  RMSE_T           {} mm   RMSE_J {} deg   ({} samples)\n",
             f(self.rmse_t_mm, 4),

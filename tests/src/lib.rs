@@ -792,6 +792,46 @@ pub fn number_before(line: &str, key: &str) -> Option<u64> {
     line[..i].split_whitespace().last()?.parse().ok()
 }
 
+/// Waits (at most `timeout`) until the stack running on `instance` (configuration `cfg`)
+/// publishes a `supervisor_state` whose accepted run phase is `phase`, read on the topic as any
+/// subscriber does (it drains the topic all along, so a lockstep gate never waits for it).
+/// Call it once the stack runs: a node of the instance alive before `supervisor run` starts
+/// makes it refuse the instance. True if the phase came.
+pub fn wait_for_phase(
+    cfg: &delta_core::config::StackConfig,
+    phase: delta_core::phases::RunPhase,
+    timeout: Duration,
+) -> bool {
+    use delta_ipc::{Role, StackNode, SupervisorState, Topic};
+    let end = std::time::Instant::now() + timeout;
+    let settings = delta_rt::ipc_settings(cfg);
+    // The supervisor's services appear once it runs.
+    let node = loop {
+        if std::time::Instant::now() >= end {
+            return false;
+        }
+        if node_alive(&format!("{}.supervisor", cfg.run.instance))
+            && let Ok(n) = StackNode::new(&settings, Role::Recorder)
+        {
+            break n;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let Ok(states) = delta_ipc::ports::incoming::<SupervisorState>(&node, Topic::SupervisorState)
+    else {
+        return false;
+    };
+    while std::time::Instant::now() < end {
+        while let Ok(Some(s)) = states.subscriber.receive() {
+            if s.run_phase == phase.code() {
+                return true;
+            }
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    false
+}
+
 /// `ip` (iproute2) for the veth pairs of the EtherCAT tests: installed here when the machine
 /// lacks it (the tests run as root; a fresh CI machine may not have it).
 pub fn ensure_ip_tool() {

@@ -8,6 +8,7 @@
 //! One file per section, each with its types, defaults and its own `validate`; this module
 //! holds the whole tree, loading and saving, and the checks that span sections.
 
+mod approach;
 mod control;
 mod fault_injection;
 mod hardware;
@@ -25,6 +26,7 @@ use thiserror::Error;
 
 use crate::params::RobotParams;
 
+pub use approach::{ApproachConfig, MAX_SETTLE_TIMEOUT_S};
 pub use control::{
     AdaptMode, AffStSmcConfig, ControlConfig, FfStSmcGains, MAX_DELAY_COMPENSATION_PERIODS,
     StSmcGains, VelocityEstimatorConfig,
@@ -43,7 +45,7 @@ pub use motion::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;
 pub use recorder::RecorderConfig;
-pub use run::{ClockMode, ControllerKind, RunConfig, ScenarioKind};
+pub use run::{ClockMode, ControllerKind, MAX_PHASE_HOLD_S, RunConfig, ScenarioKind};
 pub use safety::{EStopCategory, SafeStopConfig, SafetyConfig};
 pub use trajectory::TrajectoryConfig;
 
@@ -99,9 +101,21 @@ pub struct StackConfig {
     /// Which plant the plant process drives (`[hardware]`: the simulation, or EtherCAT drives
     /// in `[hardware.ethercat]`).
     pub hardware: HardwareConfig,
+    /// The approach to the task's start pose and the settle test (the run's phases,
+    /// `run.phases`).
+    pub approach: ApproachConfig,
 }
 
 impl StackConfig {
+    /// The embedded defaults with the paper's protocol (`run.phases = false`): the robot at
+    /// rest at the task's start point, the task only. What `supervisor compare`, `supervisor
+    /// study` and the control-quality tests run.
+    pub fn paper_protocol() -> Self {
+        let mut cfg = Self::default();
+        cfg.run.phases = false;
+        cfg
+    }
+
     /// Parses TOML text on top of the embedded defaults (missing keys keep their defaults),
     /// then validates.
     pub fn from_toml_str(text: &str, origin: Option<&str>) -> Result<Self, ConfigError> {
@@ -127,9 +141,18 @@ impl StackConfig {
         toml::to_string(self).expect("a StackConfig always serialises to TOML")
     }
 
-    /// Number of control cycles of the run.
+    /// Number of control cycles of the task (`run.duration_s`): the whole run in the paper's
+    /// protocol (`run.phases = false`).
     pub fn cycles(&self) -> u64 {
         (self.run.duration_s * 1e9 / self.run.period_ns as f64).round() as u64
+    }
+
+    /// The most cycles the run can last: with `run.phases`, the hold, the longest approach,
+    /// the settle timeout, the task and the longest park
+    /// ([`crate::phases::PhasePlan::max_cycles`]); otherwise [`StackConfig::cycles`]. The
+    /// processes' loops run at most this long; a phased run ends when the controller is done.
+    pub fn max_cycles(&self) -> u64 {
+        crate::phases::PhasePlan::new(self).map_or(self.cycles(), |p| p.max_cycles())
     }
 
     /// Control period, s.
@@ -178,6 +201,8 @@ impl StackConfig {
         self.live.validate(self.run.period_ns)?;
         self.fault_injection.validate()?;
         self.hardware.validate()?;
+        self.approach.validate()?;
+        self.validate_poses()?;
         if self.hardware.plant == PlantKind::Ethercat {
             if self.run.clock != ClockMode::Realtime {
                 return bad(
@@ -223,6 +248,58 @@ impl StackConfig {
                     ));
                 }
             }
+        }
+        Ok(())
+    }
+}
+
+impl StackConfig {
+    /// The poses the run's phases move between, against the soft joint limits
+    /// (`safety.motion`): where the simulated robot starts (`plant.initial_q_rad`), the task's
+    /// start pose and `approach.park_pose`. Known before anything starts, so a start that
+    /// would be refused at the first sample is refused here (exit 2).
+    fn validate_poses(&self) -> Result<(), ConfigError> {
+        let m = &self.safety.motion;
+        let outside =
+            |q: &[f64; 3]| (0..3).find(|&j| q[j] < m.q_min_rad[j] || q[j] > m.q_max_rad[j]);
+        let limits = |j: usize| {
+            format!(
+                "the soft joint limits [{}, {}] rad (safety.motion.q_min_rad[{j}] / \
+                 q_max_rad[{j}])",
+                m.q_min_rad[j], m.q_max_rad[j]
+            )
+        };
+        let plan = crate::phases::PhasePlan::new(self)
+            .map_err(|e| ConfigError::Invalid(format!("the task's reference: {e}")))?;
+        if !self.run.phases {
+            return Ok(());
+        }
+        let start = plan.start_q_rad();
+        let start = [start[0], start[1], start[2]];
+        if let Some(j) = outside(&start) {
+            return Err(ConfigError::Invalid(format!(
+                "the task's start pose {start:?} rad has joint {j} outside {}",
+                limits(j)
+            )));
+        }
+        if let Some(p) = self.approach.park_pose {
+            if let Some(j) = outside(&p) {
+                return Err(ConfigError::Invalid(format!(
+                    "approach.park_pose {p:?} rad has joint {j} outside {}",
+                    limits(j)
+                )));
+            }
+            crate::kinematics::DeltaKinematics::new(&self.robot)
+                .forward(&p.into())
+                .map_err(|e| {
+                    ConfigError::Invalid(format!(
+                        "approach.park_pose {p:?} rad has no forward kinematics: {e}"
+                    ))
+                })?;
+        }
+        if let Some(q) = self.plant.initial_q_rad {
+            plan.check_start(&q.into())
+                .map_err(|e| ConfigError::Invalid(format!("plant.initial_q_rad {q:?}: {e}")))?;
         }
         Ok(())
     }

@@ -35,8 +35,13 @@ pub struct PlantConfig {
     pub substeps: u32,
     /// Actuator torque saturation, N m.
     pub actuator_limit_nm: f64,
-    /// Initial Cartesian offset of the plate from the trajectory's start point, m.
+    /// Initial Cartesian offset of the plate from the trajectory's start point, m (with
+    /// `initial_q_rad` unset).
     pub initial_offset_m: [f64; 3],
+    /// Where the simulated robot (and `plant_sim virtual-drive`'s robot, unless its
+    /// `--start-pose` says otherwise) starts, at rest: joint angles, rad. `None` (the
+    /// default): the trajectory's start point plus `initial_offset_m`.
+    pub initial_q_rad: Option<[f64; 3]>,
     /// No fresh gated torque for this many periods: the plant's watchdog turns torque off.
     /// Must exceed `safety.max_consecutive_misses`, so that the supervisor (which can stop
     /// gracefully) reacts first; the watchdog is the last line when the supervisor is gone.
@@ -77,6 +82,7 @@ impl Default for PlantConfig {
             substeps: 10,
             actuator_limit_nm: 23.0,
             initial_offset_m: [0.0, 0.0, 0.0],
+            initial_q_rad: None,
             watchdog_periods: 30,
             q_min_rad: -0.96,
             q_max_rad: 0.61,
@@ -117,6 +123,20 @@ impl PlantConfig {
         finite_pos("plant.actuator_limit_nm", self.actuator_limit_nm)?;
         if self.initial_offset_m.iter().any(|v| !v.is_finite()) {
             return bad("plant.initial_offset_m must be finite".into());
+        }
+        if let Some(q) = self.initial_q_rad {
+            if q.iter().any(|v| !v.is_finite()) {
+                return bad(format!(
+                    "plant.initial_q_rad must be three finite joint angles (rad), got {q:?}"
+                ));
+            }
+            if self.initial_offset_m != [0.0; 3] {
+                return bad(
+                    "plant.initial_q_rad and plant.initial_offset_m both set the start: give \
+                     one"
+                    .into(),
+                );
+            }
         }
         let watchdog_ns = duration_ns(
             "plant.watchdog_periods",

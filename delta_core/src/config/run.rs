@@ -4,6 +4,9 @@ use serde::{Deserialize, Serialize};
 
 use super::{ConfigError, finite_pos, validate_instance_name};
 
+/// Longest `run.hold_s` and `run.park_hold_s`, s.
+pub const MAX_PHASE_HOLD_S: f64 = 600.0;
+
 /// How time advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -22,8 +25,11 @@ pub enum ScenarioKind {
     Nominal,
     /// Pick-and-place at 10 G peak acceleration (paper, scenario 2).
     HighSpeed,
-    /// The nominal motion; a payload is added to the plate halfway through the run.
+    /// The nominal motion; a payload is added to the plate halfway through the task.
     PayloadStep,
+    /// No task motion: enable, approach the task's start pose and hold it until stopped (or
+    /// for `run.duration_s`). The first power-up of a commissioning; needs `run.phases`.
+    Hold,
 }
 
 /// The control law.
@@ -59,6 +65,7 @@ impl ScenarioKind {
             Self::Nominal => "nominal",
             Self::HighSpeed => "high-speed",
             Self::PayloadStep => "payload-step",
+            Self::Hold => "hold",
         }
     }
 }
@@ -83,12 +90,23 @@ pub struct RunConfig {
     pub scenario: ScenarioKind,
     /// Control law.
     pub controller: ControllerKind,
-    /// Length of the run in robot time, s.
+    /// Length of the task in robot time, s (with `phases`, the hold, approach, settle and
+    /// park phases come on top).
     pub duration_s: f64,
     /// Control period, ns (1 kHz by default).
     pub period_ns: u64,
     /// Prefix of every iceoryx2 service name, so stacks and tests do not collide.
     pub instance: String,
+    /// The run's phases (`crate::phases`): enable and hold the measured pose, approach the
+    /// task's start pose, settle, the task, park, then the category-1 stop. `false` is the
+    /// paper's protocol: the robot at rest at the start point, the task only (what
+    /// `supervisor compare` and `supervisor study` run).
+    pub phases: bool,
+    /// How long the measured pose is held once the drives are enabled, s (with `phases`).
+    pub hold_s: f64,
+    /// How long the end pose is held after the task (or after a stop request) before the
+    /// category-1 stop, s (with `phases`).
+    pub park_hold_s: f64,
 }
 
 impl Default for RunConfig {
@@ -100,6 +118,9 @@ impl Default for RunConfig {
             duration_s: 10.0,
             period_ns: 1_000_000,
             instance: "delta".into(),
+            phases: true,
+            hold_s: 0.5,
+            park_hold_s: 0.5,
         }
     }
 }
@@ -121,6 +142,23 @@ impl RunConfig {
             )));
         }
         validate_instance_name(&self.instance).map_err(ConfigError::Invalid)?;
+        for (key, v) in [
+            ("run.hold_s", self.hold_s),
+            ("run.park_hold_s", self.park_hold_s),
+        ] {
+            if !(v.is_finite() && (0.0..=MAX_PHASE_HOLD_S).contains(&v)) {
+                return Err(ConfigError::Invalid(format!(
+                    "{key} must be a finite number from 0 to {MAX_PHASE_HOLD_S} s, got {v}"
+                )));
+            }
+        }
+        if self.scenario == ScenarioKind::Hold && !self.phases {
+            return Err(ConfigError::Invalid(
+                "run.scenario = \"hold\" needs run.phases = true (it is the phases without a \
+                 task motion)"
+                    .into(),
+            ));
+        }
         Ok(())
     }
 }

@@ -78,6 +78,11 @@ impl AffStSmc {
             w: self.fb.w_nm,
             theta_hat: self.theta_hat,
         };
+        if !inp.adapt {
+            // Outside the task (the run's phases): the estimate keeps its value.
+            self.fb.advance(&inp.s_radps, inp.dt_s);
+            return Ok(out);
+        }
         let rate = self.xi.component_mul(&(y.transpose() * inp.s_radps))
             - self.cfg.leakage_per_s * (self.theta_hat - self.theta_nominal);
         // Leakage acts only on the adapting parameters.

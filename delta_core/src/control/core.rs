@@ -7,6 +7,7 @@ use super::{ControlError, ControlLaw, LawInput, VelocityEstimator, all_finite};
 use crate::config::{ControllerKind, StackConfig};
 use crate::dynamics::DeltaModel;
 use crate::kinematics::DeltaKinematics;
+use crate::phases::{PhasePlan, RunPhase, Sequencer};
 use crate::trajectory::Trajectory;
 
 /// Everything one control cycle produced (published as the controller's state).
@@ -39,6 +40,10 @@ pub struct ControllerStep {
     /// The parameters `[I_arm, m_tp, m_req]` the law used (the estimate for AFF-ST-SMC, the
     /// nominal values otherwise).
     pub theta_hat: Vector3<f64>,
+    /// The run's phase of this cycle (the paper's protocol: always the task).
+    pub phase: RunPhase,
+    /// The first cycle of that phase.
+    pub phase_start: u64,
 }
 
 /// Reference, shared velocity estimate, and the selected law.
@@ -46,7 +51,7 @@ pub struct ControllerStep {
 pub struct ControllerCore {
     kin: DeltaKinematics,
     model: DeltaModel,
-    trajectory: Trajectory,
+    sequencer: Sequencer,
     estimator: VelocityEstimator,
     law: ControlLaw,
     lambda_per_s: f64,
@@ -92,12 +97,12 @@ impl ControllerCore {
         }
         let kin = DeltaKinematics::new(&cfg.robot);
         let model = DeltaModel::new(&cfg.robot);
-        let trajectory = Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)?;
+        let plan = PhasePlan::new(cfg)?;
         let law = ControlLaw::new(kind, &cfg.control, &model.theta);
         Ok(Self {
             kin,
             model,
-            trajectory,
+            sequencer: Sequencer::new(plan),
             estimator: VelocityEstimator::new(&cfg.control.velocity),
             law,
             lambda_per_s,
@@ -109,9 +114,14 @@ impl ControllerCore {
         })
     }
 
-    /// The reference trajectory.
+    /// The reference trajectory (the task's).
     pub fn trajectory(&self) -> &Trajectory {
-        &self.trajectory
+        self.sequencer.plan().trajectory()
+    }
+
+    /// The run's phases as the controller runs them.
+    pub fn sequencer(&self) -> &Sequencer {
+        &self.sequencer
     }
 
     /// The controller's nominal model.
@@ -132,10 +142,24 @@ impl ControllerCore {
     /// period, keeps the discrete law's step whatever the gap; docs/CONTROL_STUDY.md, "After a
     /// controller stall"). Without a gap both are exactly one period. On error the
     /// controller's state is unchanged except for the estimator, and the caller should stop.
+    ///
+    /// The reference is the run's phase's ([`crate::phases`]): with `run.phases = false`, the
+    /// task's at `t = k * period`, as in the paper's protocol.
     pub fn step(
         &mut self,
         k: u64,
         q_meas_rad: &Vector3<f64>,
+    ) -> Result<ControllerStep, ControlError> {
+        self.step_with(k, q_meas_rad, false)
+    }
+
+    /// [`ControllerCore::step`], with the supervisor's park request (`park_requested`: a stop
+    /// was requested; the run parks from this cycle on, once).
+    pub fn step_with(
+        &mut self,
+        k: u64,
+        q_meas_rad: &Vector3<f64>,
+        park_requested: bool,
     ) -> Result<ControllerStep, ControlError> {
         if !all_finite(q_meas_rad) {
             return Err(ControlError::NonFiniteMeasurement);
@@ -148,8 +172,11 @@ impl ControllerCore {
         let dt_s = gap_periods as f64 * self.period_s;
         let integration_dt_s =
             gap_periods.min(self.max_integration_step_periods) as f64 * self.period_s;
-        let t_s = k as f64 * self.period_s;
-        let reference = self.trajectory.joint(t_s)?;
+        if park_requested {
+            self.sequencer.request_park();
+        }
+        let phase = self.sequencer.begin_cycle(k, q_meas_rad)?;
+        let reference = phase.reference;
         let x_meas_m = self.kin.forward(q_meas_rad)?;
         let e_rad = reference.q_rad - q_meas_rad;
         let qdot_est_radps =
@@ -166,7 +193,7 @@ impl ControllerCore {
                 self.model
                     .forward_dynamics(q_meas_rad, &qdot_est_radps, &self.last_tau_nm)?;
             let q_p = q_meas_rad + h * qdot_est_radps + 0.5 * h * h * qdd;
-            let ref_p = self.trajectory.joint(t_s + h)?;
+            let ref_p = self.sequencer.reference_ahead(k, h, &reference)?;
             let e_p = ref_p.q_rad - q_p;
             let e_dot_p = ref_p.qd_radps - (qdot_est_radps + h * qdd);
             (q_p, ref_p, e_p, e_dot_p, e_dot_p + self.lambda_per_s * e_p)
@@ -181,10 +208,12 @@ impl ControllerCore {
             s_radps: s_law,
             lambda_per_s: self.lambda_per_s,
             dt_s: integration_dt_s,
+            adapt: phase.adapt,
         };
         let out = self.law.step(&self.model, &input)?;
         self.last_tau_nm = out.tau_nm;
         self.last_k = Some(k);
+        self.sequencer.observe(k, q_meas_rad);
         Ok(ControllerStep {
             k,
             tau_cmd_nm: out.tau_nm,
@@ -199,6 +228,8 @@ impl ControllerCore {
             s: s_radps,
             w: out.w,
             theta_hat: out.theta_hat,
+            phase: phase.phase,
+            phase_start: phase.phase_start,
         })
     }
 }

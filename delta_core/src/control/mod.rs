@@ -33,10 +33,11 @@ use thiserror::Error;
 use crate::config::{ControlConfig, ControllerKind};
 use crate::dynamics::DeltaModel;
 use crate::kinematics::KinematicsError;
+use crate::phases::PhaseError;
 use crate::trajectory::{JointRef, TrajectoryError};
 
 /// Why a control step (or the construction of a controller) failed. No step ever returns NaN.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
 pub enum ControlError {
     /// The measured angles contain NaN or an infinity.
     #[error("non-finite joint measurement")]
@@ -62,6 +63,9 @@ pub enum ControlError {
     /// A configuration value the controller needs is invalid.
     #[error("invalid control configuration: {0}")]
     InvalidConfig(&'static str),
+    /// The run's phases: the start is refused, or a phase's reference failed.
+    #[error("run phases: {0}")]
+    Phase(#[from] PhaseError),
 }
 
 /// What a law needs at one cycle: the measurement, the reference and the shared error terms.
@@ -82,6 +86,9 @@ pub struct LawInput {
     /// Integration step of the law's integral states, s: the period, or after a gap of `n`
     /// periods `min(n, control.max_integration_step_periods)` periods ([`ControllerCore::step`]).
     pub dt_s: f64,
+    /// The adaptive law updates its estimate in this cycle (the run's task phase; always in
+    /// the paper's protocol). The other laws ignore it.
+    pub adapt: bool,
 }
 
 /// What a law returns at one cycle.

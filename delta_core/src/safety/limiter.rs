@@ -61,11 +61,20 @@ pub enum FaultReason {
     /// The hardware reports a fault of its own (`SENSOR_FLAG_HARDWARE_FAULT`: a drive's fault
     /// bit, a drive out of Operation enabled, a wrong working counter, a lost frame).
     HardwareFault,
+    /// The run's phases: the robot stands where the run may not start (outside the soft joint
+    /// limits, or an approach without kinematics); refused before any torque (category 0).
+    StartRefused,
+    /// The run's phases: the robot did not settle at the task's start pose within
+    /// `approach.settle_timeout_s` of the approach's end.
+    NotSettled,
+    /// The run's phases: the controller announced a transition the gate's own plan does not
+    /// allow (or did not announce one the plan fixes).
+    PhaseSequence,
 }
 
 impl FaultReason {
     /// Every reason, in code order.
-    pub const ALL: [FaultReason; 18] = [
+    pub const ALL: [FaultReason; 21] = [
         Self::NonFiniteTorque,
         Self::TorqueLimitExceeded,
         Self::DeadlineMisses,
@@ -84,6 +93,9 @@ impl FaultReason {
         Self::TorqueRateLimit,
         Self::AppliedMismatch,
         Self::HardwareFault,
+        Self::StartRefused,
+        Self::NotSettled,
+        Self::PhaseSequence,
     ];
 
     /// The stable code used in IPC payloads and logs (0 means "no fault").
@@ -107,6 +119,9 @@ impl FaultReason {
             Self::TorqueRateLimit => 16,
             Self::AppliedMismatch => 17,
             Self::HardwareFault => 18,
+            Self::StartRefused => 19,
+            Self::NotSettled => 20,
+            Self::PhaseSequence => 21,
         }
     }
 
@@ -136,6 +151,9 @@ impl FaultReason {
             Self::TorqueRateLimit => "torque-rate-limit",
             Self::AppliedMismatch => "applied-mismatch",
             Self::HardwareFault => "hardware-fault",
+            Self::StartRefused => "start-refused",
+            Self::NotSettled => "not-settled",
+            Self::PhaseSequence => "phase-sequence",
         }
     }
 }

@@ -31,7 +31,9 @@ use super::limiter::{FaultReason, Gate, GateVerdict, safe_stop_torque};
 use super::timing::{LOCKSTEP_PLANT_TIMEOUT_NS, RUN_END_GRACE_NS};
 use crate::config::{EStopCategory, MotionLimitsConfig, SafeStopConfig, StackConfig};
 use crate::dynamics::DeltaModel;
-use crate::trajectory::Trajectory;
+use crate::phases::{
+    PhaseError, PhasePlan, RunPhase, TRANSITION_TOLERANCE_CYCLES, Timeline, TransitionError,
+};
 
 /// How many of the gate's last messages the applied-torque check remembers (the plant
 /// acknowledges one of the last few; an older one counts as a mismatch).
@@ -52,9 +54,10 @@ pub enum StopCategory {
 /// (A stop request is not a fault: it runs the safe stop, see [`Input::StopRequest`].)
 pub fn stop_category(reason: FaultReason, estop: StopCategory) -> StopCategory {
     match reason {
-        FaultReason::PlantDead | FaultReason::AppliedMismatch | FaultReason::HardwareFault => {
-            StopCategory::Immediate
-        }
+        FaultReason::PlantDead
+        | FaultReason::AppliedMismatch
+        | FaultReason::HardwareFault
+        | FaultReason::StartRefused => StopCategory::Immediate,
         FaultReason::EmergencyStop => estop,
         _ => StopCategory::Controlled,
     }
@@ -151,7 +154,7 @@ impl MonitorConfig {
     /// The realtime monitor of `cfg` for a run whose cycle 0 starts at `t0_ns` (monotonic).
     pub fn realtime(cfg: &StackConfig, t0_ns: u64) -> Self {
         let s = &cfg.safety;
-        let cycles = cfg.cycles();
+        let cycles = cfg.max_cycles();
         let deadline_ns = s.deadline_ns();
         Self {
             period_ns: cfg.run.period_ns.max(1),
@@ -189,7 +192,7 @@ impl MonitorConfig {
         let period_ns = cfg.run.period_ns.max(1);
         Self {
             period_ns,
-            cycles: cfg.cycles(),
+            cycles: cfg.max_cycles(),
             t0_ns: 0,
             limiter: Gate::new(s),
             deadline: None,
@@ -302,7 +305,25 @@ pub enum Input {
     /// The gate is ready to answer (realtime: once per wake-up, after everything else;
     /// lockstep: once it holds sample k): in a safe stop the latest sample is answered.
     Answer,
+    /// The controller announced a new run phase (a command's `phase` and `phase_start_seq`
+    /// changed; fed before that command).
+    Phase(PhaseIn),
 }
+
+/// A run-phase transition the controller announced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PhaseIn {
+    /// The command that announced it.
+    pub seq: u64,
+    /// The new phase.
+    pub phase: RunPhase,
+    /// Its first cycle.
+    pub start: u64,
+}
+
+/// A stop request during the run's phases: the controller parks; it must announce the park
+/// within this many cycles, or the gate makes the category-1 stop itself.
+pub const PARK_ACCEPT_CYCLES: u64 = 50;
 
 /// What the gate sends now.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -430,6 +451,19 @@ pub enum Evidence {
         /// Applied minus sent, N m (0 for an unknown message).
         diff_nm: f64,
     },
+    /// The run may not start from the measured pose.
+    Start(PhaseError),
+    /// Not settled at the task's start pose in time.
+    NotSettled {
+        /// 0-based joint farthest from the start pose.
+        joint: u8,
+        /// Its distance from the start pose, rad.
+        error_rad: f64,
+        /// The bound, rad (`approach.settle_tol_rad`).
+        tol_rad: f64,
+    },
+    /// A transition the gate's plan does not allow.
+    Transition(TransitionError),
 }
 
 /// The latched fault.
@@ -455,7 +489,9 @@ impl Fault {
             | Evidence::JointPosition { joint, .. }
             | Evidence::JointVelocity { joint, .. }
             | Evidence::Following { joint, .. }
-            | Evidence::TorqueRate { joint, .. } => Some(joint),
+            | Evidence::TorqueRate { joint, .. }
+            | Evidence::NotSettled { joint, .. } => Some(joint),
+            Evidence::Start(PhaseError::OutsideSoftLimits { joint, .. }) => Some(joint),
             Evidence::Applied { joint, .. } if joint < 3 => Some(joint),
             _ => None,
         }
@@ -473,6 +509,8 @@ impl Fault {
             Evidence::Following { error_rad, .. } => error_rad,
             Evidence::TorqueRate { rate_nm_per_s, .. } => rate_nm_per_s,
             Evidence::Applied { diff_nm, .. } => diff_nm,
+            Evidence::Start(PhaseError::OutsideSoftLimits { q_rad, .. }) => q_rad,
+            Evidence::NotSettled { error_rad, .. } => error_rad,
             _ => 0.0,
         }
     }
@@ -540,6 +578,17 @@ impl core::fmt::Display for Fault {
                 f,
                 "the plant applied {diff_nm:+.3} N m off what the gate sent on joint {joint}"
             ),
+            Evidence::Start(e) => write!(f, "{e}"),
+            Evidence::NotSettled {
+                joint,
+                error_rad,
+                tol_rad,
+            } => write!(
+                f,
+                "not settled at the task's start pose within approach.settle_timeout_s: joint \
+                 {joint} is {error_rad:.4} rad from it (approach.settle_tol_rad {tol_rad})"
+            ),
+            Evidence::Transition(t) => write!(f, "{t}"),
         }
     }
 }
@@ -602,6 +651,14 @@ pub struct Notes {
     /// The torque-off wait ended: `true` the plant acknowledged it, `false` it did not within
     /// `ack_timeout_ns` (or the run ended).
     pub off_acknowledged: Option<bool>,
+    /// A run-phase transition was accepted.
+    pub phase: Option<PhaseIn>,
+    /// A stop request during the phases: the controller is asked to park (from this cycle).
+    pub park_requested: Option<u64>,
+    /// The controller did not park within [`PARK_ACCEPT_CYCLES`]: the gate's own stop.
+    pub park_refused: bool,
+    /// The controller is done (parked): the category-1 stop that ends the run began.
+    pub run_complete: bool,
 }
 
 /// The monitor's answer to one input.
@@ -632,6 +689,43 @@ pub struct Counts {
     pub consecutive: u64,
 }
 
+/// The gate's view of the run's phases: its own plan and timeline, what the controller
+/// announced.
+#[derive(Debug, Clone)]
+struct PhaseGate {
+    plan: PhasePlan,
+    /// Planned at the gate's first sample.
+    timeline: Option<Timeline>,
+    /// The phase last announced and accepted.
+    phase: Option<RunPhase>,
+    /// A stop request asked the controller to park at this cycle.
+    park_asked_at: Option<u64>,
+    /// The controller announced [`RunPhase::Done`] from this cycle.
+    done_at: Option<u64>,
+    /// The accepted first cycle of each phase, by [`RunPhase::index`].
+    starts: [Option<u64>; 6],
+}
+
+impl PhaseGate {
+    /// The transition the plan fixes next, and its cycle (`None`: none due by the clock).
+    fn next_due(&self) -> Option<(RunPhase, u64)> {
+        let t = self.timeline.as_ref()?;
+        if !t.has_phases() {
+            return None;
+        }
+        match self.phase? {
+            RunPhase::Hold if t.approach().duration_s > 0.0 => {
+                Some((RunPhase::Approach, t.k_approach()))
+            }
+            RunPhase::Hold | RunPhase::Approach => Some((RunPhase::Settle, t.k_settle())),
+            RunPhase::Settle => None,
+            RunPhase::Task => t.k_task_end().map(|e| (RunPhase::Park, e)),
+            RunPhase::Park => t.park().map(|p| (RunPhase::Done, p.k_done)),
+            RunPhase::Done => None,
+        }
+    }
+}
+
 /// The safety monitor. See the module documentation.
 #[derive(Debug, Clone)]
 pub struct Monitor {
@@ -651,7 +745,7 @@ pub struct Monitor {
     clamp_run: bool,
     stop_requested: bool,
     done: bool,
-    reference: Option<Trajectory>,
+    phases: Option<PhaseGate>,
     /// Messages the gate has sent (its next `gate_seq`).
     sent: u64,
     /// The torque of each of the last [`SENT_RING`] messages, by `gate_seq % SENT_RING`.
@@ -688,7 +782,7 @@ impl Monitor {
             clamp_run: false,
             stop_requested: false,
             done: false,
-            reference: None,
+            phases: None,
             sent: 0,
             sent_tau: [[0.0; 3]; SENT_RING],
             sent_off: [false; SENT_RING],
@@ -702,11 +796,58 @@ impl Monitor {
         }
     }
 
-    /// With the joint reference `qd(t)` the following error is measured against (the gate's
-    /// own, not the controller's: `t = seq * period`).
-    pub fn with_reference(mut self, reference: Trajectory) -> Self {
-        self.reference = Some(reference);
+    /// With the run's phases and the reference the following error is measured against (the
+    /// gate's own, not the controller's: its own [`Timeline`], from its own first sample; the
+    /// paper's protocol: the task's path at `t = seq * period`).
+    pub fn with_phases(mut self, plan: PhasePlan) -> Self {
+        self.phases = Some(PhaseGate {
+            plan,
+            timeline: None,
+            phase: None,
+            park_asked_at: None,
+            done_at: None,
+            starts: [None; 6],
+        });
         self
+    }
+
+    /// The run's phase as the controller announced it and the gate accepted it.
+    pub fn run_phase(&self) -> Option<RunPhase> {
+        self.phases.as_ref().and_then(|p| p.phase)
+    }
+
+    /// The first cycle of each run phase (indexed by [`RunPhase::index`]) the gate accepted.
+    pub fn phase_starts(&self) -> [Option<u64>; 6] {
+        self.phases.as_ref().map_or([None; 6], |p| p.starts)
+    }
+
+    /// The gate's timeline (planned at its first sample).
+    pub fn timeline(&self) -> Option<&Timeline> {
+        self.phases.as_ref().and_then(|p| p.timeline.as_ref())
+    }
+
+    /// The controller has been asked to park (a stop request during the phases).
+    pub fn park_requested(&self) -> bool {
+        self.phases
+            .as_ref()
+            .is_some_and(|p| p.park_asked_at.is_some())
+    }
+
+    /// The controller announced it is done: the stop that follows ends a complete run (the
+    /// plant may end once it has acknowledged the torque off).
+    pub fn run_complete(&self) -> bool {
+        self.phases.as_ref().is_some_and(|p| p.done_at.is_some())
+    }
+
+    /// The cycles the run had: with the run's phases, the first cycle of [`RunPhase::Done`]
+    /// when the controller finished them, else the first cycle not commanded (a phased run
+    /// has no fixed length); the paper's protocol: the configured cycles.
+    pub fn run_cycles(&self) -> u64 {
+        match &self.phases {
+            // The controller's last command is the one that announced Done.
+            Some(p) if p.plan.enabled() => p.done_at.map_or(self.next_cycle, |k| k + 1),
+            _ => self.cfg.cycles,
+        }
     }
 
     /// The plant acknowledged the torque off.
@@ -803,7 +944,12 @@ impl Monitor {
             }
             Input::StopNow => {
                 self.on_stop_request(now_ns, &mut notes);
-                if self.phase == Phase::SafeStop {
+                if self.phase == Phase::Running && self.park_requested() {
+                    // A second request while the controller parks: torque off now.
+                    let c = self.next_cycle;
+                    self.begin_stop(now_ns, StopCategory::Immediate, None, c, &mut notes);
+                    notes.stop_escalated = true;
+                } else if self.phase == Phase::SafeStop {
                     self.phase = Phase::TorqueOff;
                     notes.stop_escalated = true;
                     notes.torque_off = Some(TorqueOffNote {
@@ -835,6 +981,10 @@ impl Monitor {
                 Action::Hold
             }
             Input::Answer => self.on_answer(now_ns, &mut notes),
+            Input::Phase(p) => {
+                self.on_phase(now_ns, p, &mut notes);
+                Action::Hold
+            }
         };
         self.on_sent(now_ns, &action);
         Step {
@@ -875,6 +1025,9 @@ impl Monitor {
         }
         self.next_cycle = c.seq + 1;
         if self.phase != Phase::Running {
+            return Action::Hold;
+        }
+        if self.phase_overdue(now_ns, c.seq, notes) {
             return Action::Hold;
         }
         if let Some(d) = self.cfg.deadline
@@ -967,9 +1120,119 @@ impl Monitor {
         self.stop_requested = true;
         let c = self.next_cycle;
         notes.stop_requested = Some(c);
-        if self.phase == Phase::Running {
-            self.begin_stop(now_ns, StopCategory::Controlled, None, c, notes);
+        if self.phase != Phase::Running {
+            return;
         }
+        if let Some(pg) = &mut self.phases
+            && pg.plan.enabled()
+            && pg.timeline.is_some()
+        {
+            match pg.phase {
+                // Parking (the task ended) or done: the stop that follows is the one asked.
+                Some(RunPhase::Park | RunPhase::Done) => return,
+                _ => {
+                    pg.park_asked_at = Some(c);
+                    notes.park_requested = Some(c);
+                    return;
+                }
+            }
+        }
+        self.begin_stop(now_ns, StopCategory::Controlled, None, c, notes);
+    }
+
+    /// A transition the controller announced: checked against the gate's own timeline and
+    /// adopted, or latched as [`FaultReason::PhaseSequence`]. [`RunPhase::Done`] starts the
+    /// category-1 stop that ends the run.
+    fn on_phase(&mut self, now_ns: u64, p: PhaseIn, notes: &mut Notes) {
+        if self.phase != Phase::Running {
+            return;
+        }
+        let stop_requested = self.stop_requested;
+        let q_last = self.last.map(|s| Vector3::from(s.q_rad));
+        let Some(pg) = &mut self.phases else { return };
+        let result = match (&mut pg.timeline, pg.phase) {
+            // Not planned (no sample yet) or the paper's protocol: only the task from 0.
+            (Some(t), _) if !t.has_phases() => {
+                if p.phase == RunPhase::Task && p.start == 0 {
+                    Ok(())
+                } else {
+                    Err(TransitionError {
+                        from: RunPhase::Task,
+                        to: p.phase,
+                        start: p.start,
+                        expected: None,
+                    })
+                }
+            }
+            (_, None) if p.phase == RunPhase::Hold && p.start == 0 => Ok(()),
+            (Some(t), Some(_)) => {
+                let tol = pg.plan.settle_tol_rad();
+                let start = pg.plan.start_q_rad();
+                // The gate's own settle test on its latest sample: within twice the tolerance
+                // (the robot moves a little between the controller's sample and this one).
+                let settled = q_last.is_some_and(|q| (q - start).amax() <= 2.0 * tol);
+                t.check_transition(&pg.plan, p.phase, p.start, stop_requested, settled)
+            }
+            (timeline, phase) => Err(TransitionError {
+                from: phase.unwrap_or(RunPhase::Hold),
+                to: p.phase,
+                start: p.start,
+                expected: timeline.is_some().then_some(0),
+            }),
+        };
+        match result {
+            Ok(()) => {
+                pg.phase = Some(p.phase);
+                pg.starts[p.phase.index()] = Some(p.start);
+                notes.phase = Some(p);
+                if p.phase == RunPhase::Done {
+                    pg.done_at = Some(p.start);
+                    notes.run_complete = true;
+                    self.begin_stop(now_ns, StopCategory::Controlled, None, p.seq, notes);
+                }
+            }
+            Err(e) => self.latch(
+                now_ns,
+                p.seq,
+                FaultReason::PhaseSequence,
+                Evidence::Transition(e),
+                notes,
+            ),
+        }
+    }
+
+    /// Command `seq` while a transition the plan fixes is overdue (latched as
+    /// [`FaultReason::PhaseSequence`]), or while the controller has not parked since it was
+    /// asked (the gate's own category-1 stop). True if the command is refused.
+    fn phase_overdue(&mut self, now_ns: u64, seq: u64, notes: &mut Notes) -> bool {
+        let Some(pg) = &self.phases else { return false };
+        if let Some((to, due)) = pg.next_due()
+            && seq > due + TRANSITION_TOLERANCE_CYCLES
+        {
+            let e = TransitionError {
+                from: pg.phase.unwrap_or(RunPhase::Hold),
+                to,
+                start: seq,
+                expected: Some(due),
+            };
+            self.latch(
+                now_ns,
+                seq,
+                FaultReason::PhaseSequence,
+                Evidence::Transition(e),
+                notes,
+            );
+            return true;
+        }
+        if let Some(asked) = pg.park_asked_at
+            && !matches!(pg.phase, Some(RunPhase::Park | RunPhase::Done))
+            && seq > asked + PARK_ACCEPT_CYCLES
+        {
+            notes.park_refused = true;
+            self.begin_stop(now_ns, StopCategory::Controlled, None, seq, notes);
+            return true;
+        }
+        false
     }
 
     /// Bookkeeping of what the gate sends for `action` (one message per torque action, in
@@ -1096,11 +1359,61 @@ impl Monitor {
                 }
             }
         }
+        if self.phase == Phase::Running && self.check_phases(now_ns, &s, notes) {
+            return;
+        }
         if self.phase == Phase::Running
             && let Some(m) = self.cfg.motion
         {
             self.check_motion(now_ns, &s, &m, notes);
         }
+    }
+
+    /// The run's phases on sample `s` (running only): the first sample plans the gate's
+    /// timeline, or refuses the start ([`FaultReason::StartRefused`], before any torque); a
+    /// robot not settled `approach.settle_timeout_s` after the approach's end latches
+    /// [`FaultReason::NotSettled`]. True if it latched.
+    fn check_phases(&mut self, now_ns: u64, s: &SensorIn, notes: &mut Notes) -> bool {
+        let Some(pg) = &mut self.phases else {
+            return false;
+        };
+        let q = Vector3::from(s.q_rad);
+        let t = match pg.timeline {
+            Some(t) => t,
+            None => match pg.plan.begin(&q) {
+                Ok(t) => *pg.timeline.insert(t),
+                Err(e) => {
+                    self.latch(
+                        now_ns,
+                        s.seq,
+                        FaultReason::StartRefused,
+                        Evidence::Start(e),
+                        notes,
+                    );
+                    return true;
+                }
+            },
+        };
+        let settling = matches!(
+            pg.phase,
+            None | Some(RunPhase::Hold | RunPhase::Approach | RunPhase::Settle)
+        );
+        if t.has_phases()
+            && settling
+            && pg.park_asked_at.is_none()
+            && s.seq >= t.k_settle() + pg.plan.settle_timeout_cycles()
+        {
+            let e = q - pg.plan.start_q_rad();
+            let joint = e.iamax();
+            let evidence = Evidence::NotSettled {
+                joint: joint as u8,
+                error_rad: e[joint].abs(),
+                tol_rad: pg.plan.settle_tol_rad(),
+            };
+            self.latch(now_ns, s.seq, FaultReason::NotSettled, evidence, notes);
+            return true;
+        }
+        false
     }
 
     /// The motion limits on sample `s` (running only).
@@ -1142,10 +1455,12 @@ impl Monitor {
                 return;
             }
         }
-        let Some(r) = &self.reference else { return };
-        let t_s = s.seq as f64 * self.cfg.period_ns as f64 * 1e-9;
+        let Some(pg) = &self.phases else { return };
+        let Some(t) = &pg.timeline else { return };
         // A reference the gate cannot compute is not evidence against the robot.
-        let Ok(qd) = r.joint(t_s) else { return };
+        let Ok(qd) = t.reference(&pg.plan, s.seq) else {
+            return;
+        };
         match worst(|j| (qd.q_rad[j] - q[j]).abs()).filter(|&(_, e)| e > m.following_error_rad) {
             None => self.follow_run = 0,
             Some((joint, _)) => {
@@ -1281,6 +1596,9 @@ impl Monitor {
     }
 
     fn on_death(&mut self, now_ns: u64, d: DeathIn, notes: &mut Notes) {
+        if d.finished && self.run_complete() {
+            return; // the controller after its last phase, the plant after the torque off
+        }
         if d.reason == FaultReason::RecorderDead && !self.cfg.recorder_required {
             notes.recorder_lost = true;
             return;

@@ -1,11 +1,18 @@
 //! `plant_sim virtual-drive --interface IF [--axes 3] [--config FILE] [--drive-fault-after-ms N]
 //! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]
-//! [--stall-at-frame N | --stall-after-ms A] [--stall-ms M] [--start-in-fault]`: test equipment.
+//! [--stall-at-frame N | --stall-after-ms A] [--stall-ms M] [--start-in-fault]
+//! [--start-pose parked|start|Q1,Q2,Q3]`: test equipment.
 //! Three virtual CiA 402 drives on EtherCAT (the emulator of [`super`])
 //! answering the frames on `IF` (one end of a veth pair), moving the simulated Delta robot of
 //! the configuration. Runs until SIGTERM or SIGINT, then prints what each drive saw. Used by
 //! `tests/tests/ethercat_stack.rs` and `ethercat_faults.rs` to run `supervisor run --plant
 //! ethercat` over real frames without hardware.
+//!
+//! Where the robot starts, at rest, its brakes on (`--start-pose`): `parked` (the default,
+//! `delta_core::params::PARKED_Q_RAD`, a pose a real robot rests in), `start` (the task's start
+//! pose, as the paper's protocol assumes), or three joint angles in rad. Without the flag,
+//! `plant.initial_q_rad` of the configuration, if set, else `parked`. A pose outside the joint
+//! stops, or without kinematics, exits 2.
 //!
 //! The faults and foreign drives:
 //! - `--drive-fault-after-ms N`: drive 1 goes to Fault N ms after the three drives first
@@ -31,10 +38,50 @@ use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::time::Duration;
 
 use delta_core::config::StackConfig;
+use delta_core::params::PARKED_Q_RAD;
 
 use crate::virtual_drive::{self, StallAt};
 
 static STOP: AtomicBool = AtomicBool::new(false);
+
+/// `--start-pose`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum StartPose {
+    /// `delta_core::params::PARKED_Q_RAD`.
+    Parked,
+    /// The task's start pose.
+    Start,
+    /// Joint angles, rad.
+    Joints([f64; 3]),
+}
+
+impl StartPose {
+    fn parse(v: &str) -> Result<Self, (u8, String)> {
+        match v {
+            "parked" => return Ok(Self::Parked),
+            "start" => return Ok(Self::Start),
+            _ => {}
+        }
+        let bad = || {
+            (
+                2,
+                format!(
+                    "--start-pose {v:?}: parked, start, or three finite joint angles in rad \
+                     (Q1,Q2,Q3)"
+                ),
+            )
+        };
+        let q: Vec<f64> = v
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?;
+        match q.as_slice() {
+            [a, b, c] if q.iter().all(|x| x.is_finite()) => Ok(Self::Joints([*a, *b, *c])),
+            _ => Err(bad()),
+        }
+    }
+}
 
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::Relaxed);
@@ -65,6 +112,7 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     let mut start_in_fault = false;
     let mut stall_at: Option<StallAt> = None;
     let mut stall_ms: Option<u64> = None;
+    let mut start_pose: Option<StartPose> = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = || {
@@ -104,6 +152,7 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
                 }
             }
             "--refuse-op" => refuse_op = true,
+            "--start-pose" => start_pose = Some(StartPose::parse(&value()?)?),
             "--start-in-fault" => start_in_fault = true,
             "--stall-at-frame" | "--stall-after-ms" | "--stall-ms" => {
                 let v = value()?;
@@ -139,12 +188,27 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
             ));
         }
     };
-    let cfg = match config {
+    let mut cfg = match config {
         Some(p) => {
             StackConfig::from_file(std::path::Path::new(&p)).map_err(|e| (2, e.to_string()))?
         }
         None => StackConfig::default(),
     };
+    cfg.plant.initial_q_rad = match (start_pose, cfg.plant.initial_q_rad) {
+        (Some(StartPose::Parked), _) | (None, None) => Some(PARKED_Q_RAD),
+        (Some(StartPose::Start), _) => None,
+        (Some(StartPose::Joints(q)), _) => Some(q),
+        (None, q) => q,
+    };
+    if cfg.plant.initial_q_rad.is_some() {
+        cfg.plant.initial_offset_m = [0.0; 3];
+    }
+    delta_core::plant::Plant::new(&cfg).map_err(|e| {
+        (
+            2,
+            format!("--start-pose: the robot cannot start there: {e}"),
+        )
+    })?;
     let fd = virtual_drive::raw_socket(&interface)
         .map_err(|e| (1, format!("raw socket on {interface}: {e}")))?;
     // Hardware answers within microseconds whatever the host runs: the stand-in gets

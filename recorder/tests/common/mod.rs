@@ -216,6 +216,7 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
                 clamped: Some(k) == s.fault_at,
                 limit_nm: 23.0,
                 neg_limit_nm: -23.0,
+                ..Default::default()
             })
             .unwrap();
             w.write_record(&ControllerStateRecord {
@@ -228,6 +229,8 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
                 m_tp_hat_kg: 0.19 * (1.0 - (-(k as f64) * 1e-3).exp()),
                 wake_latency_ns: 10_000 + (k % 7) * 1000 + dl[1],
                 compute_ns: 3_000,
+                // The paper's protocol: every cycle is the task's.
+                phase: delta_core::phases::RunPhase::Task.code(),
                 ..Default::default()
             })
             .unwrap();

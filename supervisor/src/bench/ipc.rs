@@ -848,7 +848,8 @@ fn pong_run(
                     t_publish_ns: now,
                     tau_nm: s.q_rad,
                     flags: 0,
-                    reserved: 0,
+                    phase: 0,
+                    phase_start_seq: 0,
                 };
                 publish(&p.publisher, mode.event().then_some(&p.notifier), cmd)?;
             }

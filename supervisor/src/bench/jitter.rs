@@ -208,6 +208,9 @@ fn pair_configs(cfg: &StackConfig, block_s: f64) -> (BaselineConfig, BaselineCon
 pub fn run(args: &ArgsBenchJitter) -> CommandResult {
     let mut cfg = crate::cli::load_config(&args.config).map_err(CommandError::bad_input)?;
     cfg.run.clock = ClockMode::Realtime;
+    // The loop's timing, in the steady cycle: the task alone (the paper's protocol), so a
+    // block is `duration_s / period` cycles, each one measured.
+    cfg.run.phases = false;
     let blocks = args
         .blocks
         .unwrap_or(if args.baseline { DEFAULT_BLOCKS } else { 1 });

@@ -175,6 +175,8 @@ pub fn config(args: &ArgsBenchLockstep) -> Result<StackConfig, BenchLockstepErro
     let mut cfg = crate::cli::load_config(&args.config).map_err(|e| bad(e.to_string()))?;
     cfg.run.clock = ClockMode::Lockstep;
     cfg.run.duration_s = args.duration_s;
+    // The loop's speed: the task alone (the paper's protocol), `duration_s` of robot time.
+    cfg.run.phases = false;
     if let Some(s) = args.scenario {
         cfg.run.scenario = s.into();
     }

@@ -30,7 +30,7 @@ pub fn run_lockstep(
     let mut io = GateIo::new(cfg, ports);
     let period_ns = cfg.run.period_ns;
     let at = |k: u64| k * period_ns;
-    let cycles = cfg.cycles();
+    let cycles = cfg.max_cycles();
     let t_start = monotonic_ns();
     io.event(0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "lockstep");
     let mut k = 0u64;

@@ -23,16 +23,17 @@ pub use realtime::run_realtime;
 use delta_core::config::{ClockMode, StackConfig};
 use delta_core::dynamics::DeltaModel;
 use delta_core::metrics::TrackingMetrics;
+use delta_core::phases::{PhasePlan, RunPhase};
 use delta_core::safety::limiter::FaultReason;
 use delta_core::safety::monitor::{
-    Action, CommandIn, DeathIn, Input, Monitor, MonitorConfig, Phase, SensorIn, Step,
+    Action, CommandIn, DeathIn, Input, Monitor, MonitorConfig, Phase, PhaseIn, SensorIn, Step,
 };
-use delta_core::trajectory::Trajectory;
 use delta_ipc::services::publish;
 use delta_ipc::{
-    CMD_FLAG_LAW_ERROR, Event, EventKind, GateVerdictCode, GatedTorque, NO_JOINT, NO_SEQ,
-    SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_WATCHDOG, SensorSample, SupervisorMode,
-    SupervisorPorts, SupervisorState, TorqueCmd, TorqueMode,
+    CMD_FLAG_LAW_ERROR, Event, EventKind, GATED_FLAG_FINAL, GateVerdictCode, GatedTorque, NO_JOINT,
+    NO_SEQ, SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_WATCHDOG, SUPERVISOR_FLAG_PARK_REQUESTED,
+    SUPERVISOR_FLAG_RUN_COMPLETE, SensorSample, SupervisorMode, SupervisorPorts, SupervisorState,
+    TorqueCmd, TorqueMode,
 };
 use delta_rt::clock::monotonic_ns;
 use thiserror::Error;
@@ -118,6 +119,12 @@ pub struct GateOutcome {
     pub stop_escalated: bool,
     /// Late and missed cycles per stage that blew the budget (sums to `late + missed`).
     pub late_by_stage: delta_rt::attribution::StageCounts,
+    /// The first cycle of each run phase the gate accepted (by `RunPhase::index`).
+    pub phase_starts: [Option<u64>; 6],
+    /// The controller finished its phases (parked) and the final stop ended the run.
+    pub run_complete: bool,
+    /// The task's cycles (`run.duration_s`).
+    pub task_cycles: u64,
 }
 
 /// The monitor of `cfg` for either clock (`t0_ns`: realtime start), with the run's joint
@@ -128,10 +135,10 @@ fn monitor(cfg: &StackConfig, t0_ns: Option<u64>) -> Monitor {
         None => MonitorConfig::lockstep(cfg, delta_ipc::LOCKSTEP_PEER_TIMEOUT_NS),
     };
     let mon = Monitor::new(mc, DeltaModel::new(&cfg.robot));
-    // The configuration was validated with this reference: it cannot fail here. Without it
-    // the following error is not checked.
-    match Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot) {
-        Ok(r) => mon.with_reference(r),
+    // The configuration was validated with this plan: it cannot fail here. Without it the
+    // phases and the following error are not checked.
+    match PhasePlan::new(cfg) {
+        Ok(plan) => mon.with_phases(plan),
         Err(_) => mon,
     }
 }
@@ -218,6 +225,8 @@ struct GateIo<'a> {
     off_acknowledged: Option<bool>,
     /// A second SIGINT turned the stop into torque off at once.
     stop_escalated: bool,
+    /// The last (phase code, first cycle) a command announced.
+    last_phase: Option<(u32, u64)>,
 }
 
 impl<'a> GateIo<'a> {
@@ -236,6 +245,7 @@ impl<'a> GateIo<'a> {
             last_sensor: None,
             off_acknowledged: None,
             stop_escalated: false,
+            last_phase: None,
         }
     }
 
@@ -277,6 +287,16 @@ impl<'a> GateIo<'a> {
             cycles_gated: c.completed + c.late,
             cycles_clamped: c.clamped,
             cmd_gaps: self.stats.cmd_tracker.dropped,
+            run_phase: mon.run_phase().map_or(0, RunPhase::code),
+            flags: (if mon.park_requested() {
+                SUPERVISOR_FLAG_PARK_REQUESTED
+            } else {
+                0
+            }) | (if mon.run_complete() {
+                SUPERVISOR_FLAG_RUN_COMPLETE
+            } else {
+                0
+            }),
         };
         let _ = publish(&self.ports.state.publisher, None, st);
     }
@@ -286,9 +306,15 @@ impl<'a> GateIo<'a> {
         self.publish_state(mon, seq, mode(mon.phase()), mon.counts().missed);
     }
 
-    /// Publishes `g` under the next `gate_seq`.
-    fn send(&mut self, mut g: GatedTorque) -> Result<(), GateLoopError> {
+    /// Publishes `g` under the next `gate_seq`, with the run's phase as the gate accepted it
+    /// (and, after a complete run, the final flag on the torque off).
+    fn send(&mut self, mon: &Monitor, mut g: GatedTorque) -> Result<(), GateLoopError> {
         g.gate_seq = self.gate_seq;
+        g.run_phase = mon.run_phase().map_or(0, RunPhase::code);
+        g.task_start_seq = mon.phase_starts()[RunPhase::Task.index()].unwrap_or(NO_SEQ);
+        if mon.run_complete() && TorqueMode::from_code(g.mode) == TorqueMode::Off {
+            g.flags |= GATED_FLAG_FINAL;
+        }
         self.gate_seq += 1;
         self.stats.on_torque(&g.tau_nm);
         publish(
@@ -309,6 +335,16 @@ impl<'a> GateIo<'a> {
         death: Option<&ProcessDeath>,
     ) -> Result<(), GateLoopError> {
         let n = &step.notes;
+        if let Some(p) = n.phase {
+            self.event(
+                p.start,
+                EventKind::PhaseChanged,
+                p.phase.code(),
+                NO_JOINT,
+                p.start as f64,
+                p.phase.as_str(),
+            );
+        }
         if let Some(cycle) = n.stop_requested {
             self.event(
                 cycle,
@@ -316,11 +352,38 @@ impl<'a> GateIo<'a> {
                 0,
                 NO_JOINT,
                 0.0,
-                "stop requested: safe stop (category 1), then torque off",
+                if n.park_requested.is_some() {
+                    "stop requested: park, then safe stop (category 1)"
+                } else {
+                    "stop requested: safe stop (category 1), then torque off"
+                },
             );
             if n.safe_stop_started && !step.latched {
                 self.event(cycle, EventKind::SafeStopStarted, 0, NO_JOINT, 0.0, "");
             }
+        }
+        if n.park_requested.is_some() {
+            delta_ipc::control::send_park_request(&self.ports.park.port);
+        }
+        if n.park_refused {
+            self.event(
+                mon.next_cycle(),
+                EventKind::SafeStopStarted,
+                0,
+                NO_JOINT,
+                0.0,
+                "the controller did not park: the gate's safe stop",
+            );
+        }
+        if n.run_complete {
+            self.event(
+                mon.next_cycle(),
+                EventKind::SafeStopStarted,
+                0,
+                NO_JOINT,
+                0.0,
+                "parked: safe stop (category 1), then torque off",
+            );
         }
         if let Some(total) = n.foreign_torques {
             self.event(
@@ -424,17 +487,21 @@ impl<'a> GateIo<'a> {
                 } else {
                     GateVerdictCode::Pass
                 };
-                self.send(GatedTorque {
-                    seq,
-                    gate_seq: 0, // set by send
-                    t_sample_ns: c.t_sample_ns,
-                    t_cmd_publish_ns: c.t_publish_ns,
-                    t_gate_recv_ns: t_recv,
-                    t_gate_publish_ns: monotonic_ns(),
-                    tau_nm,
-                    mode: TorqueMode::Normal as u32,
-                    verdict: verdict as u32,
-                })?;
+                self.send(
+                    mon,
+                    GatedTorque {
+                        seq,
+                        gate_seq: 0, // set by send
+                        t_sample_ns: c.t_sample_ns,
+                        t_cmd_publish_ns: c.t_publish_ns,
+                        t_gate_recv_ns: t_recv,
+                        t_gate_publish_ns: monotonic_ns(),
+                        tau_nm,
+                        mode: TorqueMode::Normal as u32,
+                        verdict: verdict as u32,
+                        ..GatedTorque::default()
+                    },
+                )?;
             }
             (
                 Action::SafeStop {
@@ -448,17 +515,21 @@ impl<'a> GateIo<'a> {
                     _ => ([0.0; 3], TorqueMode::Off),
                 };
                 let now = monotonic_ns();
-                self.send(GatedTorque {
-                    seq,
-                    gate_seq: 0, // set by send
-                    t_sample_ns,
-                    t_cmd_publish_ns: 0,
-                    t_gate_recv_ns: now,
-                    t_gate_publish_ns: now,
-                    tau_nm,
-                    mode: mode as u32,
-                    verdict: GateVerdictCode::NotApplicable as u32,
-                })?;
+                self.send(
+                    mon,
+                    GatedTorque {
+                        seq,
+                        gate_seq: 0, // set by send
+                        t_sample_ns,
+                        t_cmd_publish_ns: 0,
+                        t_gate_recv_ns: now,
+                        t_gate_publish_ns: now,
+                        tau_nm,
+                        mode: mode as u32,
+                        verdict: GateVerdictCode::NotApplicable as u32,
+                        ..GatedTorque::default()
+                    },
+                )?;
                 self.state_now(mon, seq);
             }
             _ => {}
@@ -477,6 +548,26 @@ impl<'a> GateIo<'a> {
         t_sample_ns: u64,
         t_recv: u64,
     ) -> Result<Step, GateLoopError> {
+        let announced = (cmd.phase, cmd.phase_start_seq);
+        if let Some(phase) = RunPhase::from_code(cmd.phase)
+            && self.last_phase != Some(announced)
+            && cmd.seq >= mon.next_cycle()
+        {
+            self.last_phase = Some(announced);
+            let p = PhaseIn {
+                seq: cmd.seq,
+                phase,
+                start: cmd.phase_start_seq,
+            };
+            self.feed(mon, now_ns, Input::Phase(p))?;
+        }
+        if mon.park_requested()
+            && mon.phase() == Phase::Running
+            && !matches!(mon.run_phase(), Some(RunPhase::Park | RunPhase::Done))
+        {
+            // Until the controller parks, every cycle (an event never blocks the gate).
+            delta_ipc::control::send_park_request(&self.ports.park.port);
+        }
         let (before, next_before) = (mon.counts(), mon.next_cycle());
         let step = mon.step(now_ns, command_in(cmd, t_sample_ns));
         self.stats
@@ -549,7 +640,7 @@ impl<'a> GateIo<'a> {
     fn drain_states(&mut self, mon: &Monitor) {
         self.stats.drain_states(
             &self.ports.controller_state.subscriber,
-            self.cfg.cycles(),
+            self.cfg.max_cycles(),
             mon.fault().map(|f| f.cycle),
         );
     }
@@ -562,7 +653,7 @@ impl<'a> GateIo<'a> {
         loop_allocations: Option<u64>,
         wait_states: core::time::Duration,
     ) -> GateOutcome {
-        let cycles = self.cfg.cycles();
+        let cycles = mon.run_cycles();
         let next = mon.next_cycle();
         let fault_cycle = mon.fault().map(|f| f.cycle);
         self.stats.collect_remaining_states(
@@ -579,6 +670,12 @@ impl<'a> GateIo<'a> {
         let drops = self.stats.drops(cycles, next);
         let final_mode = match mon.phase() {
             Phase::Running => SupervisorMode::Finished,
+            // The final stop of a complete run (parked, then torque off) is its normal end.
+            Phase::TorqueOff
+                if mon.run_complete() && mon.fault().is_none() && !mon.stop_requested() =>
+            {
+                SupervisorMode::Finished
+            }
             p => mode(p),
         };
         let wall_ns = monotonic_ns().saturating_sub(t_start);
@@ -620,6 +717,9 @@ impl<'a> GateIo<'a> {
                 .eq(&Phase::TorqueOff)
                 .then_some(mon.off_acknowledged())),
             stop_escalated: self.stop_escalated,
+            phase_starts: mon.phase_starts(),
+            run_complete: mon.run_complete(),
+            task_cycles: self.cfg.cycles(),
         }
     }
 }

@@ -7,6 +7,7 @@
 use core::time::Duration;
 
 use delta_core::metrics::TrackingMetrics;
+use delta_core::phases::RunPhase;
 use delta_core::safety::monitor::Counts;
 use delta_ipc::{CMD_FLAG_SENSOR_STALE, ControllerState, SensorSample, SeqTracker, TorqueCmd};
 use delta_rt::attribution::{CycleStamps, Shares, Stage, StageCounts, attribute};
@@ -203,8 +204,11 @@ impl GateStats {
             self.state_tracker.observe(s.seq);
             let before_fault = fault_cycle.is_none_or(|c| s.seq < c);
             if s.seq < cycles && before_fault {
-                self.metrics.add_arrays(&s.e_x_m, &s.e_q_rad);
-                self.theta_hat_final = s.theta_hat;
+                // The tracking figures are the task's (the run's phases, crate::phases).
+                if s.phase == RunPhase::Task.code() {
+                    self.metrics.add_arrays(&s.e_x_m, &s.e_q_rad);
+                    self.theta_hat_final = s.theta_hat;
+                }
                 if self.realtime {
                     self.wake_hist.record_ns(s.wake_latency_ns);
                 }

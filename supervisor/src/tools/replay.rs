@@ -189,6 +189,9 @@ struct CycleIn {
     q_meas_rad: Option<[f64; 3]>,
     recorded_nm: [f64; 3],
     recorded_theta_hat: Option<[f64; 3]>,
+    /// The supervisor had asked for the park when the controller stepped this cycle (the
+    /// run's phases).
+    park_requested: bool,
 }
 
 /// Bit-identical, NaN equal to NaN (a NaN is logged as `null`, read back as NaN).
@@ -292,6 +295,7 @@ impl Plan {
                     q_meas_rad: None,
                     recorded_nm: t.tau_nm,
                     recorded_theta_hat: None,
+                    park_requested: t.park_requested,
                 },
             );
         }
@@ -302,7 +306,9 @@ impl Plan {
                 q_meas_rad: None,
                 recorded_nm: st.tau_cmd_nm,
                 recorded_theta_hat: None,
+                park_requested: st.park_requested,
             });
+            e.park_requested |= st.park_requested;
             e.q_meas_rad = Some(st.q_meas_rad);
             e.recorded_theta_hat = Some(st.theta_hat);
         }
@@ -331,16 +337,18 @@ pub trait Answerer {
     /// Why it could not answer (a failure at run time, not bad input).
     type Error;
     /// Answers `sample`. `q_meas_rad` is what the recorded controller's state says it measured
-    /// (the sample's own angles when the state was not recorded).
+    /// (the sample's own angles when the state was not recorded); `park_requested`: the
+    /// supervisor had asked the recorded controller to park when it stepped this cycle.
     fn answer(
         &mut self,
         sample: &SensorRecord,
         q_meas_rad: [f64; 3],
+        park_requested: bool,
     ) -> Result<Answer, Self::Error>;
 }
 
-/// The controller's step in this process: `ControllerCore::step(seq, q)`, as the controller's
-/// cycle calls it.
+/// The controller's step in this process: `ControllerCore::step_with(seq, q, park)`, as the
+/// controller's cycle calls it.
 #[derive(Debug)]
 pub struct InProcess(ControllerCore);
 
@@ -360,8 +368,10 @@ impl Answerer for InProcess {
         &mut self,
         sample: &SensorRecord,
         q_meas_rad: [f64; 3],
+        park_requested: bool,
     ) -> Result<Answer, Self::Error> {
-        Ok(match self.0.step(sample.seq, &Vector3::from(q_meas_rad)) {
+        let q = Vector3::from(q_meas_rad);
+        Ok(match self.0.step_with(sample.seq, &q, park_requested) {
             Ok(step) => Answer {
                 tau_nm: step.tau_cmd_nm.into(),
                 law_error: false,
@@ -447,7 +457,11 @@ pub fn compare<A: Answerer>(
                 });
                 break;
             };
-            let answer = controller.answer(sample, cyc.q_meas_rad.unwrap_or(sample.q_rad))?;
+            let answer = controller.answer(
+                sample,
+                cyc.q_meas_rad.unwrap_or(sample.q_rad),
+                cyc.park_requested,
+            )?;
             report.cycles_stepped += 1;
             if !answer.law_error {
                 held_nm = answer.tau_nm;
@@ -737,7 +751,12 @@ mod tests {
 
     impl Answerer for Fake {
         type Error = std::convert::Infallible;
-        fn answer(&mut self, s: &SensorRecord, _q: [f64; 3]) -> Result<Answer, Self::Error> {
+        fn answer(
+            &mut self,
+            s: &SensorRecord,
+            _q: [f64; 3],
+            _park: bool,
+        ) -> Result<Answer, Self::Error> {
             self.seen.push(s.seq);
             let err = self.law_error_at == Some(s.seq);
             Ok(Answer {

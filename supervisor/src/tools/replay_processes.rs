@@ -156,6 +156,8 @@ struct ReplayPorts {
     torque_cmd: Incoming<TorqueCmd>,
     torque_cmd_ready: Wake<Listener<Ipc>>,
     state: Incoming<ControllerState>,
+    /// The gate's park request, as the run's gate sent it (the run's phases).
+    park: Wake<Notifier<Ipc>>,
 }
 
 impl ReplayPorts {
@@ -167,6 +169,7 @@ impl ReplayPorts {
             torque_cmd: incoming(node, Topic::TorqueCmd)?,
             torque_cmd_ready: listener(node, Topic::TorqueCmd)?,
             state: incoming(node, Topic::ControllerState)?,
+            park: node.park_notifier()?,
         })
     }
 }
@@ -370,12 +373,16 @@ impl Answerer for ControllerProcess {
 
     /// Publishes `sample`, waits for the process's `torque_cmd` and `controller_state`
     /// answering it. `q_meas_rad` is not used: the process gets the sample as it was
-    /// published.
+    /// published. A park request is sent before the sample, as the run's gate had sent it.
     fn answer(
         &mut self,
         sample: &SensorRecord,
         _q_meas_rad: [f64; 3],
+        park_requested: bool,
     ) -> Result<Answer, ProcessError> {
+        if park_requested {
+            delta_ipc::control::send_park_request(&self.ports.park.port);
+        }
         let k = self.answered;
         if k >= self.cycles || sample.seq < k {
             return Err(ProcessError::CannotTake {

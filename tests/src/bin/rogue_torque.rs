@@ -215,6 +215,9 @@ fn run(args: &Args) -> Result<(), Failure> {
             tau_nm: [ROGUE_TAU_NM; 3],
             mode: TorqueMode::Normal as u32,
             verdict: GateVerdictCode::Pass as u32,
+            run_phase: g.run_phase,
+            flags: g.flags,
+            task_start_seq: g.task_start_seq,
         });
         let max = GatedTorque {
             seq: u64::MAX,
@@ -226,6 +229,11 @@ fn run(args: &Args) -> Result<(), Failure> {
             tau_nm: [ROGUE_TAU_NM; 3],
             mode: TorqueMode::Normal as u32,
             verdict: GateVerdictCode::Pass as u32,
+            run_phase: u32::MAX,
+            // The run's final message, as far as the rogue can claim: a plant that trusted
+            // it would end its loop.
+            flags: delta_ipc::GATED_FLAG_FINAL,
+            task_start_seq: 0,
         };
         for g in pose.into_iter().chain([max]) {
             publish(&publisher, Some(&notifier), g).map_err(|e| (1, e.to_string()))?;
