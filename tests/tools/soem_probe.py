@@ -15,9 +15,9 @@ What it does, in this order:
 - `config_init` (SOEM's discovery: the SII identity, the mailboxes; every slave to PRE-OP), and
   for each slave its name, vendor id, product code, revision (from the SII), AL state, the
   error flag and the AL status code;
-- `--sdo`: SDO uploads (SIZE bytes of buffer; 0 or none: SOEM's 256); `--sdo-ca`: complete
-  access uploads; `--write`: SDO downloads of the bytes HEX (little endian, as on the wire);
-  each result is `{"ok": true, "len", "hex"}` or `{"ok": false, "error": "sdo-abort",
+- `--write`: SDO downloads of the bytes HEX (little endian, as on the wire), in order; then
+  `--sdo`: SDO uploads (SIZE bytes of buffer; 0 or none: SOEM's 256) and `--sdo-ca`: complete
+  access uploads (so they read what the writes left); each result is `{"ok": true, "len", "hex"}` or `{"ok": false, "error": "sdo-abort",
   "abort_code", "text"}` (or `"packet"` / `"mailbox"` / `"wkc"` errors, with SOEM's code);
 - `--od`: the object dictionary through SDO information (every object's index, name, object
   code, data type, and each entry's data type, bit length and access); `--od-values`: with
@@ -348,6 +348,13 @@ def main():
                 "revision": s.rev,
             }
             item.update(al_of(s))
+            writes = []
+            for text in args.write:
+                idx, sub, data = text.split(":")
+                r = outcome(lambda: s.sdo_write(number(idx), number(sub), bytes.fromhex(data)))
+                r.update({"index": number(idx), "subindex": number(sub), "data": data})
+                writes.append(r)
+            item["writes"] = writes
             sdo = []
             for text in args.sdo:
                 parts = text.split(":")
@@ -366,13 +373,6 @@ def main():
                 r.update({"index": idx, "subindex": sub})
                 ca.append(r)
             item["sdo_ca"] = ca
-            writes = []
-            for text in args.write:
-                idx, sub, data = text.split(":")
-                r = outcome(lambda: s.sdo_write(number(idx), number(sub), bytes.fromhex(data)))
-                r.update({"index": number(idx), "subindex": number(sub), "data": data})
-                writes.append(r)
-            item["writes"] = writes
             if args.od or args.od_values:
                 try:
                     item["od"] = read_od(s, args.od_values)
