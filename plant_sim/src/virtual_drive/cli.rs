@@ -14,7 +14,8 @@
 //!   time base).
 //! - `--device-type 0xHEX`: every drive reports this device type (0x1000).
 //! - `--pdo fixed`: the drives accept the mapping SDOs but keep a fixed mapping of their own
-//!   (TxPDO without torque actual, 10 bytes); `--pdo refuse`: they abort them (read only).
+//!   (TxPDO without torque actual, 10 bytes); `--pdo refuse`: the same fixed mapping, read
+//!   only (the writes aborted with 0x06010002, the SII claims no PDO configuration).
 //! - `--refuse-op`: the ESCs stay in SAFE-OP (AL status code 0x001D) when OP is requested.
 //! - `--start-in-fault`: drive 1 starts in Fault, its cause gone (a fault reset clears it).
 //! - `--stall-at-frame N --stall-ms M`: the answer to the N-th frame received (from 0) comes

@@ -1,36 +1,51 @@
-//! `plant_sim virtual-drive`: a minimal EtherCAT slave emulator on a raw AF_PACKET socket,
-//! test equipment (not a product claim, and not a conformant ESC): three ESCs in
-//! a chain (a frame passes through each in order, then comes back), each a 64 KiB register
-//! and process RAM space, with a simulated CiA 402 drive behind it.
+//! `plant_sim virtual-drive`: an EtherCAT slave emulator on a raw AF_PACKET socket, test
+//! equipment: three ESCs in a chain (a frame passes through each in order, then comes back),
+//! each a 64 KiB register and process RAM space, with a simulated CiA 402 drive behind it. It
+//! answers masters as a drive does (SOEM's and ethercrab's, checked by the tests; what it
+//! conforms to and what it does not model: docs/ETHERCAT.md, "The virtual drive").
 //!
-//! What it implements: the datagram commands (APRD/APWR/APRW, FPRD/FPWR/FPRW, BRD/BWR/BRW,
-//! LRD/LWR/LRW through the FMMUs, ARMW/FRMW) with auto-increment addressing and working
-//! counters; AL control -> AL status; the SII (EEPROM) read interface over a built image
-//! (identity, standard mailbox, CoE, General, Strings, FMMU and SyncManager categories); the
-//! DC registers ethercrab uses (receive time latch, system time with offset); the mailbox
-//! (SM0 write / SM1 read) with CoE expedited SDO upload and download over an object
-//! dictionary; and, in each process data exchange, the drive: controlword through the
-//! CiA 402 transitions (`plant_sim::ethercat::cia402::drive_transition`), target torque into
-//! a unit-inertia motor integrated at the frame times, statusword, position, velocity and
-//! torque actual back.
+//! What it implements:
+//! - the datagram commands (APRD/APWR/APRW, FPRD/FPWR/FPRW, BRD/BWR/BRW, LRD/LWR/LRW through
+//!   the FMMUs, ARMW/FRMW) with auto-increment addressing and working counters;
+//! - the AL state machine (AL control 0x0120 -> AL status 0x0130 and AL status code 0x0134):
+//!   one step up at a time (INIT -> PRE-OP -> SAFE-OP -> OP), any step down; a transition is
+//!   refused with the error flag and a code when its SyncManagers are not as the SII and the
+//!   mapping say (0x0016 mailbox, 0x001D outputs, 0x001E inputs), for a step it cannot take
+//!   (0x0011), an unknown state (0x0012), bootstrap (0x0013), a DC activation without a cycle
+//!   time (0x0030); a request while the error flag is set is ignored unless it acknowledges
+//!   it (bit 4) or asks for INIT;
+//! - the SII (EEPROM) read interface over the image of [`sii`] (identity, mailbox, CoE details,
+//!   strings, general, FMMU, SyncManager, PDO and DC categories; its CRC);
+//! - the DC registers masters use (receive time latch, system time with offset, SYNC0/SYNC1);
+//! - the mailbox (SM0 write / SM1 read, with the answers of several fragments in turn) and the
+//!   CoE server of [`coe`] over the object dictionary of [`od`];
+//! - the process data as the dictionary maps it (0x1C12 / 0x1C13 and the PDOs they assign,
+//!   fixed at PRE-OP -> SAFE-OP), and in each exchange the drive: controlword through the
+//!   CiA 402 transitions (`plant_sim::ethercat::cia402::drive_transition`), target torque
+//!   (limited to the max torque 0x6072, scaled by its rated torque 0x6076) into a unit-inertia
+//!   motor integrated at the frame times, or into the simulated robot ([`Bus::with_robot`]);
+//!   statusword, position, velocity, torque and error code back, in the dictionary and the
+//!   inputs alike.
 //!
 //! Used in process by `plant_sim/tests/ethercat_virtual_drive.rs` and as a process by
 //! `plant_sim virtual-drive` ([`cli`]: the stack's tests, and users without hardware).
-//!
-//! Not implemented (docs/ETHERCAT.md, "Not done"): segmented SDO, complete access, SII
-//! writes, mailbox repeat, DC drift (its clock is the host's monotonic clock), the ESC's
-//! watchdog.
 
 pub mod cli;
+pub mod coe;
+pub mod od;
+pub mod sii;
 
-use std::collections::HashMap;
+use std::collections::VecDeque;
 use std::time::Instant;
 
 use crate::ethercat::cia402::{State, drive_transition};
 use crate::ethercat::units::AxisScale;
 use delta_core::Vector3;
-use delta_core::config::StackConfig;
+use delta_core::config::{EthercatAxisConfig, StackConfig};
 use delta_core::plant::Plant;
+
+use coe::{CoeServer, MAILBOX_HEADER, Reply};
+use od::{Dictionary, DriveIdentity};
 
 const MEM: usize = 0x1_0000;
 const MBX_OUT: u16 = 0x1000; // SM0: master -> slave
@@ -39,12 +54,99 @@ const MBX_LEN: u16 = 128;
 const PD_OUT: u16 = 0x1100; // SM2
 const PD_IN: u16 = 0x1180; // SM3
 
+/// The drives' vendor id, product code and revision (SII and 0x1018).
+pub const VENDOR_ID: u32 = 0x0ECA;
+/// Product code.
+pub const PRODUCT_CODE: u32 = 0x0402;
+/// Revision.
+pub const REVISION: u32 = 1;
+/// The device name (SII and 0x1008).
+pub const DEVICE_NAME: &str = "ecat-virtual-drive";
+
+/// AL states (AL control / AL status bits 0-3).
+pub mod al {
+    /// INIT.
+    pub const INIT: u8 = 1;
+    /// PRE-OP.
+    pub const PRE_OP: u8 = 2;
+    /// BOOT.
+    pub const BOOT: u8 = 3;
+    /// SAFE-OP.
+    pub const SAFE_OP: u8 = 4;
+    /// OP.
+    pub const OP: u8 = 8;
+    /// AL status bit 4: error indication (AL control bit 4: its acknowledgement).
+    pub const ERROR: u16 = 0x10;
+}
+
+/// AL status codes the ESC gives (ETG.1000.6 Table 11).
+pub mod al_status_code {
+    /// Invalid requested state change.
+    pub const INVALID_STATE_CHANGE: u16 = 0x0011;
+    /// Unknown requested state.
+    pub const UNKNOWN_STATE: u16 = 0x0012;
+    /// Bootstrap not supported.
+    pub const NO_BOOTSTRAP: u16 = 0x0013;
+    /// Invalid mailbox configuration (INIT -> PRE-OP).
+    pub const INVALID_MAILBOX: u16 = 0x0016;
+    /// Invalid output configuration.
+    pub const INVALID_OUTPUTS: u16 = 0x001D;
+    /// Invalid input configuration.
+    pub const INVALID_INPUTS: u16 = 0x001E;
+    /// Invalid DC SYNC configuration.
+    pub const INVALID_DC_SYNC: u16 = 0x0030;
+}
+
+/// The CiA 402 error code (0x603F) of the drive fault the emulator injects ([`Slave::fault`]):
+/// continuous over current (device output side).
+pub const FAULT_ERROR_CODE: u16 = 0x2310;
+
+/// One mapped entry of the process data: the object, and where it is in the SyncManager.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Mapped {
+    index: u16,
+    sub: u8,
+    offset: usize,
+    len: usize,
+}
+
+/// The process data layout `assign` (0x1C12 or 0x1C13) gives, in bytes; none when it maps an
+/// entry that is missing or not whole bytes.
+fn layout(od: &Dictionary, assign: u16) -> Option<Vec<Mapped>> {
+    let mut out = Vec::new();
+    let mut offset = 0;
+    for k in 1..=od.uint(assign, 0) as u8 {
+        let pdo = od.uint(assign, k) as u16;
+        for e in od.mapped(pdo) {
+            let (index, sub, bits) = ((e >> 16) as u16, (e >> 8) as u8, (e & 0xFF) as usize);
+            if bits % 8 != 0 || od.value(index, sub).map(<[u8]>::len) != Some(bits / 8) {
+                return None;
+            }
+            out.push(Mapped {
+                index,
+                sub,
+                offset,
+                len: bits / 8,
+            });
+            offset += bits / 8;
+        }
+    }
+    Some(out)
+}
+
 /// One emulated drive (ESC + CiA 402 behind it).
 #[derive(Debug)]
 pub struct Slave {
     mem: Vec<u8>,
     sii: Vec<u8>,
-    od: HashMap<(u16, u8), Vec<u8>>,
+    identity: DriveIdentity,
+    od: Dictionary,
+    coe: CoeServer,
+    /// Mailbox answers not yet in SM1 (the fragments after the first).
+    replies: VecDeque<Reply>,
+    /// The outputs (SM2) and inputs (SM3) as mapped.
+    outputs_map: Vec<Mapped>,
+    inputs_map: Vec<Mapped>,
     state: State,
     last_cw: u16,
     /// Motor position, counts (f64), velocity counts/s.
@@ -54,7 +156,8 @@ pub struct Slave {
     /// The torque the drive applies, per mille.
     pub torque: i16,
     /// The target torque of the last outputs while in Operation enabled (0 otherwise), per
-    /// mille: applied at the next SYNC0 by a drive of the robot (at once without SYNC0).
+    /// mille, within the max torque (0x6072): applied at the next SYNC0 by a drive of the robot
+    /// (at once without SYNC0).
     target_torque: i16,
     last_t: Option<f64>,
     /// Counts/s^2 per per mille of torque.
@@ -73,6 +176,8 @@ pub struct Slave {
     pub max_abs_target: i16,
     /// The master ever sent enable operation (controlword 0x000F in the low bits).
     pub enable_operation_seen: bool,
+    /// The CiA 402 error code (0x603F): [`FAULT_ERROR_CODE`] from a fault to its reset.
+    error_code: u16,
 }
 
 /// How a drive answers the master's PDO mapping SDOs.
@@ -81,16 +186,18 @@ pub enum PdoMode {
     /// Stores what the master writes (a configurable mapping).
     Configurable,
     /// Accepts the writes but keeps its own fixed mapping: the TxPDO 0x1A00 without torque
-    /// actual (statusword, position, velocity: 10 input bytes, not 12).
+    /// actual (statusword, position, velocity: 10 input bytes, not 12). Not what a conformant
+    /// drive does (it refuses them): a foreign drive that says nothing.
     Fixed,
-    /// Aborts every write to 0x1600, 0x1A00, 0x1C12, 0x1C13 (read only objects).
+    /// The same fixed mapping, its objects read only: aborts every write to 0x1600, 0x1A00,
+    /// 0x1C12, 0x1C13 (0x06010002), and the SII does not claim PDO assignment or configuration.
     Refuse,
 }
 
-/// The mapping objects of the PDO configuration.
-fn is_mapping_object(index: u16) -> bool {
-    matches!(index, 0x1600 | 0x1A00 | 0x1C12 | 0x1C13)
-}
+/// The fixed mapping of [`PdoMode::Fixed`] and [`PdoMode::Refuse`].
+pub const FIXED_RXPDO: [u32; 3] = [0x6040_0010, 0x6071_0010, 0x6060_0008];
+/// Its TxPDO: statusword, position, velocity (no torque actual).
+pub const FIXED_TXPDO: [u32; 3] = [0x6041_0010, 0x6064_0020, 0x606C_0020];
 
 fn put16(m: &mut [u8], a: usize, v: u16) {
     m[a..a + 2].copy_from_slice(&v.to_le_bytes());
@@ -99,90 +206,61 @@ fn get16(m: &[u8], a: usize) -> u16 {
     u16::from_le_bytes([m[a], m[a + 1]])
 }
 
-fn sii_image(serial: u32) -> Vec<u8> {
-    let mut w = [0u16; 0x40];
-    w[0x08] = 0x0ECA; // vendor
-    w[0x0A] = 0x0402; // product
-    w[0x0C] = 1; // revision
-    w[0x0E] = serial as u16;
-    w[0x0F] = (serial >> 16) as u16;
-    w[0x18] = MBX_OUT;
-    w[0x19] = MBX_LEN;
-    w[0x1A] = MBX_IN;
-    w[0x1B] = MBX_LEN;
-    w[0x1C] = 0x0004; // CoE
-    w[0x3E] = 1; // size: 1 kbit - 1 (enough)
-    w[0x3F] = 1;
-    let mut b: Vec<u8> = w.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let mut cat = |ty: u16, data: &[u8]| {
-        let mut d = data.to_vec();
-        if d.len() % 2 == 1 {
-            d.push(0);
-        }
-        b.extend_from_slice(&ty.to_le_bytes());
-        b.extend_from_slice(&((d.len() / 2) as u16).to_le_bytes());
-        b.extend_from_slice(&d);
-    };
-    let name = b"ecat-virtual-drive";
-    let mut strings = vec![1u8, name.len() as u8];
-    strings.extend_from_slice(name);
-    cat(10, &strings);
-    let mut general = [0u8; 32];
-    general[3] = 1; // name string index
-    general[5] = 0x01; // CoE: SDO
-    cat(30, &general);
-    cat(40, &[1, 2, 3, 0]); // FMMU0 outputs, FMMU1 inputs, FMMU2 SM status
-    let sm = |start: u16, len: u16, control: u8, enable: u8, ty: u8| {
-        let mut e = Vec::new();
-        e.extend_from_slice(&start.to_le_bytes());
-        e.extend_from_slice(&len.to_le_bytes());
-        e.extend_from_slice(&[control, 0, enable, ty]);
-        e
-    };
-    let mut sms = Vec::new();
-    sms.extend(sm(MBX_OUT, MBX_LEN, 0x26, 1, 1));
-    sms.extend(sm(MBX_IN, MBX_LEN, 0x22, 1, 2));
-    sms.extend(sm(PD_OUT, 0, 0x64, 1, 3));
-    sms.extend(sm(PD_IN, 0, 0x20, 1, 4));
-    cat(41, &sms);
-    b.extend_from_slice(&0xFFFFu16.to_le_bytes());
-    b.extend_from_slice(&[0xFF; 64]);
-    b
-}
+/// The SyncManagers of the drives.
+const SM_LAYOUT: sii::Layout = sii::Layout {
+    mailbox_out: (MBX_OUT, MBX_LEN),
+    mailbox_in: (MBX_IN, MBX_LEN),
+    outputs: PD_OUT,
+    inputs: PD_IN,
+};
 
-fn default_od() -> HashMap<(u16, u8), Vec<u8>> {
-    let mut od = HashMap::new();
-    od.insert((0x1000, 0), 0x0002_0192u32.to_le_bytes().to_vec()); // servo, profile 402
-    for idx in [0x1C12u16, 0x1C13] {
-        od.insert((idx, 0), vec![0]);
-        od.insert((idx, 1), vec![0, 0]);
-    }
-    for idx in [0x1600u16, 0x1A00] {
-        od.insert((idx, 0), vec![0]);
-        for s in 1..=8 {
-            od.insert((idx, s), vec![0; 4]);
-        }
-    }
-    od.insert((0x6060, 0), vec![0]);
-    od.insert((0x6076, 0), vec![0; 4]);
-    od.insert((0x6072, 0), vec![0; 2]);
-    od.insert((0x1C32, 1), vec![0; 2]);
-    od
+/// The text of 0x2000 for a drive of `axis`.
+fn axis_text(axis: &EthercatAxisConfig) -> String {
+    format!(
+        "plant_sim virtual-drive, test equipment: a CiA 402 drive in cyclic synchronous torque \
+         mode; counts_per_rev {}, gear_ratio {}, direction {}, zero_offset_rad {}, \
+         rated_torque_mnm {}, max_torque_permille {}",
+        axis.counts_per_rev,
+        axis.gear_ratio,
+        axis.direction,
+        axis.zero_offset_rad,
+        axis.rated_torque_mnm,
+        axis.max_torque_permille,
+    )
 }
 
 impl Slave {
-    /// A drive with serial number `serial`.
+    /// A drive with serial number `serial`, rated and max torque of a default axis.
     pub fn new(serial: u32) -> Self {
+        let axis = EthercatAxisConfig::default();
+        let identity = DriveIdentity {
+            vendor_id: VENDOR_ID,
+            product_code: PRODUCT_CODE,
+            revision: REVISION,
+            serial,
+            name: DEVICE_NAME,
+            rated_torque_mnm: axis.rated_torque_mnm,
+            max_torque_permille: axis.max_torque_permille,
+            configuration: axis_text(&axis),
+        };
         let mut mem = vec![0u8; MEM];
         mem[0x0000] = 0x11; // ESC type
         mem[0x0004] = 8; // FMMUs
         mem[0x0005] = 8; // SMs
         put16(&mut mem, 0x0008, 0x000D); // FMMU bit ops, DC, 64-bit DC
-        put16(&mut mem, 0x0130, 0x0001); // AL status: INIT
-        Self {
+        put16(&mut mem, 0x0130, u16::from(al::INIT));
+        put16(&mut mem, 0x0140, sii::PDI_CONTROL); // loaded from the SII
+        put16(&mut mem, 0x0502, 0x0040); // EEPROM: 8-byte reads, idle
+        let od = Dictionary::cia402_drive(&identity);
+        let mut s = Self {
             mem,
-            sii: sii_image(serial),
-            od: default_od(),
+            sii: Vec::new(),
+            identity,
+            od,
+            coe: CoeServer::default(),
+            replies: VecDeque::new(),
+            outputs_map: Vec::new(),
+            inputs_map: Vec::new(),
             state: State::SwitchOnDisabled,
             last_cw: 0,
             pos: 0.0,
@@ -198,34 +276,60 @@ impl Slave {
             refuse_op: false,
             max_abs_target: 0,
             enable_operation_seen: false,
-        }
+            error_code: 0,
+        };
+        s.rebuild();
+        s
     }
 
-    /// Answers the PDO mapping SDOs per `mode`; [`PdoMode::Fixed`] sets its own mapping now.
+    /// The SII image and the process data layout, from the dictionary as it is.
+    fn rebuild(&mut self) {
+        use sii::coe_details as c;
+        let mut coe = c::SDO | c::SDO_INFO | c::COMPLETE_ACCESS;
+        if self.pdo_mode != PdoMode::Refuse {
+            coe |= c::PDO_ASSIGN | c::PDO_CONFIG;
+        }
+        let fixed = self.pdo_mode != PdoMode::Configurable;
+        self.sii = sii::image(&self.identity, &SM_LAYOUT, coe, &self.od, fixed);
+        self.outputs_map = layout(&self.od, 0x1C12).unwrap_or_default();
+        self.inputs_map = layout(&self.od, 0x1C13).unwrap_or_default();
+        self.write_inputs();
+    }
+
+    /// Sets the drive's rated and max torque (0x6076, 0x6072) and its description (0x2000)
+    /// to those of `axis`.
+    pub fn configure_axis(&mut self, axis: &EthercatAxisConfig) {
+        self.identity.rated_torque_mnm = axis.rated_torque_mnm;
+        self.identity.max_torque_permille = axis.max_torque_permille;
+        self.identity.configuration = axis_text(axis);
+        self.od.set(0x6076, 0, &axis.rated_torque_mnm.to_le_bytes());
+        self.od
+            .set(0x6072, 0, &axis.max_torque_permille.to_le_bytes());
+        self.od
+            .set(0x2000, 0, self.identity.configuration.as_bytes());
+    }
+
+    /// Answers the PDO mapping SDOs per `mode`; [`PdoMode::Fixed`] and [`PdoMode::Refuse`] set
+    /// their own mapping now ([`FIXED_RXPDO`], [`FIXED_TXPDO`]).
     pub fn set_pdo_mode(&mut self, mode: PdoMode) {
         self.pdo_mode = mode;
-        if mode == PdoMode::Fixed {
-            let rx = [0x6040_0010u32, 0x6071_0010, 0x6060_0008];
-            let tx = [0x6041_0010u32, 0x6064_0020, 0x606C_0020];
-            for (idx, entries) in [(0x1600u16, &rx), (0x1A00, &tx)] {
-                self.od.insert((idx, 0), vec![entries.len() as u8]);
+        if mode != PdoMode::Configurable {
+            for (pdo, entries) in [(0x1600u16, &FIXED_RXPDO), (0x1A00, &FIXED_TXPDO)] {
                 for (k, e) in entries.iter().enumerate() {
-                    self.od.insert((idx, k as u8 + 1), e.to_le_bytes().to_vec());
+                    self.od.set(pdo, k as u8 + 1, &e.to_le_bytes());
                 }
+                for k in entries.len() + 1..=usize::from(od::MAX_PDO_ENTRIES) {
+                    self.od.set(pdo, k as u8, &[0; 4]);
+                }
+                self.od.set(pdo, 0, &[entries.len() as u8]);
             }
-            self.od.insert((0x1C12, 0), vec![1]);
-            self.od
-                .insert((0x1C12, 1), 0x1600u16.to_le_bytes().to_vec());
-            self.od.insert((0x1C13, 0), vec![1]);
-            self.od
-                .insert((0x1C13, 1), 0x1A00u16.to_le_bytes().to_vec());
         }
+        self.rebuild();
     }
 
     /// Sets the device type 0x1000 (profile in the low word).
     pub fn set_device_type(&mut self, device_type: u32) {
-        self.od
-            .insert((0x1000, 0), device_type.to_le_bytes().to_vec());
+        self.od.set(0x1000, 0, &device_type.to_le_bytes());
     }
 
     /// The CiA 402 state of the drive.
@@ -233,9 +337,24 @@ impl Slave {
         self.state
     }
 
+    /// The AL state (bits 0-3 of AL status).
+    pub fn al_state(&self) -> u8 {
+        self.mem[0x0130] & 0x0F
+    }
+
     /// An object's bytes.
     pub fn object(&self, index: u16, sub: u8) -> Option<&[u8]> {
-        self.od.get(&(index, sub)).map(Vec::as_slice)
+        self.od.value(index, sub)
+    }
+
+    /// The object dictionary.
+    pub fn dictionary(&self) -> &Dictionary {
+        &self.od
+    }
+
+    /// The SII image.
+    pub fn sii(&self) -> &[u8] {
+        &self.sii
     }
 
     /// The drive's SYNC0, once the master started it (0x0981: cyclic operation and SYNC0
@@ -271,22 +390,14 @@ impl Slave {
     fn after_write(&mut self, ado: usize, len: usize, now_ns: u64, pos: usize, n: usize) {
         let hit = |a: usize| ado <= a && a < ado + len;
         if hit(0x0120) {
-            let req = get16(&self.mem, 0x0120) & 0x0F;
-            if req == 8 && self.refuse_op {
-                // SAFE-OP with the error indication; AL status code 0x001D, invalid output
-                // configuration.
-                put16(&mut self.mem, 0x0130, 0x04 | 0x10);
-                put16(&mut self.mem, 0x0134, 0x001D);
-            } else {
-                put16(&mut self.mem, 0x0130, req);
-                put16(&mut self.mem, 0x0134, 0);
-            }
+            self.al_control();
         }
         if hit(0x0502) || hit(0x0503) {
             let ctl = get16(&self.mem, 0x0502);
             if ctl & 0x0100 != 0 {
-                let word = u32::from_le_bytes(self.mem[0x0504..0x0508].try_into().unwrap());
-                let at = word as usize * 2;
+                // The word address (0x0504; this EEPROM is under 64 k words).
+                let word = get16(&self.mem, 0x0504);
+                let at = usize::from(word) * 2;
                 for i in 0..8 {
                     self.mem[0x0508 + i] = *self.sii.get(at + i).unwrap_or(&0xFF);
                 }
@@ -302,88 +413,162 @@ impl Slave {
             self.mem[0x0904..0x0908].copy_from_slice(&t1.to_le_bytes());
             self.mem[0x0918..0x0920].copy_from_slice(&now_ns.to_le_bytes());
         }
-        // Writes to the system time (drift compensation) are absorbed.
-        if ado < 0x0918 && ado + len > 0x0910 {
-            let _ = ();
-        }
-        if ado < usize::from(MBX_OUT + MBX_LEN) && ado + len > usize::from(MBX_OUT) {
+        // Writes to the system time (drift compensation) are absorbed. The mailbox is taken
+        // when the master writes its last byte (ETG.1000.4 6.7.2: the SyncManager's buffer is
+        // complete).
+        let last = usize::from(MBX_OUT + MBX_LEN) - 1;
+        if hit(last) {
             self.mailbox();
         }
     }
 
-    fn mailbox(&mut self) {
-        let m = usize::from(MBX_OUT);
-        let len = usize::from(get16(&self.mem, m));
-        let ty = self.mem[m + 5] & 0x0F;
-        if ty != 3 || len < 10 {
+    /// SyncManager `n`: start address, length, control, activate.
+    fn sync_manager(&self, n: usize) -> (u16, u16, u8, u8) {
+        let b = 0x0800 + 8 * n;
+        (
+            get16(&self.mem, b),
+            get16(&self.mem, b + 2),
+            self.mem[b + 4],
+            self.mem[b + 6],
+        )
+    }
+
+    /// An AL control write: the requested transition, taken or refused (module docs).
+    fn al_control(&mut self) {
+        let ctl = get16(&self.mem, 0x0120);
+        let requested = (ctl & 0x0F) as u8;
+        let status = get16(&self.mem, 0x0130);
+        let current = (status & 0x0F) as u8;
+        // The error indication stays until the master acknowledges it (or asks for INIT): a
+        // request without the acknowledgement is ignored.
+        if status & al::ERROR != 0 && ctl & al::ERROR == 0 && requested != al::INIT {
             return;
         }
-        let c = m + 6;
-        let service = get16(&self.mem, c) >> 12;
-        if service != 2 {
-            return;
-        }
-        let cmd = self.mem[c + 2];
-        let index = get16(&self.mem, c + 3);
-        let sub = self.mem[c + 5];
-        let data: [u8; 4] = self.mem[c + 6..c + 10].try_into().unwrap();
-        let ccs = cmd >> 5;
-        let mut resp = [0u8; 10];
-        put16(&mut resp, 0, 3 << 12); // SDO response
-        resp[3..5].copy_from_slice(&index.to_le_bytes());
-        resp[5] = sub;
-        let abort = |resp: &mut [u8; 10], code: u32| {
-            resp[2] = 0x80;
-            resp[6..10].copy_from_slice(&code.to_le_bytes());
-        };
-        match ccs {
-            1 => {
-                // Download (expedited: e = bit 1, s = bit 0, n = bits 2-3).
-                let n = if cmd & 0x01 != 0 {
-                    4 - usize::from((cmd >> 2) & 3)
-                } else {
-                    4
-                };
-                let mapping = is_mapping_object(index);
-                match self.od.get_mut(&(index, sub)) {
-                    Some(_) if mapping && self.pdo_mode == PdoMode::Refuse => {
-                        abort(&mut resp, 0x0601_0002); // attempt to write a read only object
-                    }
-                    Some(_) if mapping && self.pdo_mode == PdoMode::Fixed => resp[2] = 0x60,
-                    Some(v) => {
-                        let l = v.len().min(n).max(1);
-                        v.clear();
-                        v.extend_from_slice(&data[..l]);
-                        resp[2] = 0x60;
-                    }
-                    None => abort(&mut resp, 0x0602_0000),
+        match self.transition(current, requested) {
+            Ok(()) => {
+                put16(&mut self.mem, 0x0130, u16::from(requested));
+                put16(&mut self.mem, 0x0134, 0);
+                if requested == al::INIT {
+                    // The mailbox starts again empty.
+                    self.replies.clear();
+                    self.coe = CoeServer::default();
+                    self.mem[0x0808 + 5] &= !0x08;
                 }
             }
-            2 => match self.od.get(&(index, sub)) {
-                Some(v) if v.len() <= 4 => {
-                    resp[2] = 0x43 | (((4 - v.len()) as u8) << 2);
-                    resp[6..6 + v.len()].copy_from_slice(v);
-                }
-                _ => abort(&mut resp, 0x0602_0000),
-            },
-            _ => abort(&mut resp, 0x0504_0001),
+            Err(code) => {
+                put16(&mut self.mem, 0x0130, u16::from(current) | al::ERROR);
+                put16(&mut self.mem, 0x0134, code);
+            }
         }
+    }
+
+    /// Whether the ESC may go from `from` to `to`; the AL status code when not.
+    fn transition(&mut self, from: u8, to: u8) -> Result<(), u16> {
+        use al_status_code as code;
+        if !matches!(to, al::INIT | al::PRE_OP | al::BOOT | al::SAFE_OP | al::OP) {
+            return Err(code::UNKNOWN_STATE);
+        }
+        if to == al::BOOT {
+            return Err(code::NO_BOOTSTRAP);
+        }
+        if to <= from {
+            return Ok(());
+        }
+        match (from, to) {
+            (al::INIT, al::PRE_OP) => {
+                let ok = |(start, len, control, activate): (u16, u16, u8, u8), at, mode| {
+                    start == at && len == MBX_LEN && control & 0x0F == mode && activate & 1 != 0
+                };
+                if ok(self.sync_manager(0), MBX_OUT, 0x06) && ok(self.sync_manager(1), MBX_IN, 0x02)
+                {
+                    Ok(())
+                } else {
+                    Err(code::INVALID_MAILBOX)
+                }
+            }
+            (al::PRE_OP, al::SAFE_OP) => {
+                let (Some(outputs), Some(inputs)) =
+                    (layout(&self.od, 0x1C12), layout(&self.od, 0x1C13))
+                else {
+                    return Err(code::INVALID_OUTPUTS);
+                };
+                let bytes = |m: &[Mapped]| m.iter().map(|e| e.len).sum::<usize>() as u16;
+                let ok = |(start, len, control, activate): (u16, u16, u8, u8), at, mode, want| {
+                    if want == 0 {
+                        activate & 1 == 0 || len == 0
+                    } else {
+                        start == at && len == want && control & 0x0F == mode && activate & 1 != 0
+                    }
+                };
+                if !ok(self.sync_manager(2), PD_OUT, 0x04, bytes(&outputs)) {
+                    return Err(code::INVALID_OUTPUTS);
+                }
+                if !ok(self.sync_manager(3), PD_IN, 0x00, bytes(&inputs)) {
+                    return Err(code::INVALID_INPUTS);
+                }
+                let cycle = u32::from_le_bytes(self.mem[0x09A0..0x09A4].try_into().unwrap());
+                if self.mem[0x0981] & 0x01 != 0 && cycle == 0 {
+                    return Err(code::INVALID_DC_SYNC);
+                }
+                self.outputs_map = outputs;
+                self.inputs_map = inputs;
+                self.write_inputs();
+                Ok(())
+            }
+            (al::SAFE_OP, al::OP) if self.refuse_op => Err(code::INVALID_OUTPUTS),
+            (al::SAFE_OP, al::OP) => Ok(()),
+            _ => Err(code::INVALID_STATE_CHANGE),
+        }
+    }
+
+    /// A complete mailbox from the master in SM0: answered through the CoE server (PRE-OP and
+    /// above; the SyncManager must be active).
+    fn mailbox(&mut self) {
+        let (_, _, _, activate) = self.sync_manager(0);
+        if self.al_state() < al::PRE_OP || activate & 1 == 0 {
+            return;
+        }
+        let m = usize::from(MBX_OUT);
+        let len = usize::from(get16(&self.mem, m)).min(usize::from(MBX_LEN) - MAILBOX_HEADER);
+        let ty = self.mem[m + 5] & 0x0F;
+        let data = self.mem[m + MAILBOX_HEADER..m + MAILBOX_HEADER + len].to_vec();
+        // The writer's mailbox is free again at once: the drive took it.
+        self.mem[0x0800 + 5] &= !0x08;
+        self.publish();
+        let capacity = usize::from(MBX_LEN) - MAILBOX_HEADER;
+        let (state, mode) = (self.al_state(), self.pdo_mode);
+        let replies = self
+            .coe
+            .serve(&mut self.od, ty, &data, capacity, state, mode);
+        // A new request supersedes the fragments of an earlier answer not yet read.
+        self.replies.clear();
+        self.replies.extend(replies);
+        self.deliver();
+    }
+
+    /// Puts the next answer in SM1 when the master has read the last one.
+    fn deliver(&mut self) {
+        if self.mem[0x0808 + 5] & 0x08 != 0 {
+            return;
+        }
+        let Some((ty, data)) = self.replies.pop_front() else {
+            return;
+        };
         self.mbx_counter = self.mbx_counter % 7 + 1;
         let o = usize::from(MBX_IN);
-        put16(&mut self.mem, o, 10);
-        put16(&mut self.mem, o + 2, 0);
-        self.mem[o + 4] = 0;
-        self.mem[o + 5] = 3 | (self.mbx_counter << 4);
-        self.mem[o + 6..o + 16].copy_from_slice(&resp);
-        // SM1 status: mailbox full; SM0: empty again.
+        self.mem[o..o + usize::from(MBX_LEN)].fill(0);
+        put16(&mut self.mem, o, data.len() as u16);
+        self.mem[o + 5] = ty | (self.mbx_counter << 4);
+        self.mem[o + MAILBOX_HEADER..o + MAILBOX_HEADER + data.len()].copy_from_slice(&data);
+        // SM1 status: mailbox full.
         self.mem[0x0808 + 5] |= 0x08;
-        self.mem[0x0800 + 5] &= !0x08;
     }
 
     fn after_read(&mut self, ado: usize, len: usize) {
         let end = usize::from(MBX_IN + MBX_LEN);
-        if ado < end && ado + len >= end {
+        if ado < end && ado + len >= end && self.mem[0x0808 + 5] & 0x08 != 0 {
             self.mem[0x0808 + 5] &= !0x08;
+            self.deliver();
         }
     }
 
@@ -391,14 +576,48 @@ impl Slave {
     pub fn fault(&mut self) {
         if !self.state.is_fault() {
             self.state = State::FaultReactionActive;
+            self.error_code = FAULT_ERROR_CODE;
+        }
+    }
+
+    /// The drive's rated torque (0x6076), mN m.
+    fn rated_torque_mnm(&self) -> u32 {
+        self.od.uint(0x6076, 0) as u32
+    }
+
+    /// The drive's state into its objects: statusword, mode display, position, velocity,
+    /// torque, error code and register, and the synchronisation parameters of its DC.
+    fn publish(&mut self) {
+        let sw = self.state.statusword() | 0x0200;
+        let mode = self.od.uint(0x6060, 0) as u8;
+        let sync = self.sync0();
+        let od = &mut self.od;
+        od.set(0x6041, 0, &sw.to_le_bytes());
+        od.set(0x6061, 0, &[mode]);
+        od.set(0x6064, 0, &(self.pos.round() as i32).to_le_bytes());
+        od.set(0x606C, 0, &(self.vel.round() as i32).to_le_bytes());
+        od.set(0x6077, 0, &self.torque.to_le_bytes());
+        od.set(0x603F, 0, &self.error_code.to_le_bytes());
+        // Error register: generic (bit 0) and current (bit 1) while faulted.
+        od.set(0x1001, 0, &[if self.error_code != 0 { 0x03 } else { 0 }]);
+        let cycle = sync.map_or(0, |s| s.cycle_ns as u32);
+        let sync1 = sync.and_then(|s| s.sync1_after_ns).unwrap_or(0) as u32;
+        for (index, shift) in [(0x1C32u16, 0u32), (0x1C33, sync1)] {
+            od.set(index, 2, &cycle.to_le_bytes());
+            od.set(index, 3, &shift.to_le_bytes());
+            od.set(index, 10, &cycle.to_le_bytes());
         }
     }
 
     /// The drive's cycle: outputs in, state machine, motor, inputs out.
     fn drive_cycle(&mut self, t_s: f64) {
-        let o = usize::from(PD_OUT);
-        let cw = get16(&self.mem, o);
-        let target = get16(&self.mem, o + 2) as i16;
+        for m in &self.outputs_map {
+            let at = usize::from(PD_OUT) + m.offset;
+            let bytes = &self.mem[at..at + m.len];
+            self.od.set(m.index, m.sub, bytes);
+        }
+        let cw = self.od.uint(0x6040, 0) as u16;
+        let target = self.od.uint(0x6071, 0) as u16 as i16;
         let edge = cw & 0x80 != 0 && self.last_cw & 0x80 == 0;
         if self.cw_history.last() != Some(&cw) {
             self.cw_history.push(cw);
@@ -406,11 +625,17 @@ impl Slave {
         self.max_abs_target = self.max_abs_target.max(target.saturating_abs());
         self.enable_operation_seen |= cw & 0x008F == 0x000F;
         self.last_cw = cw;
+        let was_fault = self.state == State::Fault;
         self.state = drive_transition(self.state, cw, edge);
+        if was_fault && !self.state.is_fault() {
+            self.error_code = 0; // the fault reset cleared it
+        }
         let dt = self.last_t.map_or(0.0, |l| (t_s - l).clamp(0.0, 0.05));
         self.last_t = Some(t_s);
+        // The drive limits its torque to the max torque (0x6072).
+        let max = (self.od.uint(0x6072, 0) as u16).min(i16::MAX as u16) as i16;
         self.target_torque = if self.state == State::OperationEnabled {
-            target
+            target.clamp(-max, max)
         } else {
             0
         };
@@ -434,13 +659,15 @@ impl Slave {
         self.write_inputs();
     }
 
+    /// The drive's state into its objects, and the mapped ones into the inputs (SM3).
     fn write_inputs(&mut self) {
-        let i = usize::from(PD_IN);
-        let sw = self.state.statusword() | 0x0200;
-        put16(&mut self.mem, i, sw);
-        self.mem[i + 2..i + 6].copy_from_slice(&(self.pos.round() as i32).to_le_bytes());
-        self.mem[i + 6..i + 10].copy_from_slice(&(self.vel.round() as i32).to_le_bytes());
-        self.mem[i + 10..i + 12].copy_from_slice(&self.torque.to_le_bytes());
+        self.publish();
+        for m in &self.inputs_map {
+            let at = usize::from(PD_IN) + m.offset;
+            if let Some(v) = self.od.value(m.index, m.sub) {
+                self.mem[at..at + m.len].copy_from_slice(v);
+            }
+        }
     }
 
     /// Logical datagram: maps through the active FMMUs. Returns (read, written).
@@ -716,6 +943,7 @@ impl Bus {
         // Drive i is at bus position axes[i].slave_position.
         for (i, a) in cfg.hardware.ethercat.axes.iter().enumerate() {
             let s = &mut bus.slaves[usize::from(a.slave_position)];
+            s.configure_axis(a);
             s.external_motion = true;
             s.pos = f64::from(scales[i].rad_to_counts(plant.q_rad()[i]));
             s.write_inputs();
@@ -776,8 +1004,16 @@ impl Bus {
         let braked = positions
             .iter()
             .any(|&p| self.slaves[p].state != State::OperationEnabled);
+        // Each drive's torque in N m by its own rated torque (0x6076).
         let torque_nm = |slaves: &[Slave], r: &Robot| {
-            Vector3::from_fn(|i, _| r.scales[i].permille_to_nm(slaves[positions[i]].torque))
+            Vector3::from_fn(|i, _| {
+                let d = &slaves[positions[i]];
+                let scale = AxisScale {
+                    rated_torque_mnm: d.rated_torque_mnm(),
+                    ..r.scales[i]
+                };
+                scale.permille_to_nm(d.torque)
+            })
         };
         // The reference drive's SYNC0 (the three run on the same system time).
         match self.slaves[positions[0]].sync0() {
@@ -1348,5 +1584,279 @@ mod tests {
         // sampling frame (its torque frame came at 3.5 ms).
         assert_eq!(stats.outputs_taken, 4, "{stats:?}");
         assert_eq!(stats.outputs_without_torque_frame, 1, "{stats:?}");
+    }
+
+    /// A master's register accesses, through the datagram path ([`rw`]).
+    fn write(s: &mut Slave, ado: u16, bytes: &[u8]) {
+        let mut d = bytes.to_vec();
+        rw(s, 1, usize::from(ado), &mut d, 0, 0, 1);
+    }
+
+    fn read(s: &mut Slave, ado: u16, len: usize) -> Vec<u8> {
+        let mut d = vec![0; len];
+        rw(s, 0, usize::from(ado), &mut d, 0, 0, 1);
+        d
+    }
+
+    fn al_status(s: &mut Slave) -> (u16, u16) {
+        let r = read(s, 0x0130, 6);
+        (get16(&r, 0), get16(&r, 4))
+    }
+
+    /// SyncManager `n` := start, length, control, enabled.
+    fn program_sm(s: &mut Slave, n: u16, start: u16, len: u16, control: u8) {
+        let mut b = start.to_le_bytes().to_vec();
+        b.extend_from_slice(&len.to_le_bytes());
+        b.extend_from_slice(&[control, 0, 1, 0]);
+        write(s, 0x0800 + 8 * n, &b);
+    }
+
+    fn request_state(s: &mut Slave, state: u16) {
+        write(s, 0x0120, &state.to_le_bytes());
+    }
+
+    /// The mailbox SyncManagers as the SII says, then PRE-OP.
+    fn to_preop(s: &mut Slave) {
+        program_sm(s, 0, MBX_OUT, MBX_LEN, 0x26);
+        program_sm(s, 1, MBX_IN, MBX_LEN, 0x22);
+        request_state(s, 2);
+        assert_eq!(al_status(s), (2, 0));
+    }
+
+    /// A mailbox of type CoE holding `data` into SM0; the answer from SM1 (none if empty).
+    fn mailbox(s: &mut Slave, data: &[u8]) -> Option<Vec<u8>> {
+        let mut m = vec![0u8; usize::from(MBX_LEN)];
+        put16(&mut m, 0, data.len() as u16);
+        m[5] = 0x03 | (1 << 4);
+        m[6..6 + data.len()].copy_from_slice(data);
+        write(s, MBX_OUT, &m);
+        read_mailbox(s)
+    }
+
+    fn read_mailbox(s: &mut Slave) -> Option<Vec<u8>> {
+        if read(s, 0x080D, 1)[0] & 0x08 == 0 {
+            return None;
+        }
+        let m = read(s, MBX_IN, usize::from(MBX_LEN));
+        let len = usize::from(get16(&m, 0));
+        Some(m[6..6 + len].to_vec())
+    }
+
+    fn sdo_upload(s: &mut Slave, index: u16, sub: u8) -> Vec<u8> {
+        let mut d = vec![0x00, 0x20, 0x40];
+        d.extend_from_slice(&index.to_le_bytes());
+        d.extend_from_slice(&[sub, 0, 0, 0, 0]);
+        mailbox(s, &d).expect("an answer")
+    }
+
+    #[test]
+    fn when_a_transition_skips_a_state_expect_the_error_flag_and_0x0011_until_acknowledged() {
+        let mut sut = Slave::new(1);
+        to_preop(&mut sut);
+        request_state(&mut sut, 8);
+        assert_eq!(
+            al_status(&mut sut),
+            (0x12, 0x0011),
+            "PRE-OP with the error flag"
+        );
+        // Without the acknowledgement a request is ignored; INIT is not.
+        request_state(&mut sut, 4);
+        assert_eq!(al_status(&mut sut), (0x12, 0x0011));
+        request_state(&mut sut, 0x12);
+        assert_eq!(al_status(&mut sut), (2, 0), "acknowledged");
+        request_state(&mut sut, 3);
+        assert_eq!(al_status(&mut sut), (0x12, 0x0013), "no bootstrap");
+        request_state(&mut sut, 1);
+        assert_eq!(al_status(&mut sut), (1, 0), "INIT clears it");
+        request_state(&mut sut, 5);
+        assert_eq!(al_status(&mut sut), (0x11, 0x0012), "an unknown state");
+    }
+
+    #[test]
+    fn when_the_mailbox_syncmanagers_are_not_the_siis_expect_pre_op_refused_with_0x0016() {
+        let mut sut = Slave::new(1);
+        program_sm(&mut sut, 0, MBX_OUT, 64, 0x26);
+        program_sm(&mut sut, 1, MBX_IN, MBX_LEN, 0x22);
+        request_state(&mut sut, 2);
+        assert_eq!(al_status(&mut sut), (0x11, 0x0016));
+        // In INIT the mailbox is not served.
+        assert_eq!(
+            mailbox(&mut sut, &[0x00, 0x20, 0x40, 0, 0x10, 0, 0, 0, 0, 0]),
+            None
+        );
+    }
+
+    #[test]
+    fn when_the_process_data_syncmanagers_do_not_match_the_mapping_expect_0x001d_or_0x001e() {
+        let mut sut = Slave::new(1);
+        to_preop(&mut sut);
+        // The default mapping: 5 output and 14 input bytes.
+        program_sm(&mut sut, 2, PD_OUT, 4, 0x64);
+        program_sm(&mut sut, 3, PD_IN, 14, 0x20);
+        request_state(&mut sut, 4);
+        assert_eq!(al_status(&mut sut), (0x12, 0x001D));
+        program_sm(&mut sut, 2, PD_OUT, 5, 0x64);
+        program_sm(&mut sut, 3, PD_IN, 12, 0x20);
+        request_state(&mut sut, 0x14);
+        assert_eq!(al_status(&mut sut), (0x12, 0x001E));
+        program_sm(&mut sut, 3, PD_IN, 14, 0x20);
+        // SYNC0 activated without a cycle time.
+        write(&mut sut, 0x0981, &[0x03]);
+        request_state(&mut sut, 0x14);
+        assert_eq!(al_status(&mut sut), (0x12, 0x0030));
+        write(&mut sut, 0x0981, &[0x00]);
+        request_state(&mut sut, 0x14);
+        assert_eq!(al_status(&mut sut), (4, 0));
+        request_state(&mut sut, 8);
+        assert_eq!(al_status(&mut sut), (8, 0));
+    }
+
+    #[test]
+    fn when_sdo_answers_span_several_mailboxes_expect_each_after_the_last_was_read() {
+        let mut sut = Slave::new(1);
+        to_preop(&mut sut);
+        let r = sdo_upload(&mut sut, 0x6041, 0);
+        assert_eq!(r[2], 0x4B, "2 bytes, expedited");
+        // The segmented upload of 0x2000 through SM0 / SM1.
+        let r = sdo_upload(&mut sut, 0x2000, 0);
+        let size = coe_le32(&r, 6) as usize;
+        assert!(size > usize::from(MBX_LEN), "{size}");
+        let mut got = Vec::new();
+        let mut toggle = 0;
+        loop {
+            let seg = mailbox(
+                &mut sut,
+                &[0x00, 0x20, 0x60 | toggle, 0, 0x20, 0, 0, 0, 0, 0],
+            )
+            .expect("a segment");
+            let unused = usize::from((seg[2] >> 1) & 7);
+            got.extend_from_slice(&seg[3..seg.len() - unused]);
+            if seg[2] & 1 != 0 {
+                break;
+            }
+            toggle ^= 0x10;
+        }
+        assert_eq!(got.len(), size);
+        assert_eq!(Some(&got[..]), sut.object(0x2000, 0));
+        // Nothing more waits in SM1.
+        assert_eq!(read_mailbox(&mut sut), None);
+    }
+
+    fn coe_le32(b: &[u8], at: usize) -> u32 {
+        u32::from_le_bytes(b[at..at + 4].try_into().unwrap())
+    }
+
+    /// The categories of an SII image: (type, data) each, to the end marker.
+    fn categories(sii: &[u8]) -> Vec<(u16, Vec<u8>)> {
+        let mut out = Vec::new();
+        let mut at = 0x80;
+        loop {
+            let ty = get16(sii, at);
+            if ty == 0xFFFF {
+                return out;
+            }
+            let len = usize::from(get16(sii, at + 2)) * 2;
+            out.push((ty, sii[at + 4..at + 4 + len].to_vec()));
+            at += 4 + len;
+        }
+    }
+
+    #[test]
+    fn when_the_sii_is_read_expect_its_crc_identity_and_every_category_a_master_uses() {
+        let sut = Slave::new(0x1234);
+        let sii = sut.sii();
+        assert_eq!(
+            u16::from(sii::crc8(&sii[..14])),
+            get16(sii, 14),
+            "word 7: CRC"
+        );
+        assert_eq!(get16(sii, 0x1C), 0x1234, "serial");
+        let size_bytes = (usize::from(get16(sii, 0x7C)) + 1) * 128;
+        assert_eq!(size_bytes, sii.len(), "word 0x3E: the size");
+        let cats = categories(sii);
+        let types: Vec<u16> = cats.iter().map(|(t, _)| *t).collect();
+        assert_eq!(types, [10, 30, 40, 41, 50, 51, 60]);
+        let general = &cats[1].1;
+        assert_eq!(
+            general[5], 0x2F,
+            "CoE: SDO, info, PDO assign and config, complete access"
+        );
+        // The SyncManagers' default lengths are the default mapping's sizes.
+        let sms = &cats[3].1;
+        assert_eq!(get16(sms, 16 + 2), 5);
+        assert_eq!(get16(sms, 24 + 2), 14);
+        // TxPDO 0x1A00, 5 entries, SM3; its first entry the statusword, 16 bits.
+        let tx = &cats[4].1;
+        assert_eq!((get16(tx, 0), tx[2], tx[3]), (0x1A00, 5, 3));
+        assert_eq!((get16(tx, 8), tx[10], tx[13]), (0x6041, 0, 16));
+        let mut refusing = Slave::new(1);
+        refusing.set_pdo_mode(PdoMode::Refuse);
+        let cats = categories(refusing.sii());
+        assert_eq!(
+            cats[1].1[5], 0x23,
+            "no PDO assignment nor configuration claimed"
+        );
+        assert_eq!(cats[4].1[2], 3, "the fixed TxPDO: 3 entries");
+    }
+
+    #[test]
+    fn when_the_mapping_changes_expect_the_inputs_where_it_puts_them() {
+        let mut sut = Slave::new(1);
+        to_preop(&mut sut);
+        // TxPDO := position, statusword (through the SDO server, as a master does).
+        for (sub, v) in [(0u8, 0u32), (1, 0x6064_0020), (2, 0x6041_0010), (0, 2)] {
+            let mut d = vec![0x00, 0x20];
+            let n = if sub == 0 { 1 } else { 4 };
+            d.push(0x23 | (((4 - n) as u8) << 2));
+            d.extend_from_slice(&0x1A00u16.to_le_bytes());
+            d.push(sub);
+            d.extend_from_slice(&v.to_le_bytes());
+            let r = mailbox(&mut sut, &d).expect("answer");
+            assert_eq!(r[2], 0x60, "{sub}: {r:02x?}");
+        }
+        program_sm(&mut sut, 2, PD_OUT, 5, 0x64);
+        program_sm(&mut sut, 3, PD_IN, 6, 0x20);
+        request_state(&mut sut, 4);
+        assert_eq!(al_status(&mut sut), (4, 0));
+        sut.pos = 1234.0;
+        sut.write_inputs();
+        let inputs = read(&mut sut, PD_IN, 6);
+        assert_eq!(coe_le32(&inputs, 0), 1234, "position first");
+        assert_eq!(get16(&inputs, 4), 0x0240, "then the statusword");
+    }
+
+    #[test]
+    fn when_the_target_exceeds_the_max_torque_expect_the_drive_to_limit_it() {
+        let mut sut = Slave::new(1);
+        sut.state = State::OperationEnabled;
+        sut.od.set(0x6072, 0, &100u16.to_le_bytes());
+        let o = usize::from(PD_OUT);
+        put16(&mut sut.mem, o, 0x000F);
+        put16(&mut sut.mem, o + 2, (-500i16) as u16);
+        sut.drive_cycle(0.0);
+        assert_eq!(sut.torque, -100);
+        assert_eq!(sut.max_abs_target, 500, "what the master sent");
+    }
+
+    #[test]
+    fn when_the_drive_faults_expect_its_error_code_until_the_fault_is_reset() {
+        let mut sut = Slave::new(1);
+        sut.fault();
+        sut.drive_cycle(0.0);
+        assert_eq!(sut.state(), State::Fault);
+        assert_eq!(
+            sut.object(0x603F, 0),
+            Some(&FAULT_ERROR_CODE.to_le_bytes()[..])
+        );
+        assert_eq!(sut.object(0x1001, 0), Some(&[0x03][..]));
+        assert_eq!(
+            get16(&sut.mem, usize::from(PD_IN) + 12),
+            FAULT_ERROR_CODE,
+            "mapped"
+        );
+        put16(&mut sut.mem, usize::from(PD_OUT), 0x0080);
+        sut.drive_cycle(0.001);
+        assert_eq!(sut.state(), State::SwitchOnDisabled);
+        assert_eq!(sut.object(0x603F, 0), Some(&[0, 0][..]));
     }
 }
