@@ -941,6 +941,62 @@ impl Drop for VethPair {
     }
 }
 
+/// `plant_sim virtual-drive ARGS` on the drives' end of a [`VethPair`] (stdout discarded,
+/// stderr kept), given 200 ms to bind its socket before discovery starts: killed on drop, or
+/// stopped with SIGTERM by [`VirtualDrives::finish`] so that it prints what each drive saw.
+#[derive(Debug)]
+pub struct VirtualDrives(Option<Child>);
+
+impl VirtualDrives {
+    /// Starts it with `args`.
+    pub fn spawn(veth: &VethPair, args: &[&str]) -> Self {
+        let child = veth
+            .drives()
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("plant_sim virtual-drive");
+        std::thread::sleep(Duration::from_millis(200));
+        Self(Some(child))
+    }
+
+    /// Stops it with SIGTERM and returns what it printed (its exit lines).
+    pub fn finish(mut self) -> String {
+        let c = self.0.take().expect("the emulator process");
+        send_signal(c.id(), libc::SIGTERM);
+        let out = c.wait_with_output().expect("wait plant_sim virtual-drive");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    }
+}
+
+impl Drop for VirtualDrives {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// `supervisor run --plant ethercat --ethercat-interface MASTER --duration-s D --no-record
+/// --instance INST --json`: the arguments of a run on EtherCAT drives.
+pub fn ethercat_run_args<'a>(master: &'a str, inst: &'a str, duration_s: &'a str) -> Vec<&'a str> {
+    vec![
+        "run",
+        "--plant",
+        "ethercat",
+        "--ethercat-interface",
+        master,
+        "--duration-s",
+        duration_s,
+        "--no-record",
+        "--instance",
+        inst,
+        "--json",
+    ]
+}
+
 /// The `--t0-ns` a supervisor gave its plant process (the realtime start time T0, on
 /// CLOCK_MONOTONIC): read from the plant's command line once it runs, within `timeout`.
 pub fn plant_t0_ns(supervisor_pid: u32, timeout: Duration) -> Option<u64> {

@@ -14,13 +14,13 @@
 //! late (then the run is late and the comparison is looser by that lateness, which the
 //! retry rule catches when it is systematic).
 
-use std::process::{Child, Output, Stdio};
 use std::time::Duration;
 
 use delta_tests::{
     Attempt, ETHERCAT_ATTEMPTS, ETHERCAT_STALL_TOLERANT, RunResult, Supervisor, VethPair,
-    conclusive_within, config_file, delay_cycles, first_fault, is_root, monotonic_ns, plant_t0_ns,
-    preempted_before, report_fault, run, send_signal, stack_processes, unique_instance,
+    VirtualDrives, conclusive_within, config_file, delay_cycles, ethercat_run_args, first_fault,
+    is_root, monotonic_ns, plant_t0_ns, preempted_before, report_fault, run, stack_processes,
+    unique_instance,
 };
 use serde_json::Value;
 
@@ -28,41 +28,6 @@ use serde_json::Value;
 const PERIOD_NS: u64 = 1_000_000;
 /// Fault code of `hardware-fault` (`delta_core::safety::FaultReason::HardwareFault`).
 const HARDWARE_FAULT_CODE: u64 = 18;
-
-/// The emulator process, stopped (SIGTERM, so it prints what it saw) or killed on drop.
-struct Drives(Option<Child>);
-
-impl Drives {
-    fn spawn(veth: &VethPair, extra: &[&str]) -> Self {
-        let child = veth
-            .drives()
-            .args(extra)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("plant_sim virtual-drive");
-        // Its socket is bound before discovery starts.
-        std::thread::sleep(Duration::from_millis(200));
-        Self(Some(child))
-    }
-
-    /// Stops it with SIGTERM and returns what it printed.
-    fn finish(mut self) -> Seen {
-        let c = self.0.take().expect("child");
-        send_signal(c.id(), libc::SIGTERM);
-        let out: Output = c.wait_with_output().expect("wait plant_sim virtual-drive");
-        Seen::parse(&String::from_utf8_lossy(&out.stderr))
-    }
-}
-
-impl Drop for Drives {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.0.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
 
 /// What the emulator's drives saw (its exit lines).
 #[derive(Debug)]
@@ -124,22 +89,6 @@ impl Seen {
     }
 }
 
-fn ethercat_args<'a>(master: &'a str, inst: &'a str, duration_s: &'a str) -> Vec<&'a str> {
-    vec![
-        "run",
-        "--plant",
-        "ethercat",
-        "--ethercat-interface",
-        master,
-        "--duration-s",
-        duration_s,
-        "--no-record",
-        "--instance",
-        inst,
-        "--json",
-    ]
-}
-
 /// The cycle of instant `t_ns` for a run started at `t0_ns`.
 fn cycle_of(t_ns: u64, t0_ns: u64) -> u64 {
     t_ns.saturating_sub(t0_ns) / PERIOD_NS
@@ -180,14 +129,14 @@ fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_
     let cfg = config_file("ecat-drive-fault", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
     let (j, seen, inj) = conclusive_within("ethercat drive fault", ETHERCAT_ATTEMPTS, |_| {
-        let drives = Drives::spawn(&veth, &["--drive-fault-after-ms", "1000"]);
+        let drives = VirtualDrives::spawn(&veth, &["--drive-fault-after-ms", "1000"]);
         let inst = unique_instance("ecat-drive-fault");
-        let mut args = ethercat_args(&veth.master, &inst, "3");
+        let mut args = ethercat_run_args(&veth.master, &inst, "3");
         args.extend(["--config", &cfg_path]);
         let sup = Supervisor::spawn(&args);
         let t0 = plant_t0_ns(sup.pid(), Duration::from_secs(10)).expect("the plant's --t0-ns");
         let sut = sup.wait_result();
-        let seen = drives.finish();
+        let seen = Seen::parse(&drives.finish());
         assert!(stack_processes(&inst).is_empty(), "processes left");
         let Some(at) = seen.fault_at_ns else {
             return Attempt::Preempted(format!(
@@ -296,9 +245,9 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
     // The tight deadline this needs does not survive a stall of the host: more attempts.
     let (j, before, after) = conclusive_within("ethercat link down", ETHERCAT_ATTEMPTS, |_| {
         let _ = veth.set_slave_up(true);
-        let drives = Drives::spawn(&veth, &[]);
+        let drives = VirtualDrives::spawn(&veth, &[]);
         let inst = unique_instance("ecat-link-down");
-        let mut args = ethercat_args(&veth.master, &inst, "4");
+        let mut args = ethercat_run_args(&veth.master, &inst, "4");
         args.extend(["--config", &cfg_path]);
         let sup = Supervisor::spawn(&args);
         let t0 = plant_t0_ns(sup.pid(), Duration::from_secs(10)).expect("the plant's --t0-ns");
@@ -360,10 +309,10 @@ fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) -> Opti
     let veth = VethPair::new(tag);
     let label = format!("ethercat refused {tag}");
     let (sut, seen) = conclusive_within(&label, ETHERCAT_ATTEMPTS, |_| {
-        let drives = Drives::spawn(&veth, emulator);
+        let drives = VirtualDrives::spawn(&veth, emulator);
         let inst = unique_instance(&format!("ecat-{tag}"));
-        let sut = run(&ethercat_args(&veth.master, &inst, "2"));
-        let seen = drives.finish();
+        let sut = run(&ethercat_run_args(&veth.master, &inst, "2"));
+        let seen = Seen::parse(&drives.finish());
         assert!(stack_processes(&inst).is_empty(), "{tag}: processes left");
         let named = must_mention.iter().all(|m| sut.stderr.contains(m));
         if !named && sut.stderr.contains("timeout: PDU") {
@@ -436,12 +385,12 @@ fn when_a_drive_is_in_fault_and_a_reset_is_requested_expect_one_reset_then_a_cle
     let cfg = config_file("ecat-fault-reset", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
     let (sut, seen) = conclusive_within("ethercat fault reset", ETHERCAT_ATTEMPTS, |_| {
-        let drives = Drives::spawn(&veth, &["--start-in-fault"]);
+        let drives = VirtualDrives::spawn(&veth, &["--start-in-fault"]);
         let inst = unique_instance("ecat-fault-reset");
-        let mut args = ethercat_args(&veth.master, &inst, "2");
+        let mut args = ethercat_run_args(&veth.master, &inst, "2");
         args.extend(["--config", &cfg_path, "--fault-reset"]);
         let sut = run(&args);
-        let seen = drives.finish();
+        let seen = Seen::parse(&drives.finish());
         assert!(stack_processes(&inst).is_empty(), "processes left");
         if let Some(j) = &sut.json
             && first_fault(j)["reason"] == "deadline-misses"
