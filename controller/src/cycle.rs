@@ -14,7 +14,7 @@ use delta_core::config::StackConfig;
 use delta_core::control::{ControlError, ControllerCore, ControllerStep};
 use delta_ipc::{
     CMD_FLAG_LAW_ERROR, CMD_FLAG_SENSOR_STALE, ControllerPorts, ControllerState, IpcError,
-    SensorSample, TorqueCmd, services::publish,
+    SensorSample, TorqueCmd,
 };
 
 use crate::LoopReport;
@@ -137,12 +137,11 @@ pub fn publish_cycle(
         tau_nm: tau,
         flags: stamps.flags,
         reserved: 0,
+        published: 0, // set by the port (`Outgoing::send`)
     };
-    publish(
-        &ports.torque_cmd.publisher,
-        Some(&ports.torque_cmd_ready.port),
-        cmd,
-    )?;
+    ports
+        .torque_cmd
+        .send(Some(&ports.torque_cmd_ready.port), cmd)?;
     let mut st = ControllerState {
         seq: k,
         t_sample_ns: stamps.t_sample_ns,
@@ -166,6 +165,6 @@ pub fn publish_cycle(
         st.w = arr(&s.w);
         st.theta_hat = arr(&s.theta_hat);
     }
-    publish(&ports.state.publisher, None, st)?;
+    ports.state.send(None, st)?;
     Ok(())
 }

@@ -316,7 +316,7 @@ mod tests {
         };
         let text = sut.to_string();
         assert!(text.contains("service 'demo/sensor' exists with another payload layout"));
-        assert!(text.contains("delta_rt.SensorSample.v2"), "{text}");
+        assert!(text.contains("delta_rt.SensorSample.v3"), "{text}");
         assert!(text.contains("instance 'demo'"), "{text}");
     }
 

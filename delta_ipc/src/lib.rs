@@ -9,11 +9,11 @@
 //!
 //! | topic | type name | from -> to | per cycle k |
 //! | --- | --- | --- | --- |
-//! | `sensor` | `delta_rt.SensorSample.v2` | plant -> controller, supervisor, recorder | q at T0 + k period |
-//! | `torque_cmd` | `delta_rt.TorqueCmd.v1` | controller -> supervisor, recorder | the law's torque |
+//! | `sensor` | `delta_rt.SensorSample.v3` | plant -> controller, supervisor, recorder | q at T0 + k period |
+//! | `torque_cmd` | `delta_rt.TorqueCmd.v2` | controller -> supervisor, recorder | the law's torque |
 //! | `torque` | `delta_rt.GatedTorque.v2` | supervisor -> plant, recorder | the gated torque |
-//! | `controller_state` | `delta_rt.ControllerState.v1` | controller -> supervisor, recorder | references, errors, s, w, theta_hat, timing |
-//! | `supervisor_state` | `delta_rt.SupervisorState.v1` | supervisor -> recorder | mode, fault, misses, counters |
+//! | `controller_state` | `delta_rt.ControllerState.v2` | controller -> supervisor, recorder | references, errors, s, w, theta_hat, timing |
+//! | `supervisor_state` | `delta_rt.SupervisorState.v2` | supervisor -> recorder | mode, fault, misses, counters |
 //! | `events` | `delta_rt.Event.v1` | supervisor -> recorder | on change only |
 //!
 //! # Fields and units
@@ -21,6 +21,7 @@
 //! | type | field | unit / meaning |
 //! | --- | --- | --- |
 //! | all | `seq` | cycle index k (events: running number; `cycle` is k) |
+//! | all but torque and events | `published` | samples its publisher published on the topic, this one included: a gap is a sample lost on the way, a `seq` gap without one a cycle never published ([`PublishedCount`]; torque: `gate_seq` + 1, events: `seq` + 1) |
 //! | all but events | `t_sample_ns` | monotonic ns at which the data was valid (lockstep: k period_ns) |
 //! | SensorSample | `t_publish_ns` | monotonic ns, publication |
 //! | SensorSample | `q_rad[3]` | measured angles, rad |

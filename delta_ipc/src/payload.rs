@@ -37,7 +37,7 @@ pub const SENSOR_FLAG_FOREIGN_TORQUE: u32 = 1 << 4;
 /// Topic `sensor`: what the plant (or a hardware driver) measured at the start of cycle `seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.SensorSample.v2")]
+#[type_name("delta_rt.SensorSample.v3")]
 pub struct SensorSample {
     /// Cycle index k.
     pub seq: u64,
@@ -63,13 +63,17 @@ pub struct SensorSample {
     pub tau_applied_mode: u32,
     /// Torques refused because they did not come from the gate's publisher, total.
     pub refused_torques: u32,
+    /// Samples the publisher has published on this topic, this one included (1 for its first):
+    /// a gap here is a sample lost on the way, a gap in `seq` alone a cycle never published
+    /// ([`PublishedCount`]). Set by `delta_ipc::ports::Outgoing::send`.
+    pub published: u64,
 }
 
 /// Topic `torque_cmd`: what the controller wants for cycle `seq` (not limited: limits live in
 /// the supervisor's gate).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.TorqueCmd.v1")]
+#[type_name("delta_rt.TorqueCmd.v2")]
 pub struct TorqueCmd {
     /// Cycle index k (same as the sensor sample it answers).
     pub seq: u64,
@@ -87,6 +91,10 @@ pub struct TorqueCmd {
     pub flags: u32,
     /// Reserved, zero.
     pub reserved: u32,
+    /// Samples the publisher has published on this topic, this one included (1 for its first):
+    /// a gap here is a sample lost on the way, a gap in `seq` alone a cycle never published
+    /// ([`PublishedCount`]). Set by `delta_ipc::ports::Outgoing::send`.
+    pub published: u64,
 }
 
 /// `TorqueCmd::flags` / `ControllerState::flags`: sensor sample k did not arrive in time; the
@@ -165,7 +173,7 @@ pub struct GatedTorque {
 /// Topic `controller_state`: everything the controller computed in cycle `seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.ControllerState.v1")]
+#[type_name("delta_rt.ControllerState.v2")]
 pub struct ControllerState {
     /// Cycle index k.
     pub seq: u64,
@@ -203,6 +211,10 @@ pub struct ControllerState {
     pub flags: u32,
     /// Sensor samples that arrived with a seq gap, total.
     pub sensor_gaps: u32,
+    /// Samples the publisher has published on this topic, this one included (1 for its first):
+    /// a gap here is a sample lost on the way, a gap in `seq` alone a cycle never published
+    /// ([`PublishedCount`]). Set by `delta_ipc::ports::Outgoing::send`.
+    pub published: u64,
 }
 
 /// State of the supervisor's state machine.
@@ -237,7 +249,7 @@ impl SupervisorMode {
 /// Topic `supervisor_state`: the supervisor's state after gating cycle `seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("delta_rt.SupervisorState.v1")]
+#[type_name("delta_rt.SupervisorState.v2")]
 pub struct SupervisorState {
     /// Cycle index k.
     pub seq: u64,
@@ -263,6 +275,10 @@ pub struct SupervisorState {
     pub cycles_clamped: u64,
     /// `torque_cmd` samples that arrived with a seq gap, total.
     pub cmd_gaps: u64,
+    /// Samples the publisher has published on this topic, this one included (1 for its first):
+    /// a gap here is a sample lost on the way, a gap in `seq` alone a cycle never published
+    /// ([`PublishedCount`]). Set by `delta_ipc::ports::Outgoing::send`.
+    pub published: u64,
 }
 
 /// Length of the fixed text field of an [`Event`], bytes.
@@ -293,6 +309,9 @@ pub enum EventKind {
     /// The plant acknowledged the torque off (`value` 1), or did not within the time
     /// (`value` 0).
     TorqueOffAcknowledged = 10,
+    /// The gate ignored commands that did not come from the controller's publisher
+    /// (`value`: their total so far; sent for the first, then whenever the total doubles).
+    ForeignCommand = 11,
 }
 
 impl EventKind {
@@ -309,6 +328,7 @@ impl EventKind {
             8 => Self::StopRequested,
             9 => Self::ForeignTorque,
             10 => Self::TorqueOffAcknowledged,
+            11 => Self::ForeignCommand,
             _ => return None,
         })
     }
@@ -326,6 +346,7 @@ impl EventKind {
             Self::StopRequested => "stop-requested",
             Self::ForeignTorque => "foreign-torque",
             Self::TorqueOffAcknowledged => "torque-off-acknowledged",
+            Self::ForeignCommand => "foreign-command",
         }
     }
 }
@@ -404,6 +425,54 @@ impl Event {
     }
 }
 
+/// What a receiver needs to tell a sample lost on the way from a cycle never published: the
+/// publisher's own count of the samples it published on the topic, this one included.
+///
+/// `sensor`, `torque_cmd`, `controller_state` and `supervisor_state` carry it in `published`
+/// (set by `delta_ipc::ports::Outgoing::send`); `torque` has it already, the gate's
+/// `gate_seq` (+1, one for every message), and `events` in its running number `seq` (+1).
+/// A receiver that saw the counts `a < b` from one publisher and received `r` samples
+/// between them (both included) lost `b - a + 1 - r`; the `seq` values missing beyond those
+/// were never published (a missed or skipped cycle).
+pub trait PublishedCount {
+    /// Samples published on the topic by this sample's publisher, this one included.
+    fn published(&self) -> u64;
+}
+
+/// Payloads whose count is a field of their own, set by the publisher's port.
+pub trait SetPublished: PublishedCount {
+    /// Sets the count carried by this sample.
+    fn set_published(&mut self, n: u64);
+}
+
+macro_rules! published_field {
+    ($($t:ty),*) => {$(
+        impl PublishedCount for $t {
+            fn published(&self) -> u64 {
+                self.published
+            }
+        }
+        impl SetPublished for $t {
+            fn set_published(&mut self, n: u64) {
+                self.published = n;
+            }
+        }
+    )*};
+}
+published_field!(SensorSample, TorqueCmd, ControllerState, SupervisorState);
+
+impl PublishedCount for GatedTorque {
+    fn published(&self) -> u64 {
+        self.gate_seq.saturating_add(1)
+    }
+}
+
+impl PublishedCount for Event {
+    fn published(&self) -> u64 {
+        self.seq.saturating_add(1)
+    }
+}
+
 macro_rules! zeroed_default {
     ($($t:ty),*) => {$(
         impl Default for $t {
@@ -456,9 +525,9 @@ mod tests {
     fn payloads_have_no_padding_holes() {
         assert_eq!(
             core::mem::size_of::<SensorSample>(),
-            8 * 3 + 8 * 6 + 8 + 8 + 8 + 8
+            8 * 3 + 8 * 6 + 8 + 8 + 8 + 8 + 8
         );
-        assert_eq!(core::mem::size_of::<TorqueCmd>(), 8 * 5 + 8 * 3 + 8);
+        assert_eq!(core::mem::size_of::<TorqueCmd>(), 8 * 5 + 8 * 3 + 8 + 8);
         assert_eq!(core::mem::size_of::<GatedTorque>(), 8 * 6 + 8 * 3 + 8);
         assert_eq!(
             core::mem::size_of::<Event>(),

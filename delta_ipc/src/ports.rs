@@ -1,20 +1,22 @@
 //! The ports of each role: `open_*_ports(node)` is the one call every process makes, so they all
 //! open the same services with the same settings.
 
+use core::cell::Cell;
 use core::time::Duration;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 
 use crate::payload::{
-    ControllerState, Event, GatedTorque, SensorSample, SupervisorState, TorqueCmd,
+    ControllerState, Event, GatedTorque, SensorSample, SetPublished, SupervisorState, TorqueCmd,
 };
 use crate::services::{
-    EventService, Ipc, OpenError, Peers, Pub, PubSubService, Role, StackNode, Sub, Topic,
-    WaitError, subscriber_count, wait_until,
+    EventService, Ipc, OpenError, Peers, Pub, PubSubService, Role, SendError, StackNode, Sub,
+    Topic, WaitError, subscriber_count, wait_until,
 };
 
-/// A published topic: its service (for connection counts) and the publisher.
+/// A published topic: its service (for connection counts), the publisher and its count of
+/// the samples it published ([`Outgoing::send`]).
 #[derive(Debug)]
 pub struct Outgoing<T: crate::services::Payload> {
     /// The opened service.
@@ -23,6 +25,8 @@ pub struct Outgoing<T: crate::services::Payload> {
     pub publisher: Pub<T>,
     /// The topic.
     pub topic: Topic,
+    /// Samples published so far (the last `published` sent).
+    published: Cell<u64>,
 }
 
 /// A subscribed topic.
@@ -56,6 +60,7 @@ pub fn outgoing<T: crate::services::Payload>(
         service,
         publisher,
         topic,
+        published: Cell::new(0),
     })
 }
 
@@ -85,6 +90,25 @@ pub fn listener(node: &StackNode, topic: Topic) -> Result<Wake<Listener<Ipc>>, O
     let service = node.open_event(topic)?;
     let port = node.listener(&service, topic)?;
     Ok(Wake { service, port })
+}
+
+impl<T: crate::services::Payload + SetPublished> Outgoing<T> {
+    /// Publishes `value` with the next `published` count ([`crate::PublishedCount`]) and
+    /// notifies `notifier` if given; returns how many subscribers got it. The count goes up
+    /// only when the sample was handed to iceoryx2, whether or not every subscriber had room
+    /// for it: a subscriber that sees it jump lost the samples in between. No allocation.
+    pub fn send(&self, notifier: Option<&Notifier<Ipc>>, mut value: T) -> Result<usize, SendError> {
+        let n = self.published.get() + 1;
+        value.set_published(n);
+        let delivered = crate::services::publish(&self.publisher, notifier, value)?;
+        self.published.set(n);
+        Ok(delivered)
+    }
+
+    /// Samples published so far.
+    pub fn published(&self) -> u64 {
+        self.published.get()
+    }
 }
 
 impl<T: crate::services::Payload> Outgoing<T> {

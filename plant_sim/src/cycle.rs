@@ -16,7 +16,6 @@
 
 use delta_core::Vector3;
 use delta_core::config::StackConfig;
-use delta_ipc::services::publish;
 use delta_ipc::{
     GatedTorque, NO_SEQ, PlantPorts, PublisherId, SENSOR_FLAG_FOREIGN_TORQUE,
     SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_NO_TORQUE_YET, SENSOR_FLAG_TORQUE_NON_FINITE,
@@ -102,6 +101,7 @@ pub fn sensor_sample(
         torque_gaps: saturating_u32(torque_gaps),
         tau_applied_mode: mode as u32,
         refused_torques: saturating_u32(refused_torques),
+        published: 0, // set by the port (`Outgoing::send`)
     }
 }
 
@@ -244,11 +244,7 @@ impl Cycle {
             self.report.torques_refused,
         );
         if publish_it {
-            publish(
-                &ports.sensor.publisher,
-                Some(&ports.sensor_ready.port),
-                sample,
-            )?;
+            ports.sensor.send(Some(&ports.sensor_ready.port), sample)?;
             self.report.sensor_published += 1;
         }
         Ok(sample.t_publish_ns)

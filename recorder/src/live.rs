@@ -479,6 +479,7 @@ mod tests {
             torque_gaps: 0,
             tau_applied_mode: 2,
             refused_torques: 0,
+            published: seq + 1,
         }
     }
 

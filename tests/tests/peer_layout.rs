@@ -1,5 +1,5 @@
 //! A peer built against another message layout (`foreign_peer`: the stack's service names, a
-//! payload with our type name `delta_rt.SensorSample.v2` and another size): it can neither
+//! payload with our type name `delta_rt.SensorSample.v3` and another size): it can neither
 //! make a stack start on its instance nor disturb a running one. Asserts on exit codes,
 //! messages and processes, never on timings.
 

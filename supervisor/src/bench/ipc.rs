@@ -799,6 +799,7 @@ impl Pinger {
                         torque_gaps: 0,
                         tau_applied_mode: 2,
                         refused_torques: 0,
+                        published: 0,
                     };
                     publish(&p.publisher, mode.event().then_some(&p.notifier), sample)?;
                     loop {
@@ -849,6 +850,7 @@ fn pong_run(
                     tau_nm: s.q_rad,
                     flags: 0,
                     reserved: 0,
+                    published: 0,
                 };
                 publish(&p.publisher, mode.event().then_some(&p.notifier), cmd)?;
             }

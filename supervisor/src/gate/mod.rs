@@ -277,8 +277,9 @@ impl<'a> GateIo<'a> {
             cycles_gated: c.completed + c.late,
             cycles_clamped: c.clamped,
             cmd_gaps: self.stats.cmd_tracker.dropped,
+            published: 0, // set by the port (`Outgoing::send`)
         };
-        let _ = publish(&self.ports.state.publisher, None, st);
+        let _ = self.ports.state.send(None, st);
     }
 
     /// `supervisor_state` for cycle `seq`, as the monitor is now.

@@ -32,9 +32,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
 use delta_core::config::{ClockMode, FaultInjectionConfig, StackConfig};
-use delta_ipc::services::{
-    Ipc, publish, publisher_count, subscriber_count, wait_any_event_until_ns,
-};
+use delta_ipc::services::{Ipc, publisher_count, subscriber_count, wait_any_event_until_ns};
 use delta_ipc::{
     CMD_FLAG_LAW_ERROR, ControllerState, Incoming, OpenError, Outgoing, Role, SENSOR_FLAG_WATCHDOG,
     SendError, SensorSample, StackNode, Topic, TorqueCmd, Wake,
@@ -384,15 +382,13 @@ impl Answerer for ControllerProcess {
                 cycles: self.cycles,
             });
         }
-        publish(
-            &self.ports.sensor.publisher,
-            Some(&self.ports.sensor_ready.port),
-            sensor_payload(sample),
-        )
-        .map_err(|source| ProcessError::Send {
-            seq: sample.seq,
-            source,
-        })?;
+        self.ports
+            .sensor
+            .send(Some(&self.ports.sensor_ready.port), sensor_payload(sample))
+            .map_err(|source| ProcessError::Send {
+                seq: sample.seq,
+                source,
+            })?;
         let sub = &self.ports.torque_cmd.subscriber;
         let cmd = wait_for(
             &mut self.stack,

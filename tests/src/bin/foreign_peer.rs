@@ -2,7 +2,7 @@
 //! of another delta-rt version would be. It opens (or creates) the stack's `sensor` service,
 //! named the stack's way (`delta_ipc::services::service_name`), with the stack's service
 //! settings, but with a payload that has the SAME iceoryx2 type name as ours
-//! (`delta_rt.SensorSample.v2`) and a different size. iceoryx2 compares type name, size and
+//! (`delta_rt.SensorSample.v3`) and a different size. iceoryx2 compares type name, size and
 //! alignment, so whichever side comes second is refused.
 //!
 //! ```text
@@ -36,7 +36,7 @@ const EXIT_REFUSED: u8 = 3;
 /// The other layout: the same type name as [`SensorSample`], fewer fields (another size).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("delta_rt.SensorSample.v2")]
+#[type_name("delta_rt.SensorSample.v3")]
 struct ForeignSensorSample {
     /// Cycle index.
     seq: u64,
