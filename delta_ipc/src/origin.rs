@@ -110,7 +110,7 @@ impl GateIdentity {
             return false;
         }
         let mut named = false;
-        let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        let _ = Node::<Ipc>::list(crate::services::iceoryx_config(), |state| {
             if let NodeState::Alive(view) = &state
                 && view.id() == node_id
             {

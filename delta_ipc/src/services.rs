@@ -264,12 +264,23 @@ pub fn backpressure_for(clock: ClockMode) -> BackpressureStrategy {
     }
 }
 
+/// The iceoryx2 configuration of every process of the stack, given in code (iceoryx2's
+/// defaults: `/tmp/iceoryx2`, `/dev/shm/iox2_*`), never read from a file. iceoryx2's
+/// `Config::global_config()` looks for `./config/iceoryx2.toml` under the working directory,
+/// then the user's and `/etc/iceoryx2/`, and warns on every start that it found none: the
+/// stack would behave differently from another directory, and every run printed a
+/// third-party warning. Every node ([`StackNode::new`]) and every node listing uses this one.
+pub fn iceoryx_config() -> &'static Config {
+    static CONFIG: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+    CONFIG.get_or_init(Config::default)
+}
+
 /// Removes the resources of dead nodes (processes killed with -9). Returns how many dead nodes
 /// were cleaned and how many could not be.
 pub fn cleanup_dead_nodes() -> (u64, u64) {
     let mut cleaned = 0;
     let mut failed = 0;
-    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+    let _ = Node::<Ipc>::list(iceoryx_config(), |state| {
         if let NodeState::Dead(view) = state {
             match view.try_remove_stale_resources() {
                 Ok(()) => cleaned += 1,
@@ -299,8 +310,8 @@ impl StackNode {
         validate_instance_name(instance)
             .map_err(|_| OpenError::InvalidInstance(InstanceName::new(instance)))?;
         let at = Endpoint::Node(role);
-        // iceoryx2 warns on every start that it uses its default config (which is what the
-        // stack wants); keep its warnings unless IOX2_LOG_LEVEL says otherwise.
+        // iceoryx2's own log: errors only, unless IOX2_LOG_LEVEL says otherwise (its warnings
+        // of a normal run are none: the config is given in code, `iceoryx_config`).
         iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
         let (cleaned, _failed) = cleanup_dead_nodes();
         let name_str = node_name(instance, role);
@@ -310,6 +321,7 @@ impl StackNode {
             .map_err(|e| iox(instance, at, "naming the node", e))?;
         let node = NodeBuilder::new()
             .name(&name)
+            .config(iceoryx_config())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
             .map_err(|e| iox(instance, at, "creating the node", e))?;

@@ -383,7 +383,7 @@ fn controller_pid(instance: &str) -> Option<u32> {
     use iceoryx2::prelude::*;
     let want = format!("{instance}.controller");
     let mut pid = None;
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let _ = Node::<ipc::Service>::list(delta_ipc::services::iceoryx_config(), |state| {
         if let NodeState::Alive(view) = &state
             && let Some(d) = view.details()
             && d.name().as_str() == want

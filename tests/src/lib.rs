@@ -133,7 +133,7 @@ pub fn node_alive(name: &str) -> bool {
     use iceoryx2::prelude::*;
     set_log_level_from_env_or(LogLevel::Error);
     let mut found = false;
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let _ = Node::<ipc::Service>::list(delta_ipc::services::iceoryx_config(), |state| {
         if let NodeState::Alive(view) = &state
             && view
                 .details()

@@ -599,6 +599,7 @@ fn open_side<SO: Payload, SI: Payload>(
     ) -> Result<Ports<SO, SI>, IpcError>,
 ) -> Result<ThreadPorts<SO, SI>, BenchIpcError> {
     let raw_node = NodeBuilder::new()
+        .config(delta_ipc::services::iceoryx_config())
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(iox(&plan.raw_prefix, "creating the raw node"))?;

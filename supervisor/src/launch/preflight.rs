@@ -160,7 +160,7 @@ pub fn live_nodes_of(instance: &str) -> Vec<String> {
     use iceoryx2::node::NodeView;
     use iceoryx2::prelude::*;
     let mut found = Vec::new();
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let _ = Node::<ipc::Service>::list(delta_ipc::services::iceoryx_config(), |state| {
         if let NodeState::Alive(view) = &state
             && let Some(details) = view.details()
         {

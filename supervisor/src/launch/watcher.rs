@@ -151,7 +151,7 @@ impl Drop for StopOnDrop<'_> {
 fn dead_nodes_of(instance: &str, roles: &[Role], dead: &mut [bool]) {
     use iceoryx2::node::NodeView;
     use iceoryx2::prelude::*;
-    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let _ = Node::<ipc::Service>::list(delta_ipc::services::iceoryx_config(), |state| {
         if let NodeState::Dead(view) = &state
             && let Some(details) = view.details()
         {

@@ -142,6 +142,7 @@ fn run(args: &Args) -> Result<(), Failure> {
         .try_into()
         .map_err(|e| fail("naming the node", &e))?;
     let node = NodeBuilder::new()
+        .config(delta_ipc::services::iceoryx_config())
         .name(&nn)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
