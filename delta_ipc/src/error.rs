@@ -245,6 +245,19 @@ pub enum WaitError {
         /// How long we waited, ms.
         waited_ms: u64,
     },
+    /// No single publisher of the expected process was found on a topic
+    /// ([`crate::origin::wait_for_publisher`]; the gate's check of `torque_cmd`).
+    #[error(
+        "timed out after {waited_ms} ms waiting for the controller's publisher on \
+         'torque_cmd': {candidates} publisher(s) of its node, exactly one needed (the gate \
+         applies commands from the controller's publisher only)"
+    )]
+    PublisherNotFound {
+        /// Publishers of the node found at the end.
+        candidates: usize,
+        /// How long we waited, ms.
+        waited_ms: u64,
+    },
     /// A stop was requested while waiting.
     #[error("stop requested")]
     StopRequested,

@@ -77,7 +77,7 @@ pub mod stop;
 pub mod time;
 
 pub use error::{IpcError, OpenError, SendError, WaitError};
-pub use origin::{GateIdentity, PublisherId, Received};
+pub use origin::{GateIdentity, PublisherId, PublisherIdentity, Received};
 pub use payload::*;
 pub use ports::{
     ControllerPorts, Incoming, Outgoing, PlantPorts, RecorderPorts, SupervisorPorts, Wake,

@@ -1,5 +1,5 @@
 //! Who sent a sample, and which publisher is the supervisor's gate (issue 13: the plant
-//! trusts only the gate).
+//! trusts only the gate) or the controller (issue 23: the gate trusts only the controller).
 //!
 //! iceoryx2 tells a subscriber which publisher each sample came from: `Sample::origin()`, the
 //! publisher's system-wide id, which the subscriber takes from its own connection to that
@@ -18,6 +18,11 @@
 //! keeps the plant safe when the service limit does not hold (a test configuration with a spare
 //! publisher, or a publisher that connected before the plant started). A gate that restarts
 //! gets a new id: its torques are refused, which is the safe side.
+//!
+//! The gate pins the controller's publisher of `torque_cmd` the same way
+//! ([`PublisherIdentity::of_role`] with [`Role::Controller`], in the controller process the
+//! supervisor started, [`wait_for_publisher`]), and the recorder asks of each new origin
+//! whether it is the stack's own writer ([`PublisherIdentity::owns`]).
 
 use core::fmt;
 use core::time::Duration;
@@ -65,19 +70,27 @@ impl fmt::Display for PublisherId {
     }
 }
 
-/// Which publisher of `torque` is the supervisor's gate: the one of the node
-/// `<instance>.supervisor`, created by process `pid` when given.
+/// Which publisher of a topic belongs to one process of the stack: the one of the node
+/// `<instance>.<role>`, created by process `pid` when given.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct GateIdentity {
+pub struct PublisherIdentity {
     node_name: String,
     pid: Option<u32>,
 }
 
-impl GateIdentity {
+/// Which publisher of `torque` is the supervisor's gate ([`GateIdentity::of_instance`]).
+pub type GateIdentity = PublisherIdentity;
+
+impl PublisherIdentity {
     /// The gate of `instance`: the publisher of the node `<instance>.supervisor`.
     pub fn of_instance(instance: &str) -> Self {
+        Self::of_role(instance, Role::Supervisor)
+    }
+
+    /// The publisher of the node `<instance>.<role>`.
+    pub fn of_role(instance: &str, role: Role) -> Self {
         Self {
-            node_name: node_name(instance, Role::Supervisor),
+            node_name: node_name(instance, role),
             pid: None,
         }
     }
@@ -99,7 +112,21 @@ impl GateIdentity {
         self.pid
     }
 
-    /// True when the node `node_id` (alive, as listed now) is the gate's.
+    /// True when `id` is a publisher of `service` now, of this identity's node. Allocates
+    /// (iceoryx2's lists): not for the real-time path.
+    pub fn owns<T: Payload>(&self, service: &PubSubService<T>, id: PublisherId) -> bool {
+        let mut node = None;
+        service.dynamic_config().list_publishers(|d| {
+            if d.publisher_id.value() == id.0 {
+                node = Some(d.node_id);
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        node.is_some_and(|n| self.is_gate_node(&n))
+    }
+
+    /// True when the node `node_id` (alive, as listed now) is this identity's.
     fn is_gate_node(&self, node_id: &iceoryx2::identifiers::UniqueNodeId) -> bool {
         let pid_ok = self.pid.is_none_or(|want| {
             node_id
@@ -126,11 +153,11 @@ impl GateIdentity {
     }
 }
 
-/// The publishers of `service` that are the gate's ([`GateIdentity`]), now. Allocates (start-up
-/// only).
+/// The publishers of `service` that are `gate`'s ([`PublisherIdentity`]), now. Allocates
+/// (start-up only).
 pub fn gate_publishers<T: Payload>(
     service: &PubSubService<T>,
-    gate: &GateIdentity,
+    gate: &PublisherIdentity,
 ) -> Vec<PublisherId> {
     let mut all = Vec::new();
     service.dynamic_config().list_publishers(|d| {
@@ -151,18 +178,38 @@ pub fn wait_for_gate_publisher<T: Payload>(
     gate: &GateIdentity,
     timeout: Duration,
 ) -> Result<PublisherId, WaitError> {
+    wait_for_publisher(service, gate, timeout).map_err(|e| match e {
+        WaitError::PublisherNotFound {
+            candidates,
+            waited_ms,
+        } => WaitError::GateNotFound {
+            candidates,
+            waited_ms,
+        },
+        other => other,
+    })
+}
+
+/// Waits (polling every 1 ms, honouring stop requests) until exactly one publisher of
+/// `service` is `who`'s, and returns its id; [`WaitError::PublisherNotFound`] after `timeout`
+/// (none, or more than one: nobody can tell which to trust).
+pub fn wait_for_publisher<T: Payload>(
+    service: &PubSubService<T>,
+    who: &PublisherIdentity,
+    timeout: Duration,
+) -> Result<PublisherId, WaitError> {
     let mut found = Vec::new();
     let waited = crate::services::wait_until(
         timeout,
         || {
-            found = gate_publishers(service, gate);
+            found = gate_publishers(service, who);
             found.len() == 1
         },
         "",
     );
     match waited {
         Ok(()) => Ok(found[0]),
-        Err(WaitError::NotReady { waited_ms, .. }) => Err(WaitError::GateNotFound {
+        Err(WaitError::NotReady { waited_ms, .. }) => Err(WaitError::PublisherNotFound {
             candidates: found.len(),
             waited_ms,
         }),
@@ -183,6 +230,7 @@ mod tests {
             clock: ClockMode::Lockstep,
             recorder_buffer_samples: 64,
             torque_spare_publisher: spare,
+            torque_cmd_spare_publisher: false,
         }
     }
 

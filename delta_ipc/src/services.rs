@@ -13,11 +13,13 @@
 //!   ([`buffer_for`]); the recorder asks for `recorder.buffer_samples`; the services allow up
 //!   to [`max_buffer_size`].
 //! - History 0, 8 subscribers per topic. Publishers ([`max_publishers_for`]): **exactly one
-//!   on `torque`**, the supervisor's gate (issue 13: a second publisher is refused when it
-//!   connects, [`OpenError::PublisherTaken`], and a service created by someone else with room
-//!   for more is refused when it is opened, [`OpenError::PublisherLimit`]); two on the other
-//!   topics (the writer plus a spare for a test probe). The plant also trusts only the gate's
-//!   publisher, sample by sample ([`crate::origin`]).
+//!   on every topic**, its writer: the gate on `torque`, the controller on `torque_cmd`
+//!   (issues 13 and 23: a second publisher is refused when it connects,
+//!   [`OpenError::PublisherTaken`], and a service created by someone else with room for more
+//!   is refused when it is opened, [`OpenError::PublisherLimit`]). A test probe gets a spare
+//!   on `torque` or `torque_cmd` only under a `fault_injection` key. The plant also trusts only
+//!   the gate's publisher, and the gate only the controller's, sample by sample
+//!   ([`crate::origin`]).
 //! - Wake-ups: the topics `sensor`, `torque_cmd` and `torque` each have an event service
 //!   `<instance>/<topic>/ready`, notified after every publish.
 //! - Every node is created with iceoryx2's signal handling disabled (see [`crate::stop`]),
@@ -216,19 +218,26 @@ pub struct IpcSettings {
     /// second publisher besides the gate's, so that the plant's own check of the origin of
     /// each torque can be tested. `false` in every real run.
     pub torque_spare_publisher: bool,
+    /// Test only (`fault_injection.torque_cmd_spare_publisher`): the `torque_cmd` service
+    /// allows a second publisher besides the controller's, so that the gate's own check of
+    /// the origin of each command can be tested. `false` in every real run.
+    pub torque_cmd_spare_publisher: bool,
 }
 
 /// Publishers the `torque` service allows: one, the supervisor's gate.
 pub const TORQUE_PUBLISHERS: usize = 1;
 
-/// Publishers every other topic allows: its writer and a spare for a test probe.
-pub const TOPIC_PUBLISHERS: usize = 2;
+/// Publishers every topic allows in a real run: its one writer (the plant, the controller,
+/// the gate). No spare: a second publisher is refused when it connects.
+pub const TOPIC_PUBLISHERS: usize = 1;
 
-/// Publishers the service of `topic` allows ([`TORQUE_PUBLISHERS`] on `torque`, one more
-/// with [`IpcSettings::torque_spare_publisher`]; [`TOPIC_PUBLISHERS`] elsewhere).
+/// Publishers the service of `topic` allows: [`TOPIC_PUBLISHERS`] ([`TORQUE_PUBLISHERS`] on
+/// `torque`), one more on `torque` with [`IpcSettings::torque_spare_publisher`] and on
+/// `torque_cmd` with [`IpcSettings::torque_cmd_spare_publisher`] (test settings only).
 pub fn max_publishers_for(settings: &IpcSettings, topic: Topic) -> usize {
     match topic {
         Topic::Torque => TORQUE_PUBLISHERS + usize::from(settings.torque_spare_publisher),
+        Topic::TorqueCmd => TOPIC_PUBLISHERS + usize::from(settings.torque_cmd_spare_publisher),
         _ => TOPIC_PUBLISHERS,
     }
 }

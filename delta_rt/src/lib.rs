@@ -33,13 +33,14 @@ pub mod settings {
     use delta_ipc::IpcSettings;
 
     /// `run.instance`, `run.clock`, `recorder.buffer_samples` and (test only)
-    /// `fault_injection.torque_spare_publisher` of `cfg`.
+    /// `fault_injection.torque_spare_publisher` and `torque_cmd_spare_publisher` of `cfg`.
     pub fn ipc_settings(cfg: &StackConfig) -> IpcSettings {
         IpcSettings {
             instance: cfg.run.instance.clone(),
             clock: cfg.run.clock,
             recorder_buffer_samples: cfg.recorder.buffer_samples as usize,
             torque_spare_publisher: cfg.fault_injection.torque_spare_publisher,
+            torque_cmd_spare_publisher: cfg.fault_injection.torque_cmd_spare_publisher,
         }
     }
 }

@@ -235,6 +235,18 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     if let Some(detail) = died {
         return Err(RunError::ChildFailed(detail));
     }
+    // The gate trusts only the controller's publisher of `torque_cmd` (`gate::origin`).
+    let controller_pid = stack
+        .procs
+        .iter()
+        .find(|p| p.role == Role::Controller)
+        .map(|p| p.child.id());
+    let origin = gate::origin::pin_controller(
+        &ports.torque_cmd.service,
+        &cfg.run.instance,
+        controller_pid,
+        connect,
+    )?;
 
     // The processes are watched from an ordinary thread (`crate::launch::watcher`: pidfds of the
     // children, iceoryx2's dead nodes of an external plant), created before this thread takes
@@ -270,11 +282,11 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                         hold_dma_latency: false,
                         require: r.require,
                     })?;
-                    let o = gate::run_realtime(cfg, &ports, watch, t0)?;
+                    let o = gate::run_realtime(cfg, &ports, watch, t0, origin)?;
                     (o, obtained.describe())
                 }
                 None => (
-                    gate::run_lockstep(cfg, &ports, watch)?,
+                    gate::run_lockstep(cfg, &ports, watch, origin)?,
                     "lockstep (none requested)".to_string(),
                 ),
             })

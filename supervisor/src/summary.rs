@@ -207,6 +207,10 @@ pub struct RunSummary {
     pub torque_off_acknowledged: Option<bool>,
     /// Cycles the controller flagged a stale sensor sample.
     pub stale_sensor_cycles: u64,
+    /// Commands the gate ignored because they did not come from the controller's publisher
+    /// (a rogue on `torque_cmd`; 0 in a real run, where the service refuses a second
+    /// publisher). Each is also a `foreign-command` event in the log.
+    pub foreign_commands: u64,
     /// Real-time settings the supervisor's gate thread obtained.
     pub rt_supervisor: String,
     /// Exit code the supervisor returns.
@@ -276,6 +280,12 @@ impl RunSummary {
             self.drops.sensor,
             self.stale_sensor_cycles
         );
+        if self.foreign_commands > 0 {
+            s += &format!(
+                "  foreign commands {} ignored (not from the controller's publisher)\n",
+                self.foreign_commands
+            );
+        }
         if let Some(p) = &self.plant_applied {
             s += &format!(
                 "  plant applied    [{:.3}, {:.3}, {:.3}] N m, {} (sample {}{})\n",

@@ -42,6 +42,11 @@ pub struct FaultInjectionConfig {
     /// plant's own check: every torque that does not come from the gate's publisher is
     /// refused, counted and flagged (`tests/tests/rogue_torque.rs`).
     pub torque_spare_publisher: bool,
+    /// The `torque_cmd` service allows a second publisher besides the controller's (by
+    /// default it allows exactly one). A test of the gate's own check: every command that does
+    /// not come from the controller's publisher is ignored, counted and reported
+    /// (`tests/tests/rogue_torque.rs`).
+    pub torque_cmd_spare_publisher: bool,
 }
 
 impl Default for FaultInjectionConfig {
@@ -60,6 +65,7 @@ impl Default for FaultInjectionConfig {
             recorder_stall_at_cycle: None,
             recorder_stall_ms: 500,
             torque_spare_publisher: false,
+            torque_cmd_spare_publisher: false,
         }
     }
 }
@@ -93,6 +99,10 @@ impl FaultInjectionConfig {
         .chain(
             self.torque_spare_publisher
                 .then_some("torque_spare_publisher"),
+        )
+        .chain(
+            self.torque_cmd_spare_publisher
+                .then_some("torque_cmd_spare_publisher"),
         )
         .collect()
     }

@@ -11,10 +11,11 @@ use delta_core::config::StackConfig;
 use delta_core::safety::monitor::{Input, Phase};
 use delta_core::safety::timing::LOCKSTEP_WAIT_SLICE_NS;
 use delta_ipc::LOCKSTEP_SPIN_NS;
-use delta_ipc::services::receive_seq;
+use delta_ipc::services::{receive_seq, wait_for};
 use delta_ipc::{EventKind, NO_JOINT, SupervisorPorts};
 use delta_rt::clock::monotonic_ns;
 
+use super::origin::CommandOrigin;
 use super::{GateIo, GateLoopError, GateOutcome, Watch, monitor};
 
 /// How long the gate waits after its loop for the controller states still in flight.
@@ -25,9 +26,10 @@ pub fn run_lockstep(
     cfg: &StackConfig,
     ports: &SupervisorPorts,
     watch: &mut dyn Watch,
+    origin: CommandOrigin,
 ) -> Result<GateOutcome, GateLoopError> {
     let mut mon = monitor(cfg, None);
-    let mut io = GateIo::new(cfg, ports);
+    let mut io = GateIo::new(cfg, ports, origin);
     let period_ns = cfg.run.period_ns;
     let at = |k: u64| k * period_ns;
     let cycles = cfg.cycles();
@@ -40,12 +42,17 @@ pub fn run_lockstep(
         delta_rt::alloc_count::warm_up(k);
         io.drain_sensor(&mut mon, |s| at(s.seq))?;
         if mon.phase() == Phase::Running {
-            let got = receive_seq(
+            // Command k from the controller's publisher (anyone else's is ignored, counted).
+            let got = wait_for(
                 &ports.torque_cmd.subscriber,
                 &ports.torque_cmd_ready.port,
-                k,
-                |c| c.seq,
-                &mut io.stats.cmd_tracker,
+                |c| {
+                    if !io.from_controller(c, k) {
+                        return None;
+                    }
+                    io.stats.cmd_tracker.observe(c.seq);
+                    (c.seq >= k).then_some(**c)
+                },
                 LOCKSTEP_SPIN_NS,
                 LOCKSTEP_WAIT_SLICE_NS,
             );

@@ -14,6 +14,7 @@
 //! (`crate::launch::watcher`) through a channel.
 
 pub mod lockstep;
+pub mod origin;
 pub mod realtime;
 pub mod stats;
 
@@ -118,6 +119,9 @@ pub struct GateOutcome {
     pub stop_escalated: bool,
     /// Late and missed cycles per stage that blew the budget (sums to `late + missed`).
     pub late_by_stage: delta_rt::attribution::StageCounts,
+    /// Commands ignored because they did not come from the controller's publisher
+    /// ([`origin::CommandOrigin`]).
+    pub foreign_commands: u64,
 }
 
 /// The monitor of `cfg` for either clock (`t0_ns`: realtime start), with the run's joint
@@ -218,10 +222,16 @@ struct GateIo<'a> {
     off_acknowledged: Option<bool>,
     /// A second SIGINT turned the stop into torque off at once.
     stop_escalated: bool,
+    /// Who may command: the controller's publisher only.
+    origin: origin::CommandOrigin,
 }
 
 impl<'a> GateIo<'a> {
-    fn new(cfg: &'a StackConfig, ports: &'a SupervisorPorts) -> Self {
+    fn new(
+        cfg: &'a StackConfig,
+        ports: &'a SupervisorPorts,
+        origin: origin::CommandOrigin,
+    ) -> Self {
         Self {
             cfg,
             ports,
@@ -236,6 +246,29 @@ impl<'a> GateIo<'a> {
             last_sensor: None,
             off_acknowledged: None,
             stop_escalated: false,
+            origin,
+        }
+    }
+
+    /// True when `sample` came from the controller's publisher. Anything else is ignored:
+    /// counted, and reported as a `foreign-command` event (the first, then whenever the total
+    /// doubles) in `cycle`. Allocation-free.
+    fn from_controller(&mut self, sample: &delta_ipc::Received<TorqueCmd>, cycle: u64) -> bool {
+        match self.origin.admit(sample) {
+            origin::Admission::Controller => true,
+            origin::Admission::Refused { report } => {
+                if let Some(total) = report {
+                    self.event(
+                        cycle,
+                        EventKind::ForeignCommand,
+                        0,
+                        NO_JOINT,
+                        total as f64,
+                        "the gate ignored commands not sent by the controller",
+                    );
+                }
+                false
+            }
         }
     }
 
@@ -621,6 +654,7 @@ impl<'a> GateIo<'a> {
                 .eq(&Phase::TorqueOff)
                 .then_some(mon.off_acknowledged())),
             stop_escalated: self.stop_escalated,
+            foreign_commands: self.origin.refused(),
         }
     }
 }

@@ -18,6 +18,7 @@ use delta_ipc::services::{drain_events, poll_events_until_ns, wait_any_event_unt
 use delta_ipc::{EventKind, NO_JOINT, SupervisorPorts, TorqueCmd};
 use delta_rt::clock::monotonic_ns;
 
+use super::origin::CommandOrigin;
 use super::{GateIo, GateLoopError, GateOutcome, Watch, monitor};
 
 /// The realtime gate wakes at least this often, ns (watcher reports, stop requests). Longer
@@ -34,9 +35,10 @@ pub fn run_realtime(
     ports: &SupervisorPorts,
     watch: &mut dyn Watch,
     t0_ns: u64,
+    origin: CommandOrigin,
 ) -> Result<GateOutcome, GateLoopError> {
     let mut mon = monitor(cfg, Some(t0_ns));
-    let mut io = GateIo::new(cfg, ports);
+    let mut io = GateIo::new(cfg, ports, origin);
     let deadline_ns = cfg.safety.deadline_us * 1000;
     io.event(0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "realtime");
     let mut wake_by_ns = t0_ns;
@@ -67,6 +69,9 @@ pub fn run_realtime(
         // Commands first (the latency path), then everything else.
         let mut new_sensor = false;
         while let Ok(Some(c)) = ports.torque_cmd.subscriber.receive() {
+            if !io.from_controller(&c, mon.next_cycle()) {
+                continue;
+            }
             let cmd: TorqueCmd = *c;
             let t_recv = monotonic_ns();
             if !new_sensor {
