@@ -334,7 +334,10 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                     Role::Recorder => outcome.recorder_lost_at,
                     _ => None,
                 };
+                let exit = p.exited.map(|e| e.numbers()).unwrap_or_default();
                 faults.push(crate::summary::FaultRecord {
+                    exit_code: exit.exit_code,
+                    signal: exit.signal,
                     code: 0,
                     reason: format!("{}-failed", p.role.as_str()),
                     cycle: lost_at.unwrap_or(outcome.cycles),
@@ -395,10 +398,12 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         plant_applied: outcome.plant_applied,
         torque_off_acknowledged: outcome.torque_off_acknowledged,
         stale_sensor_cycles: outcome.stale_cycles,
+        foreign_commands: outcome.foreign_commands,
         rt_supervisor: rt_desc,
         exit_code,
         timing,
         loop_allocations,
         recorder,
+        processes: stack.exits(),
     })
 }

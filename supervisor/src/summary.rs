@@ -87,6 +87,11 @@ pub struct FaultRecord {
     pub detected_cycle: u64,
     /// Details.
     pub message: String,
+    /// A process's death or failure: its exit status (`null` otherwise, or when it was
+    /// ended by a signal).
+    pub exit_code: Option<i32>,
+    /// A process's death or failure: the signal that ended it (`null` otherwise).
+    pub signal: Option<i32>,
 }
 
 /// Samples lost on the way, per receiver (seq gaps), counted by the supervisor.
@@ -222,6 +227,8 @@ pub struct RunSummary {
     /// The recorder's counters (received and lost per topic, the live view's queued and
     /// dropped), `null` without a recorder or when it left no report.
     pub recorder: Option<delta_rt::child_report::RecorderCounts>,
+    /// How each child process ended: `role`, `pid`, `exit_code`, `signal`.
+    pub processes: Vec<crate::launch::children::ProcessExit>,
 }
 
 impl RunSummary {

@@ -60,6 +60,8 @@ pub struct ProcessDeath {
     pub detail: String,
     /// It exited with status 0: its loop ran to its end (or it was asked to stop).
     pub finished: bool,
+    /// How it ended, as numbers (both `None` for an external peer seen dead by iceoryx2).
+    pub exit: crate::launch::children::ExitNumbers,
 }
 
 /// Something the gate loop asks about the other processes, every few ms (the launcher's
@@ -403,12 +405,15 @@ impl<'a> GateIo<'a> {
                 f.value(),
                 &message,
             );
+            let exit = death.map(|d| d.exit).unwrap_or_default();
             self.fault = Some(FaultRecord {
                 code,
                 reason: f.reason.as_str().to_string(),
                 cycle: f.cycle,
                 detected_cycle: f.detected_cycle,
                 message,
+                exit_code: exit.exit_code,
+                signal: exit.signal,
             });
             if n.safe_stop_started {
                 self.event(f.cycle, EventKind::SafeStopStarted, code, NO_JOINT, 0.0, "");

@@ -91,7 +91,29 @@ pub enum ChildExit {
     Unknown,
 }
 
+/// A process exit as numbers, as every JSON output gives it: `exit_code` (it exited) or
+/// `signal` (a signal ended it); both `null` when it could not be reaped or has not ended.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ExitNumbers {
+    /// Its exit status, if it exited.
+    pub exit_code: Option<i32>,
+    /// The signal that ended it, if one did.
+    pub signal: Option<i32>,
+}
+
 impl ChildExit {
+    /// The exit as numbers (JSON).
+    pub fn numbers(&self) -> ExitNumbers {
+        use std::os::unix::process::ExitStatusExt as _;
+        match self {
+            Self::Status(s) => ExitNumbers {
+                exit_code: s.code(),
+                signal: s.signal(),
+            },
+            Self::Unknown => ExitNumbers::default(),
+        }
+    }
+
     /// From the result of `wait` / `try_wait`.
     pub fn from_wait(res: std::io::Result<std::process::ExitStatus>) -> Self {
         res.map_or(Self::Unknown, Self::Status)
@@ -110,6 +132,18 @@ impl std::fmt::Display for ChildExit {
             Self::Unknown => f.write_str("unknown (could not be reaped)"),
         }
     }
+}
+
+/// How one child of a run ended (`supervisor run --json`: `processes`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct ProcessExit {
+    /// `controller`, `plant` or `recorder`.
+    pub role: &'static str,
+    /// Its pid.
+    pub pid: u32,
+    /// Its exit, as numbers.
+    #[serde(flatten)]
+    pub exit: ExitNumbers,
 }
 
 /// The child processes of a run, the resolved config file they read and the instance's lock
@@ -363,9 +397,22 @@ impl Stack {
                 reason,
                 detail: format!("{} exited: {st}", p.role.as_str()),
                 finished: st.success(),
+                exit: st.numbers(),
             });
         }
         None
+    }
+
+    /// How each child ended, for the run summary (`processes`).
+    pub fn exits(&self) -> Vec<ProcessExit> {
+        self.procs
+            .iter()
+            .map(|p| ProcessExit {
+                role: p.role.as_str(),
+                pid: p.child.id(),
+                exit: p.exited.map(|e| e.numbers()).unwrap_or_default(),
+            })
+            .collect()
     }
 
     /// True if every child exited with status 0.

@@ -203,6 +203,7 @@ impl Watcher<'_> {
             reason,
             detail,
             finished: exit.success(),
+            exit: exit.numbers(),
         });
     }
 
@@ -230,6 +231,8 @@ impl Watcher<'_> {
                 reason,
                 detail,
                 finished: false,
+                // An external peer: not our child, its exit is unknown.
+                exit: Default::default(),
             });
         }
     }

@@ -629,7 +629,15 @@ pub fn render_text(r: &ReplayReport) -> String {
                 s,
                 "  through the controller process (lockstep, instance {}, pid {}): {} samples \
                  answered, {} ({})",
-                p.instance, p.pid, p.samples_answered, p.ended, p.exit
+                p.instance,
+                p.pid,
+                p.samples_answered,
+                p.ended,
+                match (p.exit.exit_code, p.exit.signal) {
+                    (Some(c), _) => format!("exit code {c}"),
+                    (None, Some(sig)) => format!("signal {sig}"),
+                    (None, None) => "exit unknown".into(),
+                }
             );
             if let Some(n) = &p.not_replayed {
                 let _ = writeln!(s, "  not run again through the process: {n}");

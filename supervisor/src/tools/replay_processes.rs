@@ -73,8 +73,9 @@ pub struct ProcessRun {
     /// How it ended: `finished` (its loop ran all the run's cycles) or `stopped` (SIGTERM
     /// after the last sample: the log had fewer cycles to give it than the run's length).
     pub ended: &'static str,
-    /// Its exit status.
-    pub exit: String,
+    /// Its exit, as numbers (`exit_code`, `signal`).
+    #[serde(flatten)]
+    pub exit: crate::launch::children::ExitNumbers,
     /// What of the recorded run the process did not run again (`null`: nothing; a lockstep
     /// log without stale cycles).
     pub not_replayed: Option<String>,
@@ -231,20 +232,18 @@ pub struct ControllerProcess {
     answered: u64,
 }
 
-/// The exit status of the controller, if it has exited.
-fn exit_of(stack: &mut Stack) -> Option<String> {
+/// How the controller ended, if it has exited.
+fn exit_of(stack: &mut Stack) -> Option<crate::launch::children::ChildExit> {
+    use crate::launch::children::ChildExit;
     let p = stack.procs.first_mut()?;
-    if let Some(e) = p.exited {
-        return Some(e.to_string());
+    if p.exited.is_none() {
+        p.exited = match p.child.try_wait() {
+            Ok(Some(st)) => Some(ChildExit::Status(st)),
+            Ok(None) => None,
+            Err(_) => Some(ChildExit::Unknown),
+        };
     }
-    match p.child.try_wait() {
-        Ok(Some(st)) => {
-            p.exited = Some(crate::launch::children::ChildExit::Status(st));
-            Some(st.to_string())
-        }
-        Ok(None) => None,
-        Err(e) => Some(format!("unknown ({e})")),
-    }
+    p.exited
 }
 
 /// Waits until `take` gives a value: yields for `LOCKSTEP_SPIN_NS` (a lockstep answer takes
@@ -276,7 +275,7 @@ fn wait_for<T>(
         if let Some(status) = exit_of(stack) {
             // What it published before it ended is still there.
             return take().ok_or_else(|| ProcessError::Exited {
-                status,
+                status: status.to_string(),
                 what: what(),
             });
         }
@@ -346,11 +345,14 @@ impl ControllerProcess {
         let finished = self.answered >= self.cycles && self.stack.wait_all(Duration::from_secs(5));
         self.stack.shutdown(Duration::from_secs(3));
         let pid = self.stack.procs.first().map_or(0, |p| p.child.id());
-        let exit = exit_of(&mut self.stack).unwrap_or_else(|| "unknown".into());
+        let exit = exit_of(&mut self.stack);
         let report = ChildReport::take(&self.config_path, Role::Controller);
         if !self.stack.all_succeeded() {
-            return Err(ProcessError::BadExit(exit));
+            return Err(ProcessError::BadExit(
+                exit.map_or_else(|| "unknown".into(), |e| e.to_string()),
+            ));
         }
+        let exit = exit.map(|e| e.numbers()).unwrap_or_default();
         Ok(ProcessRun {
             instance: self.instance.clone(),
             pid,
