@@ -20,8 +20,14 @@ pub struct RecorderCounts {
     pub topics: Vec<String>,
     /// Samples received per topic.
     pub received: Vec<u64>,
-    /// Samples lost per topic (seq gaps: the recorder's subscriber buffer was full).
+    /// Samples published but not recorded, per topic (the recorder's buffer was full).
     pub lost: Vec<u64>,
+    /// Cycles never published, per topic (missed or skipped by the stack).
+    #[serde(default)]
+    pub never_published: Vec<u64>,
+    /// Samples from publishers other than the stack's own, per topic.
+    #[serde(default)]
+    pub foreign: Vec<u64>,
     /// The log file, if one was written (`None`: live view only).
     pub log: Option<String>,
     /// The live view's counters, if it was on.

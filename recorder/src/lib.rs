@@ -9,6 +9,7 @@
 //! - [`report`]: `recorder report` (RMSE, counts and gaps, faults, timing percentiles).
 //! - [`plots`]: `recorder report --plots` (SVG figures like the paper's Fig. 5-12).
 //! - [`recover`]: `recorder recover` (rebuilds a log cut short by a crash).
+//! - [`losses`]: what the recorder lost, apart from the cycles never published.
 //! - [`fault`]: test-only fault injection (a stall).
 //! - [`live`], [`live_relay`]: the live view (`--live`), the run over the Foxglove WebSocket
 //!   protocol; [`run_log`]: the log or none (live view only).
@@ -17,6 +18,7 @@ pub mod fault;
 pub mod foxglove;
 pub mod live;
 pub mod live_relay;
+pub mod losses;
 pub mod machine;
 pub mod messages;
 pub mod plots;

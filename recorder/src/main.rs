@@ -133,17 +133,19 @@ fn record(
         ),
         None => eprintln!("recorder: no log written ({})", s.stopped_because),
     }
-    eprintln!("recorder: topic                       received      lost");
+    eprintln!("recorder: topic                       received      lost  never published");
     for i in 0..s.topics.len() {
         eprintln!(
-            "recorder:   {:<28}{:>10}{:>10}",
-            s.topics[i], s.received[i], s.lost[i]
+            "recorder:   {:<28}{:>10}{:>10}{:>17}",
+            s.topics[i], s.received[i], s.lost[i], s.never_published[i]
         );
     }
-    let lost: u64 = s.lost.iter().sum();
-    if lost > 0 {
-        eprintln!("recorder: {lost} samples lost (seq gaps), see /delta/recorder in the log");
-    }
+    // "0 lost" when the recorder kept every sample that was published, whatever the stack
+    // missed.
+    eprintln!(
+        "recorder: {}",
+        recorder::losses::summary_line(&s.lost, &s.never_published, &s.foreign)
+    );
     if let Some(l) = &s.live {
         eprintln!(
             "recorder: live view on {}: {} connection(s), queued {:?}, dropped (queue full) \
@@ -162,6 +164,8 @@ fn record(
             topics: s.topics.clone(),
             received: s.received.clone(),
             lost: s.lost.clone(),
+            never_published: s.never_published.clone(),
+            foreign: s.foreign.clone(),
             log: out.as_ref().map(|p| p.display().to_string()),
             live: s.live.clone(),
         }),

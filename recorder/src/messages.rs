@@ -166,6 +166,10 @@ pub struct SensorRecord {
     /// Torques the plant refused (not from the gate's publisher), total.
     #[serde(default)]
     pub refused_torques: u64,
+    /// Samples its publisher had published on the topic, this one included (0: a log of a
+    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    #[serde(default)]
+    pub published: u64,
 }
 
 fn no_seq() -> u64 {
@@ -246,6 +250,11 @@ impl LogRecord for SensorRecord {
             Integer,
             "Torques refused (not from the gate), total",
         ),
+        f(
+            "published",
+            Integer,
+            "Samples published on the topic so far, this one included (0: not counted)",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -281,6 +290,10 @@ pub struct TorqueCmdRecord {
     pub sensor_stale: bool,
     /// The control law failed; the torque is zero.
     pub law_error: bool,
+    /// Samples its publisher had published on the topic, this one included (0: a log of a
+    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    #[serde(default)]
+    pub published: u64,
 }
 
 impl LogRecord for TorqueCmdRecord {
@@ -309,6 +322,11 @@ impl LogRecord for TorqueCmdRecord {
             "The sensor sample was late; the last one was reused",
         ),
         f("law_error", Bool, "The control law failed"),
+        f(
+            "published",
+            Integer,
+            "Samples published on the topic so far, this one included (0: not counted)",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -470,6 +488,10 @@ pub struct ControllerStateRecord {
     pub law_error: bool,
     /// Sensor samples the controller saw lost (seq gaps), total.
     pub sensor_gaps: u64,
+    /// Samples its publisher had published on the topic, this one included (0: a log of a
+    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    #[serde(default)]
+    pub published: u64,
 }
 
 impl LogRecord for ControllerStateRecord {
@@ -520,6 +542,11 @@ impl LogRecord for ControllerStateRecord {
             Integer,
             "Sensor samples lost on the way, total",
         ),
+        f(
+            "published",
+            Integer,
+            "Samples published on the topic so far, this one included (0: not counted)",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -563,6 +590,10 @@ pub struct SupervisorStateRecord {
     pub cycles_clamped: u64,
     /// Commands the supervisor saw lost on the way (seq gaps), total.
     pub cmd_gaps: u64,
+    /// Samples its publisher had published on the topic, this one included (0: a log of a
+    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    #[serde(default)]
+    pub published: u64,
 }
 
 impl LogRecord for SupervisorStateRecord {
@@ -616,6 +647,11 @@ impl LogRecord for SupervisorStateRecord {
         f("cycles_gated", Integer, "Cycles gated so far"),
         f("cycles_clamped", Integer, "Cycles clamped so far"),
         f("cmd_gaps", Integer, "Commands lost on the way, total"),
+        f(
+            "published",
+            Integer,
+            "Samples published on the topic so far, this one included (0: not counted)",
+        ),
     ];
     fn seq(&self) -> u64 {
         self.seq
@@ -695,10 +731,19 @@ pub struct RecorderStatsRecord {
     pub cycle: u64,
     /// Topic names, in the order of the counters below.
     pub topics: Vec<String>,
-    /// Samples received per topic.
+    /// Samples received per topic (from the stack's writer of the topic).
     pub received: Vec<u64>,
-    /// Samples lost per topic (gaps in `seq`).
+    /// Samples published but not recorded, per topic (jumps in the publisher's count,
+    /// `recorder::losses`; before issue 23: every `seq` gap).
     pub lost: Vec<u64>,
+    /// Cycles never published, per topic (missed or skipped by the stack: `seq` gaps that no
+    /// lost sample explains).
+    #[serde(default)]
+    pub never_published: Vec<u64>,
+    /// Samples from publishers other than the stack's writer, per topic (recorded, counted
+    /// apart).
+    #[serde(default)]
+    pub foreign: Vec<u64>,
     /// This is the recorder's last record.
     pub final_stats: bool,
     /// The live view is on (`recorder record --live`); the `live_*` counters are 0 otherwise.
@@ -723,7 +768,8 @@ impl LogRecord for RecorderStatsRecord {
     const TOPIC: &'static str = TOPIC_RECORDER;
     const INDEX: usize = 6;
     const SCHEMA_NAME: &'static str = "delta.RecorderStats";
-    const DESCRIPTION: &'static str = "Recorder counters: samples received and lost per topic";
+    const DESCRIPTION: &'static str =
+        "Recorder counters: samples received, lost and never published per topic";
     const FIELDS: &'static [Field] = &[
         f("seq", Integer, "Number of this stats record"),
         f("t_ns", Integer, "Time the counters were read, ns"),
@@ -737,7 +783,17 @@ impl LogRecord for RecorderStatsRecord {
         f(
             "lost",
             FieldKind::IntegerArray,
-            "Samples lost per topic (array)",
+            "Samples published but not recorded, per topic (array)",
+        ),
+        f(
+            "never_published",
+            FieldKind::IntegerArray,
+            "Cycles never published (missed or skipped by the stack), per topic (array)",
+        ),
+        f(
+            "foreign",
+            FieldKind::IntegerArray,
+            "Samples from publishers other than the stack's own, per topic (array)",
         ),
         f("final_stats", Bool, "Last record of the recorder"),
         f("live_on", Bool, "The live view is on"),

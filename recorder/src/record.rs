@@ -7,8 +7,9 @@
 //! drift; see [`TICK_NS`]). The recorder never publishes, so it never holds the real-time loop:
 //!
 //! - realtime mode: the publishers discard a sample for a full subscriber (`DiscardData`);
-//!   every sample lost that way shows up as a `seq` gap, counted per topic
-//!   ([`delta_ipc::SeqTracker`]), written to `/delta/recorder` every second and to the
+//!   every sample lost that way is a jump in its publisher's count of published samples,
+//!   counted per topic apart from the cycles that were never published
+//!   ([`crate::losses`]), written to `/delta/recorder` every second and to the
 //!   `delta.recorder` metadata at the end, and printed on exit.
 //! - lockstep mode: the publishers retry until delivered (`RetryUntilDelivered`), so a full
 //!   recorder buffer holds the stack back and nothing is lost.
@@ -25,15 +26,16 @@ use std::time::{Duration, Instant};
 use delta_core::Vector3;
 use delta_core::config::{ClockMode, StackConfig};
 use delta_core::kinematics::DeltaKinematics;
-use delta_ipc::services::{drain, publisher_count};
+use delta_ipc::services::publisher_count;
 use delta_ipc::{
-    ControllerState, Event, EventKind, GatedTorque, IpcError, Role, SensorSample, SeqTracker,
-    StackNode, SupervisorMode, SupervisorState, TorqueCmd, TorqueMode,
+    ControllerState, Event, EventKind, GatedTorque, IpcError, PublisherId, PublisherIdentity, Role,
+    SensorSample, StackNode, SupervisorMode, SupervisorState, TorqueCmd, TorqueMode,
 };
 use thiserror::Error;
 
 use crate::foxglove::RobotGeometry;
 use crate::live::{LiveError, LiveView};
+use crate::losses::TopicLosses;
 use crate::machine;
 use crate::messages::{
     CYCLIC_TOPICS, ControllerStateRecord, EventRecord, GatedTorqueRecord, RecorderStatsRecord,
@@ -75,10 +77,15 @@ delta_ipc::ipc_error_from!(RecordError);
 pub struct RecordSummary {
     /// Topic names (the stack's topics, in [`TOPICS`] order).
     pub topics: Vec<String>,
-    /// Samples received per topic.
+    /// Samples received per topic (from the stack's writer of the topic).
     pub received: Vec<u64>,
-    /// Samples lost per topic (seq gaps).
+    /// Samples published but not recorded, per topic ([`crate::losses`]).
     pub lost: Vec<u64>,
+    /// Cycles never published per topic (missed or skipped by the stack, [`crate::losses`]).
+    pub never_published: Vec<u64>,
+    /// Samples from publishers other than the stack's writer, per topic (recorded, not
+    /// counted in the above).
+    pub foreign: Vec<u64>,
     /// Messages written to the file (all channels).
     pub messages_written: u64,
     /// Why the recorder stopped.
@@ -86,6 +93,16 @@ pub struct RecordSummary {
     /// The live view's counters, if it was on.
     pub live: Option<delta_rt::child_report::LiveCounts>,
 }
+
+/// The process of the stack that writes each of [`TOPICS`].
+pub const WRITERS: [Role; 6] = [
+    Role::Plant,
+    Role::Controller,
+    Role::Supervisor,
+    Role::Controller,
+    Role::Supervisor,
+    Role::Supervisor,
+];
 
 /// The stack's topics the recorder tracks, in counter order: the cyclic ones, then events.
 pub const TOPICS: [&str; 6] = [
@@ -149,6 +166,7 @@ pub fn sensor_record(s: &SensorSample) -> SensorRecord {
         torque_non_finite: s.flags & delta_ipc::SENSOR_FLAG_TORQUE_NON_FINITE != 0,
         torque_gaps: u64::from(s.torque_gaps),
         refused_torques: u64::from(s.refused_torques),
+        published: s.published,
     }
 }
 
@@ -163,6 +181,7 @@ pub fn torque_cmd_record(t: &TorqueCmd) -> TorqueCmdRecord {
         tau_nm: t.tau_nm,
         sensor_stale: t.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
         law_error: t.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
+        published: t.published,
     }
 }
 
@@ -209,6 +228,7 @@ pub fn controller_state_record(c: &ControllerState) -> ControllerStateRecord {
         sensor_stale: c.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
         law_error: c.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
         sensor_gaps: u64::from(c.sensor_gaps),
+        published: c.published,
     }
 }
 
@@ -231,6 +251,7 @@ pub fn supervisor_state_record(s: &SupervisorState) -> SupervisorStateRecord {
         cycles_gated: s.cycles_gated,
         cycles_clamped: s.cycles_clamped,
         cmd_gaps: s.cmd_gaps,
+        published: s.published,
     }
 }
 
@@ -396,7 +417,8 @@ fn controller_pid(instance: &str) -> Option<u32> {
 }
 
 struct Counters {
-    trackers: [SeqTracker; 6],
+    trackers: [TopicLosses; 6],
+    writers: [PublisherIdentity; 6],
     last_cycle: u64,
     stats_seq: u64,
 }
@@ -409,7 +431,9 @@ impl Counters {
             cycle: self.last_cycle,
             topics: TOPICS.iter().map(|t| (*t).to_owned()).collect(),
             received: self.trackers.iter().map(|t| t.received).collect(),
-            lost: self.trackers.iter().map(|t| t.dropped).collect(),
+            lost: self.trackers.iter().map(|t| t.lost).collect(),
+            never_published: self.trackers.iter().map(|t| t.never_published()).collect(),
+            foreign: self.trackers.iter().map(|t| t.foreign).collect(),
             final_stats,
             // Filled by the live view when it is on (`LiveFeed::fill_stats`).
             live_on: false,
@@ -463,7 +487,8 @@ pub fn run(
     let decimation = u64::from(cfg.recorder.scene_decimation.max(1));
     let tick_ns = TICK_NS;
     let mut counters = Counters {
-        trackers: [SeqTracker::expecting(0); 6],
+        trackers: Default::default(),
+        writers: WRITERS.map(|r| PublisherIdentity::of_role(&cfg.run.instance, r)),
         last_cycle: 0,
         stats_seq: 0,
     };
@@ -479,8 +504,14 @@ pub fn run(
         let mut n = 0usize;
         macro_rules! record {
             ($sub:expr, $i:expr, |$v:ident| $body:expr) => {
-                n += drain(&$sub.subscriber, |$v| {
-                    counters.trackers[$i].observe($v.seq);
+                while let Ok(Some(sample)) = $sub.subscriber.receive() {
+                    n += 1;
+                    let origin = PublisherId::of_sample(&sample);
+                    let $v = *sample;
+                    drop(sample);
+                    let writer = &counters.writers[$i];
+                    counters.trackers[$i]
+                        .observe(origin, $v.seq, &$v, || writer.owns(&$sub.service, origin));
                     if let Some((feed, _)) = live.as_mut() {
                         feed.offer(&$v);
                     }
@@ -489,7 +520,7 @@ pub fn run(
                     {
                         error = Some(e);
                     }
-                });
+                }
             };
         }
         record!(ports.sensor, 0, |s| {
@@ -587,6 +618,11 @@ pub fn run(
     for (i, topic) in TOPICS.iter().enumerate() {
         meta.insert(format!("{topic}.received"), stats.received[i].to_string());
         meta.insert(format!("{topic}.lost"), stats.lost[i].to_string());
+        meta.insert(
+            format!("{topic}.never_published"),
+            stats.never_published[i].to_string(),
+        );
+        meta.insert(format!("{topic}.foreign"), stats.foreign[i].to_string());
     }
     meta.insert("stopped_because".into(), stopped_because.into());
     w.write_metadata(METADATA_RECORDER, meta)?;
@@ -597,6 +633,8 @@ pub fn run(
         topics: stats.topics,
         received: stats.received,
         lost: stats.lost,
+        never_published: stats.never_published,
+        foreign: stats.foreign,
         messages_written,
         stopped_because,
         live,

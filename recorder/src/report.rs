@@ -59,8 +59,13 @@ pub struct TopicStats {
     /// Messages in the log.
     pub count: u64,
     /// Missing `seq` values between the first and the last message (cyclic topics only;
-    /// `null` for topics whose `seq` is not one per cycle).
+    /// `null` for topics whose `seq` is not one per cycle): `lost` + `never_published`.
     pub gaps: Option<u64>,
+    /// Of those, samples that were published but are not in the log (jumps in the
+    /// publisher's count, `crate::losses`; `null`: the log carries no count).
+    pub lost: Option<u64>,
+    /// Of those, cycles that were never published (missed or skipped by the stack).
+    pub never_published: Option<u64>,
 }
 
 /// A latched fault of the run (the shape of `supervisor run --json`'s `faults`).
@@ -148,8 +153,11 @@ pub struct Report {
     pub loop_latency_us: Option<Percentiles>,
     /// Messages and gaps per topic.
     pub topics: BTreeMap<String, TopicStats>,
-    /// Samples the recorder could not keep, per topic (its final counters).
+    /// Samples published but not recorded, per topic (the recorder's final counters).
     pub recorder_lost: BTreeMap<String, u64>,
+    /// Cycles never published, per topic (the recorder's final counters; empty for a log of a
+    /// build before issue 23).
+    pub recorder_never_published: BTreeMap<String, u64>,
     /// Real-time settings the controller obtained (from the metadata), if logged.
     pub controller_realtime: BTreeMap<String, String>,
     /// Kernel and PREEMPT_RT (from the metadata).
@@ -157,6 +165,42 @@ pub struct Report {
     /// What Foxglove Studio would refuse in the file's chunk indexes and statistics
     /// (`reader::index_problems`); empty when it opens the file.
     pub index_problems: Vec<String>,
+}
+
+/// `(lost, never published)` of one of the stack's topics in the log, from its records'
+/// `seq` and publisher's count ([`crate::losses::from_records`]); `None` for the other topics
+/// and for logs without counts. Only the records of the stack's own writer count: on
+/// `torque`, the gate's messages (a rogue's are told by their `gate_seq`, which does not
+/// follow the gate's; not separable from the log alone, so a log with foreign torques may
+/// show them as losses).
+fn topic_losses(c: &LogContents, topic: &str) -> Option<(u64, u64)> {
+    use crate::losses::from_records;
+    let counted = |n: u64| (n > 0).then_some(n);
+    match topic {
+        crate::messages::TOPIC_SENSOR => {
+            from_records(c.sensor.iter().map(|r| (r.seq, counted(r.published))))
+        }
+        crate::messages::TOPIC_TORQUE_CMD => {
+            from_records(c.torque_cmd.iter().map(|r| (r.seq, counted(r.published))))
+        }
+        crate::messages::TOPIC_CONTROLLER_STATE => from_records(
+            c.controller_state
+                .iter()
+                .map(|r| (r.seq, counted(r.published))),
+        ),
+        crate::messages::TOPIC_SUPERVISOR_STATE => from_records(
+            c.supervisor_state
+                .iter()
+                .map(|r| (r.seq, counted(r.published))),
+        ),
+        crate::messages::TOPIC_TORQUE => {
+            from_records(c.torque.iter().map(|r| (r.seq, Some(r.gate_seq + 1))))
+        }
+        crate::messages::TOPIC_EVENTS => {
+            from_records(c.events.iter().map(|r| (r.seq, Some(r.seq + 1))))
+        }
+        _ => None,
+    }
 }
 
 /// Missing `seq` values in a sequence meant to increase by one per message.
@@ -405,7 +449,16 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         } else {
             None
         };
-        topics.insert((*topic).to_owned(), TopicStats { count, gaps });
+        let split = topic_losses(c, topic);
+        topics.insert(
+            (*topic).to_owned(),
+            TopicStats {
+                count,
+                gaps,
+                lost: split.map(|s| s.0),
+                never_published: split.map(|s| s.1),
+            },
+        );
     }
 
     let metric_end = metric_end_cycle(c);
@@ -500,18 +553,17 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         _ => 0.0,
     };
 
-    let recorder_lost = c
+    let last_stats = c
         .recorder_stats
         .iter()
-        .max_by_key(|s| (s.final_stats, s.seq))
-        .map(|s| {
-            s.topics
-                .iter()
-                .cloned()
-                .zip(s.lost.iter().copied())
-                .collect()
-        })
-        .unwrap_or_default();
+        .max_by_key(|s| (s.final_stats, s.seq));
+    let per_topic = |v: fn(&crate::messages::RecorderStatsRecord) -> &Vec<u64>| {
+        last_stats
+            .map(|s| s.topics.iter().cloned().zip(v(s).iter().copied()).collect())
+            .unwrap_or_default()
+    };
+    let recorder_lost = per_topic(|s| &s.lost);
+    let recorder_never_published = per_topic(|s| &s.never_published);
 
     Report {
         file: file.to_owned(),
@@ -551,6 +603,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
         loop_latency_us: Percentiles::from_ns(&mut e2e),
         topics,
         recorder_lost,
+        recorder_never_published,
         controller_realtime: c
             .metadata
             .get(METADATA_CONTROLLER_RT)
@@ -692,10 +745,20 @@ pub fn render_text(r: &Report) -> String {
             }
         }
     }
-    let _ = writeln!(s, "topics              count      gaps");
+    let _ = writeln!(
+        s,
+        "topics                      count      gaps      lost  never published"
+    );
+    let dash = |v: Option<u64>| v.map_or_else(|| "-".into(), |g| g.to_string());
     for (name, t) in &r.topics {
-        let gaps = t.gaps.map_or_else(|| "-".into(), |g| g.to_string());
-        let _ = writeln!(s, "  {name:<24}{:>9} {:>9}", t.count, gaps);
+        let _ = writeln!(
+            s,
+            "  {name:<24}{:>9} {:>9} {:>9} {:>16}",
+            t.count,
+            dash(t.gaps),
+            dash(t.lost),
+            dash(t.never_published)
+        );
     }
     if !r.stack_lost.is_empty() {
         let lost: Vec<String> = r
@@ -706,12 +769,13 @@ pub fn render_text(r: &Report) -> String {
         let _ = writeln!(s, "stack lost     {}", lost.join(", "));
     }
     if !r.recorder_lost.is_empty() {
-        let lost: Vec<String> = r
-            .recorder_lost
-            .iter()
-            .map(|(k, v)| format!("{k} {v}"))
-            .collect();
-        let _ = writeln!(s, "recorder lost  {}", lost.join(", "));
+        let lost: Vec<u64> = r.recorder_lost.values().copied().collect();
+        let never: Vec<u64> = r.recorder_never_published.values().copied().collect();
+        let _ = writeln!(
+            s,
+            "recorder       {}",
+            crate::losses::summary_line(&lost, &never, &[])
+        );
     }
     if !r.controller_realtime.is_empty() {
         let rt: Vec<String> = r

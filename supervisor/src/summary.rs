@@ -323,12 +323,11 @@ impl RunSummary {
             delta_rt::alloc_count::WARM_UP_CYCLES
         );
         if let Some(r) = &self.recorder {
-            let lost: u64 = r.lost.iter().sum();
             let received: u64 = r.received.iter().sum();
             s += &format!(
-                "  recorder         {} samples received, {} lost{}\n",
+                "  recorder         {} samples received, {}{}\n",
                 received,
-                lost,
+                recorder::losses::summary_line(&r.lost, &r.never_published, &r.foreign),
                 r.log
                     .as_deref()
                     .map_or(" (no log)".into(), |p| format!(", log {p}"))
