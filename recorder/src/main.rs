@@ -1,7 +1,9 @@
 //! `recorder`: record a run to MCAP, report on a log, recover a log cut short.
 //!
-//! Exit codes: 0 done, 1 error, 2 bad arguments, or `record` refused because the instance is in
-//! use (its lock, `delta_rt::instance_lock`, is held by another stack).
+//! Exit codes: 0 done, 1 error, 2 bad input: bad arguments, a log `report` or `recover` cannot
+//! read (missing, empty, not MCAP, cut short, damaged: the message names the file and the byte
+//! offset), or `record` refused because the instance is in use (its lock,
+//! `delta_rt::instance_lock`, is held by another stack).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -176,6 +178,19 @@ fn record(
     Ok(())
 }
 
+/// Errors that are the input's fault (exit 2): the instance in use (another stack holds its
+/// lock: refused before anything started, as `supervisor run` refuses it), a log that cannot
+/// be read, a `recover` output that is the input or cannot be created. Writing failures are
+/// the machine's (exit 1).
+fn is_bad_input(e: &anyhow::Error) -> bool {
+    use recorder::recover::RecoverError;
+    e.downcast_ref::<delta_rt::instance_lock::InstanceLockError>()
+        .is_some()
+        || e.downcast_ref::<recorder::reader::ReadError>().is_some()
+        || e.downcast_ref::<RecoverError>()
+            .is_some_and(|r| !matches!(r, RecoverError::Write(_)))
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -200,12 +215,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("recorder: error: {e:#}");
-            // The instance in use (another stack holds its lock): refused before anything
-            // started, as `supervisor run` refuses it.
-            let refused = e
-                .downcast_ref::<delta_rt::instance_lock::InstanceLockError>()
-                .is_some();
-            ExitCode::from(if refused { 2 } else { 1 })
+            ExitCode::from(if is_bad_input(&e) { 2 } else { 1 })
         }
     }
 }

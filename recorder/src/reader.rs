@@ -2,6 +2,13 @@
 //! per topic. Complete files are read strictly; a file cut short by a crash is refused by
 //! [`read_log`] (with the advice to run `recorder recover`) and read as far as it goes by
 //! [`read_log_lenient`].
+//!
+//! Hostile input (issue 23, the fuzz targets in `fuzz/`): before the MCAP library sees the
+//! bytes, [`check_records`] walks the file's top-level records and refuses what would make it
+//! allocate without bound (a chunk that claims more than [`MAX_CHUNK_UNCOMPRESSED_BYTES`]) or
+//! panic (an attachment too short for its CRC); any other panic of the library is caught at
+//! this module's boundary ([`guarded`]) and reported as damage. Every error names the file and
+//! the byte offset of the record at fault.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -41,22 +48,26 @@ pub enum ReadError {
     },
     /// The file was cut short (no footer and end magic).
     #[error(
-        "{path} is truncated ({messages} messages readable before the cut: {reason}); \
-         run `recorder recover {path} OUT.mcap` to rebuild it"
+        "{path} is truncated at byte offset {offset} ({messages} messages readable before the \
+         cut: {reason}); run `recorder recover {path} OUT.mcap` to rebuild it"
     )]
     Truncated {
         /// Path of the file.
         path: String,
+        /// Byte offset of the first record that is cut or unreadable.
+        offset: u64,
         /// Messages that could be read before the cut.
         messages: u64,
         /// What the MCAP reader said.
         reason: String,
     },
     /// The file is damaged in the middle.
-    #[error("{path} is damaged after {messages} messages: {reason}")]
+    #[error("{path} is damaged at byte offset {offset} (after {messages} messages): {reason}")]
     Corrupt {
         /// Path of the file.
         path: String,
+        /// Byte offset of the record at fault (a chunk: the chunk's record).
+        offset: u64,
         /// Messages read before the damage.
         messages: u64,
         /// What the MCAP reader said.
@@ -134,13 +145,248 @@ pub fn load_bytes(path: &Path) -> Result<Vec<u8>, ReadError> {
         path: p.clone(),
         source,
     })?;
+    check_magic(&p, &bytes)?;
+    Ok(bytes)
+}
+
+/// The start magic of the bytes of `path` (named in the error).
+pub fn check_magic(path: &str, bytes: &[u8]) -> Result<(), ReadError> {
     if bytes.is_empty() {
-        return Err(ReadError::Empty { path: p });
+        return Err(ReadError::Empty { path: path.into() });
     }
     if !bytes.starts_with(MAGIC) {
-        return Err(ReadError::NotMcap { path: p });
+        return Err(ReadError::NotMcap { path: path.into() });
     }
-    Ok(bytes)
+    Ok(())
+}
+
+/// Most bytes a chunk may claim uncompressed (the library allocates what a chunk claims
+/// before it decompresses it): 256 MiB, far above the recorder's chunks
+/// (`recorder.chunk_size_bytes`, 256 KiB) and `recover`'s (1 MiB).
+pub const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 256 * 1024 * 1024;
+
+/// Opcode, length and body offset of a top-level record header, bytes.
+const RECORD_HEADER_LEN: usize = 1 + 8;
+
+/// A defect of the file's record structure, found by [`check_records`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Damage {
+    /// Byte offset of the record at fault.
+    pub offset: u64,
+    /// What is wrong with it.
+    pub reason: String,
+    /// The file ends inside this record (cut short) rather than holding a bad one.
+    pub cut: bool,
+}
+
+fn le_u32(b: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?))
+}
+
+fn le_u64(b: &[u8], at: usize) -> Option<u64> {
+    Some(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
+}
+
+/// Bytes of an attachment body before its data length: log and create time, then the name
+/// and media type (each a u32 length and its bytes). `None` if the body is too short.
+fn attachment_header_len(body: &[u8]) -> Option<usize> {
+    let mut at = 16;
+    for _ in 0..2 {
+        let n = le_u32(body, at)? as usize;
+        at = at.checked_add(4)?.checked_add(n)?;
+    }
+    (at <= body.len()).then_some(at)
+}
+
+/// Walks the top-level records of an MCAP file (after the start magic, up to the end magic or
+/// the end of the bytes) without decompressing anything, and returns the first record that
+/// the MCAP library must not be given: one the file ends inside, a chunk that claims more than
+/// [`MAX_CHUNK_UNCOMPRESSED_BYTES`] uncompressed or more compressed bytes than it holds, an
+/// attachment too short for its data and CRC (the library's `parse_record` slices past it and
+/// panics: found by the `mcap_report` fuzz target). `Ok` does not mean the file is good: the
+/// library still checks everything else.
+pub fn check_records(bytes: &[u8]) -> Result<(), Damage> {
+    let mut at = MAGIC.len();
+    let damage = |offset: usize, cut: bool, reason: String| Damage {
+        offset: offset as u64,
+        reason,
+        cut,
+    };
+    while at < bytes.len() {
+        if bytes.len() - at == MAGIC.len() && bytes[at..].starts_with(MAGIC) {
+            return Ok(());
+        }
+        let (Some(&op), Some(len)) = (bytes.get(at), le_u64(bytes, at + 1)) else {
+            return Err(damage(
+                at,
+                true,
+                "the file ends inside a record header".into(),
+            ));
+        };
+        let body_at = at + RECORD_HEADER_LEN;
+        let left = (bytes.len() - body_at) as u64;
+        if len > left {
+            return Err(damage(
+                at,
+                true,
+                format!("record 0x{op:02x} claims {len} bytes, the file has {left} after it"),
+            ));
+        }
+        let body = &bytes[body_at..body_at + len as usize];
+        match op {
+            mcap::records::op::CHUNK => {
+                // message_start_time, message_end_time, uncompressed_size, crc, compression
+                // (u32 length + text), compressed_size.
+                let uncompressed = le_u64(body, 16);
+                let name_len = le_u32(body, 28).map(|n| n as usize);
+                let compressed = name_len
+                    .and_then(|n| 32usize.checked_add(n))
+                    .and_then(|o| le_u64(body, o).map(|c| (o + 8, c)));
+                match (uncompressed, compressed) {
+                    (Some(u), _) if u > MAX_CHUNK_UNCOMPRESSED_BYTES => {
+                        return Err(damage(
+                            at,
+                            false,
+                            format!(
+                                "chunk claims {u} bytes uncompressed, more than the \
+                                 {MAX_CHUNK_UNCOMPRESSED_BYTES} a reader allows"
+                            ),
+                        ));
+                    }
+                    (Some(_), Some((data_at, c)))
+                        if c > (body.len() - data_at.min(body.len())) as u64 =>
+                    {
+                        return Err(damage(
+                            at,
+                            false,
+                            format!("chunk claims {c} compressed bytes, it holds fewer"),
+                        ));
+                    }
+                    (Some(_), Some(_)) => {}
+                    _ => return Err(damage(at, false, "chunk header too short".into())),
+                }
+            }
+            mcap::records::op::ATTACHMENT => {
+                let fits = attachment_header_len(body).and_then(|h| {
+                    let data = le_u64(body, h)?;
+                    let need = (h as u64)
+                        .checked_add(8)?
+                        .checked_add(data)?
+                        .checked_add(4)?;
+                    (need <= body.len() as u64).then_some(())
+                });
+                if fits.is_none() {
+                    return Err(damage(
+                        at,
+                        false,
+                        "attachment too short for its header, data and CRC".into(),
+                    ));
+                }
+            }
+            _ => {}
+        }
+        at = body_at + len as usize;
+    }
+    Ok(())
+}
+
+/// Runs `f`, a call into the MCAP library, and turns a panic of it into `Err` (a damaged
+/// file must give an error naming the file and offset, not a crash). The panic hook still
+/// prints the panic: under a fuzzer (libFuzzer aborts on it) every such case is found and
+/// then guarded in [`check_records`].
+pub fn guarded<R>(f: impl FnOnce() -> R) -> Result<R, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| {
+        p.downcast_ref::<&str>()
+            .map(|s| (*s).to_owned())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "the MCAP reader failed".into())
+    })
+}
+
+/// The offset of the first record of `bytes` that cannot be read (a chunk's records are read
+/// too, so a bad chunk is named by its own offset); the end of the bytes when none is found.
+/// Only called on the way to an error.
+pub fn damage_offset(bytes: &[u8]) -> u64 {
+    if let Err(d) = check_records(bytes) {
+        return d.offset;
+    }
+    let at = std::cell::Cell::new(MAGIC.len());
+    let found = guarded(|| {
+        while at.get() + RECORD_HEADER_LEN <= bytes.len() {
+            let op = bytes[at.get()];
+            let len = le_u64(bytes, at.get() + 1)?;
+            let body_at = at.get() + RECORD_HEADER_LEN;
+            let body = bytes.get(body_at..body_at.saturating_add(len as usize))?;
+            match mcap::read::parse_record(op, body).ok()? {
+                Record::Chunk { header, data } => {
+                    let mut records = mcap::read::ChunkReader::new(header, &data).ok()?;
+                    if !records.all(|rec| rec.is_ok()) {
+                        return None;
+                    }
+                }
+                Record::Footer(_) => return Some(bytes.len()),
+                _ => {}
+            }
+            at.set(body_at + body.len());
+        }
+        None
+    });
+    match found {
+        Ok(Some(end)) => end as u64,
+        // The record at `at` failed, or the reader panicked in it.
+        Ok(None) | Err(_) => at.get() as u64,
+    }
+}
+
+/// Reads the bytes of a complete log (`path` names it in errors); a cut or damaged file is
+/// an error naming the byte offset at fault. What `recorder report` reads.
+pub fn read_log_bytes(path: &str, bytes: &[u8]) -> Result<LogContents, ReadError> {
+    check_magic(path, bytes)?;
+    let complete = ends_properly(bytes);
+    let contents = read_bytes(path, bytes, !complete)?;
+    if let Some(reason) = contents.stopped_early {
+        let offset = damage_offset(bytes);
+        return Err(if complete {
+            ReadError::Corrupt {
+                path: path.into(),
+                offset,
+                messages: contents.messages,
+                reason,
+            }
+        } else {
+            ReadError::Truncated {
+                path: path.into(),
+                offset,
+                messages: contents.messages,
+                reason,
+            }
+        });
+    }
+    if !complete {
+        return Err(ReadError::Truncated {
+            path: path.into(),
+            offset: damage_offset(bytes),
+            messages: contents.messages,
+            reason: "no footer or end magic".into(),
+        });
+    }
+    let problems = guarded(|| index_problems(bytes)).unwrap_or_else(|p| vec![p]);
+    Ok(LogContents {
+        index_problems: problems,
+        ..contents
+    })
+}
+
+/// Reads as much of the bytes of a log as can be read (`path` names it in errors): a cut file
+/// gives every message of its complete chunks, and [`LogContents::stopped_early`] says why it
+/// stopped (with the byte offset).
+pub fn read_log_lenient_bytes(path: &str, bytes: &[u8]) -> Result<LogContents, ReadError> {
+    check_magic(path, bytes)?;
+    let mut c = read_bytes(path, bytes, true)?;
+    if let Some(why) = c.stopped_early.take() {
+        c.stopped_early = Some(format!("at byte offset {}: {why}", damage_offset(bytes)));
+    }
+    Ok(c)
 }
 
 /// Whether the bytes end like a finished MCAP file (end magic after a footer).
@@ -167,58 +413,62 @@ pub fn read_metadata(bytes: &[u8]) -> BTreeMap<String, BTreeMap<String, String>>
 /// Reads a complete log; a cut or damaged file is an error.
 pub fn read_log(path: &Path) -> Result<LogContents, ReadError> {
     let bytes = load_bytes(path)?;
-    let complete = ends_properly(&bytes);
-    let contents = read_bytes(path, &bytes, !complete)?;
-    if let Some(reason) = contents.stopped_early {
-        let p = path.display().to_string();
-        return Err(if complete {
-            ReadError::Corrupt {
-                path: p,
-                messages: contents.messages,
-                reason,
-            }
-        } else {
-            ReadError::Truncated {
-                path: p,
-                messages: contents.messages,
-                reason,
-            }
-        });
-    }
-    if !complete {
-        return Err(ReadError::Truncated {
-            path: path.display().to_string(),
-            messages: contents.messages,
-            reason: "no footer or end magic".into(),
-        });
-    }
-    Ok(LogContents {
-        index_problems: index_problems(&bytes),
-        ..contents
-    })
+    read_log_bytes(&path.display().to_string(), &bytes)
 }
 
 /// Reads as much of a log as can be read: a cut file gives every message of its complete
 /// chunks, and [`LogContents::stopped_early`] says why it stopped.
 pub fn read_log_lenient(path: &Path) -> Result<LogContents, ReadError> {
     let bytes = load_bytes(path)?;
-    read_bytes(path, &bytes, true)
+    read_log_lenient_bytes(&path.display().to_string(), &bytes)
 }
 
-fn read_bytes(path: &Path, bytes: &[u8], lenient: bool) -> Result<LogContents, ReadError> {
-    let p = path.display().to_string();
+/// The part of `bytes` the MCAP library may read: all of it, or up to the first record
+/// [`check_records`] refuses (a lenient read stops there; `stopped` says why).
+pub fn readable_part<'a>(bytes: &'a [u8], stopped: &mut Option<String>) -> &'a [u8] {
+    match check_records(bytes) {
+        Ok(()) => bytes,
+        Err(d) => {
+            *stopped = Some(d.reason);
+            &bytes[..d.offset as usize]
+        }
+    }
+}
+
+fn read_bytes(p: &str, bytes: &[u8], lenient: bool) -> Result<LogContents, ReadError> {
+    let mut refused = None;
+    let part = readable_part(bytes, &mut refused);
+    let lenient = lenient || refused.is_some();
     let mut c = LogContents {
-        metadata: read_metadata(bytes),
+        metadata: guarded(|| read_metadata(part)).unwrap_or_default(),
         complete: ends_properly(bytes),
         ..LogContents::default()
     };
+    let read = guarded(|| -> Result<(), ReadError> { read_messages(p, part, lenient, &mut c) });
+    match read {
+        Ok(r) => r?,
+        Err(panic) => c.stopped_early = Some(format!("the MCAP reader failed: {panic}")),
+    }
+    if c.stopped_early.is_none() {
+        c.stopped_early = refused;
+    }
+    Ok(c)
+}
+
+fn read_messages(
+    p: &str,
+    bytes: &[u8],
+    lenient: bool,
+    c: &mut LogContents,
+) -> Result<(), ReadError> {
     let stream = if lenient {
         MessageStream::new_with_options(bytes, Options::IgnoreEndMagic.into())
     } else {
         MessageStream::new(bytes)
     };
     let stream = stream.map_err(|e| ReadError::Corrupt {
-        path: p.clone(),
+        path: p.into(),
+        offset: damage_offset(bytes),
         messages: 0,
         reason: e.to_string(),
     })?;
@@ -233,17 +483,17 @@ fn read_bytes(path: &Path, bytes: &[u8], lenient: bool) -> Result<LogContents, R
         let i = c.messages;
         let data = msg.data.as_ref();
         match msg.channel.topic.as_str() {
-            SensorRecord::TOPIC => decode(&p, i, data, &mut c.sensor)?,
-            TorqueCmdRecord::TOPIC => decode(&p, i, data, &mut c.torque_cmd)?,
-            GatedTorqueRecord::TOPIC => decode(&p, i, data, &mut c.torque)?,
-            ControllerStateRecord::TOPIC => decode(&p, i, data, &mut c.controller_state)?,
-            SupervisorStateRecord::TOPIC => decode(&p, i, data, &mut c.supervisor_state)?,
-            EventRecord::TOPIC => decode(&p, i, data, &mut c.events)?,
-            RecorderStatsRecord::TOPIC => decode(&p, i, data, &mut c.recorder_stats)?,
+            SensorRecord::TOPIC => decode(p, i, data, &mut c.sensor)?,
+            TorqueCmdRecord::TOPIC => decode(p, i, data, &mut c.torque_cmd)?,
+            GatedTorqueRecord::TOPIC => decode(p, i, data, &mut c.torque)?,
+            ControllerStateRecord::TOPIC => decode(p, i, data, &mut c.controller_state)?,
+            SupervisorStateRecord::TOPIC => decode(p, i, data, &mut c.supervisor_state)?,
+            EventRecord::TOPIC => decode(p, i, data, &mut c.events)?,
+            RecorderStatsRecord::TOPIC => decode(p, i, data, &mut c.recorder_stats)?,
             TOPIC_TF | TOPIC_SCENE | TOPIC_LOG => {
                 serde_json::from_slice::<serde::de::IgnoredAny>(data).map_err(|e| {
                     ReadError::Decode {
-                        path: p.clone(),
+                        path: p.into(),
                         topic: msg.channel.topic.clone(),
                         index: i,
                         reason: e.to_string(),
@@ -259,7 +509,7 @@ fn read_bytes(path: &Path, bytes: &[u8], lenient: bool) -> Result<LogContents, R
             Some((a, b)) => (a.min(msg.log_time), b.max(msg.log_time)),
         });
     }
-    Ok(c)
+    Ok(())
 }
 
 /// What an indexed viewer (Foxglove Studio's `@mcap/core` reader) needs of a finished file,

@@ -77,7 +77,7 @@ impl RecoverSummary {
     }
 }
 
-/// Rebuilds `input` into `output`.
+/// Rebuilds `input` into `output`. Nothing is left at `output` when nothing could be saved.
 pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverError> {
     let bytes = reader::load_bytes(input)?;
     if let (Ok(a), Ok(b)) = (input.canonicalize(), output.canonicalize())
@@ -85,13 +85,33 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverErr
     {
         return Err(RecoverError::SamePath(output.display().to_string()));
     }
-    let input_was_complete = reader::ends_properly(&bytes);
-    let metadata = reader::read_metadata(&bytes);
-
     let file = File::create(output).map_err(|source| RecoverError::Create {
         path: output.display().to_string(),
         source,
     })?;
+    let result = recover_bytes(&input.display().to_string(), &bytes, BufWriter::new(file));
+    if result.is_err() {
+        let _ = std::fs::remove_file(output);
+    }
+    result
+}
+
+/// Rebuilds the log `bytes` (named `input` in the messages and the `delta.recovered` record)
+/// into `out`. The MCAP library reads only what [`reader::check_records`] lets through, and
+/// its panics are caught ([`reader::guarded`]): a hostile input gives an error or a smaller
+/// log, never a crash. What it writes passes `recorder report`'s index checks (the
+/// `mcap_recover` fuzz target holds it to that).
+pub fn recover_bytes<W: std::io::Write + std::io::Seek>(
+    input: &str,
+    bytes: &[u8],
+    out: W,
+) -> Result<RecoverSummary, RecoverError> {
+    reader::check_magic(input, bytes)?;
+    let input_was_complete = reader::ends_properly(bytes);
+    let mut refused = None;
+    let part = reader::readable_part(bytes, &mut refused);
+    let metadata = reader::guarded(|| reader::read_metadata(part)).unwrap_or_default();
+
     // Chunks are closed here, after the message that fills one (see `crate::writer`: the
     // library's own chunking can leave a chunk without messages, which Foxglove refuses).
     let mut out = WriteOptions::new()
@@ -102,7 +122,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverErr
             "delta-rt recorder recover ",
             env!("CARGO_PKG_VERSION")
         ))
-        .create(BufWriter::new(file))?;
+        .create(out)?;
     for (name, entries) in &metadata {
         out.write_metadata(&Metadata {
             name: name.clone(),
@@ -119,47 +139,61 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverSummary, RecoverErr
         input_was_complete,
         stopped_because: None,
     };
-    let stream =
-        MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| RecoverError::Nothing {
-                path: input.display().to_string(),
-                reason: e.to_string(),
-            })?;
-    for msg in stream {
-        match msg {
-            Ok(m) => {
-                out.write(&m)?;
-                open_chunk_bytes += m.data.len();
-                if open_chunk_bytes >= RECOVER_CHUNK_BYTES {
-                    out.flush()?;
-                    open_chunk_bytes = 0;
+    let read = reader::guarded(|| -> Result<(), RecoverError> {
+        let stream =
+            MessageStream::new_with_options(part, mcap::read::Options::IgnoreEndMagic.into())
+                .map_err(|e| RecoverError::Nothing {
+                    path: input.into(),
+                    reason: e.to_string(),
+                })?;
+        for msg in stream {
+            match msg {
+                Ok(m) => {
+                    out.write(&m)?;
+                    open_chunk_bytes += m.data.len();
+                    if open_chunk_bytes >= RECOVER_CHUNK_BYTES {
+                        out.flush()?;
+                        open_chunk_bytes = 0;
+                    }
+                    summary.messages += 1;
+                    summary.first_log_time_ns = summary.first_log_time_ns.min(m.log_time);
+                    summary.last_log_time_ns = summary.last_log_time_ns.max(m.log_time);
+                    *summary
+                        .per_topic
+                        .entry(m.channel.topic.clone())
+                        .or_default() += 1;
                 }
-                summary.messages += 1;
-                summary.first_log_time_ns = summary.first_log_time_ns.min(m.log_time);
-                summary.last_log_time_ns = summary.last_log_time_ns.max(m.log_time);
-                *summary
-                    .per_topic
-                    .entry(m.channel.topic.clone())
-                    .or_default() += 1;
-            }
-            Err(e) => {
-                summary.stopped_because = Some(e.to_string());
-                break;
+                Err(e) => {
+                    summary.stopped_because = Some(e.to_string());
+                    break;
+                }
             }
         }
+        Ok(())
+    });
+    match read {
+        Ok(r) => r?,
+        Err(panic) => summary.stopped_because = Some(format!("the MCAP reader failed: {panic}")),
+    }
+    if summary.stopped_because.is_none() {
+        summary.stopped_because = refused;
+    }
+    if let Some(why) = summary.stopped_because.take() {
+        summary.stopped_because = Some(format!(
+            "at byte offset {}: {why}",
+            reader::damage_offset(bytes)
+        ));
     }
     if summary.messages == 0 {
-        drop(out);
-        let _ = std::fs::remove_file(output);
         return Err(RecoverError::Nothing {
-            path: input.display().to_string(),
+            path: input.into(),
             reason: summary
                 .stopped_because
                 .unwrap_or_else(|| "the file holds no message".into()),
         });
     }
     let mut note = BTreeMap::new();
-    note.insert("source".into(), input.display().to_string());
+    note.insert("source".into(), input.into());
     note.insert("messages".into(), summary.messages.to_string());
     note.insert(
         "first_log_time_ns".into(),

@@ -597,14 +597,29 @@ pub fn write_replay_mcap(
 }
 
 fn read(path: &Path) -> Result<LogContents, ReplayError> {
-    match recorder::reader::read_log(path) {
+    let bytes = recorder::reader::load_bytes(path).map_err(|e| ReplayError::Read(e.to_string()))?;
+    read_bytes(&path.display().to_string(), &bytes)
+}
+
+/// The log `bytes` (named `path` in errors) as `supervisor replay` reads it: complete, or a
+/// cut log as far as its complete chunks go; a damaged one is an error naming the byte offset.
+pub fn read_bytes(path: &str, bytes: &[u8]) -> Result<LogContents, ReplayError> {
+    match recorder::reader::read_log_bytes(path, bytes) {
         Ok(c) => Ok(c),
         // A cut log: replay the part that can be read, and say so.
-        Err(ReadError::Truncated { .. }) => {
-            recorder::reader::read_log_lenient(path).map_err(|e| ReplayError::Read(e.to_string()))
-        }
+        Err(ReadError::Truncated { .. }) => recorder::reader::read_log_lenient_bytes(path, bytes)
+            .map_err(|e| ReplayError::Read(e.to_string())),
         Err(e) => Err(ReplayError::Read(e.to_string())),
     }
+}
+
+/// `supervisor replay` of the log `bytes` in this process, from its reading to its report
+/// (no `--controller`, no `--config`): what the `mcap_replay` fuzz target runs.
+pub fn replay_bytes(path: &str, bytes: &[u8]) -> Result<ReplayReport, ReplayError> {
+    let c = read_bytes(path, bytes)?;
+    check_payloads(path, &c)?;
+    let cfg = config_of(path, &c, None)?;
+    replay_log(path, &c, &cfg, false)
 }
 
 /// The text report.
