@@ -22,6 +22,10 @@
 //! The test-only binaries of this package (`foreign_peer`) are built by cargo itself for the
 //! integration tests (`env!("CARGO_BIN_EXE_foreign_peer")`), in the test's profile.
 
+pub mod foxglove_kit;
+pub mod fuzz;
+pub mod live_client;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};

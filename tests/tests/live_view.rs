@@ -5,151 +5,19 @@
 //! client that stops reading loses messages (counted) and the recorder loses nothing. No
 //! assertion on wall-clock rates or timing.
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::time::{Duration, Instant};
+use std::collections::BTreeSet;
 
+use delta_tests::live_client::{
+    Received, TOPICS, connect, free_address, reading_client, subscribe_all,
+};
 use delta_tests::{Supervisor, TempFile, recorder_report, spawn_with_config, unique_instance};
-use serde_json::{Value, json};
-use tungstenite::client::IntoClientRequest;
-use tungstenite::http::HeaderValue;
-use tungstenite::{Message, WebSocket};
+use serde_json::Value;
 
 /// The supervisor's timing monitors relaxed (deadline 5 ms, 100 consecutive misses) and the
 /// plant's watchdog too: the subject is the live view, not the monitors, and the 500 us
 /// default deadline is missed in bursts on a loaded 2-core VM.
 const RELAXED: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 100\n\
                        controller_timeout_ms = 200\n[plant]\nwatchdog_periods = 200\n";
-
-/// Every topic the live view advertises.
-const TOPICS: [&str; 10] = [
-    "/delta/sensor",
-    "/delta/torque_cmd",
-    "/delta/torque",
-    "/delta/controller_state",
-    "/delta/supervisor_state",
-    "/delta/events",
-    "/delta/recorder",
-    "/tf",
-    "/delta/scene",
-    "/delta/log",
-];
-
-/// A loopback address with a free port (bound and released).
-fn free_address() -> SocketAddr {
-    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    l.local_addr().expect("local address")
-}
-
-/// What one client received.
-#[derive(Debug, Default)]
-struct Received {
-    /// The subprotocol the server answered.
-    subprotocol: String,
-    /// Channel id -> topic, from `advertise`.
-    topics: BTreeMap<u64, String>,
-    /// Topic -> decoded messages, in arrival order.
-    messages: BTreeMap<String, Vec<Value>>,
-    /// Binary frames whose payload was not JSON.
-    undecodable: u64,
-}
-
-/// Connects to `addr` offering `subprotocol`, retrying until the server listens (the
-/// recorder starts it) or 15 s pass.
-fn connect(addr: SocketAddr, subprotocol: &str) -> (WebSocket<TcpStream>, String) {
-    let start = Instant::now();
-    loop {
-        if let Ok(stream) = TcpStream::connect(addr) {
-            stream
-                .set_read_timeout(Some(Duration::from_secs(20)))
-                .expect("read timeout");
-            let mut req = format!("ws://{addr}/")
-                .into_client_request()
-                .expect("request");
-            req.headers_mut().insert(
-                "Sec-WebSocket-Protocol",
-                HeaderValue::from_str(subprotocol).expect("header"),
-            );
-            let (ws, resp) = tungstenite::client::client(req, stream)
-                .unwrap_or_else(|e| panic!("WebSocket handshake with {addr} ({subprotocol}): {e}"));
-            let answered = resp
-                .headers()
-                .get("sec-websocket-protocol")
-                .and_then(|v| v.to_str().ok())
-                .unwrap_or_default()
-                .to_string();
-            return (ws, answered);
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(15),
-            "the live view never listened on {addr}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// Reads `serverInfo` and `advertise`, subscribes to every channel; returns the channels.
-fn subscribe_all(ws: &mut WebSocket<TcpStream>) -> BTreeMap<u64, String> {
-    let mut topics = BTreeMap::new();
-    while topics.len() < TOPICS.len() {
-        match ws.read().expect("read the server's first messages") {
-            Message::Text(t) => {
-                let v: Value = serde_json::from_str(t.as_str()).expect("server JSON");
-                if v["op"] == "advertise" {
-                    for ch in v["channels"].as_array().expect("channels") {
-                        assert_eq!(ch["encoding"], "json", "{ch}");
-                        assert_eq!(ch["schemaEncoding"], "jsonschema", "{ch}");
-                        let schema: Value = serde_json::from_str(ch["schema"].as_str().unwrap())
-                            .expect("the schema is JSON");
-                        assert_eq!(schema["type"], "object", "{ch}");
-                        topics.insert(
-                            ch["id"].as_u64().expect("id"),
-                            ch["topic"].as_str().expect("topic").to_string(),
-                        );
-                    }
-                }
-            }
-            Message::Binary(_) => panic!("data before any subscription"),
-            _ => {}
-        }
-    }
-    let subs: Vec<Value> = topics
-        .keys()
-        .map(|id| json!({"id": id, "channelId": id}))
-        .collect();
-    ws.send(Message::text(
-        json!({"op": "subscribe", "subscriptions": subs}).to_string(),
-    ))
-    .expect("subscribe");
-    topics
-}
-
-/// A client that connects, subscribes to everything and reads until the server closes.
-fn reading_client(
-    addr: SocketAddr,
-    subprotocol: &'static str,
-) -> std::thread::JoinHandle<Received> {
-    std::thread::spawn(move || {
-        let (mut ws, answered) = connect(addr, subprotocol);
-        let mut r = Received {
-            subprotocol: answered,
-            topics: subscribe_all(&mut ws),
-            ..Received::default()
-        };
-        // Subscription id = channel id (see `subscribe_all`).
-        while let Ok(msg) = ws.read() {
-            let Message::Binary(b) = msg else { continue };
-            assert_eq!(b[0], 0x01, "binary opcode messageData");
-            let sub = u64::from(u32::from_le_bytes(b[1..5].try_into().unwrap()));
-            let topic = r.topics[&sub].clone();
-            match serde_json::from_slice::<Value>(&b[13..]) {
-                Ok(v) => r.messages.entry(topic).or_default().push(v),
-                Err(_) => r.undecodable += 1,
-            }
-        }
-        r
-    })
-}
 
 /// Asserts that `topic` carries only samples whose `seq` is a multiple of `decimation`, that
 /// consecutive samples are `decimation` apart, and that the multiples missing between the
@@ -189,12 +57,14 @@ fn assert_decimated(r: &Received, topic: &str, decimation: u64, missing_allowed:
     );
 }
 
-/// Samples of topic `i` (recorder order) the recorder never received plus those the live
-/// view dropped: the most a client that reads can miss.
+/// Samples of topic `i` (recorder order) the recorder never received (lost on the way, or
+/// never published: cycles the stack skipped) plus those the live view dropped: the most a
+/// client that reads can miss.
 fn missing_allowed(j: &Value, i: usize) -> u64 {
     let rec = &j["recorder"];
     let live = &rec["live"];
     rec["lost"][i].as_u64().unwrap()
+        + rec["never_published"][i].as_u64().unwrap()
         + live["queue_dropped"][i].as_u64().unwrap()
         + live["client_dropped"].as_u64().unwrap()
 }
@@ -329,8 +199,9 @@ fn when_a_client_stops_reading_expect_its_drops_counted_and_the_recorder_unaffec
     assert_eq!(received(0), sensor_published, "{rec} {published}");
     assert_eq!(received(1), cmd_published, "{rec} {published}");
     assert_eq!(received(3), cmd_published, "{rec} {published}");
-    let lost = |i: usize| rec["lost"][i].as_u64().unwrap();
-    assert!(lost(2) <= j["cycles_missed"].as_u64().unwrap(), "{rec}");
+    // Counted by the recorder itself from the publishers' counts: nothing lost on any topic.
+    let lost: Vec<u64> = (0..6).map(|i| rec["lost"][i].as_u64().unwrap()).collect();
+    assert_eq!(lost, vec![0; 6], "{rec}");
     // The log has every sample the recorder received.
     let rep = recorder_report(log.path());
     assert_eq!(rep["complete"], true, "{rep}");

@@ -1,0 +1,229 @@
+//! The logs open and play in the real viewer: open-source Foxglove Studio 1.48, headless, driven
+//! by the kit in `shared/tools/foxglove_view` with the shipped layout
+//! `foxglove/delta-rt-layout.json` ([`assert_plays_in_foxglove`]; `tests/tests/foxglove_viewer.rs`,
+//! the soak test).
+//!
+//! The kit is set up here if `.ci/run` has not done it (copied to `target/foxglove_view`, then
+//! its `install.sh`: Debian's chromium and `npm ci`; root needed). If it cannot be set up the
+//! check fails and says why: it never skips.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Mutex, OnceLock};
+
+use serde_json::Value;
+
+use crate::recorder_report;
+
+/// The workspace's root directory.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
+}
+
+/// The kit as shipped (read-only): `$DELTA_FOXGLOVE_VIEW_SRC`, else `../shared/tools/foxglove_view`
+/// beside the repository.
+fn kit_source() -> PathBuf {
+    std::env::var_os("DELTA_FOXGLOVE_VIEW_SRC").map_or_else(
+        || repo_root().join("../shared/tools/foxglove_view"),
+        PathBuf::from,
+    )
+}
+
+/// The writable, installed copy of the kit: `target/foxglove_view`.
+fn kit_dir() -> PathBuf {
+    repo_root().join("target/foxglove_view")
+}
+
+fn kit_ready(dir: &Path) -> bool {
+    dir.join("view.mjs").is_file()
+        && dir.join("node_modules/@foxglove/studio-base").is_dir()
+        && dir.join("node_modules/playwright-core").is_dir()
+        && Path::new("/usr/bin/chromium").exists()
+}
+
+/// Sets the kit up once per test process; panics with the reason when it cannot.
+pub fn kit() -> &'static Path {
+    static KIT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let res = KIT.get_or_init(|| {
+        let dir = kit_dir();
+        if kit_ready(&dir) {
+            return Ok(dir);
+        }
+        let src = kit_source();
+        if !src.join("view.mjs").is_file() {
+            return Err(format!(
+                "the Foxglove viewer kit is not at {} (set DELTA_FOXGLOVE_VIEW_SRC to its folder)",
+                src.display()
+            ));
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+        let cp = Command::new("cp")
+            .arg("-r")
+            .arg(&src)
+            .arg(&dir)
+            .status()
+            .map_err(|e| format!("cp: {e}"))?;
+        if !cp.success() {
+            return Err(format!("copying {} failed", src.display()));
+        }
+        let _ = Command::new("chmod").arg("-R").arg("u+w").arg(&dir).status();
+        let out = Command::new("bash")
+            .arg(dir.join("install.sh"))
+            .output()
+            .map_err(|e| format!("install.sh: {e}"))?;
+        if !out.status.success() || !kit_ready(&dir) {
+            return Err(format!(
+                "the viewer kit's install.sh failed (it needs root, Debian's chromium, node and npm): {}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ));
+        }
+        Ok(dir)
+    });
+    match res {
+        Ok(p) => p,
+        Err(e) => panic!("Foxglove viewer kit unavailable: {e}"),
+    }
+}
+
+/// One headless browser at a time: two would share the 2 cores and slow each other.
+static VIEWER: Mutex<()> = Mutex::new(());
+
+/// Opens `log` in Foxglove Studio with the shipped layout; returns the kit's summary.
+fn view(log: &Path, out_dir: &Path, expect_topics: &[String]) -> Value {
+    let kit = kit();
+    let _one = VIEWER.lock().unwrap_or_else(|e| e.into_inner());
+    let layout = repo_root().join("foxglove/delta-rt-layout.json");
+    let out = Command::new("node")
+        .arg(kit.join("view.mjs"))
+        .arg(log)
+        .arg(out_dir)
+        .arg(&layout)
+        .args(["--seek", "0.5", "--play-s", "1"])
+        .arg("--expect-topics")
+        .arg(expect_topics.join(","))
+        .output()
+        .expect("run node view.mjs");
+    let summary: Value = std::fs::read(out_dir.join("summary.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_else(|| {
+            panic!(
+                "view.mjs wrote no summary (exit {:?}): {}{}",
+                out.status.code(),
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "the viewer refused {}: problems {}, errors {}, page errors {}, missing topics {}",
+        log.display(),
+        summary["problems"],
+        summary["errors_shown"],
+        summary["page_errors"],
+        summary["missing_topics"]
+    );
+    summary
+}
+
+/// Digits of a count as the viewer shows it ("2,000" -> 2000).
+fn shown_count(v: &Value) -> Option<u64> {
+    let s = v.as_str()?;
+    let digits: String = s.chars().filter(char::is_ascii_digit).collect();
+    digits.parse().ok()
+}
+
+/// The log's topics with a message, and their counts, from `recorder report`.
+fn logged_topics(log: &Path) -> Vec<(String, u64)> {
+    let rep = recorder_report(log);
+    rep["topics"]
+        .as_object()
+        .expect("topics")
+        .iter()
+        .filter_map(|(t, s)| {
+            let n = s["count"].as_u64().expect("count");
+            (n > 0).then(|| (t.clone(), n))
+        })
+        .collect()
+}
+
+/// A panel is drawn when a share of its body is clearly coloured (plot lines, scene
+/// primitives), beyond the grey chrome of axes and labels. Measured with the kit on this
+/// layout: a plot without data 0.0006, a 3D panel with nothing shown 0.0019; the emptiest drawn
+/// panel (a flat line at 0) 0.009, the robot in 3D 0.085.
+const DRAWN_SATURATED_FRAC: f64 = 0.004;
+
+fn drawn(stats: &Value) -> bool {
+    stats["saturated_frac"].as_f64().unwrap_or(0.0) > DRAWN_SATURATED_FRAC
+}
+
+/// Every assertion of the viewer check on one log.
+pub fn assert_plays_in_foxglove(log: &Path, out_dir: &Path) {
+    let topics = logged_topics(log);
+    let names: Vec<String> = topics.iter().map(|(t, _)| t.clone()).collect();
+    for core in [
+        "/delta/sensor",
+        "/delta/torque_cmd",
+        "/delta/torque",
+        "/delta/controller_state",
+        "/delta/supervisor_state",
+        "/tf",
+        "/delta/scene",
+    ] {
+        assert!(
+            names.iter().any(|n| n == core),
+            "the log has no message on {core}: {names:?}"
+        );
+    }
+    let s = view(log, out_dir, &names);
+    assert_eq!(s["loaded"], true, "not loaded: {s}");
+    for key in ["problems", "errors_shown", "page_errors", "missing_topics"] {
+        assert_eq!(
+            s[key].as_array().map(Vec::len),
+            Some(0),
+            "{key}: {}",
+            s[key]
+        );
+    }
+    let listed = s["topics"].as_array().expect("topics listed");
+    for (topic, count) in &topics {
+        let row = listed
+            .iter()
+            .find(|r| r["topic"] == topic.as_str())
+            .unwrap_or_else(|| panic!("{topic} not listed: {listed:?}"));
+        assert_eq!(
+            shown_count(&row["count"]),
+            Some(*count),
+            "{topic}: the viewer counts {} messages, the log holds {count}",
+            row["count"]
+        );
+    }
+    let at_half = s["panel_stats"]
+        .as_object()
+        .and_then(|m| m.iter().find(|(k, _)| k.contains("seek_50pct")))
+        .map(|(_, v)| v.clone())
+        .unwrap_or_else(|| panic!("no panel statistics after the seek to 50 %: {s}"));
+    let panels = at_half.as_object().expect("panels");
+    let mut plots = 0;
+    let mut three_d = 0;
+    for (id, stats) in panels {
+        let is_plot = id.starts_with("Plot!");
+        let is_3d = id.starts_with("3D!");
+        if !(is_plot || is_3d) {
+            continue;
+        }
+        assert!(drawn(stats), "panel {id} is blank after the seek: {stats}");
+        plots += usize::from(is_plot);
+        three_d += usize::from(is_3d);
+    }
+    assert_eq!(
+        three_d, 1,
+        "the layout's 3D panel was not measured: {at_half}"
+    );
+    assert!(plots >= 5, "only {plots} plot panels measured: {at_half}");
+}
