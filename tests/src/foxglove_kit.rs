@@ -155,8 +155,9 @@ fn logged_topics(log: &Path) -> Vec<(String, u64)> {
 /// A panel is drawn when a share of its body is clearly coloured (plot lines, scene
 /// primitives), beyond the grey chrome of axes and labels. Measured with the kit on this
 /// layout: a plot without data 0.0006, a 3D panel with nothing shown 0.0019; the emptiest drawn
-/// panel (a flat line at 0) 0.009, the robot in 3D 0.085.
-const DRAWN_SATURATED_FRAC: f64 = 0.004;
+/// panel (a flat line at 0) 0.009, the robot in 3D 0.085; on the 150 s soak log the estimated
+/// mass (a flat line across a 150 s window) 0.0037 (264 colours, drawn).
+const DRAWN_SATURATED_FRAC: f64 = 0.003;
 
 fn drawn(stats: &Value) -> bool {
     stats["saturated_frac"].as_f64().unwrap_or(0.0) > DRAWN_SATURATED_FRAC
