@@ -4,9 +4,11 @@
 //! [`read_log_lenient`].
 //!
 //! Hostile input (issue 23, the fuzz targets in `fuzz/`): before the MCAP library sees the
-//! bytes, [`check_records`] walks the file's top-level records and refuses what would make it
-//! allocate without bound (a chunk that claims more than [`MAX_CHUNK_UNCOMPRESSED_BYTES`]) or
-//! panic (an attachment too short for its CRC); any other panic of the library is caught at
+//! bytes, [`check_records`] walks the file's records (a chunk's too) and refuses what would
+//! make it allocate without bound (a chunk that claims more than
+//! [`MAX_CHUNK_UNCOMPRESSED_BYTES`], a record in a chunk that claims more than the chunk holds:
+//! the first crash the `mcap_report` fuzz target found) or panic (an attachment too short for
+//! its CRC); any other panic of the library is caught at
 //! this module's boundary ([`guarded`]) and reported as damage. Every error names the file and
 //! the byte offset of the record at fault.
 
@@ -198,13 +200,85 @@ fn attachment_header_len(body: &[u8]) -> Option<usize> {
     (at <= body.len()).then_some(at)
 }
 
+/// Checks one record (`op`, `body`) as [`check_records`] says; a chunk's records too, after
+/// decompressing it (zstd or none, within its claimed size) when `top` (chunks do not nest).
+fn check_record(op: u8, body: &[u8], top: bool) -> Result<(), String> {
+    match op {
+        mcap::records::op::CHUNK if top => {
+            // message_start_time, message_end_time, uncompressed_size, crc, compression
+            // (u32 length + text), compressed_size, then the data.
+            let short = || "chunk header too short".to_owned();
+            let uncompressed = le_u64(body, 16).ok_or_else(short)?;
+            let name_len = le_u32(body, 28).ok_or_else(short)? as usize;
+            let name_end = 32usize.checked_add(name_len).ok_or_else(short)?;
+            let compression = body.get(32..name_end).ok_or_else(short)?;
+            let compressed = le_u64(body, name_end).ok_or_else(short)?;
+            let data_at = name_end + 8;
+            if uncompressed > MAX_CHUNK_UNCOMPRESSED_BYTES {
+                return Err(format!(
+                    "chunk claims {uncompressed} bytes uncompressed, more than the \
+                     {MAX_CHUNK_UNCOMPRESSED_BYTES} a reader allows"
+                ));
+            }
+            let data = body
+                .get(data_at..)
+                .and_then(|d| d.get(..usize::try_from(compressed).ok()?))
+                .ok_or_else(|| format!("chunk claims {compressed} compressed bytes, it holds fewer"))?;
+            let content = match compression {
+                b"" => std::borrow::Cow::Borrowed(data),
+                b"zstd" => std::borrow::Cow::Owned(
+                    zstd::bulk::decompress(data, uncompressed as usize)
+                        .map_err(|e| format!("chunk does not decompress: {e}"))?,
+                ),
+                // Left to the library (it refuses what it cannot decompress).
+                _ => return Ok(()),
+            };
+            if content.len() as u64 != uncompressed {
+                return Err(format!(
+                    "chunk claims {uncompressed} bytes uncompressed, it holds {}",
+                    content.len()
+                ));
+            }
+            // The records inside: each within the chunk (the library reserves what a record
+            // claims: found by the `mcap_report` fuzz target, a 1.4e17-byte allocation).
+            let mut at = 0usize;
+            while at < content.len() {
+                let (Some(&op), Some(len)) = (content.get(at), le_u64(&content, at + 1)) else {
+                    return Err(format!("a record header is cut at {at} bytes into the chunk"));
+                };
+                let body_at = at + RECORD_HEADER_LEN;
+                let left = (content.len() - body_at) as u64;
+                if len > left {
+                    return Err(format!(
+                        "record 0x{op:02x} at {at} bytes into the chunk claims {len} bytes, the \
+                         chunk has {left} after it"
+                    ));
+                }
+                check_record(op, &content[body_at..body_at + len as usize], false)?;
+                at = body_at + len as usize;
+            }
+            Ok(())
+        }
+        mcap::records::op::ATTACHMENT => {
+            let fits = attachment_header_len(body).and_then(|h| {
+                let data = le_u64(body, h)?;
+                let need = (h as u64).checked_add(8)?.checked_add(data)?.checked_add(4)?;
+                (need <= body.len() as u64).then_some(())
+            });
+            fits.ok_or_else(|| "attachment too short for its header, data and CRC".to_owned())
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Walks the top-level records of an MCAP file (after the start magic, up to the end magic or
 /// the end of the bytes) without decompressing anything, and returns the first record that
 /// the MCAP library must not be given: one the file ends inside, a chunk that claims more than
-/// [`MAX_CHUNK_UNCOMPRESSED_BYTES`] uncompressed or more compressed bytes than it holds, an
-/// attachment too short for its data and CRC (the library's `parse_record` slices past it and
-/// panics: found by the `mcap_report` fuzz target). `Ok` does not mean the file is good: the
-/// library still checks everything else.
+/// [`MAX_CHUNK_UNCOMPRESSED_BYTES`] uncompressed or more compressed bytes than it holds, a
+/// chunk whose records (zstd-decompressed here) claim more bytes than the chunk holds (the
+/// library reserves what a record claims), an attachment too short for its data and CRC (the
+/// library's `parse_record` slices past it and panics). `Ok` does not mean the file is good:
+/// the library still checks everything else.
 pub fn check_records(bytes: &[u8]) -> Result<(), Damage> {
     let mut at = MAGIC.len();
     let damage = |offset: usize, cut: bool, reason: String| Damage {
@@ -233,57 +307,8 @@ pub fn check_records(bytes: &[u8]) -> Result<(), Damage> {
             ));
         }
         let body = &bytes[body_at..body_at + len as usize];
-        match op {
-            mcap::records::op::CHUNK => {
-                // message_start_time, message_end_time, uncompressed_size, crc, compression
-                // (u32 length + text), compressed_size.
-                let uncompressed = le_u64(body, 16);
-                let name_len = le_u32(body, 28).map(|n| n as usize);
-                let compressed = name_len
-                    .and_then(|n| 32usize.checked_add(n))
-                    .and_then(|o| le_u64(body, o).map(|c| (o + 8, c)));
-                match (uncompressed, compressed) {
-                    (Some(u), _) if u > MAX_CHUNK_UNCOMPRESSED_BYTES => {
-                        return Err(damage(
-                            at,
-                            false,
-                            format!(
-                                "chunk claims {u} bytes uncompressed, more than the \
-                                 {MAX_CHUNK_UNCOMPRESSED_BYTES} a reader allows"
-                            ),
-                        ));
-                    }
-                    (Some(_), Some((data_at, c)))
-                        if c > (body.len() - data_at.min(body.len())) as u64 =>
-                    {
-                        return Err(damage(
-                            at,
-                            false,
-                            format!("chunk claims {c} compressed bytes, it holds fewer"),
-                        ));
-                    }
-                    (Some(_), Some(_)) => {}
-                    _ => return Err(damage(at, false, "chunk header too short".into())),
-                }
-            }
-            mcap::records::op::ATTACHMENT => {
-                let fits = attachment_header_len(body).and_then(|h| {
-                    let data = le_u64(body, h)?;
-                    let need = (h as u64)
-                        .checked_add(8)?
-                        .checked_add(data)?
-                        .checked_add(4)?;
-                    (need <= body.len() as u64).then_some(())
-                });
-                if fits.is_none() {
-                    return Err(damage(
-                        at,
-                        false,
-                        "attachment too short for its header, data and CRC".into(),
-                    ));
-                }
-            }
-            _ => {}
+        if let Err(reason) = check_record(op, body, true) {
+            return Err(damage(at, false, reason));
         }
         at = body_at + len as usize;
     }
