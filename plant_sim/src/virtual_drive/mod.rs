@@ -855,6 +855,8 @@ impl Bus {
                 break;
             }
             self.commands[usize::from(cmd & 0x0F)] += 1;
+            // The working counter is 16 bits and wraps, as an ESC's does (a frame that comes
+            // with 0xFFFF panicked here: found by the `virtual_drive_frames` fuzz target).
             let mut wkc = u16::from_le_bytes([frame[d0 + len], frame[d0 + len + 1]]);
             for (pos, s) in self.slaves.iter_mut().enumerate() {
                 let data = &mut frame[d0..d0 + len];
@@ -875,9 +877,9 @@ impl Bus {
                                 s.mem[ado..ado + len].copy_from_slice(data);
                                 s.after_write(ado, len, now_ns, pos, n);
                             }
-                            wkc += 1;
+                            wkc = wkc.wrapping_add(1);
                         } else if me {
-                            wkc += rw(s, cmd - 1, ado, data, now_ns, pos, n);
+                            wkc = wkc.wrapping_add(rw(s, cmd - 1, ado, data, now_ns, pos, n));
                         }
                     }
                     4..=6 | 14 => {
@@ -893,9 +895,9 @@ impl Bus {
                                 s.mem[ado..ado + len].copy_from_slice(data);
                                 s.after_write(ado, len, now_ns, pos, n);
                             }
-                            wkc += 1;
+                            wkc = wkc.wrapping_add(1);
                         } else if me {
-                            wkc += rw(s, cmd - 4, ado, data, now_ns, pos, n);
+                            wkc = wkc.wrapping_add(rw(s, cmd - 4, ado, data, now_ns, pos, n));
                         }
                     }
                     7..=9 => {
@@ -903,7 +905,7 @@ impl Bus {
                         if !ado_ok {
                             continue;
                         }
-                        wkc += match cmd {
+                        wkc = wkc.wrapping_add(match cmd {
                             7 => {
                                 s.before_read(ado, len, now_ns);
                                 for (d, m) in data.iter_mut().zip(&s.mem[ado..ado + len]) {
@@ -927,7 +929,7 @@ impl Bus {
                                 }
                                 3
                             }
-                        };
+                        });
                     }
                     10..=12 => {
                         if pos == 2 && self.inject & inject::DRIVE2_NO_PDO != 0 {
@@ -950,9 +952,11 @@ impl Bus {
                         if w || (!op && r && cmd == 12) {
                             s.drive_cycle(now_ns as f64 * 1e-9);
                         }
-                        wkc += u16::from(r)
-                            + 2 * u16::from(w && cmd == 12)
-                            + u16::from(w && cmd == 11);
+                        wkc = wkc.wrapping_add(
+                            u16::from(r)
+                                + 2 * u16::from(w && cmd == 12)
+                                + u16::from(w && cmd == 11),
+                        );
                     }
                     _ => {}
                 }
