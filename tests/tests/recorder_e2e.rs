@@ -33,6 +33,9 @@ fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_sum
     ] {
         assert_eq!(rep["topics"][topic]["count"], cycles, "{topic}: {rep}");
         assert_eq!(rep["topics"][topic]["gaps"], 0, "{topic}");
+        // Lockstep publishers wait until delivered, and skip no cycle.
+        assert_eq!(rep["topics"][topic]["lost"], 0, "{topic}");
+        assert_eq!(rep["topics"][topic]["never_published"], 0, "{topic}");
     }
     assert_eq!(rep["topics"]["/delta/supervisor_state"]["gaps"], 0);
     for (topic, lost) in rep["recorder_lost"].as_object().expect("recorder_lost") {

@@ -210,6 +210,35 @@ fn when_a_rogue_created_the_torque_service_with_room_for_two_expect_run_refused_
     assert_eq!(again.code, 0, "restart: {}", again.stderr);
 }
 
+/// A 60 s lockstep run of `inst` with `config`, recorded into a temporary directory: the
+/// supervisor, its config file, the directory (removed on drop) and the log's path.
+fn recorded_lockstep_60s(
+    inst: &str,
+    config: &str,
+) -> (
+    Supervisor,
+    delta_tests::TempFile,
+    TempDir,
+    std::path::PathBuf,
+) {
+    let dir = TempDir::new(inst);
+    let log = dir.path("run.mcap");
+    let log_s = log.display().to_string();
+    let (sup, cfg) = spawn_with_config(
+        inst,
+        config,
+        &[
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            "60",
+            "--record",
+            &log_s,
+        ],
+    );
+    (sup, cfg, dir, log)
+}
+
 /// The JSON messages of `topic` in the MCAP file at `path`, in log order.
 fn records(path: &std::path::Path, topic: &str) -> Vec<Value> {
     let bytes = std::fs::read(path).expect("read the log");
@@ -231,21 +260,7 @@ fn when_a_spare_publisher_lets_a_rogue_through_expect_the_plant_applies_none_of_
     // Lockstep, recorded: every sensor sample says which gate message was in effect
     // (tau_applied_gate_seq) and what the plant applied (tau_applied_nm).
     let inst = unique_instance("rogue-through");
-    let dir = TempDir::new(&inst);
-    let log = dir.path("run.mcap");
-    let log_s = log.display().to_string();
-    let (mut sup, cfg) = spawn_with_config(
-        &inst,
-        SPARE_PUBLISHER,
-        &[
-            "--clock",
-            "lockstep",
-            "--duration-s",
-            "60",
-            "--record",
-            &log_s,
-        ],
-    );
+    let (mut sup, cfg, _dir, log) = recorded_lockstep_60s(&inst, SPARE_PUBLISHER);
     wait_for_children(&mut sup);
     std::thread::sleep(Duration::from_millis(200));
     let cfg_s = cfg.path_str();
@@ -414,5 +429,139 @@ fn when_a_rogue_sends_u64_max_stamps_and_the_gate_hangs_expect_the_watchdog_trip
         "ROGUE u64::MAX stamps, then the gate hung (realtime): {refused} of {sent} rogue torques \
          refused; the last gate torque arrived in cycle {last}, the watchdog tripped in cycle \
          {trip} = {last} + {w}"
+    );
+}
+
+// ---- Issue 23, the gate's side: only the controller commands the gate. ----
+
+/// A configuration whose `torque_cmd` service lets a rogue's publisher through (test only).
+const SPARE_CMD_PUBLISHER: &str = "[fault_injection]\ntorque_cmd_spare_publisher = true\n";
+
+#[test]
+fn when_a_rogue_joins_torque_cmd_of_a_running_stack_expect_its_publisher_refused() {
+    let inst = unique_instance("rogue-cmd-join");
+    let (mut sup, _cfg) =
+        spawn_with_config(&inst, "", &["--clock", "lockstep", "--duration-s", "60"]);
+    wait_for_children(&mut sup);
+    std::thread::sleep(Duration::from_millis(200));
+    let out = rogue(&inst, &["--clock", "lockstep", "--topic", "torque_cmd"]);
+    let still_running = alive(sup.pid());
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    let r = sup.wait_result();
+    assert!(still_running, "the run ended before the rogue tried");
+    assert_eq!(out.status.code(), Some(ROGUE_REFUSED), "{err}");
+    assert!(
+        err.contains(&format!(
+            "refused: service '{inst}/torque_cmd' already has the 1 publisher(s) it allows"
+        )),
+        "{err}"
+    );
+    let j = r.summary();
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(j["cycles_completed"], 60_000, "{j}");
+    assert_eq!(j["foreign_commands"], 0, "{j}");
+    println!(
+        "ROGUE joining torque_cmd of a running stack: exit {ROGUE_REFUSED}, {}",
+        err.trim()
+    );
+}
+
+/// `(seq, tau_applied_nm)` of every `/delta/sensor` record of the log, in log order.
+fn applied(path: &std::path::Path) -> Vec<(u64, [f64; 3])> {
+    records(path, "/delta/sensor")
+        .iter()
+        .map(|s| (s["seq"].as_u64().expect("seq"), vec3(&s["tau_applied_nm"])))
+        .collect()
+}
+
+#[test]
+fn when_a_spare_publisher_lets_a_rogue_command_through_expect_the_plant_applies_the_same_torques() {
+    // Lockstep, recorded, twice with the same configuration: once with a rogue on
+    // torque_cmd (its commands pose as the controller's next, and carry u64::MAX counters),
+    // once without. Judged by what the plant applied: bit for bit the same in both runs.
+    let run = |tag: &str, with_rogue: bool| {
+        let inst = unique_instance(tag);
+        let (mut sup, cfg, dir, log) = recorded_lockstep_60s(&inst, SPARE_CMD_PUBLISHER);
+        let mut sent = 0;
+        if with_rogue {
+            wait_for_children(&mut sup);
+            std::thread::sleep(Duration::from_millis(200));
+            let cfg_s = cfg.path_str();
+            let out = rogue(
+                &inst,
+                &[
+                    "--config",
+                    &cfg_s,
+                    "--clock",
+                    "lockstep",
+                    "--topic",
+                    "torque_cmd",
+                    "--rounds",
+                    "40",
+                ],
+            );
+            let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+            assert!(
+                out.status.success() && stdout.contains("PUBLISHING"),
+                "the rogue did not get through: {stdout} {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            assert!(alive(sup.pid()), "the run ended before the rogue finished");
+            sent = number_after(&stdout, "SENT").expect("SENT n");
+        }
+        let r = sup.wait_result();
+        (r, applied(&log), records(&log, "/delta/events"), sent, dir)
+    };
+    let (with, applied_with, events, sent, _d1) = run("rogue-cmd", true);
+    let (without, applied_without, _, _, _d2) = run("rogue-cmd-ref", false);
+    for (name, r) in [("with the rogue", &with), ("without", &without)] {
+        assert_eq!(r.code, 0, "{name}: {}", r.stderr);
+        let j = r.summary();
+        assert_eq!(fault_reasons(j), Vec::<String>::new(), "{name}: {j}");
+        assert_eq!(j["cycles_completed"], 60_000, "{name}: {j}");
+    }
+    assert!(sent >= 40, "{sent}");
+    let j = with.summary();
+    assert_eq!(
+        j["foreign_commands"].as_u64(),
+        Some(sent),
+        "every rogue command ignored and counted: {j}"
+    );
+    let reported: Vec<f64> = events
+        .iter()
+        .filter(|e| e["kind"] == "foreign-command")
+        .map(|e| e["value"].as_f64().expect("value"))
+        .collect();
+    assert_eq!(
+        reported.first(),
+        Some(&1.0),
+        "the first refused command is an event: {reported:?}"
+    );
+    assert!(
+        reported.iter().all(|v| v.log2().fract() == 0.0),
+        "{reported:?}"
+    );
+    assert_eq!(applied_with.len(), applied_without.len());
+    assert!(
+        applied_with
+            .iter()
+            .all(|(_, tau)| *tau != [ROGUE_TAU_NM; 3]),
+        "the rogue's torque was applied"
+    );
+    let first_diff = applied_with
+        .iter()
+        .zip(&applied_without)
+        .position(|(a, b)| a.0 != b.0 || a.1.map(f64::to_bits) != b.1.map(f64::to_bits));
+    assert_eq!(
+        first_diff, None,
+        "the plant applied other torques with the rogue (first at record {first_diff:?})"
+    );
+    println!(
+        "ROGUE on torque_cmd let through (spare publisher, lockstep): {sent} commands sent, \
+         {} ignored by the gate, {} foreign-command events ({reported:?}); the plant applied \
+         the same torques bit for bit over {} samples as the run without the rogue",
+        j["foreign_commands"],
+        reported.len(),
+        applied_with.len()
     );
 }

@@ -3,10 +3,15 @@
 //! instance: what a defective or hostile process on the machine would do (issue 13).
 //!
 //! ```text
-//! rogue_torque --instance I [--config FILE] [--clock lockstep|realtime]
+//! rogue_torque --instance I [--config FILE] [--clock lockstep|realtime] [--topic T]
 //!              [--rounds N] [--interval-ms MS]     join a running stack (default)
 //! rogue_torque --instance I [--config FILE] --create-first [--hold-s S]
 //! ```
+//!
+//! `--topic torque` (default) poses as the gate; `--topic torque_cmd` (issue 23) poses as the
+//! controller the same way: commands of [`ROGUE_TAU_NM`], one with the controller's latest
+//! `seq` plus one, one with every counter and stamp at `u64::MAX`, notifying
+//! `torque_cmd/ready`.
 //!
 //! - Join (default): opens the existing `I/torque` service whatever its settings and tries to
 //!   create a publisher on it (`delta_ipc::services::create_publisher`, the stack's own call).
@@ -33,7 +38,8 @@ use delta_core::config::{ClockMode, StackConfig};
 use delta_ipc::services::{
     IpcSettings, Topic, create_publisher, event_name, max_buffer_size, publish, service_name,
 };
-use delta_ipc::{GateVerdictCode, GatedTorque, OpenError, PublisherId, TorqueMode};
+use delta_ipc::services::{Payload, PubSubService};
+use delta_ipc::{GateVerdictCode, GatedTorque, OpenError, PublisherId, TorqueCmd, TorqueMode};
 use iceoryx2::prelude::*;
 
 /// Exit code when the stack refuses the rogue's publisher.
@@ -54,6 +60,7 @@ struct Args {
     rounds: u64,
     interval: Duration,
     hold: Duration,
+    topic: Topic,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -65,6 +72,7 @@ fn parse_args() -> Result<Args, String> {
         rounds: 20,
         interval: Duration::from_millis(2),
         hold: Duration::from_secs(60),
+        topic: Topic::Torque,
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -87,6 +95,13 @@ fn parse_args() -> Result<Args, String> {
             "--rounds" => a.rounds = number(value()?)?,
             "--interval-ms" => a.interval = Duration::from_millis(number(value()?)?),
             "--hold-s" => a.hold = Duration::from_secs(number(value()?)?),
+            "--topic" => {
+                a.topic = match value()?.as_str() {
+                    "torque" => Topic::Torque,
+                    "torque_cmd" => Topic::TorqueCmd,
+                    other => return Err(format!("--topic: torque or torque_cmd, got {other:?}")),
+                }
+            }
             other => return Err(format!("unknown argument {other:?}")),
         }
     }
@@ -147,6 +162,9 @@ fn run(args: &Args) -> Result<(), Failure> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| fail("creating the node", &e))?;
+    if args.topic == Topic::TorqueCmd {
+        return join(args, &settings, &node, Topic::TorqueCmd, forge_cmd);
+    }
     let name = service_name(&settings.instance, Topic::Torque);
     let sn: ServiceName = name
         .as_str()
@@ -173,17 +191,91 @@ fn run(args: &Args) -> Result<(), Failure> {
         return Ok(());
     }
 
-    // Join: whatever settings the service has.
-    let service = builder
+    join(args, &settings, &node, Topic::Torque, forge_torque)
+}
+
+/// The rogue's gated torques: one posing as the gate's next message (after `seen`, stamped
+/// `now`), one with every counter and stamp at `u64::MAX`.
+fn forge_torque(seen: Option<GatedTorque>, now: u64) -> Vec<GatedTorque> {
+    let pose = seen.map(|g| GatedTorque {
+        seq: g.seq.saturating_add(1),
+        gate_seq: g.gate_seq.saturating_add(1),
+        t_sample_ns: g.t_sample_ns,
+        t_cmd_publish_ns: now,
+        t_gate_recv_ns: now,
+        t_gate_publish_ns: now,
+        tau_nm: [ROGUE_TAU_NM; 3],
+        mode: TorqueMode::Normal as u32,
+        verdict: GateVerdictCode::Pass as u32,
+    });
+    let max = GatedTorque {
+        seq: u64::MAX,
+        gate_seq: u64::MAX,
+        t_sample_ns: u64::MAX,
+        t_cmd_publish_ns: u64::MAX,
+        t_gate_recv_ns: u64::MAX,
+        t_gate_publish_ns: u64::MAX,
+        tau_nm: [ROGUE_TAU_NM; 3],
+        mode: TorqueMode::Normal as u32,
+        verdict: GateVerdictCode::Pass as u32,
+    };
+    pose.into_iter().chain([max]).collect()
+}
+
+/// The rogue's commands: one posing as the controller's next (after `seen`, stamped `now`),
+/// one with every counter and stamp at `u64::MAX`.
+fn forge_cmd(seen: Option<TorqueCmd>, now: u64) -> Vec<TorqueCmd> {
+    let pose = seen.map(|c| TorqueCmd {
+        seq: c.seq.saturating_add(1),
+        t_sample_ns: c.t_sample_ns,
+        t_sensor_recv_ns: now,
+        t_wake_ns: now,
+        t_publish_ns: now,
+        tau_nm: [ROGUE_TAU_NM; 3],
+        flags: 0,
+        reserved: 0,
+        published: c.published.saturating_add(1),
+    });
+    let max = TorqueCmd {
+        seq: u64::MAX,
+        t_sample_ns: u64::MAX,
+        t_sensor_recv_ns: u64::MAX,
+        t_wake_ns: u64::MAX,
+        t_publish_ns: u64::MAX,
+        tau_nm: [ROGUE_TAU_NM; 3],
+        flags: 0,
+        reserved: 0,
+        published: u64::MAX,
+    };
+    pose.into_iter().chain([max]).collect()
+}
+
+/// Joins `topic` of a running stack (whatever settings its service has), then sends what
+/// `forge` makes of the latest sample seen from the stack's own publisher, `--rounds` times.
+fn join<T: Payload>(
+    args: &Args,
+    settings: &IpcSettings,
+    node: &Node<ipc::Service>,
+    topic: Topic,
+    forge: fn(Option<T>, u64) -> Vec<T>,
+) -> Result<(), Failure> {
+    let name = service_name(&settings.instance, topic);
+    let sn: ServiceName = name
+        .as_str()
+        .try_into()
+        .map_err(|e| fail("naming the service", &e))?;
+    let service = node
+        .service_builder(&sn)
+        .publish_subscribe::<T>()
         .open()
         .map_err(|e| fail(&format!("opening service '{name}'"), &e))?;
-    let publisher = match create_publisher(&settings, &service, Topic::Torque) {
+    let publisher = match create_publisher(settings, &service, topic) {
         Ok(p) => p,
         Err(e @ OpenError::PublisherTaken { .. }) => return Err((EXIT_REFUSED, e.to_string())),
         Err(e) => return Err((1, e.to_string())),
     };
     let own = PublisherId::of_publisher(&publisher);
-    let ev: ServiceName = event_name(&settings.instance, Topic::Torque)
+    let ev: ServiceName = event_name(&settings.instance, topic)
         .as_str()
         .try_into()
         .map_err(|e| fail("naming the event service", &e))?;
@@ -204,31 +296,9 @@ fn run(args: &Args) -> Result<(), Failure> {
         if delta_rt::signal::stop_requested() {
             break;
         }
-        let seen = latest_from_gate(&service, own);
+        let seen = latest_from_stack(&service, own);
         let now = delta_ipc::time::monotonic_ns();
-        let pose = seen.map(|g| GatedTorque {
-            seq: g.seq.saturating_add(1),
-            gate_seq: g.gate_seq.saturating_add(1),
-            t_sample_ns: g.t_sample_ns,
-            t_cmd_publish_ns: now,
-            t_gate_recv_ns: now,
-            t_gate_publish_ns: now,
-            tau_nm: [ROGUE_TAU_NM; 3],
-            mode: TorqueMode::Normal as u32,
-            verdict: GateVerdictCode::Pass as u32,
-        });
-        let max = GatedTorque {
-            seq: u64::MAX,
-            gate_seq: u64::MAX,
-            t_sample_ns: u64::MAX,
-            t_cmd_publish_ns: u64::MAX,
-            t_gate_recv_ns: u64::MAX,
-            t_gate_publish_ns: u64::MAX,
-            tau_nm: [ROGUE_TAU_NM; 3],
-            mode: TorqueMode::Normal as u32,
-            verdict: GateVerdictCode::Pass as u32,
-        };
-        for g in pose.into_iter().chain([max]) {
+        for g in forge(seen, now) {
             publish(&publisher, Some(&notifier), g).map_err(|e| (1, e.to_string()))?;
             sent += 1;
         }
@@ -239,13 +309,10 @@ fn run(args: &Args) -> Result<(), Failure> {
     Ok(())
 }
 
-/// The latest message of anyone but us (the gate) on `service`, seen by a subscriber that
-/// lives only for this call (so that the rogue never holds back a lockstep publisher), or
-/// `None` after [`SEE_GATE_MS`].
-fn latest_from_gate(
-    service: &delta_ipc::services::PubSubService<GatedTorque>,
-    own: PublisherId,
-) -> Option<GatedTorque> {
+/// The latest message of anyone but us (the gate, the controller) on `service`, seen by a
+/// subscriber that lives only for this call (so that the rogue never holds back a lockstep
+/// publisher), or `None` after [`SEE_GATE_MS`].
+fn latest_from_stack<T: Payload>(service: &PubSubService<T>, own: PublisherId) -> Option<T> {
     let sub = service.subscriber_builder().buffer_size(8).create().ok()?;
     let start = Instant::now();
     let mut latest = None;
