@@ -223,7 +223,9 @@ fn check_record(op: u8, body: &[u8], top: bool) -> Result<(), String> {
             let data = body
                 .get(data_at..)
                 .and_then(|d| d.get(..usize::try_from(compressed).ok()?))
-                .ok_or_else(|| format!("chunk claims {compressed} compressed bytes, it holds fewer"))?;
+                .ok_or_else(|| {
+                    format!("chunk claims {compressed} compressed bytes, it holds fewer")
+                })?;
             let content = match compression {
                 b"" => std::borrow::Cow::Borrowed(data),
                 b"zstd" => std::borrow::Cow::Owned(
@@ -244,7 +246,9 @@ fn check_record(op: u8, body: &[u8], top: bool) -> Result<(), String> {
             let mut at = 0usize;
             while at < content.len() {
                 let (Some(&op), Some(len)) = (content.get(at), le_u64(&content, at + 1)) else {
-                    return Err(format!("a record header is cut at {at} bytes into the chunk"));
+                    return Err(format!(
+                        "a record header is cut at {at} bytes into the chunk"
+                    ));
                 };
                 let body_at = at + RECORD_HEADER_LEN;
                 let left = (content.len() - body_at) as u64;
@@ -262,7 +266,10 @@ fn check_record(op: u8, body: &[u8], top: bool) -> Result<(), String> {
         mcap::records::op::ATTACHMENT => {
             let fits = attachment_header_len(body).and_then(|h| {
                 let data = le_u64(body, h)?;
-                let need = (h as u64).checked_add(8)?.checked_add(data)?.checked_add(4)?;
+                let need = (h as u64)
+                    .checked_add(8)?
+                    .checked_add(data)?
+                    .checked_add(4)?;
                 (need <= body.len() as u64).then_some(())
             });
             fits.ok_or_else(|| "attachment too short for its header, data and CRC".to_owned())
