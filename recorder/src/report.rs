@@ -193,12 +193,16 @@ fn topic_losses(c: &LogContents, topic: &str) -> Option<(u64, u64)> {
                 .iter()
                 .map(|r| (r.seq, counted(r.published))),
         ),
-        crate::messages::TOPIC_TORQUE => {
-            from_records(c.torque.iter().map(|r| (r.seq, Some(r.gate_seq + 1))))
-        }
-        crate::messages::TOPIC_EVENTS => {
-            from_records(c.events.iter().map(|r| (r.seq, Some(r.seq + 1))))
-        }
+        crate::messages::TOPIC_TORQUE => from_records(
+            c.torque
+                .iter()
+                .map(|r| (r.seq, Some(r.gate_seq.saturating_add(1)))),
+        ),
+        crate::messages::TOPIC_EVENTS => from_records(
+            c.events
+                .iter()
+                .map(|r| (r.seq, Some(r.seq.saturating_add(1)))),
+        ),
         _ => None,
     }
 }
@@ -269,7 +273,7 @@ pub fn undisturbed_tracking(c: &LogContents) -> TrackingMetrics {
     let end = metric_end_cycle(c).min(
         c.controller_state
             .iter()
-            .map(|r| r.seq + 1)
+            .map(|r| r.seq.saturating_add(1))
             .max()
             .unwrap_or(0),
     );
@@ -324,7 +328,7 @@ fn late_or_missed<'a>(
     let deadline_ns = cfg.safety.deadline_us * 1000;
     let normal = normal_torques(c);
     let end = match normal.keys().max() {
-        Some(&m) if !lockstep => m + 1,
+        Some(&m) if !lockstep => m.saturating_add(1),
         _ => 0,
     };
     (0..end).filter(move |k| {
@@ -384,7 +388,10 @@ pub fn late_by_stage(c: &LogContents) -> StageCounts {
     let t0 = c
         .sensor
         .iter()
-        .map(|s| s.t_sample_ns.saturating_sub(s.seq * cfg.run.period_ns))
+        .map(|s| {
+            s.t_sample_ns
+                .saturating_sub(s.seq.saturating_mul(cfg.run.period_ns))
+        })
         .min();
     for k in late_or_missed(c, &cfg) {
         let gated = normal.get(&k);
@@ -393,12 +400,14 @@ pub fn late_by_stage(c: &LogContents) -> StageCounts {
         // The planned t_k (a stale command carries an older sample's time).
         let t_sample_ns = s
             .map(|s| s.t_sample_ns)
-            .or(t0.map(|t0| t0 + k * cfg.run.period_ns))
+            .or(t0.map(|t0| t0.saturating_add(k.saturating_mul(cfg.run.period_ns))))
             .or(gated.map(|g| g.t_sample_ns))
             .unwrap_or(0);
-        let t_wake_ns = m.map(|m| m.t_wake_ns).or(state
-            .get(&k)
-            .map(|st| t_sample_ns + phase_ns + st.wake_latency_ns));
+        let t_wake_ns = m.map(|m| m.t_wake_ns).or(state.get(&k).map(|st| {
+            t_sample_ns
+                .saturating_add(phase_ns)
+                .saturating_add(st.wake_latency_ns)
+        }));
         let stamps = CycleStamps {
             t_sample_ns,
             controller_phase_ns: phase_ns,
