@@ -42,7 +42,7 @@ const RSS_GROWTH_KIB: u64 = 4096;
 /// full rate, small client queues (the stalled client fills its own within seconds).
 const SOAK_CONFIG: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 1000\n\
     controller_timeout_ms = 2000\nlimit_tolerance_nm = 1000.0\n[safety.motion]\n\
-    following_error_rad = 0.5\n[plant]\nwatchdog_periods = 1001\n\
+    following_error_rad = 0.5\ntorque_rate_max_nm_per_s = 1000000.0\n[plant]\nwatchdog_periods = 1001\n\
     [live]\nsensor_hz = 1000.0\ntorque_cmd_hz = 1000.0\ntorque_hz = 1000.0\n\
     controller_state_hz = 1000.0\nsupervisor_state_hz = 1000.0\nclient_queue_messages = 64\n";
 
