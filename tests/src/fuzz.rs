@@ -100,10 +100,11 @@ pub fn mcap_recover(data: &[u8]) {
                 problems.is_empty(),
                 "recover wrote a file that fails report's index checks: {problems:?}"
             );
-            let messages = mcap::MessageStream::new(&bytes)
-                .expect("recover wrote an MCAP file")
-                .map(|m| m.expect("every message of the recovered file reads"))
-                .count() as u64;
+            let mut messages = 0u64;
+            for m in mcap::MessageStream::new(&bytes).expect("recover wrote an MCAP file") {
+                m.expect("every message of the recovered file reads");
+                messages += 1;
+            }
             assert_eq!(messages, s.messages, "recover says it saved {}", s.messages);
         }
         Err(e) => {

@@ -47,7 +47,7 @@ pub fn run_lockstep(
                 &ports.torque_cmd.subscriber,
                 &ports.torque_cmd_ready.port,
                 |c| {
-                    if !io.from_controller(c, k) {
+                    if !io.is_from_controller(c, k) {
                         return None;
                     }
                     io.stats.cmd_tracker.observe(c.seq);

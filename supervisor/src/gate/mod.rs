@@ -255,7 +255,7 @@ impl<'a> GateIo<'a> {
     /// True when `sample` came from the controller's publisher. Anything else is ignored:
     /// counted, and reported as a `foreign-command` event (the first, then whenever the total
     /// doubles) in `cycle`. Allocation-free.
-    fn from_controller(&mut self, sample: &delta_ipc::Received<TorqueCmd>, cycle: u64) -> bool {
+    fn is_from_controller(&mut self, sample: &delta_ipc::Received<TorqueCmd>, cycle: u64) -> bool {
         match self.origin.admit(sample) {
             origin::Admission::Controller => true,
             origin::Admission::Refused { report } => {

@@ -69,7 +69,7 @@ pub fn run_realtime(
         // Commands first (the latency path), then everything else.
         let mut new_sensor = false;
         while let Ok(Some(c)) = ports.torque_cmd.subscriber.receive() {
-            if !io.from_controller(&c, mon.next_cycle()) {
+            if !io.is_from_controller(&c, mon.next_cycle()) {
                 continue;
             }
             let cmd: TorqueCmd = *c;
