@@ -15,7 +15,7 @@ use delta_core::control::{ControlError, ControllerCore, ControllerStep};
 use delta_core::phases::RunPhase;
 use delta_ipc::{
     CMD_FLAG_LAW_ERROR, CMD_FLAG_PARK_REQUESTED, CMD_FLAG_SENSOR_STALE, ControllerPorts,
-    ControllerState, IpcError, SensorSample, TorqueCmd, services::publish,
+    ControllerState, IpcError, SensorSample, TorqueCmd,
 };
 
 use crate::LoopReport;
@@ -157,12 +157,11 @@ pub fn publish_cycle(
         flags: stamps.flags,
         phase,
         phase_start_seq,
+        published: 0, // set by the port (`Outgoing::send`)
     };
-    publish(
-        &ports.torque_cmd.publisher,
-        Some(&ports.torque_cmd_ready.port),
-        cmd,
-    )?;
+    ports
+        .torque_cmd
+        .send(Some(&ports.torque_cmd_ready.port), cmd)?;
     let mut st = ControllerState {
         seq: k,
         t_sample_ns: stamps.t_sample_ns,
@@ -188,6 +187,6 @@ pub fn publish_cycle(
         st.w = arr(&s.w);
         st.theta_hat = arr(&s.theta_hat);
     }
-    publish(&ports.state.publisher, None, st)?;
+    ports.state.send(None, st)?;
     Ok(())
 }

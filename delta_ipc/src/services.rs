@@ -13,11 +13,13 @@
 //!   ([`buffer_for`]); the recorder asks for `recorder.buffer_samples`; the services allow up
 //!   to [`max_buffer_size`].
 //! - History 0, 8 subscribers per topic. Publishers ([`max_publishers_for`]): **exactly one
-//!   on `torque`**, the supervisor's gate (issue 13: a second publisher is refused when it
-//!   connects, [`OpenError::PublisherTaken`], and a service created by someone else with room
-//!   for more is refused when it is opened, [`OpenError::PublisherLimit`]); two on the other
-//!   topics (the writer plus a spare for a test probe). The plant also trusts only the gate's
-//!   publisher, sample by sample ([`crate::origin`]).
+//!   on every topic**, its writer: the gate on `torque`, the controller on `torque_cmd`
+//!   (issues 13 and 23: a second publisher is refused when it connects,
+//!   [`OpenError::PublisherTaken`], and a service created by someone else with room for more
+//!   is refused when it is opened, [`OpenError::PublisherLimit`]). A test probe gets a spare
+//!   on `torque` or `torque_cmd` only under a `fault_injection` key. The plant also trusts only
+//!   the gate's publisher, and the gate only the controller's, sample by sample
+//!   ([`crate::origin`]).
 //! - Wake-ups: the topics `sensor`, `torque_cmd` and `torque` each have an event service
 //!   `<instance>/<topic>/ready`, notified after every publish.
 //! - Every node is created with iceoryx2's signal handling disabled (see [`crate::stop`]),
@@ -216,19 +218,26 @@ pub struct IpcSettings {
     /// second publisher besides the gate's, so that the plant's own check of the origin of
     /// each torque can be tested. `false` in every real run.
     pub torque_spare_publisher: bool,
+    /// Test only (`fault_injection.torque_cmd_spare_publisher`): the `torque_cmd` service
+    /// allows a second publisher besides the controller's, so that the gate's own check of
+    /// the origin of each command can be tested. `false` in every real run.
+    pub torque_cmd_spare_publisher: bool,
 }
 
 /// Publishers the `torque` service allows: one, the supervisor's gate.
 pub const TORQUE_PUBLISHERS: usize = 1;
 
-/// Publishers every other topic allows: its writer and a spare for a test probe.
-pub const TOPIC_PUBLISHERS: usize = 2;
+/// Publishers every topic allows in a real run: its one writer (the plant, the controller,
+/// the gate). No spare: a second publisher is refused when it connects.
+pub const TOPIC_PUBLISHERS: usize = 1;
 
-/// Publishers the service of `topic` allows ([`TORQUE_PUBLISHERS`] on `torque`, one more
-/// with [`IpcSettings::torque_spare_publisher`]; [`TOPIC_PUBLISHERS`] elsewhere).
+/// Publishers the service of `topic` allows: [`TOPIC_PUBLISHERS`] ([`TORQUE_PUBLISHERS`] on
+/// `torque`), one more on `torque` with [`IpcSettings::torque_spare_publisher`] and on
+/// `torque_cmd` with [`IpcSettings::torque_cmd_spare_publisher`] (test settings only).
 pub fn max_publishers_for(settings: &IpcSettings, topic: Topic) -> usize {
     match topic {
         Topic::Torque => TORQUE_PUBLISHERS + usize::from(settings.torque_spare_publisher),
+        Topic::TorqueCmd => TOPIC_PUBLISHERS + usize::from(settings.torque_cmd_spare_publisher),
         _ => TOPIC_PUBLISHERS,
     }
 }
@@ -264,12 +273,23 @@ pub fn backpressure_for(clock: ClockMode) -> BackpressureStrategy {
     }
 }
 
+/// The iceoryx2 configuration of every process of the stack, given in code (iceoryx2's
+/// defaults: `/tmp/iceoryx2`, `/dev/shm/iox2_*`), never read from a file. iceoryx2's
+/// `Config::global_config()` looks for `./config/iceoryx2.toml` under the working directory,
+/// then the user's and `/etc/iceoryx2/`, and warns on every start that it found none: the
+/// stack would behave differently from another directory, and every run printed a
+/// third-party warning. Every node ([`StackNode::new`]) and every node listing uses this one.
+pub fn iceoryx_config() -> &'static Config {
+    static CONFIG: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+    CONFIG.get_or_init(Config::default)
+}
+
 /// Removes the resources of dead nodes (processes killed with -9). Returns how many dead nodes
 /// were cleaned and how many could not be.
 pub fn cleanup_dead_nodes() -> (u64, u64) {
     let mut cleaned = 0;
     let mut failed = 0;
-    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+    let _ = Node::<Ipc>::list(iceoryx_config(), |state| {
         if let NodeState::Dead(view) = state {
             match view.try_remove_stale_resources() {
                 Ok(()) => cleaned += 1,
@@ -299,8 +319,8 @@ impl StackNode {
         validate_instance_name(instance)
             .map_err(|_| OpenError::InvalidInstance(InstanceName::new(instance)))?;
         let at = Endpoint::Node(role);
-        // iceoryx2 warns on every start that it uses its default config (which is what the
-        // stack wants); keep its warnings unless IOX2_LOG_LEVEL says otherwise.
+        // iceoryx2's own log: errors only, unless IOX2_LOG_LEVEL says otherwise (its warnings
+        // of a normal run are none: the config is given in code, `iceoryx_config`).
         iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
         let (cleaned, _failed) = cleanup_dead_nodes();
         let name_str = node_name(instance, role);
@@ -310,6 +330,7 @@ impl StackNode {
             .map_err(|e| iox(instance, at, "naming the node", e))?;
         let node = NodeBuilder::new()
             .name(&name)
+            .config(iceoryx_config())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
             .map_err(|e| iox(instance, at, "creating the node", e))?;

@@ -1,7 +1,9 @@
 //! `recorder`: record a run to MCAP, report on a log, recover a log cut short.
 //!
-//! Exit codes: 0 done, 1 error, 2 bad arguments, or `record` refused because the instance is in
-//! use (its lock, `delta_rt::instance_lock`, is held by another stack).
+//! Exit codes: 0 done, 1 error, 2 bad input: bad arguments, a log `report` or `recover` cannot
+//! read (missing, empty, not MCAP, cut short, damaged: the message names the file and the byte
+//! offset), or `record` refused because the instance is in use (its lock,
+//! `delta_rt::instance_lock`, is held by another stack).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -133,17 +135,19 @@ fn record(
         ),
         None => eprintln!("recorder: no log written ({})", s.stopped_because),
     }
-    eprintln!("recorder: topic                       received      lost");
+    eprintln!("recorder: topic                       received      lost  never published");
     for i in 0..s.topics.len() {
         eprintln!(
-            "recorder:   {:<28}{:>10}{:>10}",
-            s.topics[i], s.received[i], s.lost[i]
+            "recorder:   {:<28}{:>10}{:>10}{:>17}",
+            s.topics[i], s.received[i], s.lost[i], s.never_published[i]
         );
     }
-    let lost: u64 = s.lost.iter().sum();
-    if lost > 0 {
-        eprintln!("recorder: {lost} samples lost (seq gaps), see /delta/recorder in the log");
-    }
+    // "0 lost" when the recorder kept every sample that was published, whatever the stack
+    // missed.
+    eprintln!(
+        "recorder: {}",
+        recorder::losses::summary_line(&s.lost, &s.never_published, &s.foreign)
+    );
     if let Some(l) = &s.live {
         eprintln!(
             "recorder: live view on {}: {} connection(s), queued {:?}, dropped (queue full) \
@@ -162,6 +166,8 @@ fn record(
             topics: s.topics.clone(),
             received: s.received.clone(),
             lost: s.lost.clone(),
+            never_published: s.never_published.clone(),
+            foreign: s.foreign.clone(),
             log: out.as_ref().map(|p| p.display().to_string()),
             live: s.live.clone(),
         }),
@@ -170,6 +176,19 @@ fn record(
         eprintln!("recorder: cannot write the end-of-run report: {e}");
     }
     Ok(())
+}
+
+/// Errors that are the input's fault (exit 2): the instance in use (another stack holds its
+/// lock: refused before anything started, as `supervisor run` refuses it), a log that cannot
+/// be read, a `recover` output that is the input or cannot be created. Writing failures are
+/// the machine's (exit 1).
+fn is_bad_input(e: &anyhow::Error) -> bool {
+    use recorder::recover::RecoverError;
+    e.downcast_ref::<delta_rt::instance_lock::InstanceLockError>()
+        .is_some()
+        || e.downcast_ref::<recorder::reader::ReadError>().is_some()
+        || e.downcast_ref::<RecoverError>()
+            .is_some_and(|r| !matches!(r, RecoverError::Write(_)))
 }
 
 fn main() -> ExitCode {
@@ -196,12 +215,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("recorder: error: {e:#}");
-            // The instance in use (another stack holds its lock): refused before anything
-            // started, as `supervisor run` refuses it.
-            let refused = e
-                .downcast_ref::<delta_rt::instance_lock::InstanceLockError>()
-                .is_some();
-            ExitCode::from(if refused { 2 } else { 1 })
+            ExitCode::from(if is_bad_input(&e) { 2 } else { 1 })
         }
     }
 }

@@ -235,6 +235,18 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     if let Some(detail) = died {
         return Err(RunError::ChildFailed(detail));
     }
+    // The gate trusts only the controller's publisher of `torque_cmd` (`gate::origin`).
+    let controller_pid = stack
+        .procs
+        .iter()
+        .find(|p| p.role == Role::Controller)
+        .map(|p| p.child.id());
+    let origin = gate::origin::pin_controller(
+        &ports.torque_cmd.service,
+        &cfg.run.instance,
+        controller_pid,
+        connect,
+    )?;
 
     // The processes are watched from an ordinary thread (`crate::launch::watcher`: pidfds of the
     // children, iceoryx2's dead nodes of an external plant), created before this thread takes
@@ -270,11 +282,11 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                         hold_dma_latency: false,
                         require: r.require,
                     })?;
-                    let o = gate::run_realtime(cfg, &ports, watch, t0)?;
+                    let o = gate::run_realtime(cfg, &ports, watch, t0, origin)?;
                     (o, obtained.describe())
                 }
                 None => (
-                    gate::run_lockstep(cfg, &ports, watch)?,
+                    gate::run_lockstep(cfg, &ports, watch, origin)?,
                     "lockstep (none requested)".to_string(),
                 ),
             })
@@ -322,7 +334,10 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                     Role::Recorder => outcome.recorder_lost_at,
                     _ => None,
                 };
+                let exit = p.exited.map(|e| e.numbers()).unwrap_or_default();
                 faults.push(crate::summary::FaultRecord {
+                    exit_code: exit.exit_code,
+                    signal: exit.signal,
                     code: 0,
                     reason: format!("{}-failed", p.role.as_str()),
                     cycle: lost_at.unwrap_or(outcome.cycles),
@@ -388,10 +403,12 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         plant_applied: outcome.plant_applied,
         torque_off_acknowledged: outcome.torque_off_acknowledged,
         stale_sensor_cycles: outcome.stale_cycles,
+        foreign_commands: outcome.foreign_commands,
         rt_supervisor: rt_desc,
         exit_code,
         timing,
         loop_allocations,
         recorder,
+        processes: stack.exits(),
     })
 }

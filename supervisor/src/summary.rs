@@ -87,6 +87,11 @@ pub struct FaultRecord {
     pub detected_cycle: u64,
     /// Details.
     pub message: String,
+    /// A process's death or failure: its exit status (`null` otherwise, or when it was
+    /// ended by a signal).
+    pub exit_code: Option<i32>,
+    /// A process's death or failure: the signal that ended it (`null` otherwise).
+    pub signal: Option<i32>,
 }
 
 /// Samples lost on the way, per receiver (seq gaps), counted by the supervisor.
@@ -238,6 +243,10 @@ pub struct RunSummary {
     pub torque_off_acknowledged: Option<bool>,
     /// Cycles the controller flagged a stale sensor sample.
     pub stale_sensor_cycles: u64,
+    /// Commands the gate ignored because they did not come from the controller's publisher
+    /// (a rogue on `torque_cmd`; 0 in a real run, where the service refuses a second
+    /// publisher). Each is also a `foreign-command` event in the log.
+    pub foreign_commands: u64,
     /// Real-time settings the supervisor's gate thread obtained.
     pub rt_supervisor: String,
     /// Exit code the supervisor returns.
@@ -249,6 +258,8 @@ pub struct RunSummary {
     /// The recorder's counters (received and lost per topic, the live view's queued and
     /// dropped), `null` without a recorder or when it left no report.
     pub recorder: Option<delta_rt::child_report::RecorderCounts>,
+    /// How each child process ended: `role`, `pid`, `exit_code`, `signal`.
+    pub processes: Vec<crate::launch::children::ProcessExit>,
 }
 
 impl RunSummary {
@@ -315,6 +326,12 @@ impl RunSummary {
             self.drops.sensor,
             self.stale_sensor_cycles
         );
+        if self.foreign_commands > 0 {
+            s += &format!(
+                "  foreign commands {} ignored (not from the controller's publisher)\n",
+                self.foreign_commands
+            );
+        }
         if let Some(p) = &self.plant_applied {
             s += &format!(
                 "  plant applied    [{:.3}, {:.3}, {:.3}] N m, {} (sample {}{})\n",
@@ -345,12 +362,11 @@ impl RunSummary {
             delta_rt::alloc_count::WARM_UP_CYCLES
         );
         if let Some(r) = &self.recorder {
-            let lost: u64 = r.lost.iter().sum();
             let received: u64 = r.received.iter().sum();
             s += &format!(
-                "  recorder         {} samples received, {} lost{}\n",
+                "  recorder         {} samples received, {}{}\n",
                 received,
-                lost,
+                recorder::losses::summary_line(&r.lost, &r.never_published, &r.foreign),
                 r.log
                     .as_deref()
                     .map_or(" (no log)".into(), |p| format!(", log {p}"))

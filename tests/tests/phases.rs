@@ -308,8 +308,8 @@ fn when_a_phased_run_goes_through_the_processes_expect_the_in_process_simulation
     let p = phases(j);
     for (i, (name, cycles)) in p.iter().enumerate() {
         assert_eq!(
-            (*name, *cycles),
-            (RunPhase::ALL[i].as_str().to_owned(), sim.phase_cycles[i]),
+            (name.as_str(), *cycles),
+            (RunPhase::ALL[i].as_str(), sim.phase_cycles[i]),
             "{p:?} vs {:?}",
             sim.phase_cycles
         );

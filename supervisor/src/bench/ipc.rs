@@ -599,6 +599,7 @@ fn open_side<SO: Payload, SI: Payload>(
     ) -> Result<Ports<SO, SI>, IpcError>,
 ) -> Result<ThreadPorts<SO, SI>, BenchIpcError> {
     let raw_node = NodeBuilder::new()
+        .config(delta_ipc::services::iceoryx_config())
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(iox(&plan.raw_prefix, "creating the raw node"))?;
@@ -799,6 +800,7 @@ impl Pinger {
                         torque_gaps: 0,
                         tau_applied_mode: 2,
                         refused_torques: 0,
+                        published: 0,
                     };
                     publish(&p.publisher, mode.event().then_some(&p.notifier), sample)?;
                     loop {
@@ -850,6 +852,7 @@ fn pong_run(
                     flags: 0,
                     phase: 0,
                     phase_start_seq: 0,
+                    published: 0,
                 };
                 publish(&p.publisher, mode.event().then_some(&p.notifier), cmd)?;
             }

@@ -14,6 +14,7 @@
 //! (`crate::launch::watcher`) through a channel.
 
 pub mod lockstep;
+pub mod origin;
 pub mod realtime;
 pub mod stats;
 
@@ -60,6 +61,8 @@ pub struct ProcessDeath {
     pub detail: String,
     /// It exited with status 0: its loop ran to its end (or it was asked to stop).
     pub finished: bool,
+    /// How it ended, as numbers (both `None` for an external peer seen dead by iceoryx2).
+    pub exit: crate::launch::children::ExitNumbers,
 }
 
 /// Something the gate loop asks about the other processes, every few ms (the launcher's
@@ -125,6 +128,9 @@ pub struct GateOutcome {
     pub run_complete: bool,
     /// The task's cycles (`run.duration_s`).
     pub task_cycles: u64,
+    /// Commands ignored because they did not come from the controller's publisher
+    /// ([`origin::CommandOrigin`]).
+    pub foreign_commands: u64,
 }
 
 /// The monitor of `cfg` for either clock (`t0_ns`: realtime start), with the run's joint
@@ -227,10 +233,16 @@ struct GateIo<'a> {
     stop_escalated: bool,
     /// The last (phase code, first cycle) a command announced.
     last_phase: Option<(u32, u64)>,
+    /// Who may command: the controller's publisher only.
+    origin: origin::CommandOrigin,
 }
 
 impl<'a> GateIo<'a> {
-    fn new(cfg: &'a StackConfig, ports: &'a SupervisorPorts) -> Self {
+    fn new(
+        cfg: &'a StackConfig,
+        ports: &'a SupervisorPorts,
+        origin: origin::CommandOrigin,
+    ) -> Self {
         Self {
             cfg,
             ports,
@@ -246,6 +258,29 @@ impl<'a> GateIo<'a> {
             off_acknowledged: None,
             stop_escalated: false,
             last_phase: None,
+            origin,
+        }
+    }
+
+    /// True when `sample` came from the controller's publisher. Anything else is ignored:
+    /// counted, and reported as a `foreign-command` event (the first, then whenever the total
+    /// doubles) in `cycle`. Allocation-free.
+    fn is_from_controller(&mut self, sample: &delta_ipc::Received<TorqueCmd>, cycle: u64) -> bool {
+        match self.origin.admit(sample) {
+            origin::Admission::Controller => true,
+            origin::Admission::Refused { report } => {
+                if let Some(total) = report {
+                    self.event(
+                        cycle,
+                        EventKind::ForeignCommand,
+                        0,
+                        NO_JOINT,
+                        total as f64,
+                        "the gate ignored commands not sent by the controller",
+                    );
+                }
+                false
+            }
         }
     }
 
@@ -297,8 +332,9 @@ impl<'a> GateIo<'a> {
             } else {
                 0
             }),
+            published: 0, // set by the port (`Outgoing::send`)
         };
-        let _ = publish(&self.ports.state.publisher, None, st);
+        let _ = self.ports.state.send(None, st);
     }
 
     /// `supervisor_state` for cycle `seq`, as the monitor is now.
@@ -432,12 +468,15 @@ impl<'a> GateIo<'a> {
                 f.value(),
                 &message,
             );
+            let exit = death.map(|d| d.exit).unwrap_or_default();
             self.fault = Some(FaultRecord {
                 code,
                 reason: f.reason.as_str().to_string(),
                 cycle: f.cycle,
                 detected_cycle: f.detected_cycle,
                 message,
+                exit_code: exit.exit_code,
+                signal: exit.signal,
             });
             if n.safe_stop_started {
                 self.event(f.cycle, EventKind::SafeStopStarted, code, NO_JOINT, 0.0, "");
@@ -720,6 +759,7 @@ impl<'a> GateIo<'a> {
             phase_starts: mon.phase_starts(),
             run_complete: mon.run_complete(),
             task_cycles: self.cfg.cycles(),
+            foreign_commands: self.origin.refused(),
         }
     }
 }
