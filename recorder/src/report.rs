@@ -337,13 +337,15 @@ pub const RECOVERY_CYCLES: u64 = 100;
 /// within `safety.deadline_us`), those run on a stale sample, and those without a logged
 /// controller state. Lockstep logs have no deadline: only the others count.
 pub fn undisturbed_tracking(c: &LogContents) -> TrackingMetrics {
-    let end = metric_end_cycle(c).min(
-        c.controller_state
-            .iter()
-            .map(|r| r.seq.saturating_add(1))
-            .max()
-            .unwrap_or(0),
-    );
+    let end = metric_end_cycle(c)
+        .min(
+            c.controller_state
+                .iter()
+                .map(|r| r.seq.saturating_add(1))
+                .max()
+                .unwrap_or(0),
+        )
+        .min(dense_limit(c));
     let cfg = run_config(c).unwrap_or_default();
     let states: HashMap<u64, &crate::messages::ControllerStateRecord> =
         c.controller_state.iter().map(|s| (s.seq, s)).collect();
@@ -382,6 +384,15 @@ pub fn undisturbed_tracking(c: &LogContents) -> TrackingMetrics {
     m
 }
 
+/// The most cycles the report walks one by one, whatever the largest `seq` of a log: a real
+/// log has about one record per cycle and topic (the cycles without one are the few it lost),
+/// so four times its records plus a margin cover it; a hostile log's `seq` of 10^18 must not
+/// make the report run for ages (the cycles beyond are not examined one by one).
+fn dense_limit(c: &LogContents) -> u64 {
+    let records = c.sensor.len() + c.torque_cmd.len() + c.torque.len() + c.controller_state.len();
+    (records as u64).saturating_mul(4).saturating_add(100_000)
+}
+
 /// The gated torques of normal operation, by seq.
 fn normal_torques(c: &LogContents) -> HashMap<u64, &crate::messages::GatedTorqueRecord> {
     c.torque
@@ -405,7 +416,7 @@ fn late_or_missed<'a>(
     let deadline_ns = cfg.safety.deadline_us * 1000;
     let normal = normal_torques(c);
     let end = match normal.keys().max() {
-        Some(&m) if !lockstep => m.saturating_add(1),
+        Some(&m) if !lockstep => m.saturating_add(1).min(dense_limit(c)),
         _ => 0,
     };
     (0..end).filter(move |k| {
@@ -886,6 +897,30 @@ pub fn render_text(r: &Report) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn when_a_hostile_log_claims_a_huge_seq_expect_the_cycle_walks_bounded() {
+        // Two controller states and gated torques, at cycles 0 and 10^18: walking every cycle
+        // between them took for ever (found by the fuzz target mcap_report).
+        let mut c = LogContents::default();
+        for seq in [0, 1_000_000_000_000_000_000] {
+            c.controller_state
+                .push(crate::messages::ControllerStateRecord {
+                    seq,
+                    phase: RunPhase::Task.code(),
+                    ..Default::default()
+                });
+            c.torque.push(crate::messages::GatedTorqueRecord {
+                seq,
+                mode: "normal".into(),
+                ..Default::default()
+            });
+        }
+        let m = undisturbed_tracking(&c);
+        assert_eq!(m.samples(), 0);
+        let counts = late_by_stage(&c);
+        assert!(counts.total() <= dense_limit(&c), "{counts:?}");
+    }
 
     #[test]
     fn when_seq_skips_values_expect_gaps_counted() {
