@@ -73,23 +73,29 @@ const SETTLE_RING: usize = 64;
 const FEASIBILITY_SAMPLES: usize = 64;
 /// A transition the gate can compute (the approach's start and end, park's end) may come this
 /// many cycles from the gate's own plan: the controller and the gate plan from their own first
-/// sample, which may differ by a few encoder counts (a period's rounding).
+/// sample, which may differ by a few encoder counts (a period's rounding). The end of a
+/// planned move may come one [`MOVE_GRID_S`] more ([`PhasePlan::tolerance_cycles`]).
 pub const TRANSITION_TOLERANCE_CYCLES: u64 = 2;
-/// A move whose largest joint distance is at most this is empty, rad (a tenth of the default
-/// settle tolerance, two encoder counts of 17 bits): the next phase's reference is its end
-/// pose (a step of at most this much). Planned from two first samples a few counts apart (the
-/// controller's and the gate's), a move must not be empty on one side only.
-pub const EMPTY_MOVE_RAD: f64 = 1e-4;
-/// The shortest move, s: a tiny distance is not covered in a few periods.
+/// The shortest move, s: a tiny distance is not covered in a few periods. Every move lasts
+/// at least this, even one of zero distance (a constant reference): a move that is empty on
+/// one side only (the controller's first sample a few counts from the gate's, the robot
+/// sagging while the controller's first cycle was late) would put the two plans a whole
+/// phase apart (seen in CI on 2026-12-21 as `phase-sequence` at the approach's start).
 pub const MIN_MOVE_S: f64 = 0.1;
 /// Moves last whole multiples of this, s: the controller and the gate plan the approach from
-/// their own first sample, and their durations must agree (a few counts of difference change
-/// the raw duration by far less than a period, except where it is close to this grid).
+/// their own first sample, and their durations agree but where the raw duration lies within
+/// a few counts' worth of a grid line; there they differ by one step, which the gate accepts
+/// ([`PhasePlan::tolerance_cycles`]).
 pub const MOVE_GRID_S: f64 = 0.05;
 /// The quintic's peak `ds/dtau` (at `tau = 1/2`).
 const QUINTIC_PEAK_SPEED: f64 = 15.0 / 8.0;
 /// The quintic's peak `|d2s/dtau2|` (`10 / sqrt(3)`, at `tau = 1/2 -+ sqrt(3)/6`).
 const QUINTIC_PEAK_ACCEL: f64 = 5.773_502_691_896_258;
+
+/// Whole periods of `period_s` in one [`MOVE_GRID_S`] (at least one).
+fn grid_cycles(period_s: f64) -> u64 {
+    (MOVE_GRID_S / period_s).round().max(1.0) as u64
+}
 
 /// A phase of the run. The wire code is [`RunPhase::code`] (0: none yet).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -222,8 +228,8 @@ pub struct JointQuintic {
 impl JointQuintic {
     /// The move from `q0` to `q1` within `max_speed` (rad/s) and `max_accel` (rad/s^2) on every
     /// joint: the shortest duration the two bounds allow, at least [`MIN_MOVE_S`], rounded up
-    /// to whole multiples of [`MOVE_GRID_S`] and of `period_s`; empty (duration 0) within
-    /// [`EMPTY_MOVE_RAD`].
+    /// to whole multiples of [`MOVE_GRID_S`] and of `period_s` (a zero distance too: its
+    /// reference is constant).
     pub fn plan(
         q0_rad: Vector3<f64>,
         q1_rad: Vector3<f64>,
@@ -232,15 +238,11 @@ impl JointQuintic {
         period_s: f64,
     ) -> Self {
         let d = (q1_rad - q0_rad).amax();
-        let duration_s = if d > EMPTY_MOVE_RAD {
-            let t = (QUINTIC_PEAK_SPEED * d / max_speed)
-                .max((QUINTIC_PEAK_ACCEL * d / max_accel).sqrt())
-                .max(MIN_MOVE_S);
-            let grid = (MOVE_GRID_S / period_s).round().max(1.0) * period_s;
-            (t / grid).ceil() * grid
-        } else {
-            0.0
-        };
+        let t = (QUINTIC_PEAK_SPEED * d / max_speed)
+            .max((QUINTIC_PEAK_ACCEL * d / max_accel).sqrt())
+            .max(MIN_MOVE_S);
+        let grid = grid_cycles(period_s) as f64 * period_s;
+        let duration_s = (t / grid).ceil() * grid;
         Self {
             q0_rad,
             q1_rad,
@@ -491,6 +493,20 @@ impl PhasePlan {
         self.period_s
     }
 
+    /// How many cycles from the gate's own plan the controller may announce `to`: the end of
+    /// a planned move (the settle test's start, park's end) one [`MOVE_GRID_S`] more than
+    /// [`TRANSITION_TOLERANCE_CYCLES`] (the two plans' durations may differ by one grid step).
+    /// A following error from such a difference stays within one grid step's worth of the
+    /// move (a 2.4 s approach of 1 rad: about 0.02 rad, against the 0.1 rad limit).
+    pub fn tolerance_cycles(&self, to: RunPhase) -> u64 {
+        match to {
+            RunPhase::Settle | RunPhase::Done => {
+                grid_cycles(self.period_s) + TRANSITION_TOLERANCE_CYCLES
+            }
+            _ => TRANSITION_TOLERANCE_CYCLES,
+        }
+    }
+
     /// Checks that a robot measured at `q_rad` may start: within the soft joint limits, with
     /// kinematics, and so is every point of the approach from there.
     pub fn check_start(&self, q_rad: &Vector3<f64>) -> Result<JointQuintic, PhaseError> {
@@ -553,6 +569,7 @@ impl PhasePlan {
             approach,
             k_approach,
             k_settle,
+            settle_announced: false,
             k_task: None,
             task_cycles: self.task_cycles,
             park: None,
@@ -684,6 +701,9 @@ pub struct Timeline {
     approach: JointQuintic,
     k_approach: u64,
     k_settle: u64,
+    /// The gate accepted the controller's start of the settle test (`k_settle` is its cycle
+    /// from then on, and a second announcement is refused).
+    settle_announced: bool,
     k_task: Option<u64>,
     task_cycles: u64,
     park: Option<ParkPlan>,
@@ -702,6 +722,7 @@ impl Timeline {
             },
             k_approach: 0,
             k_settle: 0,
+            settle_announced: false,
             k_task: Some(0),
             task_cycles,
             park: None,
@@ -860,7 +881,7 @@ impl Timeline {
         settled: bool,
     ) -> Result<(), TransitionError> {
         let from = self.phase_at(start.saturating_sub(1));
-        let near = |expected: u64| start.abs_diff(expected) <= TRANSITION_TOLERANCE_CYCLES;
+        let near = |expected: u64| start.abs_diff(expected) <= plan.tolerance_cycles(to);
         let refuse = |expected: Option<u64>| {
             Err(TransitionError {
                 from,
@@ -875,8 +896,7 @@ impl Timeline {
         match to {
             RunPhase::Hold => refuse(Some(0)),
             RunPhase::Approach => {
-                if from == RunPhase::Hold && near(self.k_approach) && self.approach.duration_s > 0.0
-                {
+                if from == RunPhase::Hold && near(self.k_approach) {
                     let n = self.k_settle - self.k_approach;
                     self.k_approach = start;
                     self.k_settle = start + n;
@@ -886,8 +906,14 @@ impl Timeline {
                 }
             }
             RunPhase::Settle => {
-                if matches!(from, RunPhase::Hold | RunPhase::Approach) && near(self.k_settle) {
+                // After the approach by the gate's plan, or up to the tolerance into its own
+                // settle test (the controller's approach one grid step longer).
+                if !self.settle_announced
+                    && matches!(from, RunPhase::Approach | RunPhase::Settle)
+                    && near(self.k_settle)
+                {
                     self.k_settle = start;
+                    self.settle_announced = true;
                     Ok(())
                 } else {
                     refuse(Some(self.k_settle))
@@ -1176,17 +1202,72 @@ mod tests {
     }
 
     #[test]
-    fn when_the_poses_are_within_the_empty_distance_expect_an_empty_move() {
+    fn when_the_poses_are_the_same_expect_a_shortest_move_with_a_constant_reference() {
         let q = Vector3::new(0.1, 0.2, 0.3);
-        let near = q + Vector3::new(0.0, EMPTY_MOVE_RAD, -EMPTY_MOVE_RAD / 2.0);
-        let sut = JointQuintic::plan(q, near, 0.5, 2.0, P);
-        assert_eq!((sut.duration_s, sut.cycles(P)), (0.0, 0));
-        assert_eq!(sut.eval(0.0), (near, Vector3::zeros(), Vector3::zeros()));
-        let beyond = q + Vector3::new(0.0, 2.0 * EMPTY_MOVE_RAD, 0.0);
+        let sut = JointQuintic::plan(q, q, 0.5, 2.0, P);
+        assert_eq!(sut.duration_s, MIN_MOVE_S);
+        for i in 0..=10 {
+            let t = MIN_MOVE_S * f64::from(i) / 10.0;
+            assert_eq!(sut.eval(t), (q, Vector3::zeros(), Vector3::zeros()), "{t}");
+        }
+        let near = q + Vector3::new(0.0, 1e-4, 0.0);
         assert_eq!(
-            JointQuintic::plan(q, beyond, 0.5, 2.0, P).duration_s,
+            JointQuintic::plan(q, near, 0.5, 2.0, P).duration_s,
             MIN_MOVE_S
         );
+    }
+
+    /// The gate plans from its first sample, the controller from its own: at the start pose
+    /// exactly on one side and a few counts off on the other (the robot sagged while the
+    /// controller's first cycle was late), or a few counts apart across a grid line. The gate
+    /// accepts the controller's transitions either way (CI, 2026-12-21: an approach empty on
+    /// the gate's side only latched `phase-sequence` at cycle 500).
+    #[test]
+    fn when_the_controller_planned_from_another_first_sample_expect_the_gate_to_accept_its_transitions()
+     {
+        let cfg = StackConfig::default();
+        let p = plan(&cfg);
+        let start = p.start_q_rad();
+        let count = std::f64::consts::TAU / 131_072.0;
+        // Two first samples whose approach durations differ by one grid step.
+        let across = (0..4000)
+            .map(|i| start + Vector3::new(0.0005 * f64::from(i), 0.0, 0.0))
+            .find(|q| {
+                let a = p.begin(q).unwrap().k_settle();
+                a != p
+                    .begin(&(q + Vector3::new(3.0 * count, 0.0, 0.0)))
+                    .unwrap()
+                    .k_settle()
+            })
+            .expect("a distance across a grid line");
+        let pairs = [
+            (start, start + Vector3::new(-2e-4, 1e-4, 0.0)),
+            (across, across + Vector3::new(3.0 * count, 0.0, 0.0)),
+            (across + Vector3::new(3.0 * count, 0.0, 0.0), across),
+        ];
+        for (q_gate, q_ctrl) in pairs {
+            let mut gate = p.begin(&q_gate).unwrap();
+            let ctrl = p.begin(&q_ctrl).unwrap();
+            assert_eq!(ctrl.k_approach(), gate.k_approach());
+            assert!(
+                ctrl.k_settle().abs_diff(gate.k_settle()) <= grid_cycles(P),
+                "{q_gate}"
+            );
+            gate.check_transition(&p, RunPhase::Approach, ctrl.k_approach(), false, false)
+                .unwrap();
+            gate.check_transition(&p, RunPhase::Settle, ctrl.k_settle(), false, false)
+                .unwrap();
+            assert_eq!(gate.k_settle(), ctrl.k_settle());
+            // Two grid steps off is refused.
+            let mut gate = p.begin(&q_gate).unwrap();
+            gate.check_transition(&p, RunPhase::Approach, ctrl.k_approach(), false, false)
+                .unwrap();
+            let far = gate.k_settle() + 2 * grid_cycles(P) + 1;
+            assert!(
+                gate.check_transition(&p, RunPhase::Settle, far, false, false)
+                    .is_err()
+            );
+        }
     }
 
     #[test]

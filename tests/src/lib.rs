@@ -47,8 +47,11 @@ pub const STACK_EXAMPLES: [&str; 1] = ["external_plant"];
 /// Torque limit of the gate and the actuators (`safety.torque_limit_nm` default), N m.
 pub const LIMIT_NM: f64 = 23.0;
 
-/// Most runs a realtime fault test makes before it fails ([`conclusive`]).
-pub const MAX_ATTEMPTS: u32 = 3;
+/// Most runs a realtime fault test makes before it fails ([`conclusive`]). CI's machine on
+/// 2026-12-21 made three runs of 3.6 s in a row inconclusive (16-30 % of the cycles late, the
+/// controller's wake-up p99 at 813 us where this VM has 0.2 us when quiet): an attempt costs
+/// seconds only when the machine is that noisy.
+pub const MAX_ATTEMPTS: u32 = 5;
 
 /// Most runs an EtherCAT test that needs the cycle's tight frame deadline makes before it
 /// fails ([`conclusive_within`]). More than [`MAX_ATTEMPTS`]: this VM's host stalls a vCPU

@@ -36,7 +36,7 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
             "--ethercat-interface",
             &master,
             "--duration-s",
-            "2",
+            "1",
             "--no-record",
             "--instance",
             &inst,
@@ -55,7 +55,11 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
         // Or a frame lost to a stall longer than the 20 ms deadline: its reply came, late.
         let stalled = sut.stdout.contains("\"hardware-fault\"")
             && delta_tests::number_after(&sut.stderr, "late replies dropped").unwrap_or(0) > 0;
-        let missed = sut.stdout.contains("\"deadline-misses\"") || late > 100 || stalled;
+        let cycles = sut
+            .json
+            .as_ref()
+            .map_or(0, |j| j["cycles"].as_u64().unwrap_or(0));
+        let missed = sut.stdout.contains("\"deadline-misses\"") || late * 20 > cycles || stalled;
         if sut.code == 0 || !missed {
             last = Some(sut);
             break;
@@ -90,11 +94,34 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     // simulated plant is the 10 s comparison's subject, below.
     let rmse = json["rmse_t_mm"].as_f64().expect("rmse_t_mm");
     assert!(rmse < 5.0, "tracking RMSE {rmse} mm: {json}");
+    // The drives start parked (`plant_sim virtual-drive`'s default, -0.7 rad on every joint),
+    // far from the path's start: the run held that pose, approached the start, settled, ran
+    // the 1 s task and parked (docs/SAFETY.md, "The run's phases").
+    let phases: Vec<(String, u64)> = json["phases"]
+        .as_array()
+        .expect("phases")
+        .iter()
+        .map(|p| {
+            (
+                p["phase"].as_str().unwrap_or("?").to_owned(),
+                p["cycles"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect();
+    let names: Vec<&str> = phases.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        ["hold", "approach", "settle", "task", "park"],
+        "{json}"
+    );
+    assert_eq!(phases[0].1, 500, "run.hold_s: {json}");
+    assert!(phases[1].1 >= 1000, "an approach from parked: {json}");
+    assert_eq!(phases[3].1, 1000, "the task: {json}");
     println!("ETHERCAT STACK: {json}");
 }
 
 /// A sampling frame that comes back 10 ms late mid-run (the emulator holds it 10 ms, 1.15 s
-/// into the run, as a stall of the host does; the joints move at up to 6.5 rad/s then). The
+/// into the task, as a stall of the host does; the joints move at up to 6.5 rad/s then). The
 /// drives latch their inputs every period meanwhile, and the frame carries the last ones: the
 /// plant dates them by the latch pulses and publishes them as the sample of their own period,
 /// the periods between lost. The robot behind the drives moves all along under the torque they
@@ -119,7 +146,16 @@ fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_c
     for attempt in 1..=MAX_ATTEMPTS {
         let (sut, seen) = run_against_drives(
             &veth,
-            &["--stall-after-ms", "1150", "--stall-ms", "10"],
+            // At the path's start: the task runs from 0.7 s after the enable (0.5 s hold,
+            // the 0.1 s approach and settle test), so the stall comes 1.15 s into the task.
+            &[
+                "--start-pose",
+                "start",
+                "--stall-after-ms",
+                "1850",
+                "--stall-ms",
+                "10",
+            ],
             "ecat-late",
             "2",
             &cfg_path,
@@ -129,7 +165,11 @@ fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_c
         let late = sut.json.as_ref().map_or(0, |j| {
             j["cycles_late"].as_u64().unwrap_or(0) + j["cycles_missed"].as_u64().unwrap_or(0)
         });
-        let inconclusive = sut.stdout.contains("\"deadline-misses\"") || late > 100;
+        let cycles = sut
+            .json
+            .as_ref()
+            .map_or(0, |j| j["cycles"].as_u64().unwrap_or(0));
+        let inconclusive = sut.stdout.contains("\"deadline-misses\"") || late * 20 > cycles;
         last = Some((sut, seen));
         if !inconclusive {
             break;
@@ -392,7 +432,13 @@ fn when_the_stack_runs_10_s_on_virtual_ethercat_drives_expect_no_fault_and_the_s
         let ecat = conclusive_10s(
             "ecat-cmp-ecat",
             || {
-                let c = veth.drives().spawn().expect("plant_sim virtual-drive");
+                // At the path's start, as the simulated plant starts: the two runs' phases
+                // are the same (the approach from parked is the test above's subject).
+                let c = veth
+                    .drives()
+                    .args(["--start-pose", "start"])
+                    .spawn()
+                    .expect("plant_sim virtual-drive");
                 std::thread::sleep(std::time::Duration::from_millis(200));
                 Killed(c)
             },

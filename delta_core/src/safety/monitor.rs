@@ -31,9 +31,7 @@ use super::limiter::{FaultReason, Gate, GateVerdict, safe_stop_torque};
 use super::timing::{LOCKSTEP_PLANT_TIMEOUT_NS, RUN_END_GRACE_NS};
 use crate::config::{EStopCategory, MotionLimitsConfig, SafeStopConfig, StackConfig};
 use crate::dynamics::DeltaModel;
-use crate::phases::{
-    PhaseError, PhasePlan, RunPhase, TRANSITION_TOLERANCE_CYCLES, Timeline, TransitionError,
-};
+use crate::phases::{PhaseError, PhasePlan, RunPhase, Timeline, TransitionError};
 
 /// How many of the gate's last messages the applied-torque check remembers (the plant
 /// acknowledges one of the last few; an older one counts as a mismatch).
@@ -714,10 +712,8 @@ impl PhaseGate {
             return None;
         }
         match self.phase? {
-            RunPhase::Hold if t.approach().duration_s > 0.0 => {
-                Some((RunPhase::Approach, t.k_approach()))
-            }
-            RunPhase::Hold | RunPhase::Approach => Some((RunPhase::Settle, t.k_settle())),
+            RunPhase::Hold => Some((RunPhase::Approach, t.k_approach())),
+            RunPhase::Approach => Some((RunPhase::Settle, t.k_settle())),
             RunPhase::Settle => None,
             RunPhase::Task => t.k_task_end().map(|e| (RunPhase::Park, e)),
             RunPhase::Park => t.park().map(|p| (RunPhase::Done, p.k_done)),
@@ -1207,7 +1203,7 @@ impl Monitor {
     fn phase_overdue(&mut self, now_ns: u64, seq: u64, notes: &mut Notes) -> bool {
         let Some(pg) = &self.phases else { return false };
         if let Some((to, due)) = pg.next_due()
-            && seq > due + TRANSITION_TOLERANCE_CYCLES
+            && seq > due + pg.plan.tolerance_cycles(to)
         {
             let e = TransitionError {
                 from: pg.phase.unwrap_or(RunPhase::Hold),
