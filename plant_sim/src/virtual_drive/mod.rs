@@ -6,8 +6,9 @@
 //! What it implements: the datagram commands (APRD/APWR/APRW, FPRD/FPWR/FPRW, BRD/BWR/BRW,
 //! LRD/LWR/LRW through the FMMUs, ARMW/FRMW) with auto-increment addressing and working
 //! counters; AL control -> AL status; the SII (EEPROM) read interface over a built image
-//! (identity, standard mailbox, CoE, General, Strings, FMMU and SyncManager categories); the
-//! DC registers ethercrab uses (receive time latch, system time with offset); the mailbox
+//! (identity, standard mailbox, CoE, General, Strings, FMMU, SyncManager and DC categories);
+//! the DC registers ethercrab uses (receive time latch, system time with offset, the next
+//! SYNC0 pulse 0x0990 once SYNC0 runs); the mailbox
 //! (SM0 write / SM1 read) with CoE expedited SDO upload and download over an object
 //! dictionary; and, in each process data exchange, the drive: controlword through the
 //! CiA 402 transitions (`plant_sim::ethercat::cia402::drive_transition`), target torque into
@@ -73,6 +74,9 @@ pub struct Slave {
     pub max_abs_target: i16,
     /// The master ever sent enable operation (controlword 0x000F in the low bits).
     pub enable_operation_seen: bool,
+    /// The SYNC0 start time the master wrote to 0x0990 (system time); a read of 0x0990
+    /// answers the next pulse, as an ESC does.
+    sync0_start: u64,
 }
 
 /// How a drive answers the master's PDO mapping SDOs.
@@ -145,6 +149,10 @@ fn sii_image(serial: u32) -> Vec<u8> {
     sms.extend(sm(PD_OUT, 0, 0x64, 1, 3));
     sms.extend(sm(PD_IN, 0, 0x20, 1, 4));
     cat(41, &sms);
+    // DC: one op mode with SYNC0 and SYNC1 (AssignActivate 0x0700), what the drives do.
+    let mut dc = [0u8; 24];
+    dc[0x0E..0x10].copy_from_slice(&0x0700u16.to_le_bytes());
+    cat(60, &dc);
     b.extend_from_slice(&0xFFFFu16.to_le_bytes());
     b.extend_from_slice(&[0xFF; 64]);
     b
@@ -164,7 +172,10 @@ fn default_od() -> HashMap<(u16, u8), Vec<u8>> {
         }
     }
     od.insert((0x6060, 0), vec![0]);
-    od.insert((0x6076, 0), vec![0; 4]);
+    // The motor's rated torque, as a commissioned drive reports it: the configuration's
+    // (the driver checks it against `rated_torque_mnm`; `Bus::with_robot` sets each axis's).
+    let rated = delta_core::config::EthercatAxisConfig::default().rated_torque_mnm;
+    od.insert((0x6076, 0), rated.to_le_bytes().to_vec());
     od.insert((0x6072, 0), vec![0; 2]);
     od.insert((0x1C32, 1), vec![0; 2]);
     od
@@ -198,6 +209,7 @@ impl Slave {
             refuse_op: false,
             max_abs_target: 0,
             enable_operation_seen: false,
+            sync0_start: 0,
         }
     }
 
@@ -246,7 +258,7 @@ impl Slave {
             return None;
         }
         let offset = u64::from_le_bytes(self.mem[0x0920..0x0928].try_into().unwrap());
-        let start = u64::from_le_bytes(self.mem[0x0990..0x0998].try_into().unwrap());
+        let start = self.sync0_start;
         let cycle = u32::from_le_bytes(self.mem[0x09A0..0x09A4].try_into().unwrap());
         let cycle1 = u32::from_le_bytes(self.mem[0x09A4..0x09A8].try_into().unwrap());
         // SYNC1 (0x0981 bit 2) fires its cycle time after each SYNC0 pulse when shorter
@@ -265,11 +277,23 @@ impl Slave {
             let t = now_ns.wrapping_add(off);
             self.mem[0x0910..0x0918].copy_from_slice(&t.to_le_bytes());
         }
+        // 0x0990 reads the next SYNC0 pulse (system time) once SYNC0 runs.
+        if ado < 0x0998
+            && ado + len > 0x0990
+            && let Some(s) = self.sync0()
+        {
+            let off = u64::from_le_bytes(self.mem[0x0920..0x0928].try_into().unwrap());
+            let next = s.next_after(now_ns).wrapping_add(off);
+            self.mem[0x0990..0x0998].copy_from_slice(&next.to_le_bytes());
+        }
     }
 
     /// Side effects of a master write of `[ado, ado + len)`.
     fn after_write(&mut self, ado: usize, len: usize, now_ns: u64, pos: usize, n: usize) {
         let hit = |a: usize| ado <= a && a < ado + len;
+        if ado < 0x0998 && ado + len > 0x0990 {
+            self.sync0_start = u64::from_le_bytes(self.mem[0x0990..0x0998].try_into().unwrap());
+        }
         if hit(0x0120) {
             let req = get16(&self.mem, 0x0120) & 0x0F;
             if req == 8 && self.refuse_op {
@@ -717,6 +741,7 @@ impl Bus {
         for (i, a) in cfg.hardware.ethercat.axes.iter().enumerate() {
             let s = &mut bus.slaves[usize::from(a.slave_position)];
             s.external_motion = true;
+            s.od.insert((0x6076, 0), a.rated_torque_mnm.to_le_bytes().to_vec());
             s.pos = f64::from(scales[i].rad_to_counts(plant.q_rad()[i]));
             s.write_inputs();
         }
