@@ -30,6 +30,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+pub mod soem;
+
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 /// The process binaries the tests spawn.

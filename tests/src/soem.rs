@@ -1,0 +1,114 @@
+//! The tests' second EtherCAT master: SOEM, the most used open-source master, through pysoem
+//! (`tests/tools/soem_probe.py`), to read a bus the way a user with another master would:
+//! identity, AL state and AL status code, SDOs, the object dictionary, OP with process data.
+//!
+//! [`probe`] runs the script on an interface (the master's end of a veth pair, while no other
+//! master uses it) and returns its JSON. pysoem [`PYSOEM_VERSION`] is installed with pip when
+//! missing ([`ensure_pysoem`], as root: `.ci/run` does it first), and a test fails loudly when
+//! it cannot be.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// The pysoem release the tests use (SOEM 1.4 inside).
+pub const PYSOEM_VERSION: &str = "1.1.13";
+
+/// How long one probe may take before it is killed.
+pub const PROBE_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// The Python interpreter: `$DELTA_PYTHON`, else `python3`.
+pub fn python() -> String {
+    std::env::var("DELTA_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// The probe script.
+pub fn probe_script() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/soem_probe.py"))
+}
+
+fn pysoem_version() -> Option<String> {
+    let out = Command::new(python())
+        .args(["-c", "import pysoem; print(pysoem.__version__)"])
+        .stderr(Stdio::null())
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+static INSTALLED: OnceLock<Result<String, String>> = OnceLock::new();
+
+/// Makes sure pysoem imports (installing [`PYSOEM_VERSION`] with pip when it does not: needs
+/// root and the network, as on CI); returns its version. Panics, saying why, when it cannot.
+pub fn ensure_pysoem() -> String {
+    INSTALLED
+        .get_or_init(|| {
+            if let Some(v) = pysoem_version() {
+                return Ok(v);
+            }
+            let spec = format!("pysoem=={PYSOEM_VERSION}");
+            eprintln!("delta_tests: installing {spec} with pip (the second master of the tests)");
+            // Debian's own Python refuses pip installs into it without the flag (PEP 668).
+            let script = format!(
+                "{py} -m pip --version >/dev/null 2>&1 || (apt-get update -q && \
+                 DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+                 python3-pip); {py} -m pip install -q {spec} || {py} -m pip install -q \
+                 --break-system-packages {spec}",
+                py = python()
+            );
+            let _ = Command::new("sh").args(["-c", &script]).status();
+            pysoem_version().ok_or_else(|| {
+                format!(
+                    "pysoem is needed for the SOEM tests and could not be installed (`{} -m pip \
+                     install {spec}` as root)",
+                    python()
+                )
+            })
+        })
+        .clone()
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// `soem_probe.py INTERFACE ARGS` (module docs of the script for ARGS): its JSON object.
+/// Panics with its output when it does not print one or takes longer than [`PROBE_TIMEOUT`].
+pub fn probe(interface: &str, args: &[&str]) -> Value {
+    ensure_pysoem();
+    let mut child = Command::new(python())
+        .arg(probe_script())
+        .arg(interface)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run the SOEM probe");
+    let start = Instant::now();
+    while child.try_wait().expect("wait the SOEM probe").is_none() {
+        if start.elapsed() > PROBE_TIMEOUT {
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = child.wait_with_output().expect("the SOEM probe's output");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(stdout.trim()).unwrap_or_else(|_| {
+        panic!(
+            "soem_probe.py {interface} {args:?}: no JSON (exit {:?}, {:?}); stdout: {stdout}\n\
+             stderr: {}",
+            out.status.code(),
+            start.elapsed(),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
+/// The slaves of a probe's report.
+pub fn slaves(report: &Value) -> &[Value] {
+    report["slaves"].as_array().map_or(&[], Vec::as_slice)
+}
