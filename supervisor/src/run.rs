@@ -187,13 +187,15 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
 
     let realtime = cfg.run.clock == ClockMode::Realtime;
     let t0_ns = realtime.then(|| {
-        let t0 = delta_rt::clock::monotonic_ns() + START_MARGIN_NS;
+        let now = delta_rt::clock::monotonic_ns();
         match cfg.hardware.plant {
-            // The drives sample at SYNC0: T0 on its grid makes every t_k a SYNC0 instant.
-            delta_core::config::PlantKind::Ethercat => {
-                delta_core::config::ethercat_aligned_t0(t0, cfg.run.period_ns)
-            }
-            delta_core::config::PlantKind::Sim => t0,
+            // The drives sample at SYNC0: T0 on its grid makes every t_k a SYNC0 instant. The
+            // plant opens the bus before T0 (`hardware.ethercat.start_margin_ms`).
+            delta_core::config::PlantKind::Ethercat => delta_core::config::ethercat_aligned_t0(
+                now + cfg.hardware.ethercat.start_margin_ms * 1_000_000,
+                cfg.run.period_ns,
+            ),
+            delta_core::config::PlantKind::Sim => now + START_MARGIN_NS,
         }
     });
     let peers = Peers {

@@ -11,14 +11,19 @@
 //! startup_frame_timeout_ms = 100 # the start-up's frame deadline (discovery, SDOs)
 //! input_latch_lead_us = 50      # SYNC1: the drives latch their inputs this long before t_k
 //! output_shift_us = 400         # SYNC0: they apply the target torque this long after t_k
+//! sync_mode = "auto"            # or "sync0-sync1", "sync0", "sm" (by the drives' SII: auto)
+//! rated_torque_tolerance_permille = 10 # 0x6076 read from the drive vs rated_torque_mnm
+//! start_margin_ms = 4000        # T0 this long after the start: the bus is opened before
 //! [[hardware.ethercat.axes]]    # three of them, joint 0, 1, 2 in order
 //! slave_position = 0            # position of the drive on the bus, 0-based
 //! counts_per_rev = 1048576      # encoder counts per motor revolution
 //! gear_ratio = 10.0             # motor revolutions per joint revolution
 //! direction = 1                 # +1 or -1
 //! zero_offset_rad = 0.0         # joint angle at zero counts
-//! rated_torque_mnm = 2390       # 0x6076, mN m (motor)
-//! max_torque_permille = 1000    # 0x6072, per mille of rated
+//! rated_torque_mnm = 2390       # the motor's rated torque, mN m: checked against 0x6076
+//! write_rated_torque = false    # true: written to 0x6076 instead (commissioning only)
+//! max_torque_permille = 1000    # the drive's torque limit, per mille of rated
+//! torque_limit_object = "auto"  # 0x6072 if present, else 0x60E0/0x60E1, else none
 //! ```
 
 use serde::{Deserialize, Serialize};
@@ -73,6 +78,71 @@ pub struct HardwareConfig {
     pub ethercat: EthercatConfig,
 }
 
+/// Which object of the drive takes the torque limit (`hardware.ethercat.axes[i].
+/// torque_limit_object`). CiA 402 makes max torque 0x6072 optional; drives limit torque by
+/// it, by the positive and negative torque limits 0x60E0 / 0x60E1, or by a vendor object.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TorqueLimitObject {
+    /// 0x6072 if the drive has it, else 0x60E0 and 0x60E1 if it has both, else none (a
+    /// start-up warning says what limits the torque then).
+    #[default]
+    #[serde(rename = "auto")]
+    Auto,
+    /// Max torque 0x6072 (refused at start when the drive lacks it).
+    #[serde(rename = "0x6072")]
+    MaxTorque,
+    /// Positive and negative torque limit 0x60E0 and 0x60E1 (refused when it lacks one).
+    #[serde(rename = "0x60e0")]
+    TorqueLimits,
+    /// None written: the gate (`safety.torque_limit_nm`) and the plant's clamp
+    /// (`max_torque_permille`, applied by the driver to every command) limit the torque.
+    #[serde(rename = "none")]
+    None,
+}
+
+impl TorqueLimitObject {
+    /// The name in the configuration.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::MaxTorque => "0x6072",
+            Self::TorqueLimits => "0x60e0",
+            Self::None => "none",
+        }
+    }
+}
+
+/// How the drives are synchronised (`hardware.ethercat.sync_mode`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SyncMode {
+    /// The best mode every drive's SII (its DC op modes, ETG.2010 category 60) and ESC
+    /// support: SYNC0 and SYNC1, else SYNC0 only, else SM-synchronous.
+    #[default]
+    Auto,
+    /// DC: the drives take the outputs at SYNC0 (`output_shift_us` after each sampling
+    /// instant) and latch their inputs at SYNC1 (`input_latch_lead_us` before the next).
+    Sync0Sync1,
+    /// DC, SYNC0 only: the drives take the outputs and latch the inputs at SYNC0,
+    /// `input_latch_lead_us` before each sampling instant (a torque acts at the next SYNC0).
+    Sync0,
+    /// No DC events (free run): the drives take the outputs and latch the inputs as each
+    /// frame passes (SyncManager-synchronous).
+    Sm,
+}
+
+impl SyncMode {
+    /// The name in the configuration.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Sync0Sync1 => "sync0-sync1",
+            Self::Sync0 => "sync0",
+            Self::Sm => "sm",
+        }
+    }
+}
+
 /// One joint's drive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -87,10 +157,19 @@ pub struct EthercatAxisConfig {
     pub direction: i8,
     /// Joint angle at zero counts, rad.
     pub zero_offset_rad: f64,
-    /// Rated motor torque written to 0x6076, mN m.
+    /// The motor's rated torque, mN m: the unit of the drive's torques (per mille of it). Read
+    /// from the drive's 0x6076 at start and compared: a difference beyond
+    /// `hardware.ethercat.rated_torque_tolerance_permille` refuses the start, naming both.
     pub rated_torque_mnm: u32,
-    /// Maximum torque written to 0x6072, per mille of rated.
+    /// Write `rated_torque_mnm` to 0x6076 instead of checking it (motor data the drive
+    /// reports, often read only or set from the nameplate at commissioning: never written
+    /// unless asked).
+    pub write_rated_torque: bool,
+    /// The drive's torque limit, per mille of rated: written to `torque_limit_object`, and
+    /// the driver's own clamp of every command.
     pub max_torque_permille: u16,
+    /// Where the drive takes the torque limit (auto: 0x6072, else 0x60E0/0x60E1, else none).
+    pub torque_limit_object: TorqueLimitObject,
 }
 
 impl Default for EthercatAxisConfig {
@@ -102,7 +181,9 @@ impl Default for EthercatAxisConfig {
             direction: 1,
             zero_offset_rad: 0.0,
             rated_torque_mnm: 2390,
+            write_rated_torque: false,
             max_torque_permille: 1000,
+            torque_limit_object: TorqueLimitObject::Auto,
         }
     }
 }
@@ -194,6 +275,15 @@ pub struct EthercatConfig {
     /// -> gate -> plant -> frame path of nearly every cycle (on this VM its p50 is 60-75 us,
     /// its p99 390-1400 us: 2 % of the torques came after a 400 us shift, docs/BENCHMARKS.md).
     pub output_shift_us: u64,
+    /// How the drives are synchronised ([`SyncMode`]; auto: by their SII).
+    pub sync_mode: SyncMode,
+    /// Largest difference between a drive's rated torque 0x6076 and the axis's
+    /// `rated_torque_mnm` a start accepts, per mille of the configured value.
+    pub rated_torque_tolerance_permille: u16,
+    /// The stack's start time T0 is this long after `supervisor run` starts the processes,
+    /// ms: the plant opens the bus before it (discovery, the SII and SDO reads, the DC checks;
+    /// about 1.5 s for three emulated drives on this VM).
+    pub start_margin_ms: u64,
     /// Longest wait for the drives to reach Operation enabled, ms.
     pub enable_timeout_ms: u64,
     /// Longest time of each shutdown step (quick stop, then disable voltage), ms.
@@ -222,6 +312,9 @@ impl Default for EthercatConfig {
             startup_frame_timeout_ms: 100,
             input_latch_lead_us: 50,
             output_shift_us: 400,
+            sync_mode: SyncMode::Auto,
+            rated_torque_tolerance_permille: 10,
+            start_margin_ms: 4000,
             enable_timeout_ms: 3000,
             shutdown_step_ms: 500,
             txrx_priority: 75,
@@ -298,6 +391,18 @@ impl EthercatConfig {
         }
         if self.output_shift_us == 0 {
             return bad("hardware.ethercat.output_shift_us must be more than 0".into());
+        }
+        if self.rated_torque_tolerance_permille > 1000 {
+            return bad(format!(
+                "hardware.ethercat.rated_torque_tolerance_permille must be 0 to 1000, got {}",
+                self.rated_torque_tolerance_permille
+            ));
+        }
+        if !(1000..=60_000).contains(&self.start_margin_ms) {
+            return bad(format!(
+                "hardware.ethercat.start_margin_ms must be 1000 to 60000, got {}",
+                self.start_margin_ms
+            ));
         }
         if !(1..=60_000).contains(&self.enable_timeout_ms) {
             return bad(format!(
@@ -393,17 +498,28 @@ mod tests {
                 format!(
                     "[[hardware.ethercat.axes]]\nslave_position = {}\ncounts_per_rev = 131072\n\
                      gear_ratio = 12.5\ndirection = -1\nzero_offset_rad = 0.25\n\
-                     rated_torque_mnm = 3000\nmax_torque_permille = 800\n",
+                     rated_torque_mnm = 3000\nmax_torque_permille = 800\n\
+                     torque_limit_object = \"0x60e0\"\nwrite_rated_torque = true\n",
                     2 - i
                 )
             })
             .collect::<String>();
-        let cfg = ethercat(&axes).unwrap();
+        let cfg = ethercat(&format!(
+            "sync_mode = \"sync0\"\nrated_torque_tolerance_permille = 50\n{axes}"
+        ))
+        .unwrap();
         let e = &cfg.hardware.ethercat;
         assert_eq!(e.interface, "veth0");
         assert_eq!(e.axes[0].slave_position, 2);
         assert_eq!(e.axes[2].direction, -1);
         assert_eq!(e.axes[1].max_torque_permille, 800);
+        assert_eq!(
+            e.axes[1].torque_limit_object,
+            TorqueLimitObject::TorqueLimits
+        );
+        assert!(e.axes[0].write_rated_torque);
+        assert_eq!(e.sync_mode, SyncMode::Sync0);
+        assert_eq!(e.rated_torque_tolerance_permille, 50);
         let back = StackConfig::from_toml_str(&cfg.to_toml_string(), None).unwrap();
         assert_eq!(back, cfg);
     }
@@ -446,9 +562,52 @@ mod tests {
             ("enable_timeout_ms", "0"),
             ("shutdown_step_ms", "0"),
             ("txrx_priority", "0"),
+            ("rated_torque_tolerance_permille", "1001"),
+            ("start_margin_ms", "999"),
         ] {
             let m = message(ethercat(&format!("{k} = {v}\n")));
             assert!(m.contains(&format!("hardware.ethercat.{k}")), "{k}: {m}");
+        }
+    }
+
+    #[test]
+    fn when_an_object_or_sync_mode_is_unknown_expect_the_key_and_the_choices_named() {
+        let axes =
+            "[[hardware.ethercat.axes]]\nslave_position = 0\ntorque_limit_object = \"0x6073\"\n";
+        let m = message(ethercat(axes));
+        assert!(
+            m.contains("torque_limit_object") && m.contains("0x60e0") && m.contains("none"),
+            "{m}"
+        );
+        let m = message(ethercat("sync_mode = \"dc\"\n"));
+        assert!(m.contains("sync_mode") && m.contains("sync0-sync1"), "{m}");
+    }
+
+    #[test]
+    fn when_the_defaults_expect_auto_objects_auto_sync_and_the_rated_torque_checked_not_written() {
+        let e = EthercatConfig::default();
+        assert_eq!(e.sync_mode, SyncMode::Auto);
+        for a in &e.axes {
+            assert_eq!(a.torque_limit_object, TorqueLimitObject::Auto);
+            assert!(!a.write_rated_torque);
+        }
+        for (o, name) in [
+            (TorqueLimitObject::Auto, "auto"),
+            (TorqueLimitObject::MaxTorque, "0x6072"),
+            (TorqueLimitObject::TorqueLimits, "0x60e0"),
+            (TorqueLimitObject::None, "none"),
+        ] {
+            assert_eq!(o.as_str(), name);
+        }
+        for (m, name) in [
+            (SyncMode::Auto, "auto"),
+            (SyncMode::Sync0Sync1, "sync0-sync1"),
+            (SyncMode::Sync0, "sync0"),
+            (SyncMode::Sm, "sm"),
+        ] {
+            assert_eq!(m.as_str(), name);
+            let c = ethercat(&format!("sync_mode = \"{name}\"\n")).expect(name);
+            assert_eq!(c.hardware.ethercat.sync_mode, m);
         }
     }
 

@@ -36,7 +36,8 @@ pub use fault_injection::FaultInjectionConfig;
 pub const MIN_ETHERCAT_SYNC_GAP_NS: u64 = 100_000;
 pub use hardware::{
     ETHERCRAB_EPOCH_OFFSET_NS, EthercatAxisConfig, EthercatConfig, HardwareConfig,
-    MAX_INTERFACE_NAME, PlantKind, check_interface_name, ethercat_aligned_t0,
+    MAX_INTERFACE_NAME, PlantKind, SyncMode, TorqueLimitObject, check_interface_name,
+    ethercat_aligned_t0,
 };
 pub use live::LiveConfig;
 pub use motion::MotionLimitsConfig;
