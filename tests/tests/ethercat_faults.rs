@@ -411,7 +411,11 @@ fn when_a_drive_is_in_fault_at_start_expect_a_refusal_naming_it_and_never_a_rese
     let Some(seen) = refused_at_start(
         "sf",
         &["--start-in-fault"],
-        &["drive at position 1 is in Fault", "--fault-reset"],
+        &[
+            "drive at position 1 (",
+            "vendor 0x00000eca, product 0x00000402) is in Fault",
+            "--fault-reset",
+        ],
     ) else {
         return;
     };
@@ -452,8 +456,11 @@ fn when_a_drive_is_in_fault_and_a_reset_is_requested_expect_one_reset_then_a_cle
     });
     assert_eq!(sut.code, 0, "stdout {} stderr {}", sut.stdout, sut.stderr);
     assert!(
-        sut.stderr
-            .contains("drive at position 1 is in Fault: one fault reset (requested)"),
+        sut.stderr.contains("drive at position 1 (")
+            && sut
+                .stderr
+                .contains("vendor 0x00000eca, product 0x00000402) is in Fault")
+            && sut.stderr.contains("one fault reset (requested)"),
         "{}",
         sut.stderr
     );
@@ -481,21 +488,59 @@ fn when_a_device_is_not_a_cia402_drive_expect_a_refusal_naming_its_device_type()
     );
 }
 
+/// A drive that accepts the mapping SDOs and keeps a fixed mapping of its own (the TxPDO
+/// without torque actual): its objects are found where its PDOs put them, and it runs. Until
+/// issue 22 the driver refused it ("maps 10 input and 5 output bytes, expected 12 and 5").
 #[test]
-fn when_a_drive_keeps_another_pdo_layout_expect_a_refusal_naming_the_sizes() {
-    refused_at_start(
-        "pf",
-        &["--pdo", "fixed"],
-        &["maps 10 input and 5 output bytes, expected 12 and 5"],
-    );
+fn when_a_drive_keeps_its_own_pdo_layout_expect_its_objects_found_and_a_clean_run() {
+    if !is_root() {
+        eprintln!("SKIPPED: creating a veth pair needs root");
+        return;
+    }
+    let veth = VethPair::new("pf");
+    let cfg = config_file("ecat-fixed-pdo", ETHERCAT_STALL_TOLERANT);
+    let cfg_path = cfg.path_str();
+    let (sut, seen) = conclusive_within("ethercat fixed pdo", ETHERCAT_ATTEMPTS, |_| {
+        let drives = Drives::spawn(&veth, &["--pdo", "fixed"]);
+        let inst = unique_instance("ecat-fixed-pdo");
+        let mut args = ethercat_args(&veth.master, &inst, "1");
+        args.extend(["--config", &cfg_path]);
+        let sut = run(&args);
+        let seen = drives.finish();
+        assert!(stack_processes(&inst).is_empty(), "processes left");
+        if let Some(j) = &sut.json
+            && first_fault(j)["reason"] == "deadline-misses"
+        {
+            return Attempt::Preempted(format!("deadline-misses: {}", j["faults"]));
+        }
+        Attempt::Conclusive((sut, seen))
+    });
+    assert_eq!(sut.code, 0, "stdout {} stderr {}", sut.stdout, sut.stderr);
+    for part in [
+        "its own PDO mapping is used, it accepted the mapping SDOs and kept its own",
+        "0x1a00 [0x6041:0/16, 0x6064:0/32, 0x606c:0/32]",
+        "not in its process data: 0x6077 torque actual value",
+    ] {
+        assert!(sut.stderr.contains(part), "{part}: {}", sut.stderr);
+    }
+    seen.assert_three();
+    for (p, (_, enable, _, _)) in seen.drives.iter().enumerate() {
+        assert!(enable, "drive {p} was never enabled: {}", seen.text);
+    }
+    drop(veth);
 }
 
 #[test]
-fn when_a_drive_refuses_the_pdo_mapping_expect_a_refusal_naming_the_mapping() {
+fn when_a_drive_refuses_the_pdo_mapping_and_assigns_none_expect_a_refusal_naming_what_is_missing() {
     refused_at_start(
         "pr",
         &["--pdo", "refuse"],
-        &["refused the PDO mapping", "0x1c12"],
+        &[
+            "refused the PDO mapping",
+            "0x1c12",
+            "0x6040 controlword (RxPDO), 0x6071 target torque (RxPDO), 0x6041 statusword \
+             (TxPDO), 0x6064 position actual value (TxPDO) are in no assigned PDO",
+        ],
     );
 }
 

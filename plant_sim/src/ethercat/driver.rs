@@ -3,69 +3,87 @@
 //!
 //! Start-up ([`EthercatHardware::open`], before the loop): the frame pump ([`super::txrx`])
 //! on its own thread (pinned to `realtime.plant_core`, SCHED_FIFO
-//! `hardware.ethercat.txrx_priority`); discovery (`init_single_group`: the bus to PRE-OP); for each
-//! axis the device type 0x1000 (profile 402), the PDO mapping by SDO (RxPDO 0x1600:
-//! controlword 0x6040, target torque 0x6071, modes of operation 0x6060; TxPDO 0x1A00:
-//! statusword 0x6041, position actual 0x6064, velocity actual 0x606C, torque actual 0x6077;
-//! assigned by 0x1C12 / 0x1C13), mode 10 (0x6060), rated torque 0x6076 and max torque 0x6072;
-//! DC SYNC0 and SYNC1 at the control period, after the DC clocks are put on the host's clock
-//! ([`align_dc_to_host`]): SYNC0, when the drives take the target torque, fires
-//! `hardware.ethercat.output_shift_us` (400) after each of the loop's sampling instants, and
-//! SYNC1, when they latch their inputs, `input_latch_lead_us` (50) before each; PRE-OP ->
-//! SAFE-OP -> OP requested. [`Hardware::enable`] switches the drives on (Switched on: no
-//! torque, the brakes hold) and keeps the bus cycling one frame per period until
-//! [`ENABLE_LEAD_PERIODS`] before the first sampling instant, then enables operation with
-//! zero torque.
+//! `hardware.ethercat.txrx_priority`); discovery (`init_single_group`: the bus to PRE-OP); for
+//! each axis, what real drives vary in is read rather than assumed ([`super::setup`]):
+//! - the device type 0x1000 (profile 402), a CoE mailbox, CST in 0x6502 when it has one;
+//! - the PDOs: the driver's own mapping (RxPDO 0x1600: controlword 0x6040, target torque
+//!   0x6071, modes of operation 0x6060; TxPDO 0x1A00: statusword 0x6041, position actual
+//!   0x6064, velocity actual 0x606C, torque actual 0x6077; assigned by 0x1C12 / 0x1C13) when
+//!   the drive takes it, else the drive's own, its objects found wherever they are
+//!   ([`super::pdo::ProcessLayout`]); refused only when a needed one is missing, named;
+//! - mode 10 (0x6060); the rated torque 0x6076 read and checked against `rated_torque_mnm`
+//!   (written only with `write_rated_torque`); the torque limit to 0x6072, else 0x60E0/0x60E1,
+//!   else none with a warning (`torque_limit_object` forces one);
+//! - the synchronisation ([`super::sync`]): SYNC0 and SYNC1, SYNC0 only, or SM-synchronous,
+//!   configured or from the drives' SII; with DC the clocks are put on the host's
+//!   ([`align_dc_to_host`]) and a drive whose clock or SYNC0 does not run is refused.
+//!
+//! Then PRE-OP -> SAFE-OP -> OP requested. [`Hardware::enable`] switches the drives on
+//! (Switched on: no torque, the brakes hold) and keeps the bus cycling one frame per period
+//! until [`ENABLE_LEAD_PERIODS`] before the first sampling instant, then enables operation
+//! with zero torque. Every start-up error names the drive: position, name, vendor, product
+//! ([`DriveId`]).
 //!
 //! The cycle, two frames per period (LRW of the process data, the DC reference time, the AL
 //! states):
 //! - [`Hardware::read`] at `t_k` ([`delta_core::config::ethercat_aligned_t0`]): the inputs
-//!   the drives latched at the SYNC1 just before. The reading is dated by counting SYNC1
-//!   pulses ([`Reading::t_valid_ns`]): a frame that came back after later latches carries
-//!   later inputs, and the loop publishes them as the sample of their own period.
+//!   the drives latched just before (SYNC1, SYNC0, or the frame's passage). The reading is
+//!   dated by counting latches ([`date_reading`]): a frame that came back after later
+//!   latches carries later inputs, and the loop publishes them as the sample of their own
+//!   period; a date is never later than the frame's return.
 //! - [`Hardware::write`], when the gated torque arrives: the target torque (per mille of
-//!   rated, [`units`]) in a frame of its own, which the drives apply at the SYNC0
-//!   `output_shift_us` after the sample (a torque later than that acts a period later).
-//!   Sample to torque: 450 us, where one frame per period gave two periods (the torque waits
-//!   for the next sampling frame, then for the SYNC0 after it).
+//!   rated, [`units`]) in a frame of its own, which the drives apply at the next SYNC0 (or at
+//!   once, SM-synchronous).
 //!
-//! Every frame is checked: a wrong working
-//! counter, a lost frame, a drive's fault bit, a drive that leaves Operation enabled, or the
-//! bus leaving OP sets a bit of [`Status::fault_code`] (latched; [`fault`]), which the loop
-//! turns into `SENSOR_FLAG_HARDWARE_FAULT`. [`Hardware::torque_off`] (the plant's watchdog):
-//! zero torque and a quick stop. [`Hardware::disable`] (every exit path, and `Drop`): quick
-//! stop, then disable voltage ([`cia402::Shutdown`]), one frame per period.
+//! Every frame is checked: a wrong working counter, a lost frame, a drive's fault bit, a
+//! drive that leaves Operation enabled, or the bus leaving OP sets a bit of
+//! [`Status::fault_code`] (latched; [`fault`]), which the loop turns into
+//! `SENSOR_FLAG_HARDWARE_FAULT`. [`Hardware::torque_off`] (the plant's watchdog): zero torque
+//! and a quick stop. [`Hardware::disable`] (every exit path, and `Drop`): quick stop, then
+//! disable voltage ([`cia402::Shutdown`]), one frame per period; then the faults are told
+//! drive by drive with their error code 0x603F ([`super::identity::error_code_text`]), and
+//! the bus is sent back to PRE-OP.
 
 use std::time::{Duration, Instant};
 
 use delta_core::Vector3;
 use delta_core::config::{ETHERCRAB_EPOCH_OFFSET_NS, EthercatConfig, StackConfig};
-use ethercrab::subdevice_group::{DcConfiguration, HasDc, Op};
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op};
 use ethercrab::{
     DcSync, MainDevice, MainDeviceConfig, PduStorage, RegisterAddress, RetryBehaviour,
-    SubDeviceGroup, Timeouts,
+    SubDeviceGroup, SubDevicePdi, SubDeviceRef, Timeouts, TxRxResponse,
 };
 use futures_lite::future::block_on;
 use thiserror::Error;
 
 use super::cia402::{self, Controlword, Drive, Shutdown, ShutdownPhase, State, Target};
+use super::identity::{DriveId, error_code_text};
+use super::pdo::{DriveInputs, ProcessLayout};
+use super::probe;
+use super::setup::{self, LimitUse};
+use super::sii::{self, Sii};
+use super::sync::{self, DcFault, DriveSync, Timing};
 use super::txrx;
 use super::units::AxisScale;
 use crate::hardware::{Hardware, Limits, Reading, Status};
 
+pub use super::pdo::{RXPDO_ENTRIES, TXPDO_ENTRIES};
+
 /// Most drives on the bus the group holds.
 pub const MAX_SUBDEVICES: usize = 8;
-/// Process data image size, bytes (3 drives of 5 + 12 bytes, with room).
-pub const PDI_LEN: usize = 128;
+/// Process data image size, bytes (3 drives of 5 + 12 bytes with the driver's mapping; a
+/// drive's own mapping may be larger).
+pub const PDI_LEN: usize = 256;
 const MAX_FRAMES: usize = 16;
 const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
 
 /// ethercrab's frame storage: one per process ([`PduStorage::try_split`] succeeds once).
 static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
 
-/// Bytes of the outputs (RxPDO 0x1600): controlword u16, target torque i16, mode i8.
+/// Bytes of the outputs of the driver's own mapping (controlword u16, target torque i16, mode i8).
 pub const RXPDO_LEN: usize = 5;
-/// Bytes of the inputs (TxPDO 0x1A00): statusword u16, position i32, velocity i32, torque i16.
+/// Bytes of the inputs of the driver's own mapping (statusword u16, position i32, velocity
+/// i32, torque i16).
 pub const TXPDO_LEN: usize = 12;
 /// Periods before the first sampling instant at which [`Hardware::enable`] enables operation
 /// (the drives are then in Operation enabled, with zero torque, by the first sample).
@@ -74,11 +92,11 @@ pub const ENABLE_LEAD_PERIODS: u64 = 2;
 pub const MODE_CST: i8 = 10;
 /// Device type 0x1000, low word: the CiA 402 profile.
 pub const PROFILE_402: u32 = 402;
-
-/// The RxPDO 0x1600 entries (index << 16 | sub << 8 | bits).
-pub const RXPDO_ENTRIES: [u32; 3] = [0x6040_0010, 0x6071_0010, 0x6060_0008];
-/// The TxPDO 0x1A00 entries.
-pub const TXPDO_ENTRIES: [u32; 4] = [0x6041_0010, 0x6064_0020, 0x606C_0020, 0x6077_0010];
+/// SYNC0 starts this long after it is configured (ethercrab's start delay).
+const SYNC0_START_DELAY: Duration = Duration::from_millis(100);
+/// The two reads of the DC checks ([`sync::check_clock`], [`sync::check_pulses`]) are this
+/// far apart.
+const DC_CHECK_INTERVAL: Duration = Duration::from_millis(30);
 
 /// The bits of [`Status::fault_code`] (latched: once set, set for the rest of the run).
 pub mod fault {
@@ -94,7 +112,8 @@ pub mod fault {
     pub const LEFT_OP: u32 = 1 << 10;
 }
 
-/// Why the EtherCAT hardware cannot start or go on.
+/// Why the EtherCAT hardware cannot start or go on. Every variant about one drive names it
+/// ([`DriveId`]: position, name, vendor, product).
 #[derive(Debug, Error)]
 pub enum EthercatError {
     /// The interface does not exist.
@@ -119,10 +138,10 @@ pub enum EthercatError {
         source: ethercrab::error::Error,
     },
     /// An SDO of a drive failed.
-    #[error("EtherCAT: drive at position {position}: SDO {index:#06x}:{sub}: {source}")]
+    #[error("EtherCAT: {drive}: SDO {index:#06x}:{sub}: {source}")]
     Sdo {
         /// The drive.
-        position: u16,
+        drive: DriveId,
         /// Object.
         index: u16,
         /// Sub-index.
@@ -130,64 +149,130 @@ pub enum EthercatError {
         /// ethercrab's error.
         source: ethercrab::error::Error,
     },
-    /// The configured drive is not on the bus.
-    #[error("EtherCAT: no drive at position {position} (found {found} on the bus)")]
+    /// The SII of a drive could not be read or parsed.
+    #[error("EtherCAT: {drive}: its SII (EEPROM): {why}")]
+    Sii {
+        /// The drive.
+        drive: DriveId,
+        /// What failed.
+        why: String,
+    },
+    /// The configured drive is not on the bus (fewer drives than axes).
+    #[error(
+        "EtherCAT: no drive at position {position} (hardware.ethercat.axes[{axis}].slave_position): \
+         the bus has {found} device(s){bus}"
+    )]
     MissingDrive {
+        /// The axis.
+        axis: usize,
         /// Configured position.
         position: u16,
         /// Devices found.
         found: usize,
+        /// The devices found, named (": drive at position 0 (...), ...").
+        bus: String,
     },
     /// The device is not a CiA 402 drive.
-    #[error(
-        "EtherCAT: device at position {position} ({name}) has device type {device_type:#010x}, not profile 402"
-    )]
+    #[error("EtherCAT: {drive} is not a CiA 402 drive: {why}")]
     NotADrive {
-        /// Position.
-        position: u16,
-        /// Its name.
-        name: String,
-        /// 0x1000.
-        device_type: u32,
+        /// The device.
+        drive: DriveId,
+        /// Its device type or what it lacks.
+        why: String,
     },
-    /// The drive refused an SDO of the PDO mapping (a drive with a fixed mapping, or another
-    /// layout): the driver needs its own mapping.
-    #[error(
-        "EtherCAT: drive at position {position} refused the PDO mapping (SDO {index:#06x}:{sub} \
-         write: {source}); the driver needs a configurable mapping: RxPDO 0x1600 = controlword \
-         0x6040, target torque 0x6071, mode 0x6060; TxPDO 0x1A00 = statusword 0x6041, \
-         position 0x6064, velocity 0x606C, torque 0x6077"
-    )]
-    PdoMapping {
+    /// The drive's process data lacks what the driver needs (its own mapping kept, or the
+    /// driver's refused).
+    #[error("EtherCAT: {drive}: its process data cannot run it: {detail}")]
+    PdoLayout {
         /// The drive.
-        position: u16,
-        /// Object.
-        index: u16,
-        /// Sub-index.
-        sub: u8,
-        /// ethercrab's error.
-        source: ethercrab::error::Error,
+        drive: DriveId,
+        /// What is missing or wrong, the PDOs it assigns, and the SDO of the driver's mapping
+        /// it refused, if any.
+        detail: String,
     },
-    /// The drive's process data are not the mapped sizes.
+    /// The drive's process data are not the sizes of its PDOs.
     #[error(
-        "EtherCAT: drive at position {position} maps {inputs} input and {outputs} output bytes, expected {TXPDO_LEN} and {RXPDO_LEN}"
+        "EtherCAT: {drive} maps {inputs} input and {outputs} output bytes, expected {expected_inputs} \
+         and {expected_outputs} (its PDOs)"
     )]
     Mapping {
-        /// Position.
-        position: u16,
+        /// The drive.
+        drive: DriveId,
         /// Input bytes.
         inputs: usize,
         /// Output bytes.
         outputs: usize,
+        /// Input bytes of its PDOs.
+        expected_inputs: usize,
+        /// Output bytes of its PDOs.
+        expected_outputs: usize,
+    },
+    /// The drive's rated torque is not the configured one.
+    #[error(
+        "EtherCAT: {drive} reports rated torque 0x6076 = {drive_mnm} mN m, \
+         hardware.ethercat.axes[{axis}].rated_torque_mnm = {configured_mnm} mN m: {:.1} % apart, \
+         more than hardware.ethercat.rated_torque_tolerance_permille ({tolerance_permille} per \
+         mille){}",
+        diff_permille / 10.0,
+        if *written { " after writing it (write_rated_torque = true): the drive did not take it" }
+        else { ". Set rated_torque_mnm to the motor's (the drive's 0x6076); write_rated_torque = \
+                true writes it instead (commissioning only)" }
+    )]
+    RatedTorque {
+        /// The drive.
+        drive: DriveId,
+        /// The axis.
+        axis: usize,
+        /// 0x6076.
+        drive_mnm: u32,
+        /// `rated_torque_mnm`.
+        configured_mnm: u32,
+        /// How far apart, per mille of the configured.
+        diff_permille: f64,
+        /// `rated_torque_tolerance_permille`.
+        tolerance_permille: u16,
+        /// `write_rated_torque` was set.
+        written: bool,
+    },
+    /// The forced torque limit object is absent.
+    #[error(
+        "EtherCAT: hardware.ethercat.axes[{axis}].torque_limit_object asks for {object}, but \
+         {drive} has no such object (\"auto\" uses what it has)"
+    )]
+    TorqueLimitObject {
+        /// The drive.
+        drive: DriveId,
+        /// The axis.
+        axis: usize,
+        /// The object asked for.
+        object: &'static str,
+    },
+    /// The configured synchronisation cannot run.
+    #[error("EtherCAT: {0}")]
+    Sync(String),
+    /// A drive that claims DC whose clock or SYNC0 does not run.
+    #[error(
+        "EtherCAT: {drive} claims DC ({modes}) but {fault}; the timing of \"{mode}\" cannot \
+         hold on it: run it SM-synchronous (hardware.ethercat.sync_mode = \"sm\")"
+    )]
+    DcNotRunning {
+        /// The drive.
+        drive: DriveId,
+        /// What its SII offers.
+        modes: String,
+        /// What was seen.
+        fault: DcFault,
+        /// The mode that was to run.
+        mode: Timing,
     },
     /// A drive did not reach the EtherCAT state OP (its ESC refused it) in time.
     #[error(
-        "EtherCAT: drive at position {position} did not reach OP within {timeout_ms} ms: it \
-         is in {state} (AL status code {al_status}); no torque was sent"
+        "EtherCAT: {drive} did not reach OP within {timeout_ms} ms: it is in {state} (AL status \
+         code {al_status}); no torque was sent"
     )]
     NotOp {
         /// The drive.
-        position: u16,
+        drive: DriveId,
         /// How long it was waited for (`hardware.ethercat.enable_timeout_ms`, or less when
         /// the start was stopped).
         timeout_ms: u64,
@@ -197,19 +282,21 @@ pub enum EthercatError {
         al_status: String,
     },
     /// The drives did not reach Operation enabled in time.
-    #[error("EtherCAT: drives not in Operation enabled within {timeout_ms} ms (states {states:?})")]
+    #[error("EtherCAT: drives not in Operation enabled within {timeout_ms} ms: {states}")]
     EnableTimeout {
         /// The limit.
         timeout_ms: u64,
-        /// The last states of the three drives.
-        states: [State; 3],
+        /// Each drive and its last state.
+        states: String,
     },
     /// A drive is in Fault at start: refused without a fault reset request, or the requested
     /// reset did not clear it.
-    #[error("EtherCAT: drive at position {position} is in Fault: {hint}")]
+    #[error("EtherCAT: {drive} is in Fault (error code {error_code}): {hint}")]
     DriveInFault {
         /// The drive.
-        position: u16,
+        drive: DriveId,
+        /// Its error code 0x603F, with its meaning, or why it is not known.
+        error_code: String,
         /// What to do.
         hint: &'static str,
     },
@@ -222,9 +309,58 @@ impl EthercatError {
     fn bus(step: &'static str) -> impl FnOnce(ethercrab::error::Error) -> Self {
         move |source| Self::Bus { step, source }
     }
+
+    /// A start-up refusal of the drive itself or the configuration against it (bad input:
+    /// exit 2 for the tools), as opposed to the bus failing.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            Self::NoInterface(_)
+                | Self::MissingDrive { .. }
+                | Self::NotADrive { .. }
+                | Self::PdoLayout { .. }
+                | Self::RatedTorque { .. }
+                | Self::TorqueLimitObject { .. }
+                | Self::Sync(_)
+                | Self::DcNotRunning { .. }
+        )
+    }
 }
 
-type Group = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, Op, HasDc>;
+type GroupDc = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, Op, HasDc>;
+type GroupFree = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, Op, NoDc>;
+type Pdi<'g> = SubDevicePdi<'g, PDI_LEN, ethercrab::DefaultLock>;
+
+/// The group in OP: with a DC reference clock (its time in every frame), or without one (no
+/// drive has DC: SM-synchronous, readings dated by the time asked).
+enum Bus {
+    Dc(GroupDc),
+    Free(GroupFree),
+}
+
+impl Bus {
+    fn subdevice<'g>(
+        &'g self,
+        md: &'static MainDevice<'static>,
+        index: usize,
+    ) -> Result<SubDeviceRef<'static, Pdi<'g>>, ethercrab::error::Error> {
+        match self {
+            Self::Dc(g) => g.subdevice(md, index),
+            Self::Free(g) => g.subdevice(md, index),
+        }
+    }
+
+    /// One frame: the process data, the DC time (if any drive has a clock), the AL states.
+    async fn tx_rx(
+        &self,
+        md: &'static MainDevice<'static>,
+    ) -> Result<TxRxResponse<MAX_SUBDEVICES, Option<u64>>, ethercrab::error::Error> {
+        match self {
+            Self::Dc(g) => g.tx_rx_sync_system_time(md).await,
+            Self::Free(g) => g.tx_rx_sync_system_time(md).await,
+        }
+    }
+}
 
 /// One joint's drive: where it is in the group and its scale.
 #[derive(Debug, Clone, Copy)]
@@ -233,56 +369,38 @@ struct Axis {
     scale: AxisScale,
 }
 
-/// The inputs of one drive.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct DriveInputs {
-    /// 0x6041.
-    pub statusword: u16,
-    /// 0x6064, counts.
-    pub position: i32,
-    /// 0x606C, counts/s.
-    pub velocity: i32,
-    /// 0x6077, per mille of rated.
-    pub torque: i16,
-}
-
-impl DriveInputs {
-    /// Decodes the TxPDO bytes (little endian, in mapping order).
-    pub fn from_bytes(b: &[u8]) -> Option<Self> {
-        if b.len() < TXPDO_LEN {
-            return None;
-        }
-        Some(Self {
-            statusword: u16::from_le_bytes([b[0], b[1]]),
-            position: i32::from_le_bytes([b[2], b[3], b[4], b[5]]),
-            velocity: i32::from_le_bytes([b[6], b[7], b[8], b[9]]),
-            torque: i16::from_le_bytes([b[10], b[11]]),
-        })
-    }
-}
-
-/// Encodes the RxPDO bytes (little endian, in mapping order).
+/// Encodes the outputs of the driver's own mapping (little endian, in mapping order).
 pub fn outputs_bytes(controlword: u16, torque_permille: i16, mode: i8) -> [u8; RXPDO_LEN] {
-    let c = controlword.to_le_bytes();
-    let t = torque_permille.to_le_bytes();
-    [c[0], c[1], t[0], t[1], mode as u8]
+    let mut out = [0u8; RXPDO_LEN];
+    ProcessLayout::standard().encode(&mut out, controlword, torque_permille, mode);
+    out
 }
 
-/// The expected working counter of the process data of drives with inputs and outputs (LRW:
-/// +1 per read, +2 per write).
-pub fn expected_wkc(drives_with_io: usize) -> u16 {
-    (3 * drives_with_io) as u16
+/// The working counter of an LRW over drives with `inputs` and `outputs` bytes: +1 for a
+/// drive read, +2 for one written.
+pub fn expected_wkc(io: impl IntoIterator<Item = (usize, usize)>) -> u16 {
+    io.into_iter()
+        .map(|(i, o)| u16::from(i > 0) + 2 * u16::from(o > 0))
+        .sum()
 }
 
 /// Three CiA 402 drives on EtherCAT (module docs).
 pub struct EthercatHardware {
     maindevice: &'static MainDevice<'static>,
-    group: Group,
+    bus: Bus,
     axes: [Axis; 3],
+    /// The drives, named as the messages name them.
+    ids: [DriveId; 3],
+    /// Where each drive's objects are in its process data.
+    layouts: [ProcessLayout; 3],
     drives: [Drive; 3],
     states: [State; 3],
     /// Each drive's EtherCAT state, as of the last frame.
     al_states: [ethercrab::SubDeviceState; 3],
+    /// The inputs of the last frame.
+    inputs: [DriveInputs; 3],
+    /// The drives taking part in the enable (all but for `supervisor ethercat check`).
+    active: [bool; 3],
     torque_permille: [i16; 3],
     reading: Reading,
     /// The drives' torque actual (0x6077) of the last frame, joint N m.
@@ -303,20 +421,27 @@ pub struct EthercatHardware {
     fault_reset_at_start: bool,
     shutdown_cycles: u32,
     limits: Limits,
-    /// Largest time from the input latch (SYNC1) to the sampling frame that read it, ns: the
+    /// The synchronisation that runs, and its description for the exit line.
+    timing: Timing,
+    timing_text: String,
+    /// Largest time from the input latch to the sampling frame that read it, ns: the
     /// loop's phase against the drives' (`input_latch_lead_us` plus the frame's own time, and
     /// the stalls).
     pub max_latch_to_sample_ns: u64,
-    /// The SYNC1 instant (DC system time) whose inputs the last frame carried, and the DC
-    /// time at which that frame passed the reference clock, ns; none if it was lost.
+    /// The latch instant (DC system time) whose inputs the last frame carried, and the DC
+    /// time at which that frame passed the reference clock, ns; none if it was lost or no
+    /// drive has a clock.
     frame_latch_sys_ns: Option<(u64, u64)>,
-    /// SYNC1 (the input latch) comes this long after each SYNC0 (the outputs), ns.
-    sync1_after_sync0_ns: u64,
-    /// The last reading's SYNC1 instant (DC system time) and its time on the loop's clock,
-    /// ns: the pulses counted from it date the next reading ([`Hardware::read`]).
+    /// The drives latch their inputs this long after each SYNC0 (none: as the frame passes).
+    latch_after_sync0_ns: Option<u64>,
+    /// The last reading's latch instant (DC system time) and its time on the loop's clock,
+    /// ns: the latches counted from it date the next reading ([`Hardware::read`]).
     latch_anchor: Option<(u64, u64)>,
     /// Readings that came from a later latch than the one asked for (a frame back late).
     pub late_latches: u64,
+    /// Readings whose latch count would have dated them after the frame's return: the DC
+    /// clock ran away from the host's, and the date was held to the return.
+    pub dates_held: u64,
 }
 
 impl core::fmt::Debug for EthercatHardware {
@@ -324,6 +449,7 @@ impl core::fmt::Debug for EthercatHardware {
         f.debug_struct("EthercatHardware")
             .field("states", &self.states)
             .field("fault_code", &self.fault_code)
+            .field("timing", &self.timing)
             .finish_non_exhaustive()
     }
 }
@@ -397,10 +523,21 @@ fn spawn_txrx(
     Ok(())
 }
 
-impl EthercatHardware {
-    /// Discovers and configures the drives of `cfg.hardware.ethercat`, up to SAFE-OP with DC
-    /// SYNC0 every `run.period_ns` (module docs). Allocates; before the loop.
-    pub fn open(cfg: &StackConfig) -> Result<Self, EthercatError> {
+/// The EtherCAT master of this process, its bus in PRE-OP: the frame pump started, the
+/// devices discovered. Start-up only; once per process ([`EthercatError::AlreadyOpen`]).
+pub(crate) struct Master {
+    pub(crate) md: &'static MainDevice<'static>,
+    pub(crate) group: SubDeviceGroup<
+        MAX_SUBDEVICES,
+        PDI_LEN,
+        ethercrab::DefaultLock,
+        ethercrab::subdevice_group::PreOp,
+    >,
+}
+
+impl Master {
+    /// Opens the bus of `cfg.hardware.ethercat.interface` up to PRE-OP.
+    pub(crate) fn open(cfg: &StackConfig) -> Result<Self, EthercatError> {
         let e = &cfg.hardware.ethercat;
         check_interface(&e.interface)?;
         let (tx, rx, pdu_loop) = PDU_STORAGE
@@ -429,173 +566,301 @@ impl EthercatHardware {
                 ..MainDeviceConfig::default()
             },
         )));
-        let period = Duration::from_nanos(cfg.run.period_ns);
-        let sync1_after_sync0_ns = sync1_after_sync0_ns(e, cfg.run.period_ns);
-        let mut group =
+        let group =
             block_on(md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercrab::std::ethercat_now))
                 .map_err(EthercatError::bus("discovery (INIT -> PRE-OP)"))?;
+        Ok(Self { md, group })
+    }
+
+    /// Every device found, named, in bus order.
+    pub(crate) fn ids(&self) -> Vec<DriveId> {
+        self.group
+            .iter(self.md)
+            .enumerate()
+            .map(|(p, sd)| probe::drive_id(p as u16, &sd))
+            .collect()
+    }
+}
+
+/// The devices found, for [`EthercatError::MissingDrive`].
+fn bus_list(ids: &[DriveId]) -> String {
+    if ids.is_empty() {
+        return String::new();
+    }
+    let names: Vec<String> = ids.iter().map(ToString::to_string).collect();
+    format!(": {}", names.join(", "))
+}
+
+/// What [`check_drive`] found of one axis's device.
+pub(crate) struct DriveFacts {
+    pub(crate) sii: Sii,
+    pub(crate) device_type: u32,
+}
+
+/// The device at an axis's position is a CiA 402 drive with a CoE mailbox supporting CST
+/// (0x6502, when it has it); its SII is read. PRE-OP.
+pub(crate) fn check_drive<S: core::ops::Deref<Target = ethercrab::SubDevice>>(
+    md: &MainDevice<'_>,
+    sd: &SubDeviceRef<'_, S>,
+    id: &DriveId,
+) -> Result<DriveFacts, EthercatError> {
+    // The driver needs the DC op modes of the SII (the rest ethercrab read at discovery).
+    let image =
+        probe::read_sii(md, sd, Some(&[sii::category::DC])).map_err(|e| EthercatError::Sii {
+            drive: id.clone(),
+            why: e.to_string(),
+        })?;
+    let sii = Sii::parse(&image).map_err(|e| EthercatError::Sii {
+        drive: id.clone(),
+        why: e.to_string(),
+    })?;
+    if !sii.mailbox.coe() {
+        return Err(EthercatError::NotADrive {
+            drive: id.clone(),
+            why: format!(
+                "it has no CoE mailbox (its SII's mailbox protocols: {})",
+                if sii.mailbox.0 == 0 {
+                    "none".to_string()
+                } else {
+                    sii.mailbox.names().join(", ")
+                }
+            ),
+        });
+    }
+    let device_type: u32 = probe::read_required(sd, 0x1000, 0).map_err(|f| EthercatError::Sdo {
+        drive: id.clone(),
+        index: f.index,
+        sub: f.sub,
+        source: f.source,
+    })?;
+    if device_type & 0xFFFF != PROFILE_402 {
+        return Err(EthercatError::NotADrive {
+            drive: id.clone(),
+            why: format!("device type {device_type:#010x}, not profile 402"),
+        });
+    }
+    let modes: Option<u32> =
+        probe::read_object(sd, setup::OBJ_SUPPORTED_MODES, 0).map_err(|f| EthercatError::Sdo {
+            drive: id.clone(),
+            index: f.index,
+            sub: f.sub,
+            source: f.source,
+        })?;
+    if let Some(m) = modes
+        && m & setup::SUPPORTED_MODE_CST == 0
+    {
+        return Err(EthercatError::NotADrive {
+            drive: id.clone(),
+            why: format!(
+                "its supported drive modes 0x6502 = {m:#010x} lack cyclic synchronous torque \
+                 (bit 9)"
+            ),
+        });
+    }
+    Ok(DriveFacts { sii, device_type })
+}
+
+impl EthercatHardware {
+    /// Discovers and configures the drives of `cfg.hardware.ethercat` up to OP requested
+    /// (module docs). Allocates; before the loop.
+    pub fn open(cfg: &StackConfig) -> Result<Self, EthercatError> {
+        let e = &cfg.hardware.ethercat;
+        let master = Master::open(cfg)?;
+        let all_ids = master.ids();
+        let Master { md, mut group } = master;
+        let period = Duration::from_nanos(cfg.run.period_ns);
         let found = group.len();
-        let mut axes = [Axis {
-            index: 0,
-            scale: AxisScale::of(&e.axes[0]),
-        }; 3];
         for (i, a) in e.axes.iter().enumerate() {
-            let index = usize::from(a.slave_position);
-            if index >= found {
+            if usize::from(a.slave_position) >= found {
                 return Err(EthercatError::MissingDrive {
+                    axis: i,
                     position: a.slave_position,
                     found,
+                    bus: bus_list(&all_ids),
                 });
             }
-            axes[i] = Axis {
-                index,
-                scale: AxisScale::of(a),
-            };
         }
+        let axes = [0, 1, 2].map(|i| Axis {
+            index: usize::from(e.axes[i].slave_position),
+            scale: AxisScale::of(&e.axes[i]),
+        });
+        let ids = axes.map(|a| all_ids[a.index].clone());
         for mut sd in group.iter_mut(md) {
             sd.set_dc_sync(DcSync::Disabled);
         }
+        // What every axis's device is, and what it supports.
+        let mut facts = Vec::with_capacity(3);
+        for (i, id) in ids.iter().enumerate() {
+            let sd = group
+                .subdevice(md, axes[i].index)
+                .map_err(EthercatError::bus("drive lookup"))?;
+            facts.push(check_drive(md, &sd, id)?);
+        }
+        // The synchronisation: configured, or the best every drive's SII offers.
+        let drive_sync: Vec<DriveSync> = (0..3)
+            .map(|i| DriveSync {
+                id: ids[i].clone(),
+                esc_dc: group
+                    .subdevice(md, axes[i].index)
+                    .is_ok_and(|sd| sd.dc_support().any()),
+                dc_modes: facts[i].sii.dc_modes.clone(),
+            })
+            .collect();
+        let decision = sync::choose(e.sync_mode, &drive_sync)
+            .map_err(|r| EthercatError::Sync(r.to_string()))?;
+        for w in &decision.warnings {
+            tracing::warn!("EtherCAT: {w}");
+        }
+        let timing = decision.timing;
+        let latch_after_sync0_ns = timing.latch_after_sync0_ns(e, cfg.run.period_ns);
+        // Per drive: the PDOs, the mode, the rated torque, the torque limit.
+        let mut layouts = [ProcessLayout::standard(); 3];
         for (i, a) in e.axes.iter().enumerate() {
+            let id = &ids[i];
             let mut sd = group
                 .iter_mut(md)
                 .nth(axes[i].index)
-                .expect("index checked above");
-            let position = a.slave_position;
-            let sdo_err = |index, sub| {
-                move |source| EthercatError::Sdo {
-                    position,
-                    index,
-                    sub,
-                    source,
-                }
-            };
-            let device_type: u32 = block_on(sd.sdo_read(0x1000, 0)).map_err(sdo_err(0x1000, 0))?;
-            if device_type & 0xFFFF != PROFILE_402 {
-                return Err(EthercatError::NotADrive {
-                    position,
-                    name: sd.name().to_string(),
-                    device_type,
-                });
+                .expect("position checked above");
+            let pdos = setup::configure_pdos(&sd, id)?;
+            block_on(sd.sdo_write(0x6060, 0, MODE_CST)).map_err(|source| EthercatError::Sdo {
+                drive: id.clone(),
+                index: 0x6060,
+                sub: 0,
+                source,
+            })?;
+            let rated = setup::rated_torque(&sd, id, i, a, e.rated_torque_tolerance_permille)?;
+            let limit = setup::torque_limit(&sd, id, i, a)?;
+            if limit == LimitUse::None {
+                tracing::warn!(
+                    "EtherCAT: {}",
+                    setup::no_limit_warning(id, i, a, cfg.safety.torque_limit_nm)
+                );
             }
-            let mapping = block_on(async {
-                let w8 = |idx: u16, sub: u8, v: u8| sd.sdo_write(idx, sub, v);
-                w8(0x1C12, 0, 0).await.map_err(sdo_err(0x1C12, 0))?;
-                w8(0x1C13, 0, 0).await.map_err(sdo_err(0x1C13, 0))?;
-                w8(0x1600, 0, 0).await.map_err(sdo_err(0x1600, 0))?;
-                for (k, entry) in RXPDO_ENTRIES.iter().enumerate() {
-                    let sub = k as u8 + 1;
-                    sd.sdo_write(0x1600, sub, *entry)
-                        .await
-                        .map_err(sdo_err(0x1600, sub))?;
-                }
-                w8(0x1600, 0, RXPDO_ENTRIES.len() as u8)
-                    .await
-                    .map_err(sdo_err(0x1600, 0))?;
-                w8(0x1A00, 0, 0).await.map_err(sdo_err(0x1A00, 0))?;
-                for (k, entry) in TXPDO_ENTRIES.iter().enumerate() {
-                    let sub = k as u8 + 1;
-                    sd.sdo_write(0x1A00, sub, *entry)
-                        .await
-                        .map_err(sdo_err(0x1A00, sub))?;
-                }
-                w8(0x1A00, 0, TXPDO_ENTRIES.len() as u8)
-                    .await
-                    .map_err(sdo_err(0x1A00, 0))?;
-                sd.sdo_write(0x1C12, 1, 0x1600u16)
-                    .await
-                    .map_err(sdo_err(0x1C12, 1))?;
-                w8(0x1C12, 0, 1).await.map_err(sdo_err(0x1C12, 0))?;
-                sd.sdo_write(0x1C13, 1, 0x1A00u16)
-                    .await
-                    .map_err(sdo_err(0x1C13, 1))?;
-                w8(0x1C13, 0, 1).await.map_err(sdo_err(0x1C13, 0))?;
-                Ok::<(), EthercatError>(())
-            });
-            // A refused mapping object says what is wrong: the drive's layout is not ours.
-            mapping.map_err(|err| match err {
-                EthercatError::Sdo {
-                    position,
-                    index,
-                    sub,
-                    source,
-                } => EthercatError::PdoMapping {
-                    position,
-                    index,
-                    sub,
-                    source,
+            let unmapped: Vec<String> = pdos
+                .layout
+                .unmapped()
+                .iter()
+                .map(|o| format!("{:#06x} {}", o.index, o.name))
+                .collect();
+            tracing::info!(
+                "EtherCAT: {id} (revision {:#010x}, device type {:#010x}) is axis {i}: {}; \
+                 mode CST (0x6060 = 10); {rated}; torque limit {limit}{}{}",
+                id.revision,
+                facts[i].device_type,
+                pdos.describe(),
+                if limit == LimitUse::None {
+                    String::new()
+                } else {
+                    format!(" = {} per mille", a.max_torque_permille)
                 },
-                other => other,
-            })?;
-            block_on(async {
-                sd.sdo_write(0x6060, 0, MODE_CST)
-                    .await
-                    .map_err(sdo_err(0x6060, 0))?;
-                sd.sdo_write(0x6076, 0, a.rated_torque_mnm)
-                    .await
-                    .map_err(sdo_err(0x6076, 0))?;
-                sd.sdo_write(0x6072, 0, a.max_torque_permille)
-                    .await
-                    .map_err(sdo_err(0x6072, 0))?;
-                Ok::<(), EthercatError>(())
-            })?;
-            // SYNC0: the drives apply the target; SYNC1, this long after it: they latch
-            // their inputs (just before the next sampling instant).
-            sd.set_dc_sync(DcSync::Sync01 {
-                sync1_period: Duration::from_nanos(sync1_after_sync0_ns),
+                if unmapped.is_empty() {
+                    String::new()
+                } else {
+                    format!("; not in its process data: {}", unmapped.join(", "))
+                },
+            );
+            layouts[i] = pdos.layout;
+            sd.set_dc_sync(match timing {
+                // SYNC0: the drives apply the target; SYNC1, this long after it: they latch
+                // their inputs (just before the next sampling instant).
+                Timing::Sync0Sync1 => DcSync::Sync01 {
+                    sync1_period: Duration::from_nanos(latch_after_sync0_ns.unwrap_or_default()),
+                },
+                Timing::Sync0 => DcSync::Sync0,
+                Timing::Sm => DcSync::Disabled,
             });
         }
         let group = block_on(group.into_pre_op_pdi(md))
             .map_err(EthercatError::bus("process data mapping (PRE-OP with PDI)"))?;
-        let mut with_io = 0;
-        for (i, a) in e.axes.iter().enumerate() {
+        for (i, id) in ids.iter().enumerate() {
             let sd = group
                 .subdevice(md, axes[i].index)
                 .map_err(EthercatError::bus("drive lookup"))?;
             let (inputs, outputs) = (sd.inputs_raw().len(), sd.outputs_raw().len());
-            if inputs != TXPDO_LEN || outputs != RXPDO_LEN {
+            if inputs != layouts[i].in_len || outputs != layouts[i].out_len {
                 return Err(EthercatError::Mapping {
-                    position: a.slave_position,
+                    drive: id.clone(),
                     inputs,
                     outputs,
+                    expected_inputs: layouts[i].in_len,
+                    expected_outputs: layouts[i].out_len,
                 });
             }
-            with_io += 1;
         }
-        // SYNC0 is started on the system time's grid: put that on the loop's grid first.
-        let dc_drives: Vec<_> = group.iter(md).filter(|sd| sd.dc_support().any()).collect();
-        // SYNC0 (the outputs) output_shift_us after each sampling instant.
-        let dc_alignment = align_dc_to_host(&dc_drives, -((e.output_shift_us * 1000) as i64))?;
-        drop(dc_drives);
-        tracing::info!(
-            "EtherCAT: DC clock {} us off the host's, put on it (dated by a {} us round trip): \
-             SYNC0 (outputs) {} us after each sampling instant, SYNC1 (inputs) {} us before",
-            dc_alignment.error_ns / 1000,
-            dc_alignment.round_trip_ns / 1000,
-            e.output_shift_us,
-            e.input_latch_lead_us,
+        let expected_wkc = expected_wkc(
+            group
+                .iter(md)
+                .map(|sd| (sd.inputs_raw().len(), sd.outputs_raw().len())),
         );
-        let group = block_on(group.configure_dc_sync(
-            md,
-            DcConfiguration {
-                start_delay: Duration::from_millis(100),
-                sync0_period: period,
-                sync0_shift: Duration::ZERO,
-            },
-        ))
-        .map_err(EthercatError::bus("DC SYNC0 configuration"))?;
-        let group =
-            block_on(group.into_safe_op(md)).map_err(EthercatError::bus("PRE-OP -> SAFE-OP"))?;
-        let group = block_on(group.request_into_op(md))
-            .map_err(EthercatError::bus("SAFE-OP -> OP (request)"))?;
+        // ethercrab takes the first drive with a DC unit as the reference clock.
+        let has_reference = group.iter(md).any(|sd| sd.dc_support().any());
+        let bus = if has_reference {
+            // The DC clocks on the host's, so that the drives' events (and, SM-synchronous, the
+            // frames' passage) fall where the loop's instants are.
+            let dc_drives: Vec<_> = group.iter(md).filter(|sd| sd.dc_support().any()).collect();
+            let alignment = align_dc_to_host(&dc_drives, timing.sync0_after_sample_ns(e))?;
+            drop(dc_drives);
+            tracing::info!(
+                "EtherCAT: timing {} ({}): {}; DC clock {} us off the host's, put on it (dated \
+                 by a {} us round trip)",
+                timing,
+                decision.why,
+                timing.describe(e),
+                alignment.error_ns / 1000,
+                alignment.round_trip_ns / 1000,
+            );
+            let group = block_on(group.configure_dc_sync(
+                md,
+                DcConfiguration {
+                    start_delay: SYNC0_START_DELAY,
+                    sync0_period: period,
+                    sync0_shift: Duration::ZERO,
+                },
+            ))
+            .map_err(EthercatError::bus("DC SYNC0 configuration"))?;
+            check_dc_runs(
+                md,
+                &group,
+                &axes,
+                &ids,
+                &drive_sync,
+                timing,
+                cfg.run.period_ns,
+            )?;
+            let group = block_on(group.into_safe_op(md))
+                .map_err(EthercatError::bus("PRE-OP -> SAFE-OP"))?;
+            Bus::Dc(
+                block_on(group.request_into_op(md))
+                    .map_err(EthercatError::bus("SAFE-OP -> OP (request)"))?,
+            )
+        } else {
+            tracing::info!(
+                "EtherCAT: timing {} ({}): {}; no drive has a DC clock: readings dated by the \
+                 time asked",
+                timing,
+                decision.why,
+                timing.describe(e),
+            );
+            let group = block_on(group.into_safe_op(md))
+                .map_err(EthercatError::bus("PRE-OP -> SAFE-OP"))?;
+            Bus::Free(
+                block_on(group.request_into_op(md))
+                    .map_err(EthercatError::bus("SAFE-OP -> OP (request)"))?,
+            )
+        };
         let tau_max_nm = axes.map(|a| a.scale.max_joint_torque_nm());
         let shutdown_cycles = (e.shutdown_step_ms * 1_000_000 / cfg.run.period_ns).max(1) as u32;
         let mut hw = Self {
             maindevice: md,
-            group,
+            bus,
             axes,
+            ids,
+            layouts,
             drives: [Drive::new(); 3],
             states: [State::NotReadyToSwitchOn; 3],
             al_states: [ethercrab::SubDeviceState::None; 3],
+            inputs: [DriveInputs::default(); 3],
+            active: [true; 3],
             torque_permille: [0; 3],
             reading: Reading {
                 q_rad: Vector3::zeros(),
@@ -604,7 +869,7 @@ impl EthercatHardware {
             },
             torque_actual_nm: Vector3::zeros(),
             fault_code: 0,
-            expected_wkc: expected_wkc(with_io),
+            expected_wkc,
             enabled: false,
             disabled: false,
             saturated: false,
@@ -619,12 +884,22 @@ impl EthercatHardware {
                 q_min_rad: cfg.plant.q_min_rad,
                 q_max_rad: cfg.plant.q_max_rad,
             },
+            timing,
+            timing_text: format!("timing {timing} ({})", decision.why),
             max_latch_to_sample_ns: 0,
             frame_latch_sys_ns: None,
-            sync1_after_sync0_ns,
+            latch_after_sync0_ns: latch_after_sync0_ns.filter(|_| has_reference),
             latch_anchor: None,
             late_latches: 0,
+            dates_held: 0,
         };
+        // Every output byte zero (a drive's own mapping may carry set-points the driver does
+        // not use), then the driver's objects.
+        for i in 0..3 {
+            if let Ok(sd) = hw.bus.subdevice(md, hw.axes[i].index) {
+                sd.outputs_raw_mut().fill(0);
+            }
+        }
         hw.write_outputs(Controlword::DisableVoltage);
         Ok(hw)
     }
@@ -633,14 +908,47 @@ impl EthercatHardware {
         self.maindevice
     }
 
-    /// The drives' torque actual (0x6077) of the last frame, joint N m.
+    /// The drives' torque actual (0x6077) of the last frame, joint N m (zero for a drive that
+    /// does not map it: [`EthercatHardware::torque_actual_mapped`]).
     pub fn torque_actual_nm(&self) -> Vector3<f64> {
         self.torque_actual_nm
+    }
+
+    /// Whether each axis's drive maps its torque actual 0x6077.
+    pub fn torque_actual_mapped(&self) -> [bool; 3] {
+        self.layouts.map(|l| l.torque_actual.is_some())
     }
 
     /// The drives' states as of the last frame.
     pub fn states(&self) -> [State; 3] {
         self.states
+    }
+
+    /// The drives' inputs of the last frame (raw: counts, counts/s, per mille).
+    pub fn inputs(&self) -> [DriveInputs; 3] {
+        self.inputs
+    }
+
+    /// The axes' drives, named.
+    pub fn ids(&self) -> &[DriveId; 3] {
+        &self.ids
+    }
+
+    /// The axes' scales.
+    pub fn scales(&self) -> [AxisScale; 3] {
+        self.axes.map(|a| a.scale)
+    }
+
+    /// The synchronisation that runs.
+    pub fn timing(&self) -> Timing {
+        self.timing
+    }
+
+    /// Takes part in [`Hardware::enable`] only the axes of `active` (the others stay
+    /// disabled, with zero torque, and are not watched for leaving Operation enabled): the
+    /// one-axis check of `supervisor ethercat check`. Before `enable`.
+    pub fn set_active(&mut self, active: [bool; 3]) {
+        self.active = active;
     }
 
     /// Puts the controlword `cmd` (for every drive) and the held torques in the outputs.
@@ -651,12 +959,9 @@ impl EthercatHardware {
     fn write_outputs_each(&mut self, cmds: [Controlword; 3]) {
         let md = self.md();
         for (i, axis) in self.axes.iter().enumerate() {
-            if let Ok(sd) = self.group.subdevice(md, axis.index) {
-                let bytes = outputs_bytes(cmds[i].bits(), self.torque_permille[i], MODE_CST);
+            if let Ok(sd) = self.bus.subdevice(md, axis.index) {
                 let mut out = sd.outputs_raw_mut();
-                if out.len() >= RXPDO_LEN {
-                    out[..RXPDO_LEN].copy_from_slice(&bytes);
-                }
+                self.layouts[i].encode(&mut out, cmds[i].bits(), self.torque_permille[i], MODE_CST);
             }
         }
     }
@@ -673,7 +978,7 @@ impl EthercatHardware {
         let md = self.md();
         let mut reply = None;
         for _ in 0..=self.frame_retries {
-            let frame = async { Some(self.group.tx_rx_dc(md).await) };
+            let frame = async { Some(self.bus.tx_rx(md).await) };
             let deadline = async {
                 async_io::Timer::after(self.frame_timeout).await;
                 None
@@ -690,15 +995,17 @@ impl EthercatHardware {
                 self.frame_latch_sys_ns = None;
             }
             Some(Ok(resp)) => {
-                // The drives latch their inputs at SYNC1: this frame carries those of the
-                // last SYNC1 before it passed the reference clock.
-                let dc_time_ns = resp.extra.dc_system_time;
-                self.frame_latch_sys_ns = last_sync1_sys_ns(
-                    dc_time_ns,
-                    self.period.as_nanos() as u64,
-                    self.sync1_after_sync0_ns,
-                )
-                .map(|latch| (latch, dc_time_ns));
+                // The drives latch their inputs at SYNC1 (SYNC0 without it; as the frame passes
+                // SM-synchronous): this frame carries those of the last latch before it passed
+                // the reference clock.
+                let period_ns = self.period.as_nanos() as u64;
+                self.frame_latch_sys_ns = resp.extra.and_then(|dc_time_ns| {
+                    let latch = match self.latch_after_sync0_ns {
+                        Some(after) => last_sync1_sys_ns(dc_time_ns, period_ns, after)?,
+                        None => dc_time_ns,
+                    };
+                    Some((latch, dc_time_ns))
+                });
                 if resp.working_counter != self.expected_wkc {
                     self.fault_code |= fault::WORKING_COUNTER;
                 }
@@ -714,22 +1021,23 @@ impl EthercatHardware {
                 }
                 let mut q = self.reading.q_rad;
                 for (i, axis) in self.axes.iter().enumerate() {
-                    let Ok(sd) = self.group.subdevice(md, axis.index) else {
+                    let Ok(sd) = self.bus.subdevice(md, axis.index) else {
                         continue;
                     };
-                    let Some(inp) = DriveInputs::from_bytes(&sd.inputs_raw()) else {
+                    let Some(inp) = self.layouts[i].decode(&sd.inputs_raw()) else {
                         continue;
                     };
+                    self.inputs[i] = inp;
                     let state = State::from_statusword(inp.statusword);
                     self.states[i] = state;
                     if state.is_fault() {
                         self.fault_code |= fault::DRIVE_FAULT_AXIS0 << i;
                     }
-                    if self.enabled && state != State::OperationEnabled {
+                    if self.enabled && self.active[i] && state != State::OperationEnabled {
                         self.fault_code |= fault::LEFT_OPERATION_AXIS0 << i;
                     }
                     q[i] = axis.scale.counts_to_rad(inp.position);
-                    self.torque_actual_nm[i] = axis.scale.permille_to_nm(inp.torque);
+                    self.torque_actual_nm[i] = axis.scale.permille_to_nm(inp.torque.unwrap_or(0));
                 }
                 self.reading.q_rad = q;
             }
@@ -747,7 +1055,7 @@ impl EthercatHardware {
             .find(|(i, _)| self.al_states[*i] != ethercrab::SubDeviceState::Op)?;
         // ethercrab reports a drive with the AL error indication as an error that carries
         // the AL status code.
-        let al_status = match self.group.subdevice(md, axis.index) {
+        let al_status = match self.bus.subdevice(md, axis.index) {
             Ok(sd) => match block_on(sd.status()) {
                 Ok((_, code)) => code.to_string(),
                 Err(ethercrab::error::Error::SubDevice(code)) => code.to_string(),
@@ -756,12 +1064,70 @@ impl EthercatHardware {
             Err(e) => format!("not readable: {e}"),
         };
         Some(EthercatError::NotOp {
-            // The group holds every drive of the bus, in bus order.
-            position: axis.index as u16,
+            drive: self.ids[i].clone(),
             timeout_ms: waited.as_millis() as u64,
             state: self.al_states[i].to_string(),
             al_status,
         })
+    }
+
+    /// Axis `i`'s error code 0x603F, with its meaning: from its process data if mapped, else
+    /// by SDO (off the loop only: blocks on the mailbox).
+    pub fn error_code_text(&self, i: usize) -> String {
+        if let Some(code) = self.inputs[i].error_code {
+            return error_code_text(code);
+        }
+        match self.bus.subdevice(self.md(), self.axes[i].index) {
+            Ok(sd) => match block_on(sd.sdo_read::<u16>(0x603F, 0)) {
+                Ok(code) => error_code_text(code),
+                Err(e) if probe::is_absent(&e) => "unknown (the drive has no 0x603F)".to_string(),
+                Err(e) => format!("not readable (SDO 0x603F: {e})"),
+            },
+            Err(e) => format!("not readable ({e})"),
+        }
+    }
+
+    /// What the latched fault code says, drive by drive (off the loop: the error codes are
+    /// read by SDO when not mapped). Empty without a fault.
+    pub fn describe_fault(&self) -> Vec<String> {
+        let code = self.fault_code;
+        let mut out = Vec::new();
+        for i in 0..3 {
+            let id = &self.ids[i];
+            if code & (fault::DRIVE_FAULT_AXIS0 << i) != 0 {
+                out.push(format!(
+                    "{id} (axis {i}) reports a fault (statusword {:#06x}): error code 0x603F = {}",
+                    self.inputs[i].statusword,
+                    self.error_code_text(i)
+                ));
+            }
+            if code & (fault::LEFT_OPERATION_AXIS0 << i) != 0 {
+                out.push(format!(
+                    "{id} (axis {i}) left Operation enabled (now {:?}, EtherCAT state {})",
+                    self.states[i], self.al_states[i]
+                ));
+            }
+        }
+        if code & fault::WORKING_COUNTER != 0 {
+            out.push(format!(
+                "a frame's working counter was not {} (a drive missing from the process data)",
+                self.expected_wkc
+            ));
+        }
+        if code & fault::FRAME_LOST != 0 {
+            out.push(format!(
+                "a frame was lost (not back within {} us after {} resends)",
+                self.frame_timeout.as_micros(),
+                self.frame_retries
+            ));
+        }
+        if code & fault::LEFT_OP != 0 {
+            let states: Vec<String> = (0..3)
+                .map(|i| format!("{}: {}", self.ids[i], self.al_states[i]))
+                .collect();
+            out.push(format!("the bus left OP ({})", states.join(", ")));
+        }
+        out
     }
 
     /// Drives the state machines one step from the last states and writes the commands.
@@ -769,52 +1135,191 @@ impl EthercatHardware {
         let cmds = [0, 1, 2].map(|i| self.drives[i].step(self.states[i]));
         self.write_outputs_each(cmds);
     }
+
+    /// Quick stop, then disable voltage, of every drive, one frame per period (at most
+    /// `shutdown_step_ms` each); the drives are no longer watched for leaving Operation
+    /// enabled. [`Hardware::enable`] may enable them again (`supervisor ethercat check`, axis
+    /// after axis).
+    pub fn shutdown_drives(&mut self) {
+        self.enabled = false;
+        self.torque_permille = [0; 3];
+        let mut seq = Shutdown::new(self.shutdown_cycles);
+        while seq.phase() != ShutdownPhase::Done {
+            let t = Instant::now();
+            self.write_outputs(seq.command());
+            self.exchange();
+            seq.observe(&self.states);
+            std::thread::sleep(self.period.saturating_sub(t.elapsed()));
+        }
+        self.write_outputs(cia402::Controlword::DisableVoltage);
+        self.exchange();
+    }
+
+    /// Requests PRE-OP of every drive after the shutdown (a real drive left in OP without
+    /// frames trips its watchdog); waits at most `shutdown_step_ms` for it.
+    fn leave_op(&mut self) {
+        let md = self.md();
+        let lost = self.fault_code & fault::FRAME_LOST != 0;
+        let pre_op = u16::from(u8::from(ethercrab::SubDeviceState::PreOp));
+        for axis in &self.axes {
+            if let Ok(sd) = self.bus.subdevice(md, axis.index) {
+                let _ = block_on(sd.register_write(RegisterAddress::AlControl, pre_op));
+                if lost {
+                    // A dead link: one try each, no waiting.
+                    continue;
+                }
+            }
+        }
+        if lost {
+            return;
+        }
+        let until = Instant::now() + self.period * self.shutdown_cycles;
+        while Instant::now() < until {
+            let all = self.axes.iter().all(|axis| {
+                self.bus.subdevice(md, axis.index).is_ok_and(|sd| {
+                    block_on(sd.status()).is_ok_and(|(s, _)| s == ethercrab::SubDeviceState::PreOp)
+                })
+            });
+            if all {
+                return;
+            }
+            std::thread::sleep(self.period);
+        }
+    }
 }
 
-/// The time of a reading asked for at `t_sample_ns` whose frame carried the inputs latched
-/// at the latch instant `latch_sys_ns` (SYNC1, DC system time; none: the frame was lost), dated
-/// by the latch pulses since the last reading's (`anchor`: its latch and its time on the loop's
-/// clock). Returns the reading's time and the anchor for the next one.
+/// Checks, for every axis's drive with a DC unit, that its system time runs with the host's
+/// clock, and with SYNC0 configured that its next SYNC0 pulse (0x0990) advances; refuses the
+/// first that does not ([`EthercatError::DcNotRunning`]). PRE-OP, after SYNC0 was configured
+/// (waits for its start).
+fn check_dc_runs(
+    md: &'static MainDevice<'static>,
+    group: &SubDeviceGroup<
+        MAX_SUBDEVICES,
+        PDI_LEN,
+        ethercrab::DefaultLock,
+        ethercrab::subdevice_group::PreOpPdi,
+        HasDc,
+    >,
+    axes: &[Axis; 3],
+    ids: &[DriveId; 3],
+    drives: &[DriveSync],
+    timing: Timing,
+    period_ns: u64,
+) -> Result<(), EthercatError> {
+    std::thread::sleep(SYNC0_START_DELAY + 2 * Duration::from_nanos(period_ns));
+    // (host ns at the read's middle, 0x0910, 0x0990) per axis, twice.
+    let read = |i: usize| -> Result<Option<(u64, u64, u64)>, EthercatError> {
+        if !drives[i].esc_dc {
+            return Ok(None);
+        }
+        let sd = group
+            .subdevice(md, axes[i].index)
+            .map_err(EthercatError::bus("drive lookup"))?;
+        let before = delta_rt::clock::monotonic_ns();
+        let sys: u64 = block_on(sd.register_read(RegisterAddress::DcSystemTime))
+            .map_err(EthercatError::bus("DC check (system time read)"))?;
+        let after = delta_rt::clock::monotonic_ns();
+        let next: u64 = block_on(sd.register_read(RegisterAddress::DcSyncStartTime))
+            .map_err(EthercatError::bus("DC check (next SYNC0 pulse read)"))?;
+        Ok(Some((before + (after - before) / 2, sys, next)))
+    };
+    let first: Vec<_> = (0..3).map(read).collect::<Result<_, _>>()?;
+    std::thread::sleep(DC_CHECK_INTERVAL);
+    let second: Vec<_> = (0..3).map(read).collect::<Result<_, _>>()?;
+    for i in 0..3 {
+        let (Some(a), Some(b)) = (first[i], second[i]) else {
+            continue;
+        };
+        let refused = |fault| EthercatError::DcNotRunning {
+            drive: ids[i].clone(),
+            modes: drives[i].modes(),
+            fault,
+            mode: timing,
+        };
+        sync::check_clock([(a.0, a.1), (b.0, b.1)]).map_err(refused)?;
+        if timing.uses_sync0() {
+            sync::check_pulses([a.2, b.2], [a.1, b.1], period_ns).map_err(refused)?;
+        }
+    }
+    Ok(())
+}
+
+/// A reading's date ([`date_reading`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dated {
+    /// The reading's time on the loop's clock, ns.
+    pub t_valid_ns: u64,
+    /// The anchor for the next reading: its latch (DC system time) and its time, ns.
+    pub anchor: Option<(u64, u64)>,
+    /// The latches counted would have dated it later than the frame's return (`now_ns`): the
+    /// DC clock ran away from the host's; the date was held to the last sampling instant
+    /// before the return, and the anchor moved there.
+    pub held: bool,
+}
+
+/// The time of a reading asked for at `t_sample_ns` whose frame came back at `now_ns` and
+/// carried the inputs latched at `latch_sys_ns` (DC system time; none: the frame was lost, or
+/// no drive has a clock), dated by the latches since the last reading's (`anchor`: its latch
+/// and its time on the loop's clock).
 ///
-/// One pulse since the last reading: `t_sample_ns` itself (the loop's sampling instants follow
-/// the latches); `n` pulses: `n - 1` periods later, a frame that came back after later ones. No
-/// pulse (the same inputs again) or no anchor (the first reading, a lost frame): `t_sample_ns`
-/// (a lost frame keeps the anchor). Counting pulses keeps the drift between the DC clock and
-/// the host's out of the date.
+/// One latch since the last reading: `t_sample_ns` itself (the loop's sampling instants follow
+/// the latches); `n`: `n - 1` periods later, a frame that came back after later ones. No latch
+/// (the same inputs again) or no anchor (the first reading, a lost frame): `t_sample_ns` (a
+/// lost frame keeps the anchor). Counting latches keeps the drift between the DC clock and
+/// the host's out of the date. The date never runs away from the period it was taken in: it
+/// is at least `t_sample_ns` and at most the last sampling instant before `now_ns` (inputs
+/// cannot come from after the frame's return), whatever the DC clock did.
 pub fn date_reading(
     anchor: Option<(u64, u64)>,
     latch_sys_ns: Option<u64>,
     t_sample_ns: u64,
     period_ns: u64,
-) -> (u64, Option<(u64, u64)>) {
+    now_ns: u64,
+) -> Dated {
+    let period_ns = period_ns.max(1);
     let Some(latch) = latch_sys_ns else {
-        return (t_sample_ns, anchor);
+        return Dated {
+            t_valid_ns: t_sample_ns,
+            anchor,
+            held: false,
+        };
     };
-    let t_valid_ns = match anchor {
+    let counted = match anchor {
         Some((prev_sys, prev_ns)) if latch >= prev_sys => {
-            let pulses = (latch - prev_sys + period_ns / 2) / period_ns;
-            (prev_ns + pulses * period_ns).max(t_sample_ns)
+            let latches = (latch - prev_sys).saturating_add(period_ns / 2) / period_ns;
+            prev_ns
+                .saturating_add(latches.saturating_mul(period_ns))
+                .max(t_sample_ns)
         }
         _ => t_sample_ns,
     };
-    (t_valid_ns, Some((latch, t_valid_ns)))
+    let latest = t_sample_ns + now_ns.saturating_sub(t_sample_ns) / period_ns * period_ns;
+    let t_valid_ns = counted.min(latest);
+    Dated {
+        t_valid_ns,
+        anchor: Some((latch, t_valid_ns)),
+        held: counted > latest,
+    }
 }
 
 /// SYNC1 (the drives' input latch) after each SYNC0 (their outputs), ns: the latch comes
 /// `input_latch_lead_us` before the next sampling instant, SYNC0 `output_shift_us` after one.
 pub fn sync1_after_sync0_ns(e: &EthercatConfig, period_ns: u64) -> u64 {
-    period_ns.saturating_sub((e.output_shift_us + e.input_latch_lead_us) * 1000)
+    Timing::Sync0Sync1
+        .latch_after_sync0_ns(e, period_ns)
+        .unwrap_or_default()
 }
 
-/// The last SYNC1 instant at or before the DC system time `dc_time_ns`, SYNC0 firing at whole
-/// multiples of `period_ns` (ethercrab starts it so) and SYNC1 `sync1_after_sync0_ns` after
-/// each; none before the first.
+/// The last latch instant at or before the DC system time `dc_time_ns`, SYNC0 firing at whole
+/// multiples of `period_ns` (ethercrab starts it so) and the latch `latch_after_sync0_ns` after
+/// each (SYNC1; 0 for SYNC0 itself); none before the first.
 pub fn last_sync1_sys_ns(
     dc_time_ns: u64,
     period_ns: u64,
-    sync1_after_sync0_ns: u64,
+    latch_after_sync0_ns: u64,
 ) -> Option<u64> {
-    let since = dc_time_ns.checked_sub(sync1_after_sync0_ns)?;
+    let since = dc_time_ns.checked_sub(latch_after_sync0_ns)?;
     Some(dc_time_ns - since % period_ns.max(1))
 }
 
@@ -835,18 +1340,18 @@ pub struct DcAlignment {
     pub round_trip_ns: u64,
 }
 
-/// Moves the DC system time of every DC drive so that it leads the host's clock by
-/// `lead_ns` (negative: lags; the host's clock is ethercrab's time, `CLOCK_MONOTONIC` less
-/// [`delta_core::config::ETHERCRAB_EPOCH_OFFSET_NS`]): then SYNC0, started on the system
-/// time's grid, fires `lead_ns` before each of the loop's sampling instants
-/// ([`delta_core::config::ethercat_aligned_t0`]; `-output_shift_us` puts it after them), and
-/// SYNC1 at its fixed time after SYNC0. Start-up only (PRE-OP, before SYNC0 is configured): the
-/// reference clock is read [`DC_ALIGN_READS`] times between two stamps of the host's clock;
-/// the read with the shortest round trip dates it at its midpoint. Drift is not corrected.
+/// Moves the DC system time of every DC drive so that SYNC0, started on the system time's
+/// grid, fires `sync0_after_sample_ns` after each of the loop's sampling instants (negative:
+/// before; [`delta_core::config::ethercat_aligned_t0`]; the host's clock is ethercrab's time,
+/// `CLOCK_MONOTONIC` less [`delta_core::config::ETHERCRAB_EPOCH_OFFSET_NS`]), and SYNC1 at its
+/// fixed time after SYNC0. Start-up only (PRE-OP, before SYNC0 is configured): the reference
+/// clock is read [`DC_ALIGN_READS`] times between two stamps of the host's clock; the read
+/// with the shortest round trip dates it at its midpoint. Drift is not corrected.
 fn align_dc_to_host<S>(
     drives: &[ethercrab::SubDeviceRef<'_, S>],
-    lead_ns: i64,
+    sync0_after_sample_ns: i64,
 ) -> Result<DcAlignment, EthercatError> {
+    let lead_ns = -sync0_after_sample_ns;
     let Some(reference) = drives.first() else {
         return Ok(DcAlignment::default());
     };
@@ -911,30 +1416,32 @@ impl Hardware for EthercatHardware {
             } else {
                 Target::Enabled
             };
-            for d in &mut self.drives {
-                d.set_target(target);
+            for (d, active) in self.drives.iter_mut().zip(self.active) {
+                d.set_target(if active { target } else { Target::Disabled });
             }
             self.exchange();
+            let active = self.active;
             if target == Target::Enabled
-                && self.states.iter().all(|s| *s == State::OperationEnabled)
+                && (0..3).all(|i| !active[i] || self.states[i] == State::OperationEnabled)
             {
                 break;
             }
             for (i, was_reset) in reset.iter_mut().enumerate() {
-                if !self.states[i].is_fault() || *was_reset {
+                if !self.active[i] || !self.states[i].is_fault() || *was_reset {
                     continue;
                 }
-                let position = self.axes[i].index as u16;
                 if !self.fault_reset_at_start {
                     return Err(EthercatError::DriveInFault {
-                        position,
+                        drive: self.ids[i].clone(),
+                        error_code: self.error_code_text(i),
                         hint: "clear the fault's cause, then start with `supervisor run \
                                --fault-reset` (a drive in Fault is never reset without it)",
                     });
                 }
                 tracing::warn!(
-                    "EtherCAT: drive at position {position} is in Fault: one fault reset \
-                     (requested)"
+                    "EtherCAT: {} is in Fault (error code {}): one fault reset (requested)",
+                    self.ids[i],
+                    self.error_code_text(i)
                 );
                 self.drives[i].request_fault_reset();
                 *was_reset = true;
@@ -948,14 +1455,19 @@ impl Hardware for EthercatHardware {
                 }
                 if let Some(i) = (0..3).find(|i| reset[*i] && self.states[*i].is_fault()) {
                     return Err(EthercatError::DriveInFault {
-                        position: self.axes[i].index as u16,
+                        drive: self.ids[i].clone(),
+                        error_code: self.error_code_text(i),
                         hint: "it stayed in Fault after the requested fault reset: its cause \
                                is still there",
                     });
                 }
+                let states: Vec<String> = (0..3)
+                    .filter(|i| self.active[*i])
+                    .map(|i| format!("{}: {:?}", self.ids[i], self.states[i]))
+                    .collect();
                 return Err(EthercatError::EnableTimeout {
                     timeout_ms: start.elapsed().as_millis() as u64,
-                    states: self.states,
+                    states: states.join(", "),
                 });
             }
             self.step_drives();
@@ -984,11 +1496,14 @@ impl Hardware for EthercatHardware {
         // came back after later latches carries later inputs; a lost frame keeps the last ones.
         let period_ns = self.period.as_nanos() as u64;
         let latch = self.frame_latch_sys_ns.map(|(latch, _)| latch);
-        let (t_valid_ns, anchor) = date_reading(self.latch_anchor, latch, t_sample_ns, period_ns);
+        let now_ns = delta_rt::clock::monotonic_ns();
+        let dated = date_reading(self.latch_anchor, latch, t_sample_ns, period_ns, now_ns);
+        let t_valid_ns = dated.t_valid_ns;
         if let Some((latch, passed)) = self.frame_latch_sys_ns {
             self.max_latch_to_sample_ns = self.max_latch_to_sample_ns.max(passed - latch);
         }
-        self.latch_anchor = anchor;
+        self.latch_anchor = dated.anchor;
+        self.dates_held += u64::from(dated.held);
         if t_valid_ns > t_sample_ns + period_ns / 2 {
             self.late_latches += 1;
         }
@@ -1012,7 +1527,12 @@ impl Hardware for EthercatHardware {
     fn write(&mut self, tau_nm: &Vector3<f64>, _t_ns: u64) -> Result<(), EthercatError> {
         let mut saturated = false;
         for (i, axis) in self.axes.iter().enumerate() {
-            let p = axis.scale.nm_to_permille(tau_nm[i]);
+            // A drive not taking part (the one-axis check) gets none.
+            let p = if self.active[i] {
+                axis.scale.nm_to_permille(tau_nm[i])
+            } else {
+                0
+            };
             saturated |= i32::from(p).unsigned_abs() >= u32::from(axis.scale.max_torque_permille);
             self.torque_permille[i] = p;
         }
@@ -1021,11 +1541,9 @@ impl Hardware for EthercatHardware {
         // frame); only the torques change.
         let md = self.md();
         for (i, axis) in self.axes.iter().enumerate() {
-            if let Ok(sd) = self.group.subdevice(md, axis.index) {
+            if let Ok(sd) = self.bus.subdevice(md, axis.index) {
                 let mut out = sd.outputs_raw_mut();
-                if out.len() >= RXPDO_LEN {
-                    out[2..4].copy_from_slice(&self.torque_permille[i].to_le_bytes());
-                }
+                self.layouts[i].encode_torque(&mut out, self.torque_permille[i]);
             }
         }
         // Sent now, in a frame of its own: the drives apply it at their SYNC0,
@@ -1062,25 +1580,24 @@ impl Hardware for EthercatHardware {
             return;
         }
         self.disabled = true;
-        self.enabled = false;
-        self.torque_permille = [0; 3];
-        let mut seq = Shutdown::new(self.shutdown_cycles);
-        while seq.phase() != ShutdownPhase::Done {
-            let t = Instant::now();
-            self.write_outputs(seq.command());
-            self.exchange();
-            seq.observe(&self.states);
-            std::thread::sleep(self.period.saturating_sub(t.elapsed()));
+        self.shutdown_drives();
+        // Off the loop: what a fault was, drive by drive, with the drives' error codes.
+        for line in self.describe_fault() {
+            tracing::error!("EtherCAT fault {:#x}: {line}", self.fault_code);
         }
-        self.write_outputs(cia402::Controlword::DisableVoltage);
-        self.exchange();
+        let states: Vec<String> = (0..3)
+            .map(|i| format!("position {}: {:?}", self.ids[i].position, self.states[i]))
+            .collect();
+        self.leave_op();
         tracing::info!(
-            "EtherCAT: drives quick-stopped then voltage disabled (states {:?}); largest time \
-             from an input latch to its sampling frame {} us; readings from a later latch than \
-             asked {}; {}",
-            self.states,
+            "EtherCAT: drives quick-stopped then voltage disabled ({}), bus sent to PRE-OP; {}; \
+             largest time from an input latch to its sampling frame {} us; readings from a \
+             later latch than asked {}; dates held to the frame's return {}; {}",
+            states.join(", "),
+            self.timing_text,
             self.max_latch_to_sample_ns / 1000,
             self.late_latches,
+            self.dates_held,
             txrx::COUNTERS.summary(),
         );
     }
@@ -1100,6 +1617,14 @@ mod tests {
     const P: u64 = 1_000_000;
     /// A SYNC0 instant in DC system time, far from the loop's clock (another epoch, drift).
     const SYS: u64 = 777_000_000_000;
+    /// A frame back 100 us after its sampling instant.
+    const BACK: u64 = 100_000;
+
+    fn date(anchor: Option<(u64, u64)>, latch: Option<u64>, t: u64) -> (u64, Option<(u64, u64)>) {
+        let d = date_reading(anchor, latch, t, P, t + BACK);
+        assert!(!d.held);
+        (d.t_valid_ns, d.anchor)
+    }
 
     #[test]
     fn when_a_frame_passes_expect_the_last_sync1_before_it() {
@@ -1113,6 +1638,8 @@ mod tests {
         );
         assert_eq!(last_sync1_sys_ns(SYS + 500_000, P, s1), Some(SYS - P + s1));
         assert_eq!(last_sync1_sys_ns(100, P, s1), None, "before the first");
+        // SYNC0 alone latches at SYNC0.
+        assert_eq!(last_sync1_sys_ns(SYS + 600_000, P, 0), Some(SYS));
         let mut e = EthercatConfig::default();
         (e.output_shift_us, e.input_latch_lead_us) = (400, 50);
         assert_eq!(sync1_after_sync0_ns(&e, P), s1);
@@ -1120,42 +1647,64 @@ mod tests {
 
     #[test]
     fn when_readings_follow_sync0_expect_each_dated_at_its_sampling_instant() {
-        let (t, anchor) = date_reading(None, Some(SYS), 10 * P, P);
+        let (t, anchor) = date(None, Some(SYS), 10 * P);
         assert_eq!(
             (t, anchor),
             (10 * P, Some((SYS, 10 * P))),
             "the first: as asked"
         );
-        let (t, anchor) = date_reading(anchor, Some(SYS + P), 11 * P, P);
+        let (t, anchor) = date(anchor, Some(SYS + P), 11 * P);
         assert_eq!(t, 11 * P);
         // A latch a few us off the grid (the reference clock's own rounding) still counts one.
-        let (t, _) = date_reading(anchor, Some(SYS + 2 * P + 3_000), 12 * P, P);
+        let (t, _) = date(anchor, Some(SYS + 2 * P + 3_000), 12 * P);
         assert_eq!(t, 12 * P);
     }
 
     #[test]
     fn when_a_frame_comes_back_after_nine_more_sync0s_expect_it_dated_nine_periods_later() {
-        let (_, anchor) = date_reading(None, Some(SYS), 10 * P, P);
-        // Asked at 11 ms; the frame passed the drives after the SYNC0 of 20 ms.
-        let (t, anchor) = date_reading(anchor, Some(SYS + 10 * P), 11 * P, P);
-        assert_eq!(t, 20 * P);
+        let (_, anchor) = date(None, Some(SYS), 10 * P);
+        // Asked at 11 ms; the frame passed the drives after the SYNC0 of 20 ms, back at 20.1.
+        let d = date_reading(anchor, Some(SYS + 10 * P), 11 * P, P, 20 * P + BACK);
+        assert_eq!((d.t_valid_ns, d.held), (20 * P, false));
         // The loop goes on from there: the next reading, asked at 21 ms, is 21 ms.
-        let (t, _) = date_reading(anchor, Some(SYS + 11 * P), 21 * P, P);
+        let (t, _) = date(d.anchor, Some(SYS + 11 * P), 21 * P);
         assert_eq!(t, 21 * P);
     }
 
     #[test]
     fn when_no_sync0_passed_or_the_frame_was_lost_expect_the_time_asked_and_no_jump_later() {
-        let (_, anchor) = date_reading(None, Some(SYS), 10 * P, P);
+        let (_, anchor) = date(None, Some(SYS), 10 * P);
         // The same inputs again (no pulse between the two frames): the time asked.
-        let (t, anchor) = date_reading(anchor, Some(SYS), 11 * P, P);
+        let (t, anchor) = date(anchor, Some(SYS), 11 * P);
         assert_eq!((t, anchor), (11 * P, Some((SYS, 11 * P))));
         // A lost frame: the time asked, the anchor kept.
-        let (t, kept) = date_reading(anchor, None, 12 * P, P);
+        let (t, kept) = date(anchor, None, 12 * P);
         assert_eq!((t, kept), (12 * P, anchor));
         // The next frame counts its pulses from the last one seen: two, so 13 ms.
-        let (t, _) = date_reading(kept, Some(SYS + 2 * P), 13 * P, P);
+        let (t, _) = date(kept, Some(SYS + 2 * P), 13 * P);
         assert_eq!(t, 13 * P);
+    }
+
+    #[test]
+    fn when_the_dc_clock_runs_away_expect_the_date_held_to_the_frames_return() {
+        let (_, anchor) = date(None, Some(SYS), 10 * P);
+        // The drives' clock jumped 1 s ahead (or runs fast): 1000 latches counted in one
+        // period. The frame came back 100 us after it was sent: the date stays in its period.
+        let d = date_reading(anchor, Some(SYS + 1000 * P), 11 * P, P, 11 * P + BACK);
+        assert_eq!((d.t_valid_ns, d.held), (11 * P, true));
+        // Anchored there: the clock's next latch counts one period from it, not 1000.
+        let (t, _) = date(d.anchor, Some(SYS + 1001 * P), 12 * P);
+        assert_eq!(t, 12 * P);
+        // Running 10 % fast over 100 periods (each reading back in its own period): every date
+        // within its period.
+        let mut anchor = None;
+        for k in 0..100u64 {
+            let latch = SYS + (k * P * 11) / 10;
+            let t = 10 * P + k * P;
+            let d = date_reading(anchor, Some(latch), t, P, t + BACK);
+            assert_eq!(d.t_valid_ns, t, "reading {k}");
+            anchor = d.anchor;
+        }
     }
 
     #[test]
@@ -1164,24 +1713,12 @@ mod tests {
             outputs_bytes(0x000F, -300, MODE_CST),
             [0x0F, 0, 0xD4, 0xFE, 10]
         );
-        let b = [
-            0x27, 0x02, 1, 0, 0, 0x80, 0xFF, 0xFF, 0xFF, 0xFF, 0x10, 0x00,
-        ];
-        assert_eq!(
-            DriveInputs::from_bytes(&b),
-            Some(DriveInputs {
-                statusword: 0x0227,
-                position: i32::MIN + 1,
-                velocity: -1,
-                torque: 16
-            })
-        );
-        assert_eq!(DriveInputs::from_bytes(&b[..11]), None);
         // The mapped sizes are the entries' bits.
         let bits = |e: &[u32]| e.iter().map(|v| (v & 0xFF) as usize).sum::<usize>() / 8;
         assert_eq!(bits(&RXPDO_ENTRIES), RXPDO_LEN);
         assert_eq!(bits(&TXPDO_ENTRIES), TXPDO_LEN);
-        assert_eq!(expected_wkc(3), 9);
+        assert_eq!(expected_wkc([(12, 5); 3]), 9);
+        assert_eq!(expected_wkc([(12, 5), (4, 0), (0, 2)]), 3 + 1 + 2);
     }
 
     #[test]
@@ -1195,5 +1732,67 @@ mod tests {
             Err(EthercatError::NoInterface(_))
         ));
         check_interface("lo").unwrap();
+    }
+
+    #[test]
+    fn when_a_drive_is_refused_expect_the_message_to_name_position_name_vendor_and_product() {
+        let drive = DriveId {
+            position: 2,
+            vendor_id: 0x029C,
+            product_code: 0x03B1_1002,
+            name: "EVS-NET-01".into(),
+            ..DriveId::default()
+        };
+        let named = "drive at position 2 (EVS-NET-01, vendor 0x0000029c, product 0x03b11002)";
+        let errors = [
+            EthercatError::NotADrive {
+                drive: drive.clone(),
+                why: "device type 0x00020191, not profile 402".into(),
+            },
+            EthercatError::RatedTorque {
+                drive: drive.clone(),
+                axis: 2,
+                drive_mnm: 1000,
+                configured_mnm: 2390,
+                diff_permille: 581.6,
+                tolerance_permille: 10,
+                written: false,
+            },
+            EthercatError::TorqueLimitObject {
+                drive: drive.clone(),
+                axis: 2,
+                object: "0x6072",
+            },
+            EthercatError::DriveInFault {
+                drive: drive.clone(),
+                error_code: error_code_text(0x2310),
+                hint: "clear it",
+            },
+            EthercatError::NotOp {
+                drive: drive.clone(),
+                timeout_ms: 3000,
+                state: "Safe-Operational".into(),
+                al_status: "0x001d".into(),
+            },
+        ];
+        for e in &errors {
+            assert!(e.to_string().contains(named), "{e}");
+        }
+        let m = errors[1].to_string();
+        for part in [
+            "0x6076 = 1000 mN m",
+            "hardware.ethercat.axes[2].rated_torque_mnm = 2390 mN m",
+            "58.2 %",
+            "rated_torque_tolerance_permille (10 per mille)",
+            "write_rated_torque",
+        ] {
+            assert!(m.contains(part), "{part}: {m}");
+        }
+        assert!(
+            errors[3].to_string().contains("0x2310 (current"),
+            "{}",
+            errors[3]
+        );
+        assert!(errors[0].is_bad_input() && !errors[4].is_bad_input());
     }
 }

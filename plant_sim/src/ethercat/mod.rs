@@ -1,13 +1,26 @@
 //! EtherCAT drives as [`crate::Hardware`] (issue 14): CiA 402 drives in cyclic synchronous
-//! torque mode, through `ethercrab`. See docs/ETHERCAT.md.
+//! torque mode, through `ethercrab`; what real drives vary in is read, not assumed (issue
+//! 22). See docs/ETHERCAT.md.
 //!
 //! - [`cia402`]: the drive state machine, pure.
 //! - [`units`]: counts <-> rad, per mille <-> N m, pure.
+//! - [`sii`]: the SII (EEPROM) image parsed, pure.
+//! - [`pdo`]: where the driver's objects are in a drive's process data, pure.
+//! - [`identity`]: a drive as the messages name it; the error code 0x603F's meaning, pure.
+//! - [`sync`]: the synchronisation mode and the DC checks, pure.
+//! - [`probe`]: what is read of a drive by SDO and from its SII (start-up, the scan).
+//! - [`setup`]: what the driver sets up on a drive: PDOs, rated torque, torque limit.
 //! - [`driver`]: [`EthercatHardware`], the drives through ethercrab.
 //! - [`txrx`]: the frame pump (raw socket), tolerant of late replies.
 
 pub mod cia402;
 pub mod driver;
+pub mod identity;
+pub mod pdo;
+pub mod probe;
+pub mod setup;
+pub mod sii;
+pub mod sync;
 pub mod txrx;
 pub mod units;
 
