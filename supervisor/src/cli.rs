@@ -46,6 +46,86 @@ pub enum Command {
     /// The e-stop input of the running stack of an instance: `emergency-stop` latched for the
     /// run, stop category `safety.estop_category`.
     Estop(ArgsControl),
+    /// EtherCAT drives: read the bus (`scan`), check the drives at first power-up (`check`).
+    #[command(subcommand)]
+    Ethercat(EthercatCommand),
+}
+
+/// `supervisor ethercat ...`.
+#[derive(Debug, Subcommand)]
+pub enum EthercatCommand {
+    /// Read the bus, as IgH's `ethercat slaves -v` or SOEM's slaveinfo: per device its
+    /// position, state, SII identity and name, mailbox protocols, DC support, PDO assignment
+    /// and mapping, 0x1000 and the torque objects (0x6072, 0x60E0/0x60E1, 0x6076), and what
+    /// the driver would do with it. Read-only: no drive is enabled, nothing is written to a
+    /// drive's objects. Exit 0: a start would get past the drives' set-up; 1: it would be
+    /// refused (the reason is printed); 2: bad input.
+    Scan(ArgsEthercatScan),
+    /// The first power-up check, one axis at a time: the drive alone enabled, a small torque
+    /// pulse each way (5 % of the limit, at most 200 ms, stopped after 0.05 rad), the motion
+    /// measured: the torque's sign against the encoder and `direction`, the counts per radian
+    /// against `counts_per_rev` and `gear_ratio`, torque actual against the command. THE ROBOT
+    /// MOVES: refused without --workspace-clear. Exit 0: all agree; 1: something disagrees
+    /// (the configuration key to change is named); 2: bad input (nothing enabled).
+    Check(ArgsEthercatCheck),
+}
+
+/// `supervisor ethercat scan --interface IF [--config FILE] [--json]`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsEthercatScan {
+    /// The bus's network interface.
+    #[arg(long, value_name = "IF")]
+    pub interface: String,
+    /// The configuration whose `[hardware.ethercat]` axes and keys the driver would use
+    /// (default: the embedded defaults).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `supervisor ethercat check --interface IF --workspace-clear [--axis N] [--torque-nm T]
+/// [--config FILE] [--json]`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsEthercatCheck {
+    /// The bus's network interface.
+    #[arg(long, value_name = "IF")]
+    pub interface: String,
+    /// Check this axis only (0, 1 or 2; default: the three, one after the other).
+    #[arg(long, value_name = "N")]
+    pub axis: Option<usize>,
+    /// The pulse's joint torque, N m (default: 5 % of the smaller of safety.torque_limit_nm
+    /// and the drives' maximum).
+    #[arg(long, value_name = "T")]
+    pub torque_nm: Option<f64>,
+    /// Says that the robot's workspace is clear: each axis moves (up to 0.05 rad each way).
+    /// Without it the check refuses to start.
+    #[arg(long)]
+    pub workspace_clear: bool,
+    /// The configuration of the axes (`[hardware.ethercat]`, `[robot]` for the inertia).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The configuration of `supervisor ethercat scan|check`: defaults < file, the bus on
+/// `interface`, the EtherCAT plant in realtime (as `supervisor run --plant ethercat`).
+pub fn ethercat_config(
+    config: Option<&std::path::Path>,
+    interface: &str,
+) -> Result<StackConfig, delta_core::config::ConfigError> {
+    let mut cfg = match config {
+        Some(p) => StackConfig::from_file(p)?,
+        None => StackConfig::default(),
+    };
+    cfg.hardware.plant = delta_core::config::PlantKind::Ethercat;
+    cfg.run.clock = ClockMode::Realtime;
+    cfg.hardware.ethercat.interface = interface.to_string();
+    cfg.validate()?;
+    Ok(cfg)
 }
 
 /// `supervisor stop|estop --instance X`.

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use delta_core::config::StackConfig;
 use delta_ipc::control::ControlRequest;
-use supervisor::cli::{Cli, Command};
+use supervisor::cli::{Cli, Command, EthercatCommand};
 use supervisor::outcome::{CommandResult, exit_code};
 use supervisor::{bench, compare, run, tools};
 
@@ -20,7 +20,10 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+            // ethercrab logs the aborted SDOs of `ethercat scan|check` (objects a drive lacks)
+            // at ERROR; the tools report every failure themselves, naming drive and object.
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,ethercrab::mailbox::coe=off".into()),
         )
         .init();
     let cli = match Cli::try_parse() {
@@ -52,5 +55,11 @@ fn dispatch(command: &Command) -> (&'static str, CommandResult) {
         Command::Replay(a) => ("replay", tools::replay::run(a)),
         Command::Stop(a) => ("stop", tools::control::run(a, ControlRequest::Stop)),
         Command::Estop(a) => ("estop", tools::control::run(a, ControlRequest::EStop)),
+        Command::Ethercat(EthercatCommand::Scan(a)) => {
+            ("ethercat scan", tools::ethercat_scan::run(a))
+        }
+        Command::Ethercat(EthercatCommand::Check(a)) => {
+            ("ethercat check", tools::ethercat_check::run(a))
+        }
     }
 }

@@ -11,13 +11,17 @@
 //! - [`probe`]: what is read of a drive by SDO and from its SII (start-up, the scan).
 //! - [`setup`]: what the driver sets up on a drive: PDOs, rated torque, torque limit.
 //! - [`driver`]: [`EthercatHardware`], the drives through ethercrab.
+//! - [`scan`]: `supervisor ethercat scan`, the bus read and what the driver would do.
+//! - [`check`]: `supervisor ethercat check`, the first power-up check, one axis at a time.
 //! - [`txrx`]: the frame pump (raw socket), tolerant of late replies.
 
+pub mod check;
 pub mod cia402;
 pub mod driver;
 pub mod identity;
 pub mod pdo;
 pub mod probe;
+pub mod scan;
 pub mod setup;
 pub mod sii;
 pub mod sync;

@@ -326,8 +326,9 @@ impl Sii {
                         })
                         .collect();
                 }
-                category::TXPDO => sii.tx_pdos = parse_pdos(data),
-                category::RXPDO => sii.rx_pdos = parse_pdos(data),
+                // A device may give each PDO a category of its own.
+                category::TXPDO => sii.tx_pdos.extend(parse_pdos(data)),
+                category::RXPDO => sii.rx_pdos.extend(parse_pdos(data)),
                 category::DC => {
                     sii.dc_modes = data
                         .chunks_exact(24)
@@ -479,6 +480,7 @@ pub(crate) mod tests {
             pdo(0x1600, 2, &[(0x6040, 0, 16), (0x607A, 0, 32)]),
         );
         cat(category::TXPDO, pdo(0x1A00, 3, &[(0x6041, 0, 16)]));
+        cat(category::TXPDO, pdo(0x1A01, 0xFF, &[(0x6064, 0, 32)]));
         let mut modes = Vec::new();
         for (assign, name) in dc {
             let mut m = [0u8; 24];
@@ -516,6 +518,7 @@ pub(crate) mod tests {
             }
         );
         assert_eq!(sut.tx_pdos[0].sync_manager, 3);
+        assert_eq!(sut.tx_pdos[1].index, 0x1A01, "one category per PDO");
         assert_eq!(sut.dc_modes[1].name, "DCSync");
         let best = sut.best_dc_mode().expect("SYNC0");
         assert!(best.sync0() && !best.sync1());

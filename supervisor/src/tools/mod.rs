@@ -2,12 +2,16 @@
 //!
 //! - [`control`]: `supervisor stop|estop --instance X`, the control input of a running stack.
 //! - [`doctor`]: `supervisor doctor`, is this PC ready for real time (gather, then evaluate).
+//! - [`ethercat_scan`]: `supervisor ethercat scan`, the bus read and what the driver would do.
+//! - [`ethercat_check`]: `supervisor ethercat check`, the first power-up check of the drives.
 //! - [`model`]: `supervisor model`, the robot model at one configuration.
 //! - [`replay`]: `supervisor replay`, a recorded run's samples through the controller again;
 //!   [`replay_processes`]: its `--through-processes`, the real `controller` process in lockstep.
 //! - [`study`]: `supervisor study`, the in-process control-quality study.
 pub mod control;
 pub mod doctor;
+pub mod ethercat_check;
+pub mod ethercat_scan;
 pub mod model;
 pub mod replay;
 pub mod replay_processes;
