@@ -30,6 +30,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+pub mod kickcat;
 pub mod soem;
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
@@ -963,4 +964,29 @@ pub fn plant_t0_ns(supervisor_pid: u32, timeout: Duration) -> Option<u64> {
 /// CLOCK_MONOTONIC now, ns (the stack's time base).
 pub fn monotonic_ns() -> u64 {
     delta_rt::clock::monotonic_ns()
+}
+
+/// Sets `interface` down (SIOCSIFFLAGS, what `ip link set IF down` does, without a process
+/// start between the two time stamps), in the calling thread's network namespace
+/// ([`VethPair::in_netns`]): the link cut mid-run of the EtherCAT tests.
+pub fn set_interface_down(interface: &str) {
+    // SAFETY: a socket of our own and an ifreq we fill; both ioctls only read/write it.
+    unsafe {
+        let fd = libc::socket(libc::AF_INET, libc::SOCK_DGRAM, 0);
+        assert!(fd >= 0, "socket for SIOCSIFFLAGS");
+        let mut req: libc::ifreq = std::mem::zeroed();
+        for (d, s) in req.ifr_name.iter_mut().zip(interface.bytes()) {
+            *d = s as libc::c_char;
+        }
+        assert!(
+            libc::ioctl(fd, libc::SIOCGIFFLAGS, &mut req) == 0,
+            "SIOCGIFFLAGS"
+        );
+        req.ifr_ifru.ifru_flags &= !(libc::IFF_UP as libc::c_short);
+        assert!(
+            libc::ioctl(fd, libc::SIOCSIFFLAGS, &req) == 0,
+            "SIOCSIFFLAGS"
+        );
+        libc::close(fd);
+    }
 }

@@ -250,30 +250,6 @@ fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_
     drop(veth);
 }
 
-/// Sets `interface` down (SIOCSIFFLAGS, what `ip link set IF down` does, without a process
-/// start between the two time stamps), in the calling thread's network namespace.
-fn set_down(interface: &str) {
-    // SAFETY: a socket of our own and an ifreq we fill; both ioctls only read/write it.
-    unsafe {
-        let fd = libc::socket(libc::AF_INET, libc::SOCK_DGRAM, 0);
-        assert!(fd >= 0, "socket for SIOCSIFFLAGS");
-        let mut req: libc::ifreq = std::mem::zeroed();
-        for (d, s) in req.ifr_name.iter_mut().zip(interface.bytes()) {
-            *d = s as libc::c_char;
-        }
-        assert!(
-            libc::ioctl(fd, libc::SIOCGIFFLAGS, &mut req) == 0,
-            "SIOCGIFFLAGS"
-        );
-        req.ifr_ifru.ifru_flags &= !(libc::IFF_UP as libc::c_short);
-        assert!(
-            libc::ioctl(fd, libc::SIOCSIFFLAGS, &req) == 0,
-            "SIOCSIFFLAGS"
-        );
-        libc::close(fd);
-    }
-}
-
 #[test]
 fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the_stack_stopped() {
     if !is_root() {
@@ -311,7 +287,7 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
         }
         let (before, after) = veth.in_netns(|| {
             let before = cycle_of(monotonic_ns(), t0);
-            set_down(&veth.slave);
+            delta_tests::set_interface_down(&veth.slave);
             (before, cycle_of(monotonic_ns(), t0))
         });
         let sut = sup.wait_result();
