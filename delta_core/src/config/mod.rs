@@ -152,6 +152,7 @@ impl StackConfig {
     /// the settle timeout, the task and the longest park
     /// ([`crate::phases::PhasePlan::max_cycles`]); otherwise [`StackConfig::cycles`]. The
     /// processes' loops run at most this long; a phased run ends when the controller is done.
+    /// It plans the phases (builds the trajectory): call it once, before a loop, never in one.
     pub fn max_cycles(&self) -> u64 {
         crate::phases::PhasePlan::new(self).map_or(self.cycles(), |p| p.max_cycles())
     }

@@ -219,6 +219,8 @@ fn death_in(d: &ProcessDeath) -> Input {
 /// The gate's ports and what it reports: events, `supervisor_state`, torques, statistics.
 struct GateIo<'a> {
     cfg: &'a StackConfig,
+    /// `cfg.max_cycles()`, computed once (it plans the phases: a trajectory is built).
+    max_cycles: u64,
     ports: &'a SupervisorPorts,
     stats: GateStats,
     fault: Option<FaultRecord>,
@@ -245,6 +247,7 @@ impl<'a> GateIo<'a> {
     ) -> Self {
         Self {
             cfg,
+            max_cycles: cfg.max_cycles(),
             ports,
             stats: GateStats::new(cfg.run.period_ns, cfg.run.clock == ClockMode::Realtime)
                 .with_deadline(
@@ -679,7 +682,7 @@ impl<'a> GateIo<'a> {
     fn drain_states(&mut self, mon: &Monitor) {
         self.stats.drain_states(
             &self.ports.controller_state.subscriber,
-            self.cfg.max_cycles(),
+            self.max_cycles,
             mon.fault().map(|f| f.cycle),
         );
     }
