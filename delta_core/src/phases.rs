@@ -888,6 +888,7 @@ impl Timeline {
                 to,
                 start,
                 expected,
+                overdue: false,
             })
         };
         if !self.phases {
@@ -936,6 +937,7 @@ impl Timeline {
                         to,
                         start,
                         expected: self.k_task_end(),
+                        overdue: false,
                     })
                 } else {
                     refuse(self.k_task_end())
@@ -960,19 +962,30 @@ pub struct TransitionError {
     pub from: RunPhase,
     /// The phase announced.
     pub to: RunPhase,
-    /// The cycle it was announced from.
+    /// The cycle it was announced from (overdue: the command's cycle).
     pub start: u64,
     /// The cycle the gate expected it (`None`: not at all).
     pub expected: Option<u64>,
+    /// Not announced at all by `start`, past the expected cycle and the tolerance (the
+    /// controller still announced `from`).
+    pub overdue: bool,
 }
 
 impl fmt::Display for TransitionError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "the controller announced {} from cycle {} after {}",
-            self.to, self.start, self.from
-        )?;
+        if self.overdue {
+            write!(
+                f,
+                "the controller had not announced {} by cycle {} (still {})",
+                self.to, self.start, self.from
+            )?;
+        } else {
+            write!(
+                f,
+                "the controller announced {} from cycle {} after {}",
+                self.to, self.start, self.from
+            )?;
+        }
         match self.expected {
             Some(e) => write!(f, "; the gate's plan expected it at cycle {e}"),
             None => write!(f, "; the gate's plan has no such transition"),

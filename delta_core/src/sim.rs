@@ -287,6 +287,7 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
             t_sample_ns: t_ns,
             tau_nm: [st.tau_cmd_nm[0], st.tau_cmd_nm[1], st.tau_cmd_nm[2]],
             law_error: false,
+            stale: false,
         };
         let step = monitor.step(t_ns, Input::Command(cmd));
         let gated_nm = match (step.action, step.fault) {

@@ -66,6 +66,7 @@ fn cmd(k: u64) -> Input {
         t_sample_ns: k * P,
         tau_nm: TAU_OK,
         law_error: false,
+        stale: false,
     })
 }
 
@@ -220,6 +221,50 @@ fn when_the_approach_is_announced_early_or_not_at_all_expect_phase_sequence() {
     let f = latched.expect("latched");
     assert_eq!(f.reason, FaultReason::PhaseSequence);
     assert!(f.cycle > t.k_approach(), "{f:?}");
+    assert!(f.to_string().contains("had not announced approach"), "{f}");
+}
+
+/// A controller without a new sample around the transition (KickCAT's slow frames, a stall)
+/// repeats its last step, the hold's, in stale commands past the plan's cycle: not overdue.
+/// Its first fresh command announces the approach from the plan's cycle, accepted.
+#[test]
+fn when_stale_commands_carry_the_hold_past_the_approach_cycle_expect_no_fault() {
+    let cfg = cfg();
+    let q0 = offset_pose(&cfg);
+    let (plan, t) = timeline(&cfg, q0);
+    let mut sut = monitor(&cfg);
+    let ka = t.k_approach();
+    follow(&mut sut, &plan, &t, 0, ka);
+    let stale = |k: u64| {
+        Input::Command(CommandIn {
+            seq: k,
+            t_sample_ns: k * P,
+            tau_nm: TAU_OK,
+            law_error: false,
+            stale: true,
+        })
+    };
+    for k in ka..ka + 6 {
+        let s = sut.step(k * P, sample(k, q0, Some(TAU_OK)));
+        let c = sut.step(k * P, stale(k));
+        assert!(
+            s.fault.is_none() && c.fault.is_none(),
+            "cycle {k}: {:?}",
+            c.fault
+        );
+    }
+    let k = ka + 6;
+    let (s, p, c) = cycle(&mut sut, k, r(&plan, &t, k), Some((RunPhase::Approach, ka)));
+    for step in [Some(s), p, Some(c)].into_iter().flatten() {
+        assert!(step.fault.is_none(), "cycle {k}: {:?}", step.fault);
+    }
+    assert_eq!(sut.run_phase(), Some(RunPhase::Approach));
+    follow(&mut sut, &plan, &t, k + 1, k + 20);
+    // The same six cycles fresh, still announcing the hold: overdue.
+    let mut sut = monitor(&cfg);
+    follow(&mut sut, &plan, &t, 0, ka);
+    let latched = (ka..ka + 6).find_map(|k| cycle(&mut sut, k, q0, None).2.fault);
+    assert_eq!(latched.map(|f| f.reason), Some(FaultReason::PhaseSequence));
 }
 
 #[test]

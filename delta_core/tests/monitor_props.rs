@@ -170,6 +170,7 @@ proptest! {
                         t_sample_ns: now.saturating_sub(age_us * 1000),
                         tau_nm: tau,
                         law_error,
+                        stale: false,
                     })
                 }
                 Ev::Sensor { offset, nan_joint, watchdog, dq } => {

@@ -69,6 +69,7 @@ fn cmd(k: u64, t_sample_ns: u64, tau_nm: [f64; 3]) -> Input {
         t_sample_ns,
         tau_nm,
         law_error: false,
+        stale: false,
     })
 }
 
@@ -223,6 +224,7 @@ fn when_the_law_reports_an_error_expect_controller_error_latched() {
             t_sample_ns: t(0),
             tau_nm: TAU_OK,
             law_error: true,
+            stale: false,
         }),
     );
     assert_eq!(c.action, Action::Hold);

@@ -159,6 +159,7 @@ fn when_the_monitor_gates_faults_and_safe_stops_expect_no_allocation() {
             t_sample_ns: t_ns,
             tau_nm: [tau, -1.0, 0.5],
             law_error: false,
+            stale: false,
         };
         let now = t_ns + 100_000;
         let mut actions = [Action::Hold; 4];
@@ -227,6 +228,7 @@ fn when_the_monitor_checks_motion_reference_and_applied_torque_expect_no_allocat
             t_sample_ns: t_ns,
             tau_nm: tau,
             law_error: false,
+            stale: false,
         };
         if let Action::Forward { tau_nm, .. } = sut.step(t_ns, Input::Command(cmd)).action {
             applied = Some((forwarded, tau_nm));

@@ -241,6 +241,9 @@ pub struct CommandIn {
     pub tau_nm: [f64; 3],
     /// The controller flagged a failed law step.
     pub law_error: bool,
+    /// The controller had no new sample for it: it repeats the controller's last step, whose
+    /// phase is that of an earlier cycle (a transition it carries late is not overdue).
+    pub stale: bool,
 }
 
 /// A sensor sample as the monitor sees it.
@@ -1023,7 +1026,7 @@ impl Monitor {
         if self.phase != Phase::Running {
             return Action::Hold;
         }
-        if self.phase_overdue(now_ns, c.seq, notes) {
+        if !c.stale && self.phase_overdue(now_ns, c.seq, notes) {
             return Action::Hold;
         }
         if let Some(d) = self.cfg.deadline
@@ -1157,6 +1160,7 @@ impl Monitor {
                         to: p.phase,
                         start: p.start,
                         expected: None,
+                        overdue: false,
                     })
                 }
             }
@@ -1174,6 +1178,7 @@ impl Monitor {
                 to: p.phase,
                 start: p.start,
                 expected: timeline.is_some().then_some(0),
+                overdue: false,
             }),
         };
         match result {
@@ -1210,6 +1215,7 @@ impl Monitor {
                 to,
                 start: seq,
                 expected: Some(due),
+                overdue: true,
             };
             self.latch(
                 now_ns,

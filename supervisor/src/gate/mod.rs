@@ -31,10 +31,10 @@ use delta_core::safety::monitor::{
 };
 use delta_ipc::services::publish;
 use delta_ipc::{
-    CMD_FLAG_LAW_ERROR, Event, EventKind, GATED_FLAG_FINAL, GateVerdictCode, GatedTorque, NO_JOINT,
-    NO_SEQ, SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_WATCHDOG, SUPERVISOR_FLAG_PARK_REQUESTED,
-    SUPERVISOR_FLAG_RUN_COMPLETE, SensorSample, SupervisorMode, SupervisorPorts, SupervisorState,
-    TorqueCmd, TorqueMode,
+    CMD_FLAG_LAW_ERROR, CMD_FLAG_SENSOR_STALE, Event, EventKind, GATED_FLAG_FINAL, GateVerdictCode,
+    GatedTorque, NO_JOINT, NO_SEQ, SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_WATCHDOG,
+    SUPERVISOR_FLAG_PARK_REQUESTED, SUPERVISOR_FLAG_RUN_COMPLETE, SensorSample, SupervisorMode,
+    SupervisorPorts, SupervisorState, TorqueCmd, TorqueMode,
 };
 use delta_rt::clock::monotonic_ns;
 use thiserror::Error;
@@ -190,6 +190,7 @@ fn command_in(cmd: &TorqueCmd, t_sample_ns: u64) -> Input {
         t_sample_ns,
         tau_nm: cmd.tau_nm,
         law_error: cmd.flags & CMD_FLAG_LAW_ERROR != 0,
+        stale: cmd.flags & CMD_FLAG_SENSOR_STALE != 0,
     })
 }
 
