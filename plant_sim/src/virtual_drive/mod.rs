@@ -178,6 +178,10 @@ pub struct Slave {
     pub enable_operation_seen: bool,
     /// The CiA 402 error code (0x603F): [`FAULT_ERROR_CODE`] from a fault to its reset.
     error_code: u16,
+    /// The SYNC0 start time the master wrote to 0x0990 (system time): a read of 0x0990
+    /// answers the next pulse once SYNC0 runs, as an ESC does (ETG.1000.4, the DC registers;
+    /// the driver checks that the pulses advance).
+    sync0_start: u64,
 }
 
 /// How a drive answers the master's PDO mapping SDOs.
@@ -277,6 +281,7 @@ impl Slave {
             max_abs_target: 0,
             enable_operation_seen: false,
             error_code: 0,
+            sync0_start: 0,
         };
         s.rebuild();
         s
@@ -365,7 +370,7 @@ impl Slave {
             return None;
         }
         let offset = u64::from_le_bytes(self.mem[0x0920..0x0928].try_into().unwrap());
-        let start = u64::from_le_bytes(self.mem[0x0990..0x0998].try_into().unwrap());
+        let start = self.sync0_start;
         let cycle = u32::from_le_bytes(self.mem[0x09A0..0x09A4].try_into().unwrap());
         let cycle1 = u32::from_le_bytes(self.mem[0x09A4..0x09A8].try_into().unwrap());
         // SYNC1 (0x0981 bit 2) fires its cycle time after each SYNC0 pulse when shorter
@@ -384,11 +389,23 @@ impl Slave {
             let t = now_ns.wrapping_add(off);
             self.mem[0x0910..0x0918].copy_from_slice(&t.to_le_bytes());
         }
+        // 0x0990 reads the next SYNC0 pulse (system time) once SYNC0 runs.
+        if ado < 0x0998
+            && ado + len > 0x0990
+            && let Some(s) = self.sync0()
+        {
+            let off = u64::from_le_bytes(self.mem[0x0920..0x0928].try_into().unwrap());
+            let next = s.next_after(now_ns).wrapping_add(off);
+            self.mem[0x0990..0x0998].copy_from_slice(&next.to_le_bytes());
+        }
     }
 
     /// Side effects of a master write of `[ado, ado + len)`.
     fn after_write(&mut self, ado: usize, len: usize, now_ns: u64, pos: usize, n: usize) {
         let hit = |a: usize| ado <= a && a < ado + len;
+        if ado < 0x0998 && ado + len > 0x0990 {
+            self.sync0_start = u64::from_le_bytes(self.mem[0x0990..0x0998].try_into().unwrap());
+        }
         if hit(0x0120) {
             self.al_control();
         }
@@ -1438,6 +1455,7 @@ mod tests {
         for s in &mut bus.slaves {
             s.mem[0x0981] = 0x03;
             s.mem[0x0990..0x0998].copy_from_slice(&first_ns.to_le_bytes());
+            s.sync0_start = first_ns;
             s.mem[0x09A0..0x09A4].copy_from_slice(&(P as u32).to_le_bytes());
         }
     }
@@ -1493,6 +1511,28 @@ mod tests {
         }
         assert_eq!(q(&bus), reference.q_rad());
         assert_eq!(bus.robot_stats().expect("stats").longest_gap_ns, 10 * P);
+    }
+
+    /// An ESC's 0x0990 reads the next SYNC0 pulse once SYNC0 runs (the driver refuses a drive
+    /// whose pulses do not advance); before, what the master wrote.
+    #[test]
+    fn when_sync0_runs_expect_0x0990_to_read_the_next_pulse() {
+        let (mut bus, _) = sut();
+        let s = &mut bus.slaves[0];
+        let read = |s: &mut Slave, t_ns: u64| {
+            s.before_read(0x0990, 8, t_ns);
+            u64::from_le_bytes(s.mem[0x0990..0x0998].try_into().unwrap())
+        };
+        s.mem[0x0990..0x0998].copy_from_slice(&(5 * P).to_le_bytes());
+        s.after_write(0x0990, 8, 0, 0, 3);
+        s.mem[0x09A0..0x09A4].copy_from_slice(&(P as u32).to_le_bytes());
+        assert_eq!(read(s, 7 * P), 5 * P, "SYNC0 not active: as written");
+        s.mem[0x0981] = 0x03;
+        assert_eq!(read(s, P), 5 * P);
+        let (a, b) = (read(s, 7 * P + 1), read(s, 9 * P + 1));
+        assert_eq!((a, b), (8 * P, 10 * P));
+        // The pulses follow the start written, not the last value read.
+        assert_eq!(read(s, 5 * P + 1), 6 * P);
     }
 
     #[test]
