@@ -356,11 +356,11 @@ mod ethercat {
                         .send_receive_slice(md, &[0u8; 36])
                         .await
                         .map(|r| {
-                            // The driver's decoding of the drives' inputs.
-                            for drive in r.chunks(12) {
-                                if let Some(i) =
-                                    plant_sim::ethercat::driver::DriveInputs::from_bytes(drive)
-                                {
+                            // The driver's decoding of the drives' inputs (its own
+                            // mapping's layout).
+                            let layout = plant_sim::ethercat::pdo::ProcessLayout::standard();
+                            for drive in r.chunks(layout.in_len.max(1)) {
+                                if let Some(i) = layout.decode(drive) {
                                     let _ = plant_sim::ethercat::cia402::State::from_statusword(
                                         i.statusword,
                                     );

@@ -426,12 +426,12 @@ fn when_a_drive_keeps_its_own_pdo_layout_expect_its_objects_found_and_a_clean_ru
     let cfg = config_file("ecat-fixed-pdo", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
     let (sut, seen) = conclusive_within("ethercat fixed pdo", ETHERCAT_ATTEMPTS, |_| {
-        let drives = Drives::spawn(&veth, &["--pdo", "fixed"]);
+        let drives = VirtualDrives::spawn(&veth, &["--pdo", "fixed"]);
         let inst = unique_instance("ecat-fixed-pdo");
-        let mut args = ethercat_args(&veth.master, &inst, "1");
+        let mut args = ethercat_run_args(&veth.master, &inst, "1");
         args.extend(["--config", &cfg_path]);
         let sut = run(&args);
-        let seen = drives.finish();
+        let seen = Seen::parse(&drives.finish());
         assert!(stack_processes(&inst).is_empty(), "processes left");
         if let Some(j) = &sut.json
             && first_fault(j)["reason"] == "deadline-misses"
