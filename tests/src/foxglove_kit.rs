@@ -212,19 +212,27 @@ pub fn assert_plays_in_foxglove(log: &Path, out_dir: &Path) {
     let panels = at_half.as_object().expect("panels");
     let mut plots = 0;
     let mut three_d = 0;
+    let mut transitions = 0;
     for (id, stats) in panels {
         let is_plot = id.starts_with("Plot!");
         let is_3d = id.starts_with("3D!");
-        if !(is_plot || is_3d) {
+        // The run's phase (`/delta/supervisor_state.run_phase`, issue 21).
+        let is_states = id.starts_with("StateTransitions!");
+        if !(is_plot || is_3d || is_states) {
             continue;
         }
         assert!(drawn(stats), "panel {id} is blank after the seek: {stats}");
         plots += usize::from(is_plot);
         three_d += usize::from(is_3d);
+        transitions += usize::from(is_states);
     }
     assert_eq!(
         three_d, 1,
         "the layout's 3D panel was not measured: {at_half}"
+    );
+    assert_eq!(
+        transitions, 1,
+        "the layout's phase panel was not measured: {at_half}"
     );
     assert!(plots >= 5, "only {plots} plot panels measured: {at_half}");
 }

@@ -102,9 +102,10 @@ pub struct Motor {
 /// axis's scale (`hardware.ethercat.axes[i]`: `counts_per_rev`, `gear_ratio`,
 /// `rated_torque_mnm`):
 ///
-/// - inertia: the diagonal `M_ii` of the joint-space mass matrix at the path's start
+/// - inertia: the diagonal `M_ii` of the joint-space mass matrix at the parked pose, where
+///   the motors start ([`stack_toml`]) and `supervisor ethercat check` measures
 ///   (`delta_core::dynamics`, the nominal model: I_arm plus the plate and forearms reflected
-///   through J; 0.0189, 0.0203, 0.0181 kg m^2 with the defaults): the joint moved alone.
+///   through J): the joint moved alone.
 ///   `motor_inertia = M_ii x rad_per_count / nm_per_permille`;
 /// - friction: the plant's viscous friction (`plant.viscous_friction_nms_per_rad`, 0.02 N m
 ///   s/rad), the same way; KickCAT has no Coulomb friction;
@@ -114,13 +115,10 @@ pub struct Motor {
 /// compensates about 0.4-0.6 N m per joint at the start that is not there: its integral terms
 /// take it out), the coupling of the joints (the off-diagonal M, C qd), the joint stops.
 pub fn delta_joint_motors(cfg: &StackConfig) -> [Motor; 3] {
-    let robot = cfg.robot;
-    let q = delta_core::trajectory::Trajectory::new(&cfg.trajectory, cfg.run.scenario, &robot)
-        .expect("the trajectory")
-        .start_q_rad();
-    let m = delta_core::dynamics::DeltaModel::new(&robot)
+    let q = delta_core::Vector3::from(delta_core::params::PARKED_Q_RAD);
+    let m = delta_core::dynamics::DeltaModel::new(&cfg.robot)
         .mass_matrix(&q)
-        .expect("the mass matrix at the start");
+        .expect("the mass matrix at the parked pose");
     [0, 1, 2].map(|i| {
         let a = &cfg.hardware.ethercat.axes[i];
         let rad_per_count = std::f64::consts::TAU / (f64::from(a.counts_per_rev) * a.gear_ratio);
@@ -144,16 +142,14 @@ pub const RATED_TORQUE_MNM: u32 = 1000;
 ///   at the joint with the default gear 10, above the gate's 23 N m);
 /// - `sync_mode = "sm"`: KickCAT's ESC keeps its SYNC0 registers as written and runs its
 ///   drive at each frame (the driver refuses its SYNC0, `auto`, with the diagnosis);
-/// - `zero_offset_rad`: the motors start at raw position 0, which then reads the path's start
-///   pose (the full run needs no approach);
+/// - `zero_offset_rad`: the motors start at raw position 0, which then reads the parked pose
+///   (`delta_core::params::PARKED_Q_RAD`, where a real robot rests): every run holds it,
+///   approaches the path's start, settles, and only then runs the task (issue 21's phases);
 /// - the frame deadline of `crate::ETHERCAT_STALL_TOLERANT`, and, because KickCAT serves a
 ///   frame in 67-302 us on average (PLATFORM.md; a real ESC takes about a microsecond per
 ///   drive), the controller's wait for its sample 900 us and the deadline 1500 us.
 pub fn stack_toml(extra_axis: &str) -> String {
-    let cfg = StackConfig::default();
-    let q = delta_core::trajectory::Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)
-        .expect("the trajectory")
-        .start_q_rad();
+    let q = delta_core::params::PARKED_Q_RAD;
     let mut s = String::from(
         "[realtime]\nsensor_wait_us = 900\n[safety]\ndeadline_us = 1500\n\
          [hardware.ethercat]\nframe_timeout_us = 20000\nframe_retries = 0\nsync_mode = \"sm\"\n",

@@ -1093,3 +1093,23 @@ pub fn set_interface_down(interface: &str) {
         libc::close(fd);
     }
 }
+
+/// The cycles of the task phase in a run's summary (or `recorder report`): its `phases` entry;
+/// a run of the paper's protocol (no `phases`) is all task.
+pub fn task_cycles(j: &Value) -> u64 {
+    j["phases"]
+        .as_array()
+        .and_then(|p| p.iter().find(|p| p["phase"] == "task"))
+        .map_or(j["cycles"].as_u64(), |p| p["cycles"].as_u64())
+        .unwrap_or_else(|| panic!("no task cycles in {j}"))
+}
+
+/// Asserts that a summary's run completed every one of its cycles (the phases around the task
+/// included) and that its task lasted `task` cycles (`run.duration_s`).
+pub fn assert_every_cycle_completed(j: &Value, task: u64) {
+    assert_eq!(
+        j["cycles_completed"], j["cycles"],
+        "not every cycle completed: {j}"
+    );
+    assert_eq!(task_cycles(j), task, "the task's cycles: {j}");
+}

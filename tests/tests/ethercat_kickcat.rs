@@ -150,8 +150,9 @@ fn machine_spoiled(sut: &RunResult, cycles: u64) -> Option<String> {
 /// warning. The loops allocate nothing. Then the far side: PRE-OP without error, the mapping
 /// and CST in the drives' dictionaries, switch on disabled, 0x6076 as it was.
 ///
-/// The run is 10 s of the nominal scenario, from the path's start (`zero_offset_rad`: raw 0
-/// reads it; issue 21's approach will start from where the motors stand).
+/// The run starts where the motors stand, parked (`zero_offset_rad`: raw 0 reads
+/// `PARKED_Q_RAD`): hold, the approach to the path's start, settle, 4 s of the nominal task,
+/// park, the category-1 stop (issue 21's phases, all in the summary).
 #[test]
 fn when_the_stack_runs_on_kickcat_drives_expect_identity_mapping_cst_enable_and_a_clean_run() {
     if !is_root() {
@@ -165,9 +166,13 @@ fn when_the_stack_runs_on_kickcat_drives_expect_identity_mapping_cst_enable_and_
     let (sut, far) = conclusive_within("kickcat run", ETHERCAT_ATTEMPTS, |_| {
         let drives = Drives::spawn(&veth, &motors);
         let inst = unique_instance("kc-run");
-        let sut = run(&args(&veth.master, &inst, "10", &cfg_path));
+        let sut = run(&args(&veth.master, &inst, "4", &cfg_path));
         assert!(stack_processes(&inst).is_empty(), "processes left");
-        if let Some(why) = machine_spoiled(&sut, 10_000) {
+        let cycles = sut
+            .json
+            .as_ref()
+            .map_or(0, |j| j["cycles"].as_u64().unwrap_or(0));
+        if let Some(why) = machine_spoiled(&sut, cycles) {
             drop(drives);
             return Attempt::Preempted(why);
         }
@@ -186,6 +191,21 @@ fn when_the_stack_runs_on_kickcat_drives_expect_identity_mapping_cst_enable_and_
             "{role} allocated in its loop: {j}"
         );
     }
+    let phases: Vec<(&str, u64)> = j["phases"]
+        .as_array()
+        .expect("phases")
+        .iter()
+        .map(|p| {
+            (
+                p["phase"].as_str().unwrap_or("?"),
+                p["cycles"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect();
+    let names: Vec<&str> = phases.iter().map(|(n, _)| *n).collect();
+    assert_eq!(names, ["hold", "approach", "settle", "task", "park"], "{j}");
+    assert!(phases[1].1 >= 1000, "an approach from parked: {j}");
+    assert_eq!(phases[3].1, 4000, "the task: {j}");
     let rmse_t = j["rmse_t_mm"].as_f64().expect("rmse_t_mm");
     assert!(
         rmse_t < 1.0,

@@ -6,8 +6,8 @@
 //! test says so and passes vacuously.
 
 use delta_tests::{
-    ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, config_file, is_root, run, stack_processes,
-    unique_instance,
+    ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, VirtualDrives, config_file, is_root, run,
+    stack_processes, unique_instance,
 };
 
 #[test]
@@ -25,9 +25,9 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     // A realtime run on a shared VM can miss 20 deadlines in a row whatever the code does
     // (docs/PLATFORM.md): such a run is inconclusive and retried, at most MAX_ATTEMPTS.
     let mut last = None;
+    let mut seen = String::new();
     for attempt in 1..=MAX_ATTEMPTS {
-        let mut drives = veth.drives().spawn().expect("plant_sim virtual-drive");
-        std::thread::sleep(std::time::Duration::from_millis(200));
+        let drives = VirtualDrives::spawn(&veth, &[]);
         let inst = unique_instance("ecat-stack");
         let sut = run(&[
             "run",
@@ -44,8 +44,7 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
             "--config",
             &cfg_path,
         ]);
-        let _ = drives.kill();
-        let _ = drives.wait();
+        seen = drives.finish();
         assert!(stack_processes(&inst).is_empty(), "processes left");
         // Inconclusive: the machine, not the code, missed deadlines (more than 5 % of the
         // cycles late or missed, or the deadline-miss fault).
@@ -117,7 +116,23 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     assert_eq!(phases[0].1, 500, "run.hold_s: {json}");
     assert!(phases[1].1 >= 1000, "an approach from parked: {json}");
     assert_eq!(phases[3].1, 1000, "the task: {json}");
-    println!("ETHERCAT STACK: {json}");
+    // What the drives were sent, on their side (the emulator's exit lines): never beyond the
+    // gate's limit, in any phase. One step of the drives' per mille is 0.0239 N m at the joint.
+    let axis = delta_core::config::EthercatAxisConfig::default();
+    let nm_per_permille = f64::from(axis.rated_torque_mnm) * 1e-6 * axis.gear_ratio;
+    let maxima: Vec<f64> = seen
+        .lines()
+        .filter_map(|l| delta_tests::number_after(l, "max |target torque|"))
+        .map(|permille| permille as f64 * nm_per_permille)
+        .collect();
+    assert_eq!(maxima.len(), 3, "the emulator's report: {seen}");
+    for (i, tau_nm) in maxima.iter().enumerate() {
+        assert!(
+            *tau_nm <= delta_tests::LIMIT_NM + nm_per_permille,
+            "drive {i} was sent {tau_nm} N m: {seen}"
+        );
+    }
+    println!("ETHERCAT STACK: drives' largest torques {maxima:?} N m; {json}");
 }
 
 /// A sampling frame that comes back 10 ms late mid-run (the emulator holds it 10 ms, 1.15 s

@@ -51,12 +51,16 @@ fn when_plant_is_external_expect_the_same_lockstep_run_as_with_plant_sim() {
         "external_plant stderr: {}",
         String::from_utf8_lossy(&plant.stderr)
     );
-    assert!(
-        plant_out.contains("1000 periods, 1000 torques applied, 0 torque gaps"),
-        "{plant_out}"
-    );
     let j = sut.json.expect("one JSON object");
-    assert_eq!(j["cycles_completed"], 1000);
+    // Every cycle of the run (hold, approach, settle, the 1 s task, park) applied, no gap.
+    let cycles = j["cycles"].as_u64().expect("cycles");
+    assert!(
+        plant_out.contains(&format!(
+            "{cycles} periods, {cycles} torques applied, 0 torque gaps"
+        )),
+        "{cycles} cycles: {plant_out}"
+    );
+    delta_tests::assert_every_cycle_completed(&j, 1000);
     assert_eq!(j["final_state"], "finished");
 
     let reference = run(&[

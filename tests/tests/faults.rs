@@ -634,7 +634,9 @@ fn when_a_whole_stack_is_killed_with_sigkill_expect_restart_on_same_instance() {
     ]);
     assert_eq!(again.code, 0, "{}", again.stderr);
     let j = again.summary();
-    assert_eq!(j["cycles_completed"], 500);
+    // Every cycle of the run completed (its phases around the 0.5 s task), and it finished.
+    delta_tests::assert_every_cycle_completed(j, 500);
+    assert_eq!(j["final_state"], "finished", "{j}");
     println!(
         "FAULT whole stack kill -9: restart on the same instance succeeded, {:.0} ms for a 0.5 s lockstep run",
         t.elapsed().as_secs_f64() * 1e3

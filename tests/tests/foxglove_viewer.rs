@@ -4,8 +4,9 @@
 //!
 //! For a lockstep run of the stack, and for a log cut by `kill -9` of the recorder and repaired
 //! by `recorder recover`, it asserts: the file loaded; every topic of the log is listed, with the
-//! log's message count; no problems, no error notifications, no page errors; every plot panel
-//! and the 3D panel are drawn (not blank) after a seek to 50 %.
+//! log's message count; no problems, no error notifications, no page errors; every plot panel,
+//! the 3D panel and the run-phase panel (state transitions) are drawn (not blank) after a seek
+//! to 50 %.
 //!
 //! The checks are `delta_tests::foxglove_kit` (shared with the soak test), which sets the kit up
 //! if `.ci/run` has not done it; if it cannot be set up the test fails and says why: it never

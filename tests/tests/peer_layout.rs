@@ -199,7 +199,7 @@ fn when_a_foreign_layout_peer_joins_a_running_stack_expect_peer_refused_and_run_
     assert_eq!(r.code, 0, "the run was disturbed: {}", r.stderr);
     let j = r.summary();
     assert_eq!(fault_reasons(j), Vec::<String>::new(), "{j}");
-    assert_eq!(j["cycles_completed"], 600_000, "{j}");
+    delta_tests::assert_every_cycle_completed(j, 600_000);
     assert_eq!(j["final_state"], "finished", "{j}");
     assert!(eventually(Duration::from_secs(5), || stack_processes(
         &inst

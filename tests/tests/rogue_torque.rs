@@ -107,7 +107,7 @@ fn when_a_rogue_joins_a_running_stack_expect_its_torque_publisher_refused_and_th
             // Deterministic: the run is unaffected.
             assert_eq!(r.code, 0, "{}", r.stderr);
             assert_eq!(fault_reasons(j), Vec::<String>::new(), "{j}");
-            assert_eq!(j["cycles_completed"], 60_000, "{j}");
+            delta_tests::assert_every_cycle_completed(j, 60_000);
         }
         assert!(eventually(Duration::from_secs(5), || stack_processes(
             &inst
@@ -458,7 +458,7 @@ fn when_a_rogue_joins_torque_cmd_of_a_running_stack_expect_its_publisher_refused
     );
     let j = r.summary();
     assert_eq!(r.code, 0, "{}", r.stderr);
-    assert_eq!(j["cycles_completed"], 60_000, "{j}");
+    delta_tests::assert_every_cycle_completed(j, 60_000);
     assert_eq!(j["foreign_commands"], 0, "{j}");
     println!(
         "ROGUE joining torque_cmd of a running stack: exit {ROGUE_REFUSED}, {}",
@@ -518,7 +518,7 @@ fn when_a_spare_publisher_lets_a_rogue_command_through_expect_the_plant_applies_
         assert_eq!(r.code, 0, "{name}: {}", r.stderr);
         let j = r.summary();
         assert_eq!(fault_reasons(j), Vec::<String>::new(), "{name}: {j}");
-        assert_eq!(j["cycles_completed"], 60_000, "{name}: {j}");
+        delta_tests::assert_every_cycle_completed(j, 60_000);
     }
     assert!(sent >= 40, "{sent}");
     let j = with.summary();

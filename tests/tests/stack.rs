@@ -32,8 +32,7 @@ fn when_lockstep_run_ends_expect_every_cycle_completed_and_bounded_tracking() {
     let sut = lockstep(&unique_instance("ls"), "aff-st-smc", "1");
     assert_eq!(sut.code, 0, "stderr: {}", sut.stderr);
     let j = sut.json.expect("one JSON object");
-    assert_eq!(j["cycles"], 1000);
-    assert_eq!(j["cycles_completed"], 1000);
+    delta_tests::assert_every_cycle_completed(&j, 1000);
     assert_eq!(j["deadline_misses"], 0);
     assert_eq!(j["final_state"], "finished");
     assert!(num(&j, "rmse_t_mm") < 1.0, "{j}");
@@ -102,8 +101,8 @@ fn when_two_instances_run_side_by_side_expect_no_cross_talk() {
     assert_eq!(a.code, 0, "{}", a.stderr);
     assert_eq!(b.code, 0, "{}", b.stderr);
     let (a, b) = (a.json.unwrap(), b.json.unwrap());
-    assert_eq!(a["cycles_completed"], 1000);
-    assert_eq!(b["cycles_completed"], 1000);
+    delta_tests::assert_every_cycle_completed(&a, 1000);
+    delta_tests::assert_every_cycle_completed(&b, 1000);
     assert_eq!(a["drops"]["torque_cmd"], 0);
     assert_eq!(b["drops"]["torque_cmd"], 0);
     // Each equals a run of its own controller alone.
@@ -131,7 +130,7 @@ fn when_realtime_run_ends_expect_every_cycle_accounted_for_and_limit_kept() {
     let done = j["cycles_completed"].as_u64().unwrap();
     let late = j["cycles_late"].as_u64().unwrap();
     let missed = j["cycles_missed"].as_u64().unwrap();
-    assert_eq!(cycles, 2000);
+    assert_eq!(delta_tests::task_cycles(&j), 2000, "{j}");
     assert_eq!(done + late + missed, cycles, "{j}");
     assert_eq!(j["deadline_misses"].as_u64().unwrap(), late + missed);
     assert!(num(&j, "max_abs_torque_nm") <= 23.0);

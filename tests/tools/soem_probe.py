@@ -109,7 +109,11 @@ def exchange(sock, datagrams, timeout_s=0.5):
         except socket.timeout:
             break
         if len(reply) > 16 and reply[12:14] == b"\x88\xa4" and reply[6] & 0x02:
-            return datagrams_of(reply)
+            got = datagrams_of(reply)
+            # The reply to this frame, not a late one to an earlier frame (the same source
+            # address): as many datagrams, each of the length asked for.
+            if [len(d) for d, _ in got] == [length for _, _, length, _ in datagrams]:
+                return got
     return None
 
 
