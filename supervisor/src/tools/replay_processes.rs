@@ -70,8 +70,9 @@ pub struct ProcessRun {
     pub samples_answered: u64,
     /// Cycles its loop ran, from its end-of-run report (`null` if it wrote none).
     pub loop_cycles: Option<u64>,
-    /// How it ended: `finished` (its loop ran all the run's cycles) or `stopped` (SIGTERM
-    /// after the last sample: the log had fewer cycles to give it than the run's length).
+    /// How it ended: `finished` (its loop ran the whole run: its phases done, or the paper's
+    /// protocol's every cycle, and it exited by itself) or `stopped` (SIGTERM after the last
+    /// sample: the log had fewer cycles to give it than the run's length).
     pub ended: &'static str,
     /// Its exit, as numbers (`exit_code`, `signal`).
     #[serde(flatten)]
@@ -145,6 +146,9 @@ pub enum ProcessError {
     /// SIGINT / SIGTERM.
     #[error("stopped")]
     Stopped,
+    /// A sample after [`ControllerProcess::finish`] closed the replay's ports.
+    #[error("the replay's ports are closed: the controller process was finished")]
+    Closed,
 }
 
 /// The ports of the plant's side of the contract, and the subscriber of the controller state.
@@ -224,15 +228,19 @@ pub fn replay_instance() -> String {
 /// (SIGTERM, then SIGKILL) and removes its configuration and report files.
 #[derive(Debug)]
 pub struct ControllerProcess {
-    ports: ReplayPorts,
+    /// This side's ports, closed by [`ControllerProcess::finish`] (the sensor publisher gone,
+    /// a controller done with its run stops lingering).
+    ports: Option<ReplayPorts>,
     _node: StackNode,
     stack: Stack,
     config_path: PathBuf,
     instance: String,
-    /// Cycles of the process's lockstep loop (`StackConfig::cycles`).
+    /// Cycles of the process's lockstep loop at most (`StackConfig::max_cycles`).
     cycles: u64,
     /// Samples answered so far (= the loop's next cycle).
     answered: u64,
+    /// The process announced the run's phases done: its loop ended by itself.
+    done: bool,
 }
 
 /// How the controller ended, if it has exited.
@@ -332,20 +340,24 @@ impl ControllerProcess {
             },
         )?;
         Ok(Self {
-            ports,
+            ports: Some(ports),
             _node: node,
             stack,
             config_path,
             instance: cfg.run.instance.clone(),
-            cycles: cfg.cycles(),
+            cycles: cfg.max_cycles(),
             answered: 0,
+            done: false,
         })
     }
 
-    /// Ends the process: it ends by itself once it answered the run's every cycle, else it is
-    /// stopped (SIGTERM) after the last sample; checks it exited with 0.
+    /// Ends the process: it ends by itself once its run is done (its phases done, or the
+    /// paper's protocol's every cycle answered) and this side's sensor publisher is gone, else
+    /// it is stopped (SIGTERM) after the last sample; checks it exited with 0.
     pub fn finish(&mut self) -> Result<ProcessRun, ProcessError> {
-        let finished = self.answered >= self.cycles && self.stack.wait_all(Duration::from_secs(5));
+        self.ports = None;
+        let complete = self.done || self.answered >= self.cycles;
+        let finished = complete && self.stack.wait_all(Duration::from_secs(5));
         self.stack.shutdown(Duration::from_secs(3));
         let pid = self.stack.procs.first().map_or(0, |p| p.child.id());
         let exit = exit_of(&mut self.stack);
@@ -380,8 +392,9 @@ impl Answerer for ControllerProcess {
         _q_meas_rad: [f64; 3],
         park_requested: bool,
     ) -> Result<Answer, ProcessError> {
+        let ports = self.ports.as_ref().ok_or(ProcessError::Closed)?;
         if park_requested {
-            delta_ipc::control::send_park_request(&self.ports.park.port);
+            delta_ipc::control::send_park_request(&ports.park.port);
         }
         let k = self.answered;
         if k >= self.cycles || sample.seq < k {
@@ -391,17 +404,17 @@ impl Answerer for ControllerProcess {
                 cycles: self.cycles,
             });
         }
-        self.ports
+        ports
             .sensor
-            .send(Some(&self.ports.sensor_ready.port), sensor_payload(sample))
+            .send(Some(&ports.sensor_ready.port), sensor_payload(sample))
             .map_err(|source| ProcessError::Send {
                 seq: sample.seq,
                 source,
             })?;
-        let sub = &self.ports.torque_cmd.subscriber;
+        let sub = &ports.torque_cmd.subscriber;
         let cmd = wait_for(
             &mut self.stack,
-            Some(&self.ports.torque_cmd_ready.port),
+            Some(&ports.torque_cmd_ready.port),
             Duration::ZERO,
             ANSWER_TIMEOUT_NS,
             || format!("torque_cmd answering sample {}", sample.seq),
@@ -417,7 +430,7 @@ impl Answerer for ControllerProcess {
             });
         }
         // Published right after the command, without an event.
-        let sub = &self.ports.state.subscriber;
+        let sub = &ports.state.subscriber;
         let st = wait_for(
             &mut self.stack,
             None,
@@ -433,6 +446,7 @@ impl Answerer for ControllerProcess {
             });
         }
         self.answered += 1;
+        self.done |= cmd.phase == delta_core::phases::RunPhase::Done.code();
         Ok(Answer {
             tau_nm: cmd.tau_nm,
             law_error: cmd.flags & CMD_FLAG_LAW_ERROR != 0,
