@@ -413,9 +413,11 @@ fn when_a_device_is_not_a_cia402_drive_expect_a_refusal_naming_its_device_type()
     );
 }
 
-/// A drive that accepts the mapping SDOs and keeps a fixed mapping of its own (the TxPDO
-/// without torque actual): its objects are found where its PDOs put them, and it runs. Until
-/// issue 22 the driver refused it ("maps 10 input and 5 output bytes, expected 12 and 5").
+/// A drive that keeps a fixed mapping of its own (the TxPDO without torque actual): one that
+/// accepts the mapping SDOs and keeps it (`--pdo fixed`), and one that refuses them, its
+/// mapping read only (`--pdo refuse`). Its objects are found where its PDOs put them, and it
+/// runs. Until issue 22 the driver refused both ("maps 10 input and 5 output bytes, expected
+/// 12 and 5"; "refused the PDO mapping").
 #[test]
 fn when_a_drive_keeps_its_own_pdo_layout_expect_its_objects_found_and_a_clean_run() {
     if !is_root() {
@@ -425,46 +427,57 @@ fn when_a_drive_keeps_its_own_pdo_layout_expect_its_objects_found_and_a_clean_ru
     let veth = VethPair::new("pf");
     let cfg = config_file("ecat-fixed-pdo", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
-    let (sut, seen) = conclusive_within("ethercat fixed pdo", ETHERCAT_ATTEMPTS, |_| {
-        let drives = VirtualDrives::spawn(&veth, &["--pdo", "fixed"]);
-        let inst = unique_instance("ecat-fixed-pdo");
-        let mut args = ethercat_run_args(&veth.master, &inst, "1");
-        args.extend(["--config", &cfg_path]);
-        let sut = run(&args);
-        let seen = Seen::parse(&drives.finish());
-        assert!(stack_processes(&inst).is_empty(), "processes left");
-        if let Some(j) = &sut.json
-            && first_fault(j)["reason"] == "deadline-misses"
-        {
-            return Attempt::Preempted(format!("deadline-misses: {}", j["faults"]));
-        }
-        Attempt::Conclusive((sut, seen))
-    });
-    assert_eq!(sut.code, 0, "stdout {} stderr {}", sut.stdout, sut.stderr);
-    for part in [
-        "its own PDO mapping is used, it accepted the mapping SDOs and kept its own",
-        "0x1a00 [0x6041:0/16, 0x6064:0/32, 0x606c:0/32]",
-        "not in its process data: 0x6077 torque actual value",
+    for (mode, why) in [
+        ("fixed", "it accepted the mapping SDOs and kept its own"),
+        ("refuse", "it refused the PDO mapping (SDO 0x1c12:0 write"),
     ] {
-        assert!(sut.stderr.contains(part), "{part}: {}", sut.stderr);
-    }
-    seen.assert_three();
-    for (p, (_, enable, _, _)) in seen.drives.iter().enumerate() {
-        assert!(enable, "drive {p} was never enabled: {}", seen.text);
+        let label = format!("ethercat {mode} pdo");
+        let (sut, seen) = conclusive_within(&label, ETHERCAT_ATTEMPTS, |_| {
+            let drives = VirtualDrives::spawn(&veth, &["--pdo", mode]);
+            let inst = unique_instance("ecat-fixed-pdo");
+            let mut args = ethercat_run_args(&veth.master, &inst, "1");
+            args.extend(["--config", &cfg_path]);
+            let sut = run(&args);
+            let seen = Seen::parse(&drives.finish());
+            assert!(stack_processes(&inst).is_empty(), "processes left");
+            if let Some(j) = &sut.json
+                && first_fault(j)["reason"] == "deadline-misses"
+            {
+                return Attempt::Preempted(format!("deadline-misses: {}", j["faults"]));
+            }
+            Attempt::Conclusive((sut, seen))
+        });
+        assert_eq!(
+            sut.code, 0,
+            "{mode}: stdout {} stderr {}",
+            sut.stdout, sut.stderr
+        );
+        for part in [
+            &format!("its own PDO mapping is used, {why}"),
+            "0x1a00 [0x6041:0/16, 0x6064:0/32, 0x606c:0/32]",
+            "not in its process data: 0x6077 torque actual value",
+        ] {
+            assert!(sut.stderr.contains(part), "{mode}: {part}: {}", sut.stderr);
+        }
+        seen.assert_three();
+        for (p, (_, enable, _, _)) in seen.drives.iter().enumerate() {
+            assert!(enable, "{mode}: drive {p} was never enabled: {}", seen.text);
+        }
     }
     drop(veth);
 }
 
+/// A drive that refuses the mapping SDOs and whose own read-only mapping lacks the target
+/// torque (a drive set up for another mode, `--pdo refuse-no-torque`): refused at start,
+/// naming the object it lacks and the SDO it refused; nothing enabled.
 #[test]
-fn when_a_drive_refuses_the_pdo_mapping_and_assigns_none_expect_a_refusal_naming_what_is_missing() {
+fn when_a_drive_refuses_the_pdo_mapping_and_lacks_an_object_expect_a_refusal_naming_it() {
     refused_at_start(
         "pr",
-        &["--pdo", "refuse"],
+        &["--pdo", "refuse-no-torque"],
         &[
-            "refused the PDO mapping",
-            "0x1c12",
-            "0x6040 controlword (RxPDO), 0x6071 target torque (RxPDO), 0x6041 statusword \
-             (TxPDO), 0x6064 position actual value (TxPDO) are in no assigned PDO",
+            "it refused the PDO mapping (SDO 0x1c12:0 write",
+            "0x6071 target torque (RxPDO) is in no assigned PDO",
         ],
     );
 }

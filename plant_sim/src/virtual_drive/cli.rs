@@ -1,5 +1,5 @@
 //! `plant_sim virtual-drive --interface IF [--axes 3] [--config FILE] [--drive-fault-after-ms N]
-//! [--device-type 0xHEX] [--pdo configurable|fixed|refuse] [--refuse-op]
+//! [--device-type 0xHEX] [--pdo configurable|fixed|refuse|refuse-no-torque] [--refuse-op]
 //! [--stall-at-frame N | --stall-after-ms A] [--stall-ms M] [--start-in-fault]
 //! [--start-pose parked|start|Q1,Q2,Q3]`: test equipment.
 //! Three virtual CiA 402 drives on EtherCAT (the emulator of [`super`])
@@ -22,7 +22,8 @@
 //! - `--device-type 0xHEX`: every drive reports this device type (0x1000).
 //! - `--pdo fixed`: the drives accept the mapping SDOs but keep a fixed mapping of their own
 //!   (TxPDO without torque actual, 10 bytes); `--pdo refuse`: the same fixed mapping, read
-//!   only (the writes aborted with 0x06010002, the SII claims no PDO configuration).
+//!   only (the writes aborted with 0x06010002, the SII claims no PDO configuration);
+//!   `--pdo refuse-no-torque`: as `refuse`, its RxPDO without the target torque 0x6071.
 //! - `--refuse-op`: the ESCs stay in SAFE-OP (AL status code 0x001D) when OP is requested.
 //! - `--start-in-fault`: drive 1 starts in Fault, its cause gone (a fault reset clears it).
 //! - `--stall-at-frame N --stall-ms M`: the answer to the N-th frame received (from 0) comes
@@ -144,10 +145,14 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
                     "configurable" => virtual_drive::PdoMode::Configurable,
                     "fixed" => virtual_drive::PdoMode::Fixed,
                     "refuse" => virtual_drive::PdoMode::Refuse,
+                    "refuse-no-torque" => virtual_drive::PdoMode::RefuseNoTorque,
                     other => {
                         return Err((
                             2,
-                            format!("--pdo {other:?}: one of configurable, fixed, refuse"),
+                            format!(
+                                "--pdo {other:?}: one of configurable, fixed, refuse, \
+                                 refuse-no-torque"
+                            ),
                         ));
                     }
                 }

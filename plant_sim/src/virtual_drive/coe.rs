@@ -389,8 +389,7 @@ fn check_download(
     single: bool,
 ) -> Result<(), u32> {
     let e = od.entry(index, sub)?;
-    if e.access & access::WRITE == 0 || (is_pdo_configuration(index) && pdo_mode == PdoMode::Refuse)
-    {
+    if e.access & access::WRITE == 0 || (is_pdo_configuration(index) && pdo_mode.refuses_writes()) {
         return Err(abort::READ_ONLY);
     }
     if !may_write(e.access, al_state) {

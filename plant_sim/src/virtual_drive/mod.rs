@@ -196,8 +196,21 @@ pub enum PdoMode {
     /// The same fixed mapping, its objects read only: aborts every write to 0x1600, 0x1A00,
     /// 0x1C12, 0x1C13 (0x06010002), and the SII does not claim PDO assignment or configuration.
     Refuse,
+    /// As [`PdoMode::Refuse`], its RxPDO without the target torque 0x6071
+    /// ([`FIXED_RXPDO_NO_TORQUE`]: a drive set up for another mode): a drive the driver must
+    /// refuse, naming the object it lacks.
+    RefuseNoTorque,
 }
 
+impl PdoMode {
+    /// Aborts the mapping SDOs (its mapping is read only).
+    pub fn refuses_writes(self) -> bool {
+        matches!(self, PdoMode::Refuse | PdoMode::RefuseNoTorque)
+    }
+}
+
+/// The fixed RxPDO of [`PdoMode::RefuseNoTorque`]: controlword and mode, no target torque.
+pub const FIXED_RXPDO_NO_TORQUE: [u32; 2] = [0x6040_0010, 0x6060_0008];
 /// The fixed mapping of [`PdoMode::Fixed`] and [`PdoMode::Refuse`].
 pub const FIXED_RXPDO: [u32; 3] = [0x6040_0010, 0x6071_0010, 0x6060_0008];
 /// Its TxPDO: statusword, position, velocity (no torque actual).
@@ -291,7 +304,7 @@ impl Slave {
     fn rebuild(&mut self) {
         use sii::coe_details as c;
         let mut coe = c::SDO | c::SDO_INFO | c::COMPLETE_ACCESS;
-        if self.pdo_mode != PdoMode::Refuse {
+        if !self.pdo_mode.refuses_writes() {
             coe |= c::PDO_ASSIGN | c::PDO_CONFIG;
         }
         let fixed = self.pdo_mode != PdoMode::Configurable;
@@ -319,7 +332,12 @@ impl Slave {
     pub fn set_pdo_mode(&mut self, mode: PdoMode) {
         self.pdo_mode = mode;
         if mode != PdoMode::Configurable {
-            for (pdo, entries) in [(0x1600u16, &FIXED_RXPDO), (0x1A00, &FIXED_TXPDO)] {
+            let rx: &[u32] = if mode == PdoMode::RefuseNoTorque {
+                &FIXED_RXPDO_NO_TORQUE
+            } else {
+                &FIXED_RXPDO
+            };
+            for (pdo, entries) in [(0x1600u16, rx), (0x1A00, &FIXED_TXPDO[..])] {
                 for (k, e) in entries.iter().enumerate() {
                     self.od.set(pdo, k as u8 + 1, &e.to_le_bytes());
                 }
