@@ -26,9 +26,12 @@ use plant_sim::lockstep::run_lockstep;
 const ROGUE_TAU_NM: f64 = 7.654_321;
 
 /// A lockstep configuration of `cycles` periods on a fresh instance whose `torque` service
-/// allows the rogue's publisher.
+/// allows the rogue's publisher. The paper's protocol (`run.phases = false`): the plant's loop
+/// runs exactly `cycles` periods, as many as the stand-in gate answers (there is no
+/// controller here to run phases and end them).
 fn config(tag: &str, cycles: u64) -> StackConfig {
     let mut cfg = StackConfig::default();
+    cfg.run.phases = false;
     cfg.run.clock = ClockMode::Lockstep;
     cfg.run.instance = format!("ps{}-{tag}", std::process::id());
     cfg.run.duration_s = cycles as f64 * cfg.period_s();

@@ -155,12 +155,19 @@ fn logged_topics(log: &Path) -> Vec<(String, u64)> {
 /// A panel is drawn when a share of its body is clearly coloured (plot lines, scene
 /// primitives), beyond the grey chrome of axes and labels. Measured with the kit on this
 /// layout: a plot without data 0.0006, a 3D panel with nothing shown 0.0019; the emptiest drawn
-/// panel (a flat line at 0) 0.009, the robot in 3D 0.085; on the 150 s soak log the estimated
-/// mass (a flat line across a 150 s window) 0.0037 (264 colours, drawn).
+/// panel (a flat line at 0) 0.0065, the robot in 3D 0.05-0.085.
 const DRAWN_SATURATED_FRAC: f64 = 0.003;
+
+/// Or when it has many more distinct colours than an empty plot (the anti-aliased line of a
+/// flat signal across a long window colours few pixels but many shades). Measured 2026-12-21
+/// on the estimated-mass plot of a 20 s log: without data (its path made to name no field)
+/// 72 colours and 0.0006 saturated; with its flat line 337 and 0.0054; on the 120 s soak log
+/// 212 and 0.0015.
+const DRAWN_DISTINCT_COLORS: u64 = 150;
 
 fn drawn(stats: &Value) -> bool {
     stats["saturated_frac"].as_f64().unwrap_or(0.0) > DRAWN_SATURATED_FRAC
+        || stats["distinct_colors"].as_u64().unwrap_or(0) >= DRAWN_DISTINCT_COLORS
 }
 
 /// Every assertion of the viewer check on one log.

@@ -262,8 +262,12 @@ fn when_a_start_up_reply_comes_30_ms_late_expect_the_start_to_go_on() {
             seen.contains(&format!("frame {frame} answered 30 ms late")),
             "the emulator did not stall frame {frame}: {seen}"
         );
-        let started = !sut.stderr.contains("EtherCAT: discovery")
-            && !sut.stderr.contains("EtherCAT: drive at position");
+        // A failed start is an ERROR line of the discovery or of a drive's set-up (a drive's
+        // set-up is logged at INFO when it succeeds).
+        let started = !sut.stderr.lines().any(|l| {
+            l.contains("ERROR")
+                && (l.contains("EtherCAT: discovery") || l.contains("EtherCAT: drive at position"))
+        });
         assert!(started, "frame {frame}: the start failed: {}", sut.stderr);
         // The run itself can fault on a longer stall of the host (the deadline monitor's 20
         // misses in a row): only the start is this test's subject.

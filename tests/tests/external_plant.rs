@@ -52,12 +52,14 @@ fn when_plant_is_external_expect_the_same_lockstep_run_as_with_plant_sim() {
         String::from_utf8_lossy(&plant.stderr)
     );
     let j = sut.json.expect("one JSON object");
-    // Every cycle of the run (hold, approach, settle, the 1 s task, park) applied, no gap.
+    // The plant applied a torque in every period it ran, without a gap: the run's cycles
+    // (hold, approach, settle, the 1 s task, park) and the category-1 stop after them, until
+    // it acknowledged the final torque off.
     let cycles = j["cycles"].as_u64().expect("cycles");
+    let periods = delta_tests::number_before(&plant_out, "periods").expect("periods");
+    let applied = delta_tests::number_before(&plant_out, "torques applied").expect("applied");
     assert!(
-        plant_out.contains(&format!(
-            "{cycles} periods, {cycles} torques applied, 0 torque gaps"
-        )),
+        periods == applied && periods > cycles && plant_out.contains(", 0 torque gaps"),
         "{cycles} cycles: {plant_out}"
     );
     delta_tests::assert_every_cycle_completed(&j, 1000);

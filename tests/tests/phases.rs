@@ -90,8 +90,10 @@ fn when_the_robot_starts_0_2_rad_away_expect_every_phase_and_the_tracking_of_a_s
     assert_eq!(names, ["hold", "approach", "settle", "task", "park"], "{j}");
     assert_eq!(p[0].1, 500, "run.hold_s");
     assert_eq!(p[3].1, 4000, "the task is run.duration_s");
-    // 0.2 rad at 0.5 rad/s and 2 rad/s^2: 15 x 0.2 / (8 x 0.5) = 0.75 s.
-    assert_eq!(p[1].1, 750, "{p:?}");
+    // 0.2 rad within 0.5 rad/s and 2 rad/s^2: the speed bound needs 15 x 0.2 / (8 x 0.5) =
+    // 0.75 s, the acceleration bound sqrt(10 / sqrt(3) x 0.2 / 2) = 0.76 s; on the 50 ms grid
+    // 0.8 s.
+    assert_eq!(p[1].1, 800, "{p:?}");
     assert_eq!(j["metric_samples"], 4000, "the figures are the task's");
     // The report of the log says the same.
     let rep = recorder_report(&log_away);

@@ -19,7 +19,7 @@ fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_sum
     assert_eq!(sut.code, 0, "stderr: {}", sut.stderr);
     let summary = sut.json.expect("one JSON summary");
     let cycles = summary["cycles"].as_u64().expect("cycles");
-    assert_eq!(cycles, 2000);
+    assert_eq!(delta_tests::task_cycles(&summary), 2000, "{summary}");
 
     let rep = recorder_report(&log);
     assert_eq!(rep["complete"], true);
@@ -98,7 +98,12 @@ fn when_run_names_no_record_path_expect_a_log_under_runs_named_by_date_controlle
     let name = logs[0].file_name().and_then(|n| n.to_str()).unwrap_or("");
     assert!(name.ends_with("-st-smc-nominal.mcap"), "{name}");
     let rep = recorder_report(&logs[0]);
-    assert_eq!(rep["topics"]["/delta/controller_state"]["count"], 200);
+    // Every cycle of the run (its phases around the 0.2 s task) is in the log.
+    assert_eq!(delta_tests::task_cycles(&rep), 200, "{rep}");
+    assert_eq!(
+        rep["topics"]["/delta/controller_state"]["count"], rep["cycles"],
+        "{rep}"
+    );
 }
 
 #[test]

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Command;
 
 use delta_core::config::StackConfig;
-use delta_tests::{TempDir, bin, config_file, record_run, unique_instance};
+use delta_tests::{TempDir, bin, config_file, record_run, recorder_report, unique_instance};
 use serde_json::Value;
 
 /// Records a run of `duration_s` with `extra` arguments into `log`.
@@ -18,6 +18,13 @@ fn record(log: &Path, clock: &str, duration_s: &str, extra: &[&str]) {
     // A realtime run on this VM may latch a fault on a host stall; the log is still a log.
     assert!(res.code == 0 || clock == "realtime", "{}", res.stderr);
     assert!(log.exists(), "no log written: {}", res.stderr);
+}
+
+/// The cycles of a log (`recorder report`): the run's phases around its task included.
+fn log_cycles(log: &Path) -> u64 {
+    recorder_report(log)["cycles"]
+        .as_u64()
+        .expect("the log's cycles")
 }
 
 /// `supervisor replay LOG ARGS --json`: (exit code, JSON or null, stderr).
@@ -64,7 +71,11 @@ fn assert_through_processes_as_in_process(log: &Path) -> Value {
     assert_eq!(inproc["path"], "in-process");
     assert_eq!(inproc["controller_process"], Value::Null);
     let p = &through["controller_process"];
-    assert_eq!(p["exit"], "exit status: 0", "{through}");
+    assert_eq!(
+        (&p["exit_code"], &p["signal"]),
+        (&Value::from(0), &Value::Null),
+        "{through}"
+    );
     assert_eq!(
         p["samples_answered"], through["cycles_stepped"],
         "{through}"
@@ -88,7 +99,7 @@ fn when_lockstep_log_is_replayed_expect_every_command_bit_identical() {
     record(&log, "lockstep", "2", &[]);
     assert_bit_identical(&log);
     let (_, j, _) = replay(&log, &[]);
-    assert_eq!(j["cycles_compared"], 2000);
+    assert_eq!(j["cycles_compared"], log_cycles(&log), "{j}");
 }
 
 #[test]
@@ -105,8 +116,9 @@ fn when_lockstep_log_is_replayed_through_processes_expect_every_command_bit_iden
     let log = dir.path("run.mcap");
     record(&log, "lockstep", "2", &[]);
     let j = assert_through_processes_as_in_process(&log);
-    assert_eq!(j["cycles_compared"], 2000);
-    assert_eq!(j["cycles_stepped"], 2000);
+    let cycles = log_cycles(&log);
+    assert_eq!(j["cycles_compared"], cycles, "{j}");
+    assert_eq!(j["cycles_stepped"], cycles, "{j}");
     // The lockstep loop ran its whole length and ended by itself.
     assert_eq!(j["controller_process"]["ended"], "finished");
     assert_eq!(j["controller_process"]["not_replayed"], Value::Null);
@@ -192,7 +204,7 @@ fn when_ff_k1_is_raised_expect_commands_to_differ_by_dk1_times_s_with_its_sign()
     assert_eq!(j["what_if"], true);
     assert_eq!(j["identical"], 0, "{j}");
     let cycles = replayed_cycles(&out);
-    assert_eq!(cycles.len(), 1000);
+    assert_eq!(cycles.len() as u64, log_cycles(&log));
     let mut signed = 0;
     for c in &cycles {
         for i in 0..3 {
@@ -354,7 +366,7 @@ fn when_log_is_bad_or_partial_expect_a_clear_answer() {
         "{j}"
     );
     let n = j["cycles_compared"].as_u64().expect("n");
-    assert!(n > 0 && n < 1000, "{j}");
+    assert!(n > 0 && n < log_cycles(&log), "{j}");
     assert_eq!(j["identical"], n);
     // Through the process: the same part, and the process stopped after its last sample.
     let (code, t, err) = replay(&cut, THROUGH);

@@ -378,9 +378,11 @@ fn when_our_stack_ran_on_the_drives_expect_soem_to_find_them_quick_stopped_then_
     drop(veth);
     let (sut, report, seen) = last.expect("an attempt");
     assert_eq!(sut.code, 0, "stdout {}\nstderr {}", sut.stdout, sut.stderr);
-    // The stack left the bus in OP (nothing takes it down at the end).
+    // The driver sends the bus back to PRE-OP after the drives' shutdown (issue 22): every
+    // ESC found there, without an AL error.
     for s in report["al_before"]["slaves"].as_array().expect("al_before") {
-        assert_eq!(s["al_state_name"], "OP", "{report}");
+        assert_eq!(s["al_state_name"], "PRE-OP", "{report}");
+        assert_eq!(s["al_error"], false, "{report}");
     }
     for (p, slave) in slaves(&report).iter().enumerate() {
         let sw = le(sdo(slave, "sdo", 0x6041, 0));
