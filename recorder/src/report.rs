@@ -451,6 +451,13 @@ fn run_config(c: &LogContents) -> Option<delta_core::config::StackConfig> {
         .and_then(|t| delta_core::config::StackConfig::from_toml_str(t, None).ok())
 }
 
+/// The gate's last word: the `supervisor_state` published last (its `t_ns`). Not the highest
+/// seq: the final state of a phased run is published with the run's cycles as its seq, after
+/// the states of the category-1 stop, whose seqs follow the plant's samples beyond them.
+fn last_supervisor_state(c: &LogContents) -> Option<&crate::messages::SupervisorStateRecord> {
+    c.supervisor_state.iter().max_by_key(|s| (s.t_ns, s.seq))
+}
+
 /// The late and missed cycles of a realtime log, each attributed to the stage that blew the
 /// budget (`delta_rt::attribution`, the rule the gate applies online), from the logged
 /// stamps: every cycle up to the last one the gate forwarded is late (its gated torque was
@@ -461,7 +468,7 @@ fn run_config(c: &LogContents) -> Option<delta_core::config::StackConfig> {
 /// `RunEnded` (no deadline).
 pub fn late_by_stage(c: &LogContents) -> StageCounts {
     let mut counts = StageCounts::default();
-    let last_sup = c.supervisor_state.iter().max_by_key(|s| s.seq);
+    let last_sup = last_supervisor_state(c);
     let total = last_sup.map_or(0, |s| s.deadline_late_total + s.deadline_missed_total);
     let cfg = run_config(c).unwrap_or_default();
     let deadline_ns = cfg.safety.deadline_us * 1000;
@@ -570,7 +577,7 @@ pub fn build_report(file: &str, c: &LogContents) -> Report {
     };
     let undisturbed = undisturbed_tracking(c);
 
-    let last_sup = c.supervisor_state.iter().max_by_key(|s| s.seq);
+    let last_sup = last_supervisor_state(c);
     let deadline_late = last_sup.map_or(0, |s| s.deadline_late_total);
     let deadline_missed = last_sup.map_or(0, |s| s.deadline_missed_total);
     let clamped = c.torque.iter().filter(|t| t.clamped).count() as u64;

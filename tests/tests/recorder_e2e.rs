@@ -25,13 +25,23 @@ fn when_lockstep_run_is_recorded_expect_every_cycle_logged_and_rmse_equal_to_sum
     assert_eq!(rep["complete"], true);
     assert_eq!(rep["index_problems"], serde_json::json!([]), "{rep}");
     assert_eq!(rep["cycles"], cycles);
-    for topic in [
-        "/delta/sensor",
-        "/delta/torque_cmd",
-        "/delta/torque",
-        "/delta/controller_state",
+    // The controller's topics hold the run's cycles; the plant's and the gate's go on through
+    // the category-1 stop that ends a phased run, until the final torque off was applied.
+    for (topic, exact) in [
+        ("/delta/sensor", false),
+        ("/delta/torque_cmd", true),
+        ("/delta/torque", false),
+        ("/delta/controller_state", true),
     ] {
-        assert_eq!(rep["topics"][topic]["count"], cycles, "{topic}: {rep}");
+        let count = rep["topics"][topic]["count"].as_u64().expect("count");
+        assert!(
+            if exact {
+                count == cycles
+            } else {
+                count > cycles
+            },
+            "{topic}: {count} of {cycles} cycles: {rep}"
+        );
         assert_eq!(rep["topics"][topic]["gaps"], 0, "{topic}");
         // Lockstep publishers wait until delivered, and skip no cycle.
         assert_eq!(rep["topics"][topic]["lost"], 0, "{topic}");

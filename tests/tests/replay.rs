@@ -202,9 +202,16 @@ fn when_ff_k1_is_raised_expect_commands_to_differ_by_dk1_times_s_with_its_sign()
     );
     assert_eq!(code, 0, "a what-if differs by design: {err}");
     assert_eq!(j["what_if"], true);
-    assert_eq!(j["identical"], 0, "{j}");
     let cycles = replayed_cycles(&out);
     assert_eq!(cycles.len() as u64, log_cycles(&log));
+    // Identical exactly where s is 0 on every joint (the hold's first cycles, the robot at rest
+    // on its reference): K1 s is the only difference.
+    let at_rest = cycles
+        .iter()
+        .filter(|c| (0..3).all(|i| c["s_radps"][i].as_f64() == Some(0.0)))
+        .count();
+    assert_eq!(j["identical"], at_rest as u64, "{j}");
+    assert!(at_rest < cycles.len() / 10, "{at_rest} of {}", cycles.len());
     let mut signed = 0;
     for c in &cycles {
         for i in 0..3 {
