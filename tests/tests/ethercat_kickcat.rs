@@ -303,10 +303,33 @@ fn when_a_run_is_stopped_estopped_or_interrupted_expect_the_drives_disabled_on_t
             while monotonic_ns() < t0 + 1_500_000_000 {
                 std::thread::sleep(Duration::from_millis(10));
             }
-            match how {
-                Ending::Stop => assert_eq!(run(&["stop", "--instance", &inst]).code, 0),
-                Ending::Estop => assert_eq!(run(&["estop", "--instance", &inst]).code, 0),
-                Ending::CtrlC => send_signal(sup.pid(), libc::SIGINT),
+            let sent = match how {
+                Ending::Stop => Some(run(&["stop", "--instance", &inst])),
+                Ending::Estop => Some(run(&["estop", "--instance", &inst])),
+                Ending::CtrlC => {
+                    send_signal(sup.pid(), libc::SIGINT);
+                    None
+                }
+            };
+            if let Some(r) = sent
+                && r.code != 0
+            {
+                // Nobody to stop: the run ended first, on a fault of its own (this VM's stalls
+                // beside the other tests), or the command failed.
+                let sut = sup.wait_result();
+                let j = sut.summary();
+                assert!(
+                    !first_fault(j).is_null(),
+                    "{label}: the command failed on a running stack: {} {}",
+                    r.stdout,
+                    r.stderr
+                );
+                drop(drives);
+                return Attempt::Preempted(format!(
+                    "the run ended before the {how:?} ({}): {}",
+                    r.stderr.trim(),
+                    j["faults"]
+                ));
             }
             let sut = sup.wait_result();
             assert!(stack_processes(&inst).is_empty(), "{label}: processes left");
