@@ -47,8 +47,13 @@ use crate::writer::{
     WriterError,
 };
 
-/// After the supervisor says the run ended, keep draining this long for samples in flight.
+/// After the supervisor says the run ended, keep draining until nothing came for this long
+/// (samples in flight).
 const END_GRACE: Duration = Duration::from_millis(300);
+/// Lockstep: after the supervisor says the run ended, wait at most this long for the plant to
+/// end (it publishes until it has applied the final torque off; a loaded machine can take
+/// longer than [`END_GRACE`] between two of its samples).
+const LOCKSTEP_END_CAP: Duration = Duration::from_secs(10);
 /// Period of the recorder's paced loop when nothing is pending, ns. The subscriber buffers
 /// hold `recorder.buffer_samples` (2 s at 1 kHz by default), so 2 ms is far from coarse; it
 /// halves the idle wake-ups of a 1 ms grid (measured: about 1.2 % instead of 2.4 % of a core).
@@ -518,6 +523,9 @@ pub fn run(
     let mut next_tick = delta_rt::clock::monotonic_ns();
     let mut last_stats = Instant::now();
     let mut ended_at: Option<Instant> = None;
+    // The last drain that found something, once the run has ended (the grace counts from it).
+    let mut last_after_end: Option<Instant> = None;
+    let lockstep = cfg.run.clock == ClockMode::Lockstep;
     let mut error: Option<WriterError> = None;
     let mut rt_written = false;
     let mut faults = crate::fault::RecorderFaults::new(&cfg.fault_injection);
@@ -611,12 +619,21 @@ pub fn run(
         }
         w.maybe_flush(now)?;
 
+        if n > 0 && ended_at.is_some() {
+            last_after_end = Some(now);
+        }
         if n == 0 {
             if let Some(t) = ended_at {
-                let publishers_gone = publisher_count(&ports.sensor.service) == 0
+                let plant_gone = publisher_count(&ports.sensor.service) == 0;
+                let publishers_gone = plant_gone
                     && publisher_count(&ports.torque.service) == 0
                     && publisher_count(&ports.controller_state.service) == 0;
-                if publishers_gone || now.duration_since(t) >= END_GRACE {
+                // Quiet for the grace (in lockstep: and the plant gone, which publishes until
+                // its final sample, or the cap).
+                let quiet = now.duration_since(last_after_end.unwrap_or(t)) >= END_GRACE;
+                let plant_done =
+                    !lockstep || plant_gone || now.duration_since(t) >= LOCKSTEP_END_CAP;
+                if publishers_gone || (quiet && plant_done) {
                     stopped_because = "the run ended";
                     break;
                 }

@@ -297,10 +297,16 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     .map_err(RunError::Watcher)?;
     let (outcome, rt_desc) = gated?;
 
-    // Let the children finish by themselves; stop them if they do not. After a stop request
-    // (SIGINT/SIGTERM to the supervisor) they are stopped at once: in process groups of their
-    // own, they did not get the terminal's signal (`crate::launch::children`).
-    let clean_exit = if outcome.fault.is_none() && !outcome.stopped {
+    // Let the children finish by themselves; stop them if they do not. A stop request
+    // (SIGINT/SIGTERM to the supervisor; in process groups of their own, the children did not
+    // get the terminal's signal, `crate::launch::children`) ended in the category-1 stop, whose
+    // final torque off the plant acknowledged: they end as after a complete run (the plant
+    // once it has applied it, the recorder once it has its last sample). Stopping them at once
+    // lost the plant's last samples from the log on a loaded machine. After a fault, or a
+    // stop that did not end in the final torque off (the paper's protocol, a second Ctrl-C),
+    // they are stopped at once.
+    let ended_in_order = !outcome.stopped || (outcome.run_complete && !outcome.stop_escalated);
+    let clean_exit = if outcome.fault.is_none() && ended_in_order {
         stack.wait_all(Duration::from_secs(3))
     } else {
         false
