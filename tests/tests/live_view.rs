@@ -24,7 +24,7 @@ const RELAXED: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 10
 /// first and the last are at most `missing_allowed` (samples the recorder never received:
 /// cycles the stack itself skipped, which its realtime peers miss too; the live view's drops).
 fn assert_decimated(r: &Received, topic: &str, decimation: u64, missing_allowed: u64) {
-    let seqs: Vec<u64> = r.messages[topic]
+    let mut seqs: Vec<u64> = r.messages[topic]
         .iter()
         .map(|m| {
             m["seq"]
@@ -32,6 +32,9 @@ fn assert_decimated(r: &Received, topic: &str, decimation: u64, missing_allowed:
                 .unwrap_or_else(|| panic!("{topic}: no seq in {m}"))
         })
         .collect();
+    // The gate may answer one sample twice (`/delta/torque`: the final torque off repeated
+    // until the plant acknowledges it, at the end of every phased run): one seq, one step.
+    seqs.dedup();
     assert!(seqs.len() >= 10, "{topic}: only {} messages", seqs.len());
     for s in &seqs {
         assert_eq!(

@@ -1,8 +1,10 @@
 //! The children of `supervisor run` run in process groups of their own: a terminal's Ctrl-C
 //! (SIGINT to the whole foreground process group) reaches only the supervisor, which then
-//! stops its children itself (SIGTERM).
+//! stops the run itself: the park, the category-1 stop, and the children end as after a
+//! complete run (the plant once it has applied the final torque off), or on its SIGTERM.
 //!
-//! The observable: each process of the stack logs at its end who stopped it
+//! The observable: each process of the stack logs its end (`plant done`, `controller done`,
+//! the recorder's messages written) and, when a signal stopped it, which
 //! (`<name>: stopped by SIGTERM (signal 15)`, `delta_rt::signal::stopped_by`); a child that got
 //! the terminal's signal would say `stopped by SIGINT`.
 
@@ -94,11 +96,8 @@ fn when_the_whole_process_group_gets_sigint_expect_only_the_supervisor_to_get_it
         );
     }
     assert!(stack_processes(&instance).is_empty(), "processes left");
-    for name in ["plant_sim", "controller", "recorder"] {
-        assert!(
-            err.contains(&format!("{name}: stopped by SIGTERM (signal 15)")),
-            "{name} was stopped by the supervisor's SIGTERM: {err}"
-        );
+    for end in ["plant done:", "controller done:", "messages written to"] {
+        assert!(err.contains(end), "no child's end line {end:?}: {err}");
     }
     assert!(
         !err.contains("stopped by SIGINT"),
