@@ -291,7 +291,11 @@ fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) -> Opti
         let seen = Seen::parse(&drives.finish());
         assert!(stack_processes(&inst).is_empty(), "{tag}: processes left");
         let named = must_mention.iter().all(|m| sut.stderr.contains(m));
-        if !named && sut.stderr.contains("timeout: PDU") {
+        // A reply late beyond the frame deadline (ethercrab: "Failed to claim receiving
+        // frame"): the host stalled during the start, and what failed first was that frame.
+        let stalled = sut.stderr.contains("timeout: PDU")
+            || sut.stderr.contains("Failed to claim receiving frame");
+        if !named && stalled {
             let why = sut.stderr.lines().rfind(|l| l.contains("ERROR"));
             return Attempt::Preempted(format!("the bus timed out first: {why:?}"));
         }

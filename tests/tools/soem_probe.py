@@ -68,6 +68,11 @@ def hx(value, width=4):
     return f"0x{value:0{width}x}"
 
 
+# The source address of this script's own frames (the replies to other masters' frames on
+# the same link are not ours).
+SOURCE_MAC = b"\x00\x24\x50\x52\x4f\x42"
+
+
 def frame(datagrams):
     """An EtherCAT frame (broadcast, this script's source address) of `datagrams`, each
     (command, address u32, length, data)."""
@@ -76,7 +81,7 @@ def frame(datagrams):
         more = 0x8000 if k + 1 < len(datagrams) else 0
         body += struct.pack("<BBIHH", cmd, k, addr, length | more, 0)
         body += data.ljust(length, b"\0") + b"\0\0"
-    eth = b"\xff" * 6 + b"\x00\x24\x50\x52\x4f\x42" + struct.pack(">H", 0x88A4)
+    eth = b"\xff" * 6 + SOURCE_MAC + struct.pack(">H", 0x88A4)
     out = eth + struct.pack("<H", len(body) | 0x1000) + body
     return out.ljust(60, b"\0")
 
@@ -108,7 +113,9 @@ def exchange(sock, datagrams, timeout_s=0.5):
             reply = sock.recv(2048)
         except socket.timeout:
             break
-        if len(reply) > 16 and reply[12:14] == b"\x88\xa4" and reply[6] & 0x02:
+        # Ours: this script's source address, with the U/L bit an ESC's port 0 sets.
+        ours = reply[7:12] == SOURCE_MAC[1:] and reply[6] & ~0x02 == SOURCE_MAC[0]
+        if len(reply) > 16 and reply[12:14] == b"\x88\xa4" and reply[6] & 0x02 and ours:
             got = datagrams_of(reply)
             # The reply to this frame, not a late one to an earlier frame (the same source
             # address): as many datagrams, each of the length asked for.

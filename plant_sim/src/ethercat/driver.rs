@@ -1421,7 +1421,13 @@ impl Hardware for EthercatHardware {
             }
             self.exchange();
             let active = self.active;
+            // Enabled, and the bus in OP: an ESC left in SAFE-OP takes no outputs (a drive
+            // that ran its state machine there anyway would start a run the first cycle's
+            // working counter fails; the wait ends in the named "did not reach OP" instead).
+            let in_op =
+                (0..3).all(|i| !active[i] || self.al_states[i] == ethercrab::SubDeviceState::Op);
             if target == Target::Enabled
+                && in_op
                 && (0..3).all(|i| !active[i] || self.states[i] == State::OperationEnabled)
             {
                 break;
