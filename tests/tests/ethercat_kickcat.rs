@@ -34,22 +34,11 @@ fn motors() -> [kickcat::Motor; 3] {
     kickcat::delta_joint_motors(&cfg)
 }
 
+/// `supervisor run --plant ethercat` on `master` with the configuration `cfg`.
 fn args<'a>(master: &'a str, inst: &'a str, duration_s: &'a str, cfg: &'a str) -> Vec<&'a str> {
-    vec![
-        "run",
-        "--plant",
-        "ethercat",
-        "--ethercat-interface",
-        master,
-        "--duration-s",
-        duration_s,
-        "--no-record",
-        "--instance",
-        inst,
-        "--json",
-        "--config",
-        cfg,
-    ]
+    let mut a = delta_tests::ethercat_run_args(master, inst, duration_s);
+    a.extend(["--config", cfg]);
+    a
 }
 
 /// The far side after a run: every drive's AL state as found, then SOEM's reads.
