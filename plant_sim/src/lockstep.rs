@@ -39,10 +39,7 @@ where
 {
     let gate_id = crate::connect(ports, peers, gate)?;
     crate::warn_if_limits_below_safety(hw, cfg);
-    hw.enable(0)?;
-    let out = lockstep_loop(hw, cfg, ports, gate_id);
-    hw.disable();
-    out
+    crate::hardware::run_enabled(hw, 0, |hw| lockstep_loop(hw, cfg, ports, gate_id))
 }
 
 fn lockstep_loop<H: Hardware>(

@@ -58,10 +58,9 @@ where
 {
     let gate_id = crate::connect(ports, peers, gate)?;
     crate::warn_if_limits_below_safety(hw, cfg);
-    hw.enable(t0_ns)?;
-    let out = realtime_loop(hw, cfg, ports, gate_id, t0_ns);
-    hw.disable();
-    out
+    crate::hardware::run_enabled(hw, t0_ns, |hw| {
+        realtime_loop(hw, cfg, ports, gate_id, t0_ns)
+    })
 }
 
 fn realtime_loop<H: Hardware>(

@@ -11,7 +11,8 @@ use thiserror::Error;
 
 use crate::gate::{self, GateLoopError};
 use crate::launch::children::{
-    ChildArgs, LaunchError, Stack, spawn_controller, spawn_plant, spawn_recorder, write_config,
+    ChildArgs, LaunchError, Stack, spawn_controller, spawn_plant, spawn_recorder, stop_grace,
+    write_config,
 };
 use crate::outcome::{CommandError, CommandResult, print_report};
 use crate::summary::RunSummary;
@@ -183,7 +184,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     let ports = open_supervisor_ports(&node)?;
     let config_path = write_config(cfg)?;
     let stack_config_path = config_path.clone();
-    let mut stack = Stack::new(config_path.clone(), lock);
+    let mut stack = Stack::new(config_path.clone(), lock).with_stop_grace(stop_grace(cfg));
 
     let realtime = cfg.run.clock == ClockMode::Realtime;
     let t0_ns = realtime.then(|| {
@@ -311,7 +312,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     } else {
         false
     };
-    stack.shutdown(Duration::from_secs(2));
+    stack.shutdown();
     let children_ok = clean_exit && stack.all_succeeded();
 
     if outcome.stopped {

@@ -350,6 +350,13 @@ pub fn check_interface_name(name: &str) -> Result<(), ConfigError> {
 }
 
 impl EthercatConfig {
+    /// Longest the plant's shutdown of the drives takes while the bus answers, ms: the quick
+    /// stop and the disable voltage (`shutdown_step_ms` each), then the wait for PRE-OP (one
+    /// more). A supervisor that stops the plant waits this much longer before it kills it.
+    pub fn shutdown_bound_ms(&self) -> u64 {
+        3 * self.shutdown_step_ms
+    }
+
     /// Checks `[hardware.ethercat]` (`used`: `hardware.plant = "ethercat"`; an unused section
     /// may leave the interface empty); the message names the key.
     pub(super) fn validate(&self, used: bool) -> Result<(), ConfigError> {

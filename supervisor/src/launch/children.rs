@@ -154,7 +154,23 @@ pub struct Stack {
     pub procs: Vec<Proc>,
     config_path: PathBuf,
     lock: InstanceLock,
+    stop_grace: Duration,
 }
+
+/// How long a child stopped with SIGTERM has to end before it is killed: [`CHILD_STOP_GRACE`],
+/// plus the drives' shutdown when the plant runs EtherCAT drives (killed in the middle of it,
+/// it would leave them to their watchdogs, and the reason for the stop unsaid).
+pub fn stop_grace(cfg: &StackConfig) -> Duration {
+    let drives_ms = match cfg.hardware.plant {
+        delta_core::config::PlantKind::Ethercat => cfg.hardware.ethercat.shutdown_bound_ms(),
+        delta_core::config::PlantKind::Sim => 0,
+    };
+    CHILD_STOP_GRACE + Duration::from_millis(drives_ms)
+}
+
+/// A child's time to end after SIGTERM (its loop checks for the stop every period), beyond
+/// the hardware's own shutdown ([`stop_grace`]).
+pub const CHILD_STOP_GRACE: Duration = Duration::from_secs(2);
 
 /// Arguments common to every child.
 #[derive(Debug, Clone)]
@@ -304,7 +320,14 @@ impl Stack {
             procs: Vec::new(),
             config_path,
             lock,
+            stop_grace: CHILD_STOP_GRACE,
         }
+    }
+
+    /// The same, whose children get `grace` to end after SIGTERM ([`stop_grace`]).
+    pub fn with_stop_grace(mut self, grace: Duration) -> Self {
+        self.stop_grace = grace;
+        self
     }
 
     /// The instance lock's open descriptor, for [`ChildArgs::lock_fd`].
@@ -322,8 +345,10 @@ impl Stack {
         self.procs.iter().map(|p| p.child.id()).collect()
     }
 
-    /// Asks every live child to stop (SIGTERM), waits up to `grace`, then kills and reaps.
-    pub fn shutdown(&mut self, grace: Duration) {
+    /// Asks every live child to stop (SIGTERM), waits up to the stack's stop grace, then kills
+    /// and reaps.
+    pub fn shutdown(&mut self) {
+        let grace = self.stop_grace;
         for p in self.procs.iter_mut().filter(|p| p.exited.is_none()) {
             // SAFETY: plain kill(2) on our own child's pid (not yet reaped, so not reused).
             unsafe {
@@ -425,7 +450,7 @@ impl Stack {
 
 impl Drop for Stack {
     fn drop(&mut self) {
-        self.shutdown(Duration::from_secs(2));
+        self.shutdown();
         let _ = std::fs::remove_file(&self.config_path);
         if self
             .procs

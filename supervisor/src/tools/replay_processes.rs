@@ -316,7 +316,9 @@ impl ControllerProcess {
         let node = StackNode::new(&delta_rt::ipc_settings(cfg), Role::Supervisor)?;
         let ports = ReplayPorts::open(&node)?;
         let config_path = write_config(cfg)?;
-        let mut stack = Stack::new(config_path.clone(), lock);
+        // The controller only: it ends within a period of SIGTERM, or is stuck.
+        let mut stack =
+            Stack::new(config_path.clone(), lock).with_stop_grace(Duration::from_secs(3));
         let lock_fd = stack.lock_fd();
         stack.push(spawn_controller(&ChildArgs {
             config_path: config_path.clone(),
@@ -358,7 +360,7 @@ impl ControllerProcess {
         self.ports = None;
         let complete = self.done || self.answered >= self.cycles;
         let finished = complete && self.stack.wait_all(Duration::from_secs(5));
-        self.stack.shutdown(Duration::from_secs(3));
+        self.stack.shutdown();
         let pid = self.stack.procs.first().map_or(0, |p| p.child.id());
         let exit = exit_of(&mut self.stack);
         let report = ChildReport::take(&self.config_path, Role::Controller);
@@ -458,7 +460,7 @@ impl Answerer for ControllerProcess {
 
 impl Drop for ControllerProcess {
     fn drop(&mut self) {
-        self.stack.shutdown(Duration::from_secs(2));
+        self.stack.shutdown();
         let _ = std::fs::remove_file(report_path(&self.config_path, Role::Controller));
     }
 }
