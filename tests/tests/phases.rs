@@ -362,3 +362,83 @@ fn when_the_hold_scenario_runs_expect_the_start_pose_held_then_the_park() {
     }
     assert_plant_stopped(&log, LIMIT_NM, true, "hold scenario");
 }
+
+/// `approach.park_pose` set to the parked pose: at the task's end the robot comes to rest,
+/// moves there within the approach's speed bound, and is held there until the category-1 stop.
+/// Judged by where the plant stood (its samples) and what it applied.
+#[test]
+fn when_a_park_pose_is_set_expect_the_robot_moved_there_and_held_then_the_category_1_stop() {
+    let dir = TempDir::new("phases-park-pose");
+    let log = dir.path("park.mcap");
+    let p = delta_core::params::PARKED_Q_RAD;
+    let toml = format!("[approach]\npark_pose = [{}, {}, {}]\n", p[0], p[1], p[2]);
+    let j = lockstep_recorded("ph-park", &toml, &log, "1");
+    assert_eq!(j["exit_code"], 0, "{j}");
+    assert_eq!(j["final_state"], "finished", "{j}");
+    assert!(j["faults"].as_array().unwrap().is_empty(), "{j}");
+    let ph = phases(&j);
+    let names: Vec<&str> = ph.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["hold", "approach", "settle", "task", "park"], "{j}");
+    let cfg = StackConfig::default();
+    let hold_cycles = (cfg.run.park_hold_s * 1e9 / cfg.run.period_ns as f64).round() as u64;
+    // The park holds for park_hold_s after a move of at least 0.1 s.
+    assert!(ph[4].1 >= hold_cycles + 100, "{ph:?}");
+
+    let (sensor, ctrl) = plant_and_phases(&log);
+    let k_of = |phase: RunPhase| {
+        ctrl.iter()
+            .find(|(_, ph)| *ph == phase.code())
+            .map(|(k, _)| *k)
+            .unwrap_or_else(|| panic!("no {phase:?} in the log"))
+    };
+    let (k_task, k_park) = (k_of(RunPhase::Task), k_of(RunPhase::Park));
+    let k_last = ctrl
+        .iter()
+        .rfind(|(_, ph)| *ph == RunPhase::Park.code())
+        .unwrap()
+        .0;
+    let q_at = |k: u64| sensor.iter().find(|x| x.seq == k).unwrap().q_rad;
+    // The park as planned from what the log says (the run's first sample, its task and park
+    // cycles): to rest at the stroke's end, the move to the park pose, the hold.
+    let with_pose = StackConfig::from_toml_str(&toml, None).unwrap();
+    let plan = PhasePlan::new(&with_pose).unwrap();
+    let mut tl = plan
+        .begin(&delta_core::Vector3::from(sensor[0].q_rad))
+        .unwrap();
+    tl.start_task(k_task);
+    tl.start_park(&plan, k_park).unwrap();
+    let pk = *tl.park().unwrap();
+    let mv = pk.park_move.expect("a move to the park pose");
+    assert!(pk.k_hold > pk.k_rest + 100, "{pk:?}");
+    assert_eq!(pk.k_done, k_last + 1, "the park ends as planned: {pk:?}");
+    let dist = |q: [f64; 3]| (0..3).map(|i| (q[i] - p[i]).abs()).fold(0.0, f64::max);
+    // Away from the park pose when the move began, there through the final hold.
+    assert!(dist(q_at(pk.k_rest)) > 0.1, "{:?}", q_at(pk.k_rest));
+    let tol = 2.0 * cfg.approach.settle_tol_rad;
+    for k in pk.k_hold + 100..=k_last {
+        assert!(dist(q_at(k)) <= tol, "cycle {k}: {:?} vs {p:?}", q_at(k));
+    }
+    // The move within the approach's speed bound: 20 ms differences of the measured angles,
+    // 10 % for the tracking error and the encoder's steps.
+    let v_max = cfg.approach.max_joint_speed_rad_s;
+    let mut v_peak: f64 = 0.0;
+    for k in (pk.k_rest..pk.k_hold - 20).step_by(5) {
+        let (a, b) = (q_at(k), q_at(k + 20));
+        let v = (0..3)
+            .map(|i| (b[i] - a[i]).abs() / 0.02)
+            .fold(0.0, f64::max);
+        v_peak = v_peak.max(v);
+        assert!(v <= 1.1 * v_max, "cycle {k}: {v} rad/s");
+    }
+    // It moved as planned: a quintic's peak speed, 15 d / (8 T) for its largest joint distance
+    // d over its duration T (20 ms differences read a little under the peak).
+    let d = (mv.q1_rad - pk.q_rest_rad).abs().max();
+    let t_move_s = (pk.k_hold - pk.k_rest) as f64 * plan.period_s();
+    let v_plan = 15.0 * d / (8.0 * t_move_s);
+    assert!(v_plan <= v_max + 1e-9, "{v_plan} rad/s planned");
+    assert!(
+        v_peak >= 0.9 * v_plan,
+        "{v_peak} rad/s measured, {v_plan} planned"
+    );
+    assert_plant_stopped(&log, LIMIT_NM, true, "park pose");
+}
