@@ -259,8 +259,9 @@ fn soak(duration_s: f64) {
     );
 
     if std::env::var("DELTA_SOAK_VIEWER").as_deref() == Ok("0") {
-        // Opening a 10-minute log (about 400 MB) in the headless viewer takes longer than the
-        // run on this VM: the documented 10-minute measurement may leave it to the CI soak.
+        // A way to skip the viewer: a 10-minute log (about 400 MB) opened in about a minute on
+        // the idle VM (docs/BENCHMARKS.md, 2026-12-24), but a loaded one took 20 minutes for
+        // a 100 MB log.
         println!("SOAK the log was NOT opened in Foxglove Studio (DELTA_SOAK_VIEWER=0)");
     } else {
         assert_plays_in_foxglove(&log, &dir.path("view"));
