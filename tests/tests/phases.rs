@@ -36,6 +36,18 @@ fn phases(j: &Value) -> Vec<(String, u64)> {
         .collect()
 }
 
+/// The names of the phases of a summary or a report, in order.
+fn phase_names(j: &Value) -> Vec<String> {
+    phases(j).into_iter().map(|(n, _)| n).collect()
+}
+
+/// A run that ended clean: exit 0, finished, no fault.
+fn assert_finished_clean(j: &Value, tag: &str) {
+    assert_eq!(j["exit_code"], 0, "{tag}: {j}");
+    assert_eq!(j["final_state"], "finished", "{tag}: {j}");
+    assert!(j["faults"].as_array().unwrap().is_empty(), "{tag}: {j}");
+}
+
 /// The log's sensor samples (the plant's own reports) and the controller's phase per cycle.
 fn plant_and_phases(log: &Path) -> (Vec<recorder::messages::SensorRecord>, Vec<(u64, u32)>) {
     let c = recorder::reader::read_log(log).expect("read the log");
@@ -79,15 +91,15 @@ fn when_the_robot_starts_0_2_rad_away_expect_every_phase_and_the_tracking_of_a_s
     let (log_at, log_away) = (dir.path("at.mcap"), dir.path("away.mcap"));
     let at = lockstep_recorded("ph-at", "", &log_at, "4");
     let j = lockstep_recorded("ph-away", &away, &log_away, "4");
-    for (name, r) in [("at the start", &at), ("0.2 rad away", &j)] {
-        assert_eq!(r["exit_code"], 0, "{name}: {r}");
-        assert_eq!(r["final_state"], "finished", "{name}: {r}");
-        assert!(r["faults"].as_array().unwrap().is_empty(), "{name}: {r}");
-    }
+    assert_finished_clean(&at, "at the start");
+    assert_finished_clean(&j, "0.2 rad away");
     // Every phase, in order; the task's 4 s; the approach's length follows from the 0.2 rad.
     let p = phases(&j);
-    let names: Vec<&str> = p.iter().map(|(n, _)| n.as_str()).collect();
-    assert_eq!(names, ["hold", "approach", "settle", "task", "park"], "{j}");
+    assert_eq!(
+        phase_names(&j),
+        ["hold", "approach", "settle", "task", "park"],
+        "{j}"
+    );
     assert_eq!(p[0].1, 500, "run.hold_s");
     assert_eq!(p[3].1, 4000, "the task is run.duration_s");
     // 0.2 rad within 0.5 rad/s and 2 rad/s^2: the speed bound needs 15 x 0.2 / (8 x 0.5) =
@@ -183,8 +195,11 @@ fn when_a_payload_the_hold_cannot_carry_is_on_the_plate_expect_not_settled_and_t
     assert_eq!(j["exit_code"], 1, "{j}");
     let f = &j["faults"][0];
     assert_eq!(f["reason"], "not-settled", "{j}");
-    let names: Vec<String> = phases(&j).into_iter().map(|(n, _)| n).collect();
-    assert_eq!(names, ["hold", "approach", "settle"], "no task: {j}");
+    assert_eq!(
+        phase_names(&j),
+        ["hold", "approach", "settle"],
+        "no task: {j}"
+    );
     // Far side: the robot stood away from the start pose at the fault, and the plant applied
     // the safe stop, then zero torque, never more than the limit.
     let (sensor, ctrl) = plant_and_phases(&log);
@@ -236,8 +251,7 @@ fn when_ctrl_c_comes_during_the_approach_expect_the_park_then_a_category_1_stop(
     let j = r.summary();
     assert_eq!(r.code, 130, "{j}");
     assert!(j["faults"].as_array().unwrap().is_empty(), "{j}");
-    let names: Vec<String> = phases(j).into_iter().map(|(n, _)| n).collect();
-    assert_eq!(names, ["hold", "approach", "park"], "{j}");
+    assert_eq!(phase_names(j), ["hold", "approach", "park"], "{j}");
     // Far side: the robot came to rest between where it stood and the start pose (it did not
     // finish the approach), then the safe stop and zero torque.
     let (sensor, ctrl) = plant_and_phases(&log);
@@ -341,8 +355,11 @@ fn when_the_hold_scenario_runs_expect_the_start_pose_held_then_the_park() {
     let j = r.summary();
     assert_eq!(j["exit_code"], 0, "{j}");
     assert_eq!(j["scenario"], "hold");
-    let names: Vec<String> = phases(j).into_iter().map(|(n, _)| n).collect();
-    assert_eq!(names, ["hold", "approach", "settle", "task", "park"], "{j}");
+    assert_eq!(
+        phase_names(j),
+        ["hold", "approach", "settle", "task", "park"],
+        "{j}"
+    );
     // Held at the start pose through the task (where it stood, from the plant's samples).
     let (sensor, ctrl) = plant_and_phases(&log);
     let tol = StackConfig::default().approach.settle_tol_rad;
@@ -373,12 +390,13 @@ fn when_a_park_pose_is_set_expect_the_robot_moved_there_and_held_then_the_catego
     let p = delta_core::params::PARKED_Q_RAD;
     let toml = format!("[approach]\npark_pose = [{}, {}, {}]\n", p[0], p[1], p[2]);
     let j = lockstep_recorded("ph-park", &toml, &log, "1");
-    assert_eq!(j["exit_code"], 0, "{j}");
-    assert_eq!(j["final_state"], "finished", "{j}");
-    assert!(j["faults"].as_array().unwrap().is_empty(), "{j}");
+    assert_finished_clean(&j, "park pose");
     let ph = phases(&j);
-    let names: Vec<&str> = ph.iter().map(|(n, _)| n.as_str()).collect();
-    assert_eq!(names, ["hold", "approach", "settle", "task", "park"], "{j}");
+    assert_eq!(
+        phase_names(&j),
+        ["hold", "approach", "settle", "task", "park"],
+        "{j}"
+    );
     let cfg = StackConfig::default();
     let hold_cycles = (cfg.run.park_hold_s * 1e9 / cfg.run.period_ns as f64).round() as u64;
     // The park holds for park_hold_s after a move of at least 0.1 s.
