@@ -259,7 +259,7 @@ fn soak(duration_s: f64) {
     );
 
     if std::env::var("DELTA_SOAK_VIEWER").as_deref() == Ok("0") {
-        // A way to skip the viewer: a 10-minute log (about 400 MB) opened in about a minute on
+        // A way to skip the viewer: a 10-minute log (about 400 MB) opened in a minute or two on
         // the idle VM (docs/BENCHMARKS.md, 2026-12-24), but a loaded one took 20 minutes for
         // a 100 MB log.
         println!("SOAK the log was NOT opened in Foxglove Studio (DELTA_SOAK_VIEWER=0)");
