@@ -120,13 +120,7 @@ pub trait ChildProcess {
 pub fn main<C: ChildProcess>(parse: impl FnOnce() -> Result<ChildArgs, clap::Error>) -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
-        .with_env_filter(
-            // ethercrab logs every aborted SDO at ERROR, the probes of objects a drive may
-            // lack (0x6072, 0x60E0) included; the EtherCAT driver reports each failure itself,
-            // with the drive and the object.
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,ethercrab::mailbox::coe=off".into()),
-        )
+        .with_env_filter(crate::log_filter("info"))
         .init();
     let args = match parse() {
         Ok(a) => a,

@@ -46,3 +46,22 @@ pub mod settings {
 }
 
 pub use settings::ipc_settings;
+
+/// The log filter's directives for the third-party crates, after the level (`info,` or
+/// `warn,` and these): what they would log that the stack reports itself.
+///
+/// - ethercrab logs every aborted SDO at ERROR, the probes of objects a drive may lack
+///   (0x6072, 0x60E0) included: the EtherCAT driver and the tools report each failure
+///   themselves, naming the drive and the object.
+/// - ethercrab logs each reply that comes after its frame's deadline ("Failed to claim
+///   receiving frame") at ERROR, formatting a line on the frame pump's thread, on the cycle's
+///   path: the pump counts them (`late replies dropped` in the plant's exit line), and the
+///   lost frame is the driver's to count (`ethercat::link`).
+pub const THIRD_PARTY_LOG_DIRECTIVES: &str =
+    "ethercrab::mailbox::coe=off,ethercrab::pdu_loop::frame_element=off";
+
+/// The log filter: `$RUST_LOG` if set, else `level` with [`THIRD_PARTY_LOG_DIRECTIVES`].
+pub fn log_filter(level: &str) -> tracing_subscriber::EnvFilter {
+    tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| format!("{level},{THIRD_PARTY_LOG_DIRECTIVES}").into())
+}

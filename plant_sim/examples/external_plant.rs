@@ -62,9 +62,10 @@ impl Hardware for ExampleDrive {
         self.sim.enable(t_ns)
     }
 
-    fn read(&mut self, t_sample_ns: u64) -> Result<Reading, PlantError> {
+    fn read(&mut self, t_sample_ns: u64) -> Result<Option<Reading>, PlantError> {
         // A drive: the inputs of the frame exchanged at the sampling instant (position and
-        // torque actual), converted to rad and N m.
+        // torque actual), converted to rad and N m; `None` when that frame did not come back
+        // in time (a missed cycle).
         self.sim.read(t_sample_ns)
     }
 

@@ -218,7 +218,8 @@ impl Cycle {
     }
 
     /// read: the hardware's sample `k` at `t_sample_ns`, published (and notified) unless
-    /// `publish_it` is false (fault injection). Returns the sample's publication time.
+    /// `publish_it` is false (fault injection). Returns the sample's publication time. For the
+    /// lockstep loop, which needs every sample: a period without a reading is an error.
     pub fn read<H: Hardware>(
         &mut self,
         hw: &mut H,
@@ -230,8 +231,16 @@ impl Cycle {
     where
         PlantSimError: From<H::Error>,
     {
-        let reading = hw.read(t_sample_ns)?;
+        let reading = hw
+            .read(t_sample_ns)?
+            .ok_or(PlantSimError::NoReading { cycle: k })?;
         self.publish_reading(hw, ports, k, t_sample_ns, &reading, publish_it)
+    }
+
+    /// A period without a reading ([`Hardware::read`] gave none): a missed cycle, counted; no
+    /// sample is published for it.
+    pub fn reading_missing(&mut self) {
+        self.report.readings_missing += 1;
     }
 
     /// The second half of [`Cycle::read`]: `reading`, just read from `hw`, published as
@@ -451,7 +460,13 @@ mod tests {
             }
         }
         assert_eq!(trip, Some(w), "the last gate torque arrived in period 0");
-        assert_eq!(hw.read(3 * w * P).unwrap().tau_applied_nm, Vector3::zeros());
+        assert_eq!(
+            hw.read(3 * w * P)
+                .unwrap()
+                .expect("a reading")
+                .tau_applied_nm,
+            Vector3::zeros()
+        );
         assert_ne!(c.flags(false) & SENSOR_FLAG_WATCHDOG, 0);
     }
 

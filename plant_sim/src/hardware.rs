@@ -74,8 +74,11 @@ pub trait Hardware {
     fn enable(&mut self, t_ns: u64) -> Result<(), Self::Error>;
 
     /// The sample valid at the sampling instant `t_sample_ns` (the loop calls it at that
-    /// instant).
-    fn read(&mut self, t_sample_ns: u64) -> Result<Reading, Self::Error>;
+    /// instant). `None`: the hardware has no reading for this period (a drive's frame lost or
+    /// back after its deadline): a missed cycle, for which the loop publishes no sample; the
+    /// torque held stays in effect. A hardware that cannot go on returns an error, or a
+    /// reading with its [`Status::fault_code`] set.
+    fn read(&mut self, t_sample_ns: u64) -> Result<Option<Reading>, Self::Error>;
 
     /// Holds `tau_nm` from `t_ns` on (the previous torque was in effect until then).
     fn write(&mut self, tau_nm: &Vector3<f64>, t_ns: u64) -> Result<(), Self::Error>;
@@ -186,14 +189,14 @@ impl Hardware for SimHardware {
         Ok(())
     }
 
-    fn read(&mut self, t_sample_ns: u64) -> Result<Reading, PlantError> {
+    fn read(&mut self, t_sample_ns: u64) -> Result<Option<Reading>, PlantError> {
         // The plant's state is at the start of the period (`end_period` integrated up to it);
-        // `measure` is pure and carries the noise drawn for this cycle.
-        Ok(Reading {
+        // `measure` is pure and carries the noise drawn for this cycle. Always a reading.
+        Ok(Some(Reading {
             q_rad: self.plant.measure(),
             tau_applied_nm: self.plant.applied_torque_nm(),
             t_valid_ns: t_sample_ns,
-        })
+        }))
     }
 
     fn write(&mut self, tau_nm: &Vector3<f64>, t_ns: u64) -> Result<(), PlantError> {
@@ -239,7 +242,10 @@ mod tests {
         sut.enable(0).unwrap();
         for k in 0..50u64 {
             let tau = Vector3::new(0.5, -0.2, 0.1 * k as f64);
-            assert_eq!(sut.read(k * period_ns).unwrap().q_rad, reference.measure());
+            assert_eq!(
+                sut.read(k * period_ns).unwrap().expect("a reading").q_rad,
+                reference.measure()
+            );
             sut.write(&tau, k * period_ns).unwrap();
             sut.end_period((k + 1) * period_ns).unwrap();
             reference.step(&tau).unwrap();
@@ -262,7 +268,13 @@ mod tests {
         reference.advance(&new, 700_000.0 * 1e-9).unwrap();
         reference.end_period();
         assert_eq!(sut.plant().q_rad(), reference.q_rad());
-        assert_eq!(sut.read(1_000_000).unwrap().tau_applied_nm, new);
+        assert_eq!(
+            sut.read(1_000_000)
+                .unwrap()
+                .expect("a reading")
+                .tau_applied_nm,
+            new
+        );
     }
 
     #[test]

@@ -57,6 +57,14 @@ pub enum PlantSimError {
     /// Realtime mode needs T0.
     #[error("realtime mode needs --t0-ns (the monotonic start time, given by the supervisor)")]
     MissingT0,
+    /// The hardware gave no reading in lockstep (a lockstep peer waits for every sample).
+    #[error(
+        "no reading of the hardware for cycle {cycle} in lockstep (every sample is waited for)"
+    )]
+    NoReading {
+        /// The cycle.
+        cycle: u64,
+    },
     /// No gated torque in lockstep mode.
     #[error("no gated torque {cycle} within {timeout_ms} ms: the supervisor is gone")]
     PeerTimeout {
@@ -117,6 +125,9 @@ pub struct PlantReport {
     /// Sensor samples published (fewer than `cycles` when periods were skipped after a
     /// stall or a fault injection withheld them).
     pub sensor_published: u64,
+    /// Periods the hardware had no reading for (a drive's frame lost or back late:
+    /// [`Hardware::read`] gave none): missed cycles, no sample published.
+    pub readings_missing: u64,
     /// Gated torques applied (fresh torques of the gate).
     pub torques_applied: u64,
     /// Torques refused because they did not come from the gate's publisher.

@@ -23,6 +23,8 @@
 //! `t_valid_ns`: a drive's frame that came back after later input latches) is handled the
 //! same way: the periods before it are lost, and it is published as the sample of its own
 //! period, so that a sample's time is always the instant its encoders were read.
+//! A period the hardware has no reading for (a drive's frame lost, [`Hardware::read`]) is a
+//! missed cycle: no sample is published for it, the torques that arrive are applied as ever.
 //! The thread sleeps in every period (the RT throttle, docs/PLATFORM.md).
 //!
 //! Generic over [`Hardware`]: the protocol here is the same for the simulation and a drive.
@@ -91,23 +93,30 @@ where
             break;
         }
         // read
-        let reading = hw.read(t_k)?;
-        // Read at a later period (a drive's frame that came back after later input latches
-        // carries the last one's): the periods before it are lost, as after a late
-        // wake-up, and the reading is the sample of its own period, stamped with its own time.
-        let late = reading
-            .t_valid_ns
-            .saturating_sub(t_k)
-            .saturating_add(period_ns / 2)
-            / period_ns;
-        for _ in 0..late.min(cycles - 1 - k) {
-            cycle.end_period(hw, t_k + period_ns)?;
-            k += 1;
-            t_k += period_ns;
-        }
-        cycle.publish_reading(hw, ports, k, t_k, &reading, faults.publishes(k))?;
-        if cycle.final_applied() {
-            break; // this sample acknowledged the run's final torque off
+        match hw.read(t_k)? {
+            Some(reading) => {
+                // Read at a later period (a drive's frame that came back after later input
+                // latches carries the last one's): the periods before it are lost, as after a
+                // late wake-up, and the reading is the sample of its own period, stamped with
+                // its own time.
+                let late = reading
+                    .t_valid_ns
+                    .saturating_sub(t_k)
+                    .saturating_add(period_ns / 2)
+                    / period_ns;
+                for _ in 0..late.min(cycles - 1 - k) {
+                    cycle.end_period(hw, t_k + period_ns)?;
+                    k += 1;
+                    t_k += period_ns;
+                }
+                cycle.publish_reading(hw, ports, k, t_k, &reading, faults.publishes(k))?;
+                if cycle.final_applied() {
+                    break; // this sample acknowledged the run's final torque off
+                }
+            }
+            // No reading (a drive's frame lost): a missed cycle. The torques that arrive are
+            // still applied; the controller holds its command meanwhile.
+            None => cycle.reading_missing(),
         }
 
         // update + write: apply torques as they arrive until the end of the period.

@@ -19,12 +19,7 @@ static ALLOC: delta_rt::alloc_count::CountingAlloc = delta_rt::alloc_count::Coun
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
-        .with_env_filter(
-            // ethercrab logs the aborted SDOs of `ethercat scan|check` (objects a drive lacks)
-            // at ERROR; the tools report every failure themselves, naming drive and object.
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,ethercrab::mailbox::coe=off".into()),
-        )
+        .with_env_filter(delta_rt::log_filter("warn"))
         .init();
     let cli = match Cli::try_parse() {
         Ok(c) => c,

@@ -6,8 +6,8 @@
 //! plant = "ethercat"            # "sim" (default): the simulated robot
 //! [hardware.ethercat]
 //! interface = "enp2s0"
-//! frame_timeout_us = 2000       # the cycle's frame deadline, then a resend
-//! frame_retries = 2             # resends before a frame is lost (cycle and start-up)
+//! frame_timeout_us = 500        # the cycle's frame deadline: later, a missed cycle
+//! frame_retries = 2             # start-up: resends of a frame before the start fails
 //! startup_frame_timeout_ms = 100 # the start-up's frame deadline (discovery, SDOs)
 //! input_latch_lead_us = 50      # SYNC1: the drives latch their inputs this long before t_k
 //! output_shift_us = 400         # SYNC0: they apply the target torque this long after t_k
@@ -242,7 +242,13 @@ impl EthercatAxisConfig {
 /// (`hardware.ethercat.input_latch_lead_us`), us.
 pub const MAX_INPUT_LATCH_LEAD_US: u64 = 400;
 
-/// Most resends of a lost EtherCAT frame (`hardware.ethercat.frame_retries`).
+/// Shortest cyclic frame deadline (`hardware.ethercat.frame_timeout_us`), us.
+pub const MIN_FRAME_TIMEOUT_US: u64 = 20;
+/// Longest cyclic frame deadline, us (it must also be less than the period: a frame waited
+/// for longer would take the next period's sampling instant).
+pub const MAX_FRAME_TIMEOUT_US: u64 = 100_000;
+
+/// Most resends of a lost EtherCAT frame at start-up (`hardware.ethercat.frame_retries`).
 pub const MAX_FRAME_RETRIES: u8 = 10;
 
 /// `[hardware.ethercat]`.
@@ -251,12 +257,18 @@ pub const MAX_FRAME_RETRIES: u8 = 10;
 pub struct EthercatConfig {
     /// The network interface of the bus (`supervisor run --ethercat-interface`).
     pub interface: String,
-    /// In the cycle (the enable and the shutdown too): a frame not back within this is sent
-    /// again (`frame_retries`), us.
+    /// In the cycle (the enable, the check's pulses and the shutdown too): a frame not back
+    /// within this is lost, us (less than `run.period_ns`). A lost frame is a missed cycle for
+    /// its period, not a fault: `safety.max_consecutive_misses` periods in a row with one,
+    /// or one with the link's carrier gone, are (the driver's `ethercat::link`). It is not
+    /// sent again: the next period's frame carries the same outputs. The default, half a
+    /// period, is ten times what three drives on a real bus take (tens of us) and above the
+    /// virtual drives' round trips on this VM outside the host's stalls (docs/ETHERCAT.md).
     pub frame_timeout_us: u64,
-    /// Resends of a frame not back within its timeout; after the last one the frame is
-    /// lost (in the cycle a hardware fault, at start-up the start fails). A resend in the
-    /// cycle makes that cycle late, not lost.
+    /// At start-up (discovery, the SII and SDO reads, the state changes up to OP requested):
+    /// resends of a frame not back within `startup_frame_timeout_ms`; after the last one the
+    /// start fails. A start-up frame is given `(1 + frame_retries) x
+    /// startup_frame_timeout_ms` in all.
     pub frame_retries: u8,
     /// At start-up (discovery, the SDOs, the state changes up to SAFE-OP), before any cycle:
     /// a frame not back within this is sent again (`frame_retries`), ms. Generous: nothing
@@ -307,7 +319,7 @@ impl Default for EthercatConfig {
         };
         Self {
             interface: String::new(),
-            frame_timeout_us: 2000,
+            frame_timeout_us: 500,
             frame_retries: 2,
             startup_frame_timeout_ms: 100,
             input_latch_lead_us: 50,
@@ -371,9 +383,10 @@ impl EthercatConfig {
                     .into(),
             );
         }
-        if !(100..=100_000).contains(&self.frame_timeout_us) {
+        if !(MIN_FRAME_TIMEOUT_US..=MAX_FRAME_TIMEOUT_US).contains(&self.frame_timeout_us) {
             return bad(format!(
-                "hardware.ethercat.frame_timeout_us must be 100 to 100000, got {}",
+                "hardware.ethercat.frame_timeout_us must be {MIN_FRAME_TIMEOUT_US} to \
+                 {MAX_FRAME_TIMEOUT_US} (and less than run.period_ns), got {}",
                 self.frame_timeout_us
             ));
         }
@@ -627,7 +640,8 @@ mod tests {
             StackConfig::from_toml_str(
                 &format!(
                     "[run]\nclock = \"realtime\"\nperiod_ns = 500000\n[hardware]\n\
-                     plant = \"ethercat\"\n[hardware.ethercat]\ninterface = \"veth0\"\n{extra}"
+                     plant = \"ethercat\"\n[hardware.ethercat]\ninterface = \"veth0\"\n\
+                     frame_timeout_us = 200\n{extra}"
                 ),
                 None,
             )
@@ -642,6 +656,16 @@ mod tests {
             assert!(m.contains(key), "{key}: {m}");
         }
         period("output_shift_us = 200\n").expect("50 + 200 us of 0.5 ms");
+    }
+
+    #[test]
+    fn when_the_frame_deadline_is_not_within_the_period_expect_refused_naming_both_keys() {
+        let m = message(ethercat("frame_timeout_us = 1000\n"));
+        for key in ["hardware.ethercat.frame_timeout_us", "run.period_ns"] {
+            assert!(m.contains(key), "{key}: {m}");
+        }
+        let ok = ethercat("frame_timeout_us = 999\n").expect("999 us of 1 ms");
+        assert_eq!(ok.hardware.ethercat.frame_timeout_us, 999);
     }
 
     #[test]

@@ -214,6 +214,14 @@ impl StackConfig {
                 );
             }
             let e = &self.hardware.ethercat;
+            // The loop waits for a cyclic frame at most this long: within the period.
+            if e.frame_timeout_us * 1000 >= self.run.period_ns {
+                return bad(format!(
+                    "hardware.ethercat.frame_timeout_us ({}) must be less than run.period_ns \
+                     ({} ns): a frame waited for longer would take the next period's sample",
+                    e.frame_timeout_us, self.run.period_ns
+                ));
+            }
             // The latch, the sampling frame and the torque's path all fit between the output
             // of one period and the latch of the next (ethercat::driver's SYNC1 and SYNC0).
             let (lead_ns, shift_ns) = (e.input_latch_lead_us * 1000, e.output_shift_us * 1000);

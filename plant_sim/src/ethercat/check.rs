@@ -19,9 +19,12 @@
 //! - **torque actual**: 0x6077 during the pulses against the torque commanded, within
 //!   [`TORQUE_TOLERANCE`] (or 2 per mille).
 //!
-//! A pulse during which the loop lost more than a period (a stall of the host) is made again,
-//! at most [`PULSE_TRIES`] times. The accelerations are least-squares fits of a parabola to the
-//! counts against the readings' times.
+//! A pulse during which the loop lost more than a period (a stall of the host, frames lost in
+//! two periods in a row) is made again, at most [`PULSE_TRIES`] times. A lost frame is a
+//! sample missing (the driver's rule, `ethercat::link`: a fault only for a dead link or
+//! `safety.max_consecutive_misses` periods in a row with one). The accelerations are
+//! least-squares fits of a parabola to the counts against the readings' times, so a missing
+//! sample costs nothing but itself.
 
 use std::time::Duration;
 
@@ -315,7 +318,16 @@ fn phase(
         if now < t_next {
             std::thread::sleep(Duration::from_nanos(t_next - now));
         }
-        let r = hw.read(t_next)?;
+        let Some(r) = hw.read(t_next)? else {
+            // The sampling frame was lost: no sample this period, the pulse goes on (a run of
+            // lost frames latches the driver's fault, and the read then gives a reading).
+            hw.write(&tau, t_next)?;
+            if Duration::from_nanos(t_next.saturating_sub(start_ns)) >= max {
+                break;
+            }
+            t_next += period_ns;
+            continue;
+        };
         hw.write(&tau, t_next)?;
         let t_ns = r.t_valid_ns;
         if last_t.is_some_and(|l: u64| t_ns.saturating_sub(l) > 2 * period_ns) {
@@ -361,7 +373,15 @@ fn brake(
         if now < t_next {
             std::thread::sleep(Duration::from_nanos(t_next - now));
         }
-        let r = hw.read(t_next)?;
+        let Some(r) = hw.read(t_next)? else {
+            // A lost sampling frame: the torque in effect stays one more period.
+            if Duration::from_nanos(t_next.saturating_sub(start_ns)) >= MAX_PULSE {
+                hw.write(&Vector3::zeros(), t_next)?;
+                return Ok(());
+            }
+            t_next += period_ns;
+            continue;
+        };
         let inp = hw.inputs()[i];
         // Counts/s: the drive's velocity, else the position's difference.
         let v = inp.velocity.map(f64::from).or_else(|| {
@@ -385,6 +405,21 @@ fn brake(
             return Ok(());
         }
         t_next = t_next.max(r.t_valid_ns) + period_ns;
+    }
+}
+
+/// A reading now, the lost sampling frames read again a period later: bounded, since
+/// `safety.max_consecutive_misses` periods in a row with a lost frame latch the driver's fault,
+/// and the read then gives the last reading (flagged).
+fn read_now(
+    hw: &mut EthercatHardware,
+    period_ns: u64,
+) -> Result<crate::hardware::Reading, EthercatError> {
+    loop {
+        if let Some(r) = hw.read(delta_rt::clock::monotonic_ns())? {
+            return Ok(r);
+        }
+        std::thread::sleep(Duration::from_nanos(period_ns));
     }
 }
 
@@ -430,7 +465,7 @@ pub fn check(cfg: &StackConfig, req: &CheckRequest) -> Result<Vec<AxisCheck>, Ch
         let t_enable = delta_rt::clock::monotonic_ns() + 4 * period_ns;
         hw.enable(t_enable)?;
         let (base, _) = phase(&mut hw, i, 0.0, BASELINE, None, period_ns)?;
-        let q = hw.read(delta_rt::clock::monotonic_ns())?.q_rad;
+        let q = read_now(&mut hw, period_ns)?.q_rad;
         let inertia = model.mass_matrix(&q).map(|m| m[(i, i)]).unwrap_or(0.0);
         let scale = hw.scales()[i];
         let mut pulses = Vec::new();

@@ -58,6 +58,7 @@ use thiserror::Error;
 
 use super::cia402::{self, Controlword, Drive, Shutdown, ShutdownPhase, State, Target};
 use super::identity::{DriveId, error_code_text};
+use super::link::{Carrier, FrameKind, FrameLoss};
 use super::pdo::{DriveInputs, ProcessLayout};
 use super::probe;
 use super::setup::{self, LimitUse};
@@ -106,10 +107,14 @@ pub mod fault {
     pub const LEFT_OPERATION_AXIS0: u32 = 1 << 4;
     /// The working counter of the process data was not the expected one.
     pub const WORKING_COUNTER: u32 = 1 << 8;
-    /// A frame did not come back within `hardware.ethercat.frame_timeout_us` (or tx/rx failed).
+    /// Frames were lost (not back within `hardware.ethercat.frame_timeout_us`) in
+    /// `safety.max_consecutive_misses` periods in a row ([`super::super::link::FrameLoss`]).
     pub const FRAME_LOST: u32 = 1 << 9;
     /// A drive's EtherCAT state left OP.
     pub const LEFT_OP: u32 = 1 << 10;
+    /// A frame was lost and the interface reports no carrier: the link is dead
+    /// ([`super::super::link::Carrier`]).
+    pub const LINK_DOWN: u32 = 1 << 11;
 }
 
 /// Why the EtherCAT hardware cannot start or go on. Every variant about one drive names it
@@ -402,6 +407,8 @@ pub struct EthercatHardware {
     /// The drives taking part in the enable (all but for `supervisor ethercat check`).
     active: [bool; 3],
     torque_permille: [i16; 3],
+    /// The target torques of the last frame that came back (the drives have them), per mille.
+    delivered_permille: [i16; 3],
     reading: Reading,
     /// The drives' torque actual (0x6077) of the last frame, joint N m.
     torque_actual_nm: Vector3<f64>,
@@ -411,10 +418,15 @@ pub struct EthercatHardware {
     disabled: bool,
     saturated: bool,
     period: Duration,
-    /// A cyclic frame not back within this is sent again (`hardware.ethercat.frame_timeout_us`).
+    /// A cyclic frame not back within this is lost: a missed cycle for its period
+    /// (`hardware.ethercat.frame_timeout_us`; [`super::link`]).
     frame_timeout: Duration,
-    /// Resends of a cyclic frame before it is lost (`hardware.ethercat.frame_retries`).
-    frame_retries: u8,
+    /// The periods with a lost frame.
+    loss: FrameLoss,
+    /// `safety.max_consecutive_misses`: periods in a row with a lost frame that latch the fault.
+    loss_limit: u32,
+    /// The interface's carrier, read when a frame was lost.
+    carrier: Carrier,
     enable_timeout: Duration,
     /// `hardware.ethercat.fault_reset_at_start`: the operator asked for one fault reset of the
     /// drives found in Fault at this start.
@@ -862,6 +874,7 @@ impl EthercatHardware {
             inputs: [DriveInputs::default(); 3],
             active: [true; 3],
             torque_permille: [0; 3],
+            delivered_permille: [0; 3],
             reading: Reading {
                 q_rad: Vector3::zeros(),
                 tau_applied_nm: Vector3::zeros(),
@@ -875,7 +888,9 @@ impl EthercatHardware {
             saturated: false,
             period,
             frame_timeout: Duration::from_micros(e.frame_timeout_us),
-            frame_retries: e.frame_retries,
+            loss: FrameLoss::new(cfg.safety.max_consecutive_misses),
+            loss_limit: cfg.safety.max_consecutive_misses,
+            carrier: Carrier::open(&e.interface),
             enable_timeout: Duration::from_millis(e.enable_timeout_ms),
             fault_reset_at_start: e.fault_reset_at_start,
             shutdown_cycles,
@@ -967,32 +982,35 @@ impl EthercatHardware {
     }
 
     /// One frame: sends the outputs, reads the inputs, checks the working counter and the
-    /// states. Never allocates; a lost frame keeps the last reading.
+    /// states; true when it came back in time. Never allocates; a lost frame keeps the last
+    /// reading and the outputs (they go out again with the next frame).
     ///
-    /// The frame has `frame_timeout` to come back, and is sent again (a new frame, the same
-    /// outputs) up to `frame_retries` times; then it is lost. This deadline is the cycle's own,
-    /// not ethercrab's PDU timeout, which is the start-up one (`startup_frame_timeout_ms`): the
-    /// frame that missed it is dropped (ethercrab frees its slot; a reply that comes later is
-    /// a stray one, counted by the frame pump).
-    fn exchange(&mut self) {
+    /// The frame has `frame_timeout` to come back; then it is lost, and `kind` says what the
+    /// period loses ([`super::link`]): a missed cycle, not a fault, unless the link is dead or
+    /// frames were lost in `safety.max_consecutive_misses` periods in a row. It is not sent
+    /// again: the next period's frame is the resend. This deadline is the cycle's own, not
+    /// ethercrab's PDU timeout, which is the start-up one (`startup_frame_timeout_ms`, with
+    /// `frame_retries` resends): the frame that missed it is dropped (ethercrab frees its
+    /// slot; a reply that comes later is a stray one, counted by the frame pump).
+    fn exchange(&mut self, kind: FrameKind) -> bool {
         let md = self.md();
-        let mut reply = None;
-        for _ in 0..=self.frame_retries {
-            let frame = async { Some(self.bus.tx_rx(md).await) };
-            let deadline = async {
-                async_io::Timer::after(self.frame_timeout).await;
-                None
-            };
-            // `or` polls the frame first: a reply there at the deadline is taken.
-            reply = block_on(futures_lite::future::or(frame, deadline));
-            if reply.is_some() {
-                break;
-            }
-        }
+        let frame = async { Some(self.bus.tx_rx(md).await) };
+        let deadline = async {
+            async_io::Timer::after(self.frame_timeout).await;
+            None
+        };
+        // `or` polls the frame first: a reply there at the deadline is taken.
+        let reply = block_on(futures_lite::future::or(frame, deadline));
         match reply {
             None | Some(Err(_)) => {
-                self.fault_code |= fault::FRAME_LOST;
                 self.frame_latch_sys_ns = None;
+                if self.loss.lost(kind) {
+                    self.fault_code |= fault::FRAME_LOST;
+                }
+                if !self.carrier.is_up() {
+                    self.fault_code |= fault::LINK_DOWN;
+                }
+                false
             }
             Some(Ok(resp)) => {
                 // The drives latch their inputs at SYNC1 (SYNC0 without it; as the frame passes
@@ -1040,6 +1058,9 @@ impl EthercatHardware {
                     self.torque_actual_nm[i] = axis.scale.permille_to_nm(inp.torque.unwrap_or(0));
                 }
                 self.reading.q_rad = q;
+                // This frame carried the outputs: the drives have them.
+                self.delivered_permille = self.torque_permille;
+                true
             }
         }
     }
@@ -1114,11 +1135,20 @@ impl EthercatHardware {
                 self.expected_wkc
             ));
         }
+        if code & fault::LINK_DOWN != 0 {
+            out.push(format!(
+                "the link is down: a frame was lost (not back within {} us) and the interface \
+                 reports no carrier (a cable, the first drive's power, its port)",
+                self.frame_timeout.as_micros(),
+            ));
+        }
         if code & fault::FRAME_LOST != 0 {
             out.push(format!(
-                "a frame was lost (not back within {} us after {} resends)",
+                "frames were lost (not back within {} us) in {} periods in a row \
+                 (safety.max_consecutive_misses); {}",
                 self.frame_timeout.as_micros(),
-                self.frame_retries
+                self.loss.longest_run,
+                self.loss_text(),
             ));
         }
         if code & fault::LEFT_OP != 0 {
@@ -1128,6 +1158,15 @@ impl EthercatHardware {
             out.push(format!("the bus left OP ({})", states.join(", ")));
         }
         out
+    }
+
+    /// The frames lost, for the exit line and the fault text.
+    fn loss_text(&self) -> String {
+        format!(
+            "{} sampling frames lost (periods without a reading), {} torque frames lost (torques \
+             a period late), longest run {} periods",
+            self.loss.sampling_lost, self.loss.torque_lost, self.loss.longest_run
+        )
     }
 
     /// Drives the state machines one step from the last states and writes the commands.
@@ -1147,19 +1186,19 @@ impl EthercatHardware {
         while seq.phase() != ShutdownPhase::Done {
             let t = Instant::now();
             self.write_outputs(seq.command());
-            self.exchange();
+            self.exchange(FrameKind::Torque);
             seq.observe(&self.states);
             std::thread::sleep(self.period.saturating_sub(t.elapsed()));
         }
         self.write_outputs(cia402::Controlword::DisableVoltage);
-        self.exchange();
+        self.exchange(FrameKind::Torque);
     }
 
     /// Requests PRE-OP of every drive after the shutdown (a real drive left in OP without
     /// frames trips its watchdog); waits at most `shutdown_step_ms` for it.
     fn leave_op(&mut self) {
         let md = self.md();
-        let lost = self.fault_code & fault::FRAME_LOST != 0;
+        let lost = self.fault_code & (fault::FRAME_LOST | fault::LINK_DOWN) != 0;
         let pre_op = u16::from(u8::from(ethercrab::SubDeviceState::PreOp));
         for axis in &self.axes {
             if let Ok(sd) = self.bus.subdevice(md, axis.index) {
@@ -1419,7 +1458,7 @@ impl Hardware for EthercatHardware {
             for (d, active) in self.drives.iter_mut().zip(self.active) {
                 d.set_target(if active { target } else { Target::Disabled });
             }
-            self.exchange();
+            self.exchange(FrameKind::Sampling);
             let active = self.active;
             // Enabled, and the bus in OP: an ESC left in SAFE-OP takes no outputs (a drive
             // that ran its state machine there anyway would start a run the first cycle's
@@ -1489,14 +1528,30 @@ impl Hardware for EthercatHardware {
         self.step_drives();
         // The readings are dated from the first one on (`read`).
         self.latch_anchor = None;
-        // Faults of the enable phase (WKC while the bus came up) do not count.
+        // Faults of the enable phase (WKC while the bus came up, frames lost meanwhile) do not
+        // count.
         self.fault_code = 0;
+        self.loss = FrameLoss::new(self.loss_limit);
         self.enabled = true;
         Ok(())
     }
 
-    fn read(&mut self, t_sample_ns: u64) -> Result<Reading, EthercatError> {
-        self.exchange();
+    /// `None` when the sampling frame was lost (a missed cycle, [`super::link`]); with a fault
+    /// latched the last reading instead, so that the flag reaches the gate at once.
+    fn read(&mut self, t_sample_ns: u64) -> Result<Option<Reading>, EthercatError> {
+        self.loss.begin_period();
+        // In effect at the sampling instant: what the drives had before this frame.
+        let in_effect = self.delivered_permille;
+        let back = self.exchange(FrameKind::Sampling);
+        if !back {
+            // Keep each drive's controlword per its state machine, as after any frame.
+            self.step_drives();
+            if self.fault_code == 0 {
+                return Ok(None);
+            }
+            self.reading.t_valid_ns = t_sample_ns;
+            return Ok(Some(self.reading));
+        }
         // The time of the inputs: the latch (SYNC1) pulses since the last reading's, counted
         // on the loop's clock from it (immune to the drift between the two clocks). A frame that
         // came back after later latches carries later inputs; a lost frame keeps the last ones.
@@ -1514,20 +1569,21 @@ impl Hardware for EthercatHardware {
             self.late_latches += 1;
         }
         self.reading.t_valid_ns = t_valid_ns;
-        // In effect: the commanded torque as the drive applies it (rounded, clamped), zero
-        // for a drive not enabled; computed now, so a lost frame (flagged in the next
-        // sample's fault code) never reports a stale torque. Torque actual (0x6077) lags the
-        // command by the drive's pipeline and is kept apart (`torque_actual_nm`).
+        // In effect: the torque the drives had at the sampling instant (the last frame that
+        // came back before this one carried it: a torque frame lost leaves the earlier one in
+        // effect), as the drive applies it (rounded, clamped), zero for a drive not enabled.
+        // Torque actual (0x6077) lags the command by the drive's pipeline and is kept apart
+        // (`torque_actual_nm`).
         for (i, axis) in self.axes.iter().enumerate() {
             self.reading.tau_applied_nm[i] = if self.states[i] == State::OperationEnabled {
-                axis.scale.permille_to_nm(self.torque_permille[i])
+                axis.scale.permille_to_nm(in_effect[i])
             } else {
                 0.0
             };
         }
         // Keep each drive's controlword per its state machine (no automatic fault reset).
         self.step_drives();
-        Ok(self.reading)
+        Ok(Some(self.reading))
     }
 
     fn write(&mut self, tau_nm: &Vector3<f64>, _t_ns: u64) -> Result<(), EthercatError> {
@@ -1554,8 +1610,9 @@ impl Hardware for EthercatHardware {
         }
         // Sent now, in a frame of its own: the drives apply it at their SYNC0,
         // `output_shift_us` after the sample it answers (in the next sampling frame it would
-        // wait for the SYNC0 after that one: two periods). Checked like every frame.
-        self.exchange();
+        // wait for the SYNC0 after that one: two periods). Checked like every frame; lost,
+        // it goes out with the next frame.
+        self.exchange(FrameKind::Torque);
         Ok(())
     }
 
@@ -1566,7 +1623,7 @@ impl Hardware for EthercatHardware {
         }
         self.step_drives();
         // Sent now, not with the next sample.
-        self.exchange();
+        self.exchange(FrameKind::Torque);
         Ok(())
     }
 
@@ -1597,10 +1654,11 @@ impl Hardware for EthercatHardware {
         self.leave_op();
         tracing::info!(
             "EtherCAT: drives quick-stopped then voltage disabled ({}), bus sent to PRE-OP; {}; \
-             largest time from an input latch to its sampling frame {} us; readings from a \
+             {}; largest time from an input latch to its sampling frame {} us; readings from a \
              later latch than asked {}; dates held to the frame's return {}; {}",
             states.join(", "),
             self.timing_text,
+            self.loss_text(),
             self.max_latch_to_sample_ns / 1000,
             self.late_latches,
             self.dates_held,

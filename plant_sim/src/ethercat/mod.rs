@@ -14,11 +14,13 @@
 //! - [`scan`]: `supervisor ethercat scan`, the bus read and what the driver would do.
 //! - [`check`]: `supervisor ethercat check`, the first power-up check, one axis at a time.
 //! - [`txrx`]: the frame pump (raw socket), tolerant of late replies.
+//! - [`link`]: a lost frame as a missed cycle; the run of them and the dead link as faults.
 
 pub mod check;
 pub mod cia402;
 pub mod driver;
 pub mod identity;
+pub mod link;
 pub mod pdo;
 pub mod probe;
 pub mod scan;

@@ -1,6 +1,7 @@
 //! `plant_sim virtual-drive --interface IF [--axes 3] [--config FILE] [--drive-fault-after-ms N]
 //! [--device-type 0xHEX] [--pdo configurable|fixed|refuse|refuse-no-torque] [--refuse-op]
-//! [--stall-at-frame N | --stall-after-ms A] [--stall-ms M] [--start-in-fault]
+//! [--stall-at-frame N | --stall-after-ms A] [--stall-ms M] [--drop-frames-after-ms A
+//! --drop-frames N] [--start-in-fault]
 //! [--start-pose parked|start|Q1,Q2,Q3]`: test equipment.
 //! Three virtual CiA 402 drives on EtherCAT (the emulator of [`super`])
 //! answering the frames on `IF` (one end of a veth pair), moving the simulated Delta robot of
@@ -31,6 +32,10 @@
 //!   `--stall-after-ms A --stall-ms M`: the same for the first frame A ms after the three
 //!   drives first reached Operation enabled (a stall mid-run), printed with its time too
 //!   (`stall at monotonic_ns=T frame=F`).
+//! - `--drop-frames-after-ms A --drop-frames N`: from the first sampling frame A ms after the
+//!   three drives first reached Operation enabled, N frames in a row are not answered (lost
+//!   on the wire, the link up), once; printed as `dropped N frames from monotonic_ns=T
+//!   frame=F`.
 //!
 //! On exit, per drive (stderr): `drive P: last controlword 0xCCCC, enable operation seen
 //! B, max |target torque| N per mille, state S, controlwords [..]`.
@@ -115,6 +120,8 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     let mut stall_at: Option<StallAt> = None;
     let mut stall_ms: Option<u64> = None;
     let mut start_pose: Option<StartPose> = None;
+    let mut drop_after: Option<u64> = None;
+    let mut drop_count: Option<u64> = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = || {
@@ -160,6 +167,17 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
             "--refuse-op" => refuse_op = true,
             "--start-pose" => start_pose = Some(StartPose::parse(&value()?)?),
             "--start-in-fault" => start_in_fault = true,
+            "--drop-frames-after-ms" | "--drop-frames" => {
+                let v = value()?;
+                let n: u64 = v
+                    .parse()
+                    .map_err(|_| (2, format!("{a} {v:?}: not a number")))?;
+                if a == "--drop-frames" {
+                    drop_count = Some(n);
+                } else {
+                    drop_after = Some(n);
+                }
+            }
             "--stall-at-frame" | "--stall-after-ms" | "--stall-ms" => {
                 let v = value()?;
                 let n: u64 = v
@@ -191,6 +209,16 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
             return Err((
                 2,
                 "--stall-ms goes with --stall-at-frame or --stall-after-ms".to_string(),
+            ));
+        }
+    };
+    let drop_frames = match (drop_after, drop_count) {
+        (Some(ms), Some(n)) => Some((Duration::from_millis(ms), n)),
+        (None, None) => None,
+        _ => {
+            return Err((
+                2,
+                "--drop-frames-after-ms and --drop-frames go together".to_string(),
             ));
         }
     };
@@ -246,6 +274,7 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
     let schedule = virtual_drive::Schedule {
         faults_after: fault_after.map(|d| (d, virtual_drive::inject::DRIVE1_FAULT)),
         stall,
+        drop_frames,
     };
     let bus = virtual_drive::serve_with(fd, bus, &STOP, &faults, schedule);
     eprintln!("{PREFIX}: {} frames", bus.frames);
@@ -276,6 +305,12 @@ fn run(args: &[String]) -> Result<(), (u8, String)> {
         eprintln!(
             "{PREFIX}: stall at monotonic_ns={} frame={}",
             m.monotonic_ns, m.frame
+        );
+    }
+    if let Some(m) = bus.dropped_at {
+        eprintln!(
+            "{PREFIX}: dropped {} frames from monotonic_ns={} frame={}",
+            bus.dropped, m.monotonic_ns, m.frame
         );
     }
     if let Some(m) = bus.drive1_fault_at {

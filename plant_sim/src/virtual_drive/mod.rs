@@ -778,6 +778,10 @@ pub struct Bus {
     robot: Option<Robot>,
     /// When the frame that first carried drive 1's injected fault was processed.
     pub drive1_fault_at: Option<FaultMark>,
+    /// The first frame [`Schedule::drop_frames`] left unanswered.
+    pub dropped_at: Option<FaultMark>,
+    /// Frames [`Schedule::drop_frames`] left unanswered.
+    pub dropped: u64,
 }
 
 /// The instant of an injection, as the emulator saw it.
@@ -965,6 +969,8 @@ impl Bus {
             positions: [0, 1, 2],
             robot: None,
             drive1_fault_at: None,
+            dropped_at: None,
+            dropped: 0,
         }
     }
 
@@ -1364,6 +1370,10 @@ pub struct Schedule {
     /// `(at, delay)`: the answer to the frame `at` comes `delay` late, once: a stall of the
     /// host, as this VM's makes them.
     pub stall: Option<(StallAt, std::time::Duration)>,
+    /// `(after, count)`: from the first sampling frame `after` the three drives first reached
+    /// Operation enabled, `count` frames in a row are not answered, once: frames lost on the
+    /// wire, with the link up.
+    pub drop_frames: Option<(std::time::Duration, u64)>,
 }
 
 /// Which frame [`Schedule::stall`] delays.
@@ -1436,6 +1446,19 @@ pub fn serve_with(
                 std::thread::sleep(delay);
                 bus.stalled = Some((received, delay));
             }
+        }
+        if let Some((after, count)) = schedule.drop_frames
+            && bus.dropped < count
+            && (bus.dropped > 0
+                || enabled_at.is_some_and(|t| t.elapsed() >= after) && bus.opens_sync0_period())
+        {
+            bus.dropped_at.get_or_insert(FaultMark {
+                monotonic_ns: delta_rt::clock::monotonic_ns(),
+                frame: received,
+            });
+            bus.dropped += 1;
+            received += 1;
+            continue;
         }
         received += 1;
         if bus.process(frame) {

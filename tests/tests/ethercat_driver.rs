@@ -1,11 +1,8 @@
-//! The EtherCAT driver against virtual drives over real frames: a veth pair (created here, as
-//! root, with unique names, removed at the end), the emulator of `support/virtual_drive.rs` on
-//! one end, `EthercatHardware` (ethercrab) on the other. Without root the test says so and
-//! passes vacuously (it cannot create interfaces).
+//! The EtherCAT driver in this process against virtual drives over real frames: a veth pair
+//! (`delta_tests::VethPair`, as root), the emulator (`plant_sim::virtual_drive`) on a thread of
+//! this process on the drives' end, `EthercatHardware` (ethercrab) on the master's: the
+//! driver's own rules (faults, lost frames, the dead link) judged frame by frame.
 
-mod support;
-
-use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::time::Duration;
@@ -19,94 +16,43 @@ use plant_sim::ethercat::driver::fault;
 use plant_sim::ethercat::txrx;
 use plant_sim::ethercat::units::AxisScale;
 
-use support::virtual_drive::{Bus, LATE_REPLY_MS, inject, raw_socket, serve};
+use delta_tests::VethPair;
+use plant_sim::virtual_drive::{Bus, LATE_REPLY_MS, inject, raw_socket, serve};
 
-/// A veth pair, removed on drop.
-struct Veth {
-    master: String,
-    slave: String,
-}
-
-impl Veth {
-    fn new() -> Option<Self> {
-        let id = std::process::id() % 100_000;
-        let v = Self {
-            master: format!("ecm{id}a"),
-            slave: format!("ecm{id}b"),
-        };
-        let ip = |args: &[&str]| {
-            Command::new("ip")
-                .args(args)
-                .stderr(std::process::Stdio::null())
-                .status()
-                .map(|s| s.success())
-                .unwrap_or(false)
-        };
-        if !ip(&[
-            "link", "add", &v.master, "type", "veth", "peer", "name", &v.slave,
-        ]) {
-            return None;
+/// A reading, the periods without one read again (bounded: a run of lost frames latches the
+/// fault, and the read then gives a reading).
+fn read_some(hw: &mut EthercatHardware) -> plant_sim::hardware::Reading {
+    loop {
+        if let Some(r) = hw.read(0).unwrap() {
+            return r;
         }
-        for i in [&v.master, &v.slave] {
-            let _ = std::fs::write(format!("/proc/sys/net/ipv6/conf/{i}/disable_ipv6"), "1");
-            assert!(ip(&["link", "set", i, "up"]), "ip link set {i} up");
-        }
-        Some(v)
+        std::thread::sleep(Duration::from_millis(1));
     }
-}
-
-impl Drop for Veth {
-    fn drop(&mut self) {
-        let _ = Command::new("ip")
-            .args(["link", "del", &self.master])
-            .status();
-    }
-}
-
-/// `ip` (iproute2) for the veth pair: installed here when the machine lacks it (the test runs
-/// as root; a fresh CI machine may not have it).
-fn ensure_ip_tool() {
-    let has_ip = || {
-        Command::new("ip")
-            .arg("-V")
-            .stdout(std::process::Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if !has_ip() {
-        let _ = Command::new("sh")
-            .args([
-                "-c",
-                "apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
-                 --no-install-recommends iproute2",
-            ])
-            .status();
-    }
-    assert!(
-        has_ip(),
-        "ip (iproute2) is needed for the veth pair and could not be installed"
-    );
-}
-
-fn is_root() -> bool {
-    // SAFETY: geteuid has no preconditions.
-    unsafe { libc::geteuid() == 0 }
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_driver_runs_virtual_drives_over_veth_expect_enable_torque_following_and_quick_stop() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
-    ensure_ip_tool();
-    let veth = Veth::new().expect("ip link add ... type veth (as root)");
-    let fd = raw_socket(&veth.slave).expect("raw socket on the emulator's end");
+    delta_tests::require_root();
+    let veth = VethPair::new("d");
+    let fd = veth
+        .in_netns(|| raw_socket(&veth.slave))
+        .expect("raw socket on the emulator's end");
     let stop = Arc::new(AtomicBool::new(false));
     let faults = Arc::new(AtomicU32::new(0));
     let emulator = {
         let (stop, faults) = (Arc::clone(&stop), Arc::clone(&faults));
-        std::thread::spawn(move || serve(fd, Bus::new(3), &stop, &faults))
+        std::thread::spawn(move || {
+            // Hardware answers within microseconds whatever the host runs: the stand-in gets
+            // SCHED_FIFO above the driver's threads, as `plant_sim virtual-drive` does.
+            let param = libc::sched_param { sched_priority: 90 };
+            // SAFETY: plain syscall on this thread with a valid parameter.
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+            serve(fd, Bus::new(3), &stop, &faults)
+        })
     };
     std::thread::sleep(Duration::from_millis(100));
 
@@ -114,8 +60,14 @@ fn when_the_driver_runs_virtual_drives_over_veth_expect_enable_torque_following_
     cfg.run.clock = ClockMode::Realtime;
     cfg.hardware.plant = PlantKind::Ethercat;
     cfg.hardware.ethercat.interface = veth.master.clone();
-    cfg.hardware.ethercat.frame_timeout_us = 20_000;
     cfg.realtime.plant_core = None;
+    // The lost-frame rule under test: this many periods in a row with a lost frame latch the
+    // fault (the default frame deadline). More than the default 20: the emulator is a thread
+    // of this process, and only a stall of the host of about 75 ms while it cannot run and
+    // the driver can would lose that many in the fault-free part.
+    cfg.safety.max_consecutive_misses = 50;
+    cfg.plant.watchdog_periods = 60;
+    let limit = cfg.safety.max_consecutive_misses;
     cfg.validate().unwrap();
 
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -124,16 +76,35 @@ fn when_the_driver_runs_virtual_drives_over_veth_expect_enable_torque_following_
         assert_eq!(hw.states(), [State::OperationEnabled; 3]);
         let scale = AxisScale::of(&cfg.hardware.ethercat.axes[0]);
         let tau = Vector3::new(2.0, -3.0, 0.5);
-        let q0 = hw.read(0).unwrap().q_rad;
+        let q0 = read_some(&mut hw).q_rad;
         let mut last = None;
         for k in 0..200u64 {
-            let r = hw.read(k).unwrap();
+            // A period without a reading is a lost frame (a stall of the host): a missed
+            // cycle; a run of `limit` of them would latch FRAME_LOST, asserted below.
+            if let Some(r) = hw.read(k).unwrap() {
+                last = Some(r);
+            }
             hw.write(&tau, k).unwrap();
-            last = Some(r);
             std::thread::sleep(Duration::from_millis(1));
         }
-        let r = last.unwrap();
+        let r = last.expect("readings");
         assert_eq!(hw.status().fault_code, 0, "no WKC, frame or drive fault");
+        // One period's frames lost (the sampling frame and the torque frame): a period
+        // without a reading, a missed cycle, not a fault.
+        read_some(&mut hw);
+        faults.store(inject::DROP_FRAMES, Ordering::Relaxed);
+        assert!(
+            hw.read(0).unwrap().is_none(),
+            "a lost sampling frame: no reading"
+        );
+        hw.write(&tau, 0).unwrap();
+        faults.store(0, Ordering::Relaxed);
+        read_some(&mut hw);
+        assert_eq!(
+            hw.status().fault_code,
+            0,
+            "one period with lost frames is a missed cycle, not a fault"
+        );
         for i in 0..3 {
             // The torque the drives apply is the command to within half a per mille step.
             assert!(
@@ -185,12 +156,39 @@ fn when_the_driver_runs_virtual_drives_over_veth_expect_enable_torque_following_
             drive1 | fault::WORKING_COUNTER,
             "a drive missing from the process data: the working counter"
         );
+        // Frames lost with the link up: each a period without a reading, and a run of
+        // `limit` periods with one latches FRAME_LOST (not fewer).
+        let before = hw.status().fault_code;
+        // From a period with a reading (the run counts from 0).
+        read_some(&mut hw);
         faults.store(
             inject::DRIVE1_FAULT | inject::DROP_FRAMES,
             Ordering::Relaxed,
         );
-        cycles(&mut hw, 2);
-        assert_ne!(hw.status().fault_code & fault::FRAME_LOST, 0, "lost frames");
+        for k in 0..u64::from(limit) {
+            // With faults latched already (drive 1's), a period without a frame still gives
+            // the last reading, flagged: the fault must reach the gate.
+            let r = hw.read(k).unwrap();
+            assert!(r.is_some(), "period {k}: the faults' reading, flagged");
+            if k + 1 < u64::from(limit) {
+                assert_eq!(
+                    hw.status().fault_code,
+                    before,
+                    "period {k} of {limit}: no fault of its own yet"
+                );
+            }
+            hw.write(&tau, k).unwrap();
+        }
+        assert_ne!(
+            hw.status().fault_code & fault::FRAME_LOST,
+            0,
+            "{limit} periods in a row with a lost frame"
+        );
+        assert_eq!(
+            hw.status().fault_code & fault::LINK_DOWN,
+            0,
+            "the link is up"
+        );
         faults.store(inject::DRIVE1_FAULT, Ordering::Relaxed);
         cycles(&mut hw, 5);
         assert_eq!(hw.states()[0], State::OperationEnabled, "the others go on");
@@ -212,6 +210,17 @@ fn when_the_driver_runs_virtual_drives_over_veth_expect_enable_torque_following_
             "the frames after the late reply came back"
         );
         assert_eq!(hw.states()[0], State::OperationEnabled, "the bus goes on");
+        // The link cut (the drives' end set down): a fault at the first lost frame.
+        assert!(veth.set_slave_up(false), "ip link set down");
+        let r = hw.read(0).unwrap();
+        assert!(r.is_some(), "the fault's reading, flagged");
+        assert_ne!(
+            hw.status().fault_code & fault::LINK_DOWN,
+            0,
+            "no carrier: the link is dead at the first lost frame"
+        );
+        // The link back, so that the shutdown reaches the drives (asserted below).
+        assert!(veth.set_slave_up(true), "ip link set up");
         hw.disable();
     }));
     stop.store(true, Ordering::Relaxed);

@@ -1,2 +1,0 @@
-//! Test-only helpers.
-pub use plant_sim::virtual_drive;
