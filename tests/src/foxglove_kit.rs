@@ -3,9 +3,10 @@
 //! `foxglove/delta-rt-layout.json` ([`assert_plays_in_foxglove`]; `tests/tests/foxglove_viewer.rs`,
 //! the soak test).
 //!
-//! The kit is set up here if `.ci/run` has not done it (copied to `target/foxglove_view`, then
-//! its `install.sh`: Debian's chromium and `npm ci`; root needed). If it cannot be set up the
-//! check fails and says why: it never skips.
+//! The kit is set up by `tests/setup.sh` ([`crate::kits`]: copied to `target/foxglove_view`,
+//! then its `install.sh`: Debian's chromium and `npm ci`; root needed), which `.ci/run` runs
+//! first and the tests run when it has not. If it cannot be set up the check fails and says
+//! why: it never skips.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -23,15 +24,6 @@ pub fn repo_root() -> PathBuf {
         .to_path_buf()
 }
 
-/// The kit as shipped (read-only): `$DELTA_FOXGLOVE_VIEW_SRC`, else `../shared/tools/foxglove_view`
-/// beside the repository.
-fn kit_source() -> PathBuf {
-    std::env::var_os("DELTA_FOXGLOVE_VIEW_SRC").map_or_else(
-        || repo_root().join("../shared/tools/foxglove_view"),
-        PathBuf::from,
-    )
-}
-
 /// The writable, installed copy of the kit: `target/foxglove_view`.
 fn kit_dir() -> PathBuf {
     repo_root().join("target/foxglove_view")
@@ -44,49 +36,21 @@ fn kit_ready(dir: &Path) -> bool {
         && Path::new("/usr/bin/chromium").exists()
 }
 
-/// Sets the kit up once per test process; panics with the reason when it cannot.
+/// The installed kit ([`crate::kits`] sets it up); panics with the reason when it cannot.
 pub fn kit() -> &'static Path {
-    static KIT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    let res = KIT.get_or_init(|| {
+    static KIT: OnceLock<PathBuf> = OnceLock::new();
+    KIT.get_or_init(|| {
         let dir = kit_dir();
-        if kit_ready(&dir) {
-            return Ok(dir);
+        if !kit_ready(&dir) {
+            crate::kits::ensure();
         }
-        let src = kit_source();
-        if !src.join("view.mjs").is_file() {
-            return Err(format!(
-                "the Foxglove viewer kit is not at {} (set DELTA_FOXGLOVE_VIEW_SRC to its folder)",
-                src.display()
-            ));
-        }
-        let _ = std::fs::remove_dir_all(&dir);
-        let cp = Command::new("cp")
-            .arg("-r")
-            .arg(&src)
-            .arg(&dir)
-            .status()
-            .map_err(|e| format!("cp: {e}"))?;
-        if !cp.success() {
-            return Err(format!("copying {} failed", src.display()));
-        }
-        let _ = Command::new("chmod").arg("-R").arg("u+w").arg(&dir).status();
-        let out = Command::new("bash")
-            .arg(dir.join("install.sh"))
-            .output()
-            .map_err(|e| format!("install.sh: {e}"))?;
-        if !out.status.success() || !kit_ready(&dir) {
-            return Err(format!(
-                "the viewer kit's install.sh failed (it needs root, Debian's chromium, node and npm): {}{}",
-                String::from_utf8_lossy(&out.stdout),
-                String::from_utf8_lossy(&out.stderr)
-            ));
-        }
-        Ok(dir)
-    });
-    match res {
-        Ok(p) => p,
-        Err(e) => panic!("Foxglove viewer kit unavailable: {e}"),
-    }
+        assert!(
+            kit_ready(&dir),
+            "the Foxglove viewer kit is not at {} after tests/setup.sh",
+            dir.display()
+        );
+        dir
+    })
 }
 
 /// One headless browser at a time: two would share the 2 cores and slow each other.

@@ -4,9 +4,9 @@
 //! motor (`Ds402Motor.h`: `accel = (target_torque * torque_scale - friction * vel) /
 //! inertia` in the drive's raw units, stepped once per frame served by `motor_cycle_ms`).
 //!
-//! [`simulator`] finds the kit built by `.ci/run` (`target/kickcat_sim/network_simulator`) or
-//! builds it (its `install.sh`: apt's cmake, g++, nlohmann-json3-dev, libtinyxml2-dev; root),
-//! and panics with the reason when it cannot: the tests never skip it.
+//! [`simulator`] is the kit built by `tests/setup.sh` into `target/kickcat_sim` ([`crate::kits`]:
+//! its `install.sh`, apt's cmake, g++, nlohmann-json3-dev, libtinyxml2-dev; root), and panics
+//! with the reason when it cannot be built: the tests never skip it.
 //!
 //! [`delta_joint_motors`]: each axis behaves like one joint of the Delta robot as its drive
 //! sees it (module docs of the function: the values and why).
@@ -41,46 +41,22 @@ pub fn esi() -> PathBuf {
     kit_source().join("kickcat/simulation/slave_configs/ecat402-drive.xml")
 }
 
-/// The simulator binary, built once per test process into `target/kickcat_sim` when `.ci/run`
-/// has not built it; panics with the reason when it cannot be built.
+/// The simulator binary, `target/kickcat_sim/network_simulator` ([`crate::kits`] builds it);
+/// panics with the reason when it cannot be built.
 pub fn simulator() -> &'static Path {
-    static SIM: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    let res = SIM.get_or_init(|| {
-        let out = repo_root().join("target/kickcat_sim");
-        let bin = out.join("network_simulator");
-        if bin.is_file() {
-            return Ok(bin);
+    static SIM: OnceLock<PathBuf> = OnceLock::new();
+    SIM.get_or_init(|| {
+        let bin = repo_root().join("target/kickcat_sim/network_simulator");
+        if !bin.is_file() {
+            crate::kits::ensure();
         }
-        let install = kit_source().join("install.sh");
-        if !install.is_file() {
-            return Err(format!(
-                "the KickCAT kit is not at {} (set DELTA_KICKCAT_SIM_SRC to its folder)",
-                kit_source().display()
-            ));
-        }
-        eprintln!(
-            "delta_tests: building KickCAT's network_simulator into {}",
-            out.display()
+        assert!(
+            bin.is_file(),
+            "KickCAT's simulator is not at {} after tests/setup.sh",
+            bin.display()
         );
-        let run = Command::new("bash")
-            .arg(&install)
-            .arg(&out)
-            .output()
-            .map_err(|e| format!("bash {}: {e}", install.display()))?;
-        if !run.status.success() || !bin.is_file() {
-            return Err(format!(
-                "the KickCAT kit's install.sh failed (it needs root for apt's cmake, g++, \
-                 nlohmann-json3-dev and libtinyxml2-dev): {}{}",
-                String::from_utf8_lossy(&run.stdout),
-                String::from_utf8_lossy(&run.stderr)
-            ));
-        }
-        Ok(bin)
-    });
-    match res {
-        Ok(p) => p,
-        Err(e) => panic!("KickCAT simulator unavailable: {e}"),
-    }
+        bin
+    })
 }
 
 /// KickCAT's motor of one drive (the JSON keys of its slave config).

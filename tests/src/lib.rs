@@ -24,6 +24,7 @@
 
 pub mod foxglove_kit;
 pub mod fuzz;
+pub mod kits;
 pub mod live_client;
 
 use std::path::{Path, PathBuf};
@@ -842,8 +843,8 @@ pub fn wait_for_phase(
     false
 }
 
-/// `ip` (iproute2) for the veth pairs of the EtherCAT tests: installed here when the machine
-/// lacks it (the tests run as root; a fresh CI machine may not have it).
+/// `ip` (iproute2) for the veth pairs of the EtherCAT tests ([`kits`] installs it when the
+/// machine lacks it).
 pub fn ensure_ip_tool() {
     let has_ip = || {
         Command::new("ip")
@@ -853,17 +854,20 @@ pub fn ensure_ip_tool() {
             .is_ok_and(|s| s.success())
     };
     if !has_ip() {
-        let _ = Command::new("sh")
-            .args([
-                "-c",
-                "apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
-                 --no-install-recommends iproute2",
-            ])
-            .status();
+        kits::ensure();
     }
+    assert!(has_ip(), "ip (iproute2) does not run after tests/setup.sh");
+}
+
+/// The guard of the tests that need root (veth pairs, network namespaces, raw sockets): they
+/// are `#[ignore]`d, with that reason, when the tests were built by another user
+/// (`tests/build.rs`, `cfg(delta_root)`), so the runner reports them ignored, never passed. Run
+/// anyway (`--include-ignored`, or built by root and run by another user), they fail here,
+/// saying why.
+pub fn require_root() {
     assert!(
-        has_ip(),
-        "ip (iproute2) is needed for the veth pair and could not be installed"
+        is_root(),
+        "this test needs root (veth pairs, network namespaces, raw sockets): run the tests as root"
     );
 }
 

@@ -3,9 +3,9 @@
 //! identity, AL state and AL status code, SDOs, the object dictionary, OP with process data.
 //!
 //! [`probe`] runs the script on an interface (the master's end of a veth pair, while no other
-//! master uses it) and returns its JSON. pysoem [`PYSOEM_VERSION`] is installed with pip when
-//! missing ([`ensure_pysoem`], as root: `.ci/run` does it first), and a test fails loudly when
-//! it cannot be.
+//! master uses it) and returns its JSON. pysoem [`PYSOEM_VERSION`] is installed by
+//! `tests/setup.sh` ([`ensure_pysoem`], [`crate::kits`]), and a test fails loudly when it cannot
+//! be.
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -41,37 +41,24 @@ fn pysoem_version() -> Option<String> {
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
-static INSTALLED: OnceLock<Result<String, String>> = OnceLock::new();
-
-/// Makes sure pysoem imports (installing [`PYSOEM_VERSION`] with pip when it does not: needs
-/// root and the network, as on CI); returns its version. Panics, saying why, when it cannot.
+/// Makes sure pysoem imports ([`crate::kits`] installs [`PYSOEM_VERSION`]); returns its
+/// version. Panics, saying why, when it cannot.
 pub fn ensure_pysoem() -> String {
-    INSTALLED
+    static VERSION: OnceLock<String> = OnceLock::new();
+    VERSION
         .get_or_init(|| {
             if let Some(v) = pysoem_version() {
-                return Ok(v);
+                return v;
             }
-            let spec = format!("pysoem=={PYSOEM_VERSION}");
-            eprintln!("delta_tests: installing {spec} with pip (the second master of the tests)");
-            // Debian's own Python refuses pip installs into it without the flag (PEP 668).
-            let script = format!(
-                "{py} -m pip --version >/dev/null 2>&1 || (apt-get update -q && \
-                 DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
-                 python3-pip); {py} -m pip install -q {spec} || {py} -m pip install -q \
-                 --break-system-packages {spec}",
-                py = python()
-            );
-            let _ = Command::new("sh").args(["-c", &script]).status();
-            pysoem_version().ok_or_else(|| {
-                format!(
-                    "pysoem is needed for the SOEM tests and could not be installed (`{} -m pip \
-                     install {spec}` as root)",
+            crate::kits::ensure();
+            pysoem_version().unwrap_or_else(|| {
+                panic!(
+                    "pysoem does not import with {} after tests/setup.sh",
                     python()
                 )
             })
         })
         .clone()
-        .unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// `soem_probe.py INTERFACE ARGS` (module docs of the script for ARGS): its JSON object.

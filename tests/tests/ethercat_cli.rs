@@ -115,11 +115,12 @@ fn when_doctor_checks_a_nonexistent_ethercat_interface_expect_exit_2_naming_it()
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_doctor_checks_a_veth_down_then_up_expect_the_link_to_fail_then_pass() {
-    if !delta_tests::is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = delta_tests::VethPair::new("dr");
     // The drives' end down: the master's end has no carrier.
     assert!(veth.set_slave_up(false));

@@ -19,7 +19,7 @@ use std::time::Duration;
 use delta_tests::{
     Attempt, ETHERCAT_ATTEMPTS, ETHERCAT_STALL_TOLERANT, RunResult, Supervisor, VethPair,
     VirtualDrives, conclusive_within, config_file, delay_cycles, ethercat_run_args, first_fault,
-    is_root, monotonic_ns, plant_t0_ns, preempted_before, report_fault, run, stack_processes,
+    monotonic_ns, plant_t0_ns, preempted_before, report_fault, run, stack_processes,
     unique_instance,
 };
 use serde_json::Value;
@@ -118,11 +118,12 @@ fn assert_hardware_fault(sut: &RunResult, inst: &str) -> Value {
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_disabled() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("fd");
     // The subject is the drive's fault bit, not the frame deadline: frames that survive a
     // stall of the host.
@@ -200,11 +201,12 @@ fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_cycles_and_drives_
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the_stack_stopped() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("ld");
     // A lost frame is flagged after frame_timeout_us x (1 + frame_retries): 2 ms x 3 by
     // default, six cycles, during which the plant's read waits. The bound of 3 cycles holds
@@ -278,10 +280,7 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_cycles_and_the
 /// at most `ETHERCAT_ATTEMPTS`. (Before start-up frames had a deadline of their own, the
 /// cycle's 6 ms, CI's machine failed every discovery so, 9 of 9.)
 fn refused_at_start(tag: &str, emulator: &[&str], must_mention: &[&str]) -> Option<Seen> {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return None;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new(tag);
     let label = format!("ethercat refused {tag}");
     let (sut, seen) = conclusive_within(&label, ETHERCAT_ATTEMPTS, |_| {
@@ -336,6 +335,10 @@ fn fault_resets(cws: &[u16]) -> usize {
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_drive_is_in_fault_at_start_expect_a_refusal_naming_it_and_never_a_reset() {
     let Some(seen) = refused_at_start(
         "sf",
@@ -359,11 +362,12 @@ fn when_a_drive_is_in_fault_at_start_expect_a_refusal_naming_it_and_never_a_rese
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_drive_is_in_fault_and_a_reset_is_requested_expect_one_reset_then_a_clean_run() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("fr");
     // The subject is the reset, not the frame deadline.
     let cfg = config_file("ecat-fault-reset", ETHERCAT_STALL_TOLERANT);
@@ -409,6 +413,10 @@ fn when_a_drive_is_in_fault_and_a_reset_is_requested_expect_one_reset_then_a_cle
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_device_is_not_a_cia402_drive_expect_a_refusal_naming_its_device_type() {
     refused_at_start(
         "dt",
@@ -423,11 +431,12 @@ fn when_a_device_is_not_a_cia402_drive_expect_a_refusal_naming_its_device_type()
 /// runs. Until issue 22 the driver refused both ("maps 10 input and 5 output bytes, expected
 /// 12 and 5"; "refused the PDO mapping").
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_drive_keeps_its_own_pdo_layout_expect_its_objects_found_and_a_clean_run() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("pf");
     let cfg = config_file("ecat-fixed-pdo", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
@@ -475,6 +484,10 @@ fn when_a_drive_keeps_its_own_pdo_layout_expect_its_objects_found_and_a_clean_ru
 /// torque (a drive set up for another mode, `--pdo refuse-no-torque`): refused at start,
 /// naming the object it lacks and the SDO it refused; nothing enabled.
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_drive_refuses_the_pdo_mapping_and_lacks_an_object_expect_a_refusal_naming_it() {
     refused_at_start(
         "pr",
@@ -487,6 +500,10 @@ fn when_a_drive_refuses_the_pdo_mapping_and_lacks_an_object_expect_a_refusal_nam
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_drive_refuses_op_expect_a_refusal_naming_its_state() {
     refused_at_start(
         "op",

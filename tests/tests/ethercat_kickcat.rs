@@ -18,8 +18,8 @@ use std::time::Duration;
 use delta_tests::kickcat::{self, Drives, RATED_TORQUE_MNM};
 use delta_tests::{
     Attempt, ETHERCAT_ATTEMPTS, MAX_ATTEMPTS, RunResult, Supervisor, VethPair, conclusive_within,
-    config_file, first_fault, is_root, monotonic_ns, plant_t0_ns, preempted_before, report_fault,
-    run, send_signal, soem, stack_processes, unique_instance,
+    config_file, first_fault, monotonic_ns, plant_t0_ns, preempted_before, report_fault, run,
+    send_signal, soem, stack_processes, unique_instance,
 };
 use serde_json::Value;
 
@@ -143,11 +143,12 @@ fn machine_spoiled(sut: &RunResult, cycles: u64) -> Option<String> {
 /// `PARKED_Q_RAD`): hold, the approach to the path's start, settle, 4 s of the nominal task,
 /// park, the category-1 stop (issue 21's phases, all in the summary).
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_stack_runs_on_kickcat_drives_expect_identity_mapping_cst_enable_and_a_clean_run() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("22s");
     let cfg = config_file("kc-run", &kickcat::stack_toml(""));
     let cfg_path = cfg.path_str();
@@ -273,11 +274,12 @@ enum Ending {
 /// stop state: a quick stop leaves it in Operation enabled until the disable voltage; the
 /// plant's exit line says the sequence was quick stop then disable voltage.)
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_run_is_stopped_estopped_or_interrupted_expect_the_drives_disabled_on_the_far_side() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("22q");
     let cfg = config_file("kc-stop", &kickcat::stack_toml(""));
     let cfg_path = cfg.path_str();
@@ -369,11 +371,12 @@ fn when_a_run_is_stopped_estopped_or_interrupted_expect_the_drives_disabled_on_t
 /// `hardware-fault` detected at most 3 cycles after, as with the virtual drives
 /// (docs/ETHERCAT.md), with the frame deadline that bound needs (500 us, two resends).
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_link_to_kickcat_drives_goes_down_mid_run_expect_hardware_fault_within_3_cycles() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("22l");
     let toml = kickcat::stack_toml("").replace(
         "frame_timeout_us = 20000\nframe_retries = 0",
@@ -431,10 +434,7 @@ fn when_the_link_to_kickcat_drives_goes_down_mid_run_expect_hardware_fault_withi
 /// `must_mention`, and on the far side no drive ever enabled (its statusword as at power-up:
 /// KickCAT's drive runs only from SAFE-OP) and its rated torque untouched.
 fn refused_on_kickcat(tag: &str, toml: &str, must_mention: &[&str]) {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new(&format!("22{tag}"));
     let cfg = config_file(&format!("kc-{tag}"), toml);
     let cfg_path = cfg.path_str();
@@ -474,6 +474,10 @@ fn refused_on_kickcat(tag: &str, toml: &str, must_mention: &[&str]) {
 /// 0x0300); KickCAT's ESC keeps its next-pulse register 0x0990 as written, so SYNC0 is seen
 /// not to run, and the start is refused with the diagnosis and the key to change.
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_kickcat_drives_claim_sync0_that_does_not_run_expect_a_refusal_with_the_diagnosis() {
     refused_on_kickcat(
         "dc",
@@ -491,6 +495,10 @@ fn when_kickcat_drives_claim_sync0_that_does_not_run_expect_a_refusal_with_the_d
 /// A configured rated torque the drives do not report (2390 mN m against their 1000): refused
 /// naming both, and 0x6076 never written (the far side reads 1000).
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_configured_rated_torque_is_not_the_drives_expect_a_refusal_naming_both() {
     refused_on_kickcat(
         "rt",
@@ -507,6 +515,10 @@ fn when_the_configured_rated_torque_is_not_the_drives_expect_a_refusal_naming_bo
 
 /// A torque limit object forced that the drives lack (0x6072): refused naming it.
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_torque_limit_object_is_forced_that_the_drives_lack_expect_a_refusal_naming_it() {
     refused_on_kickcat(
         "tl",
@@ -523,11 +535,12 @@ fn when_a_torque_limit_object_is_forced_that_the_drives_lack_expect_a_refusal_na
 /// written: the far side after it). With the KickCAT configuration a start would run (exit 0);
 /// with the defaults (rated torque 2390 mN m) it would be refused, naming why (exit 1).
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_kickcat_drives_are_scanned_expect_every_drive_described_and_nothing_changed() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("22c");
     let cfg = config_file("kc-scan", &kickcat::stack_toml(""));
     let cfg_path = cfg.path_str();
@@ -624,11 +637,12 @@ fn when_kickcat_drives_are_scanned_expect_every_drive_described_and_nothing_chan
 /// nothing enabled); with it, axis 0 checked: every finding agrees (exit 0); with twice the
 /// encoder's counts configured, the counts per radian disagree, naming the keys (exit 1).
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_first_power_up_check_runs_on_kickcat_expect_agreement_then_the_wrong_key_named() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("22k");
     let motors = motors();
     let cfg = config_file("kc-check", &kickcat::stack_toml(""));
@@ -723,11 +737,9 @@ fn when_the_first_power_up_check_runs_on_kickcat_expect_agreement_then_the_wrong
     drop(veth);
 }
 
-/// Bad input, exit 2, nothing enabled, the message naming position and identity: an
-/// interface that does not exist; fewer drives on the bus than axes (two KickCAT drives); a
-/// device that is not a CiA 402 drive at an axis's position (KickCAT's simple I/O slave).
+/// Bad input, exit 2, nothing enabled: an interface that does not exist, named.
 #[test]
-fn when_the_bus_is_not_what_the_configuration_says_expect_exit_2_naming_position_and_identity() {
+fn when_the_interface_does_not_exist_expect_exit_2_naming_it() {
     let sut = run(&["ethercat", "scan", "--interface", "nosuch22if"]);
     assert_eq!(sut.code, 2, "{}", sut.stderr);
     assert!(sut.stderr.contains("\"nosuch22if\""), "{}", sut.stderr);
@@ -740,10 +752,19 @@ fn when_the_bus_is_not_what_the_configuration_says_expect_exit_2_naming_position
     ]);
     assert_eq!(sut.code, 2, "{}", sut.stderr);
     assert!(sut.stderr.contains("\"nosuch22if\""), "{}", sut.stderr);
-    if !is_root() {
-        eprintln!("SKIPPED: the bus cases need root (a veth pair)");
-        return;
-    }
+}
+
+/// Bad input, exit 2, nothing enabled, the message naming position and identity: fewer drives
+/// on the bus than axes (two KickCAT drives); a device that is not a CiA 402 drive at an axis's
+/// position (KickCAT's simple I/O slave).
+#[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
+fn when_the_bus_has_too_few_drives_or_a_foreign_device_expect_exit_2_naming_position_and_identity()
+{
+    delta_tests::require_root();
     let veth = VethPair::new("22b");
     let cfg = config_file("kc-bad", &kickcat::stack_toml(""));
     let cfg_path = cfg.path_str();

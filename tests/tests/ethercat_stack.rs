@@ -6,16 +6,17 @@
 //! test says so and passes vacuously.
 
 use delta_tests::{
-    ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, VirtualDrives, config_file, is_root, run,
+    ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, VirtualDrives, config_file, run,
     stack_processes, unique_instance,
 };
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("s");
     let master = veth.master.clone();
     // Frames that survive a stall of this VM's host (`ETHERCAT_STALL_TOLERANT`): the subject
@@ -149,11 +150,12 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
 /// the sampling frame (the DC clocks aligned on the host's; before, ethercrab's offsets put
 /// SYNC0 300-335 us early, so the inputs were that much older than their time stamps).
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_clean_run() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("sl");
     let cfg = config_file("ecat-late", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
@@ -242,11 +244,12 @@ fn when_a_sampling_frame_comes_back_10_ms_late_expect_later_inputs_dated_and_a_c
 /// before 2026-12-17, both starts failed ("timeout: EEPROM", "timeout: PDU"): the stalls of
 /// this VM's host failed CI's starts so.
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_start_up_reply_comes_30_ms_late_expect_the_start_to_go_on() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("su");
     let cfg = config_file("ecat-stall", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
@@ -408,12 +411,13 @@ fn sample_to_applied(j: &serde_json::Value) -> [f64; 3] {
 /// it. An attempt with fewer than 2000
 /// undisturbed cycles in either run is inconclusive, and retried.
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_the_stack_runs_10_s_on_virtual_ethercat_drives_expect_no_fault_and_the_simulations_tracking()
  {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("c");
     let logs = delta_tests::TempDir::new("ecat-cmp");
     let cfg = config_file("ecat-cmp", ETHERCAT_STALL_TOLERANT);

@@ -16,7 +16,7 @@
 use delta_tests::soem::{probe, slaves};
 use delta_tests::{
     ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, VirtualDrives, config_file, ethercat_run_args,
-    is_root, run, stack_processes, unique_instance,
+    run, stack_processes, unique_instance,
 };
 use serde_json::Value;
 
@@ -56,11 +56,12 @@ fn abort_code(r: &Value) -> u64 {
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_soem_reads_the_drives_expect_their_identity_and_every_object_at_its_own_size() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("so");
     let drives = VirtualDrives::spawn(&veth, &[]);
     let report = probe(
@@ -174,11 +175,12 @@ fn when_soem_reads_the_drives_expect_their_identity_and_every_object_at_its_own_
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_soem_writes_what_the_drive_must_refuse_expect_each_its_abort_code() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("sw");
     let drives = VirtualDrives::spawn(&veth, &[]);
     let report = probe(
@@ -246,11 +248,12 @@ fn when_soem_writes_what_the_drive_must_refuse_expect_each_its_abort_code() {
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_soem_takes_the_drives_to_op_expect_process_data_both_ways() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("sp");
     let drives = VirtualDrives::spawn(&veth, &[]);
     // Shutdown (0x0006) in the outputs: the drives go to Ready to switch on, which their
@@ -277,11 +280,12 @@ fn when_soem_takes_the_drives_to_op_expect_process_data_both_ways() {
 }
 
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_a_transition_is_refused_expect_the_error_flag_its_al_status_code_and_the_ack() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("sr");
     let drives = VirtualDrives::spawn(&veth, &[]);
     // PRE-OP -> OP skips SAFE-OP: refused (0x0011, invalid requested state change).
@@ -332,11 +336,12 @@ fn when_a_transition_is_refused_expect_the_error_flag_its_al_status_code_and_the
 /// Our stack runs on the drives (`supervisor run --plant ethercat`, 2 s, as
 /// `tests/tests/ethercat_stack.rs` does); then SOEM reads them: what the run left.
 #[test]
+#[cfg_attr(
+    not(delta_root),
+    ignore = "needs root: veth pairs, network namespaces, raw sockets"
+)]
 fn when_our_stack_ran_on_the_drives_expect_soem_to_find_them_quick_stopped_then_disabled() {
-    if !is_root() {
-        eprintln!("SKIPPED: creating a veth pair needs root");
-        return;
-    }
+    delta_tests::require_root();
     let veth = VethPair::new("ss");
     let cfg = config_file("soem-after-run", ETHERCAT_STALL_TOLERANT);
     let cfg_path = cfg.path_str();
