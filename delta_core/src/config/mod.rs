@@ -13,7 +13,7 @@ mod control;
 mod fault_injection;
 mod hardware;
 mod live;
-mod motion;
+mod motion_limits;
 mod plant;
 mod realtime;
 mod recorder;
@@ -42,7 +42,7 @@ pub use hardware::{
     ethercat_aligned_t0,
 };
 pub use live::LiveConfig;
-pub use motion::MotionLimitsConfig;
+pub use motion_limits::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;
 pub use recorder::RecorderConfig;
