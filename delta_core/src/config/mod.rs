@@ -13,6 +13,7 @@ mod control;
 mod fault_injection;
 mod hardware;
 mod live;
+mod motion;
 mod motion_limits;
 mod plant;
 mod realtime;
@@ -42,6 +43,10 @@ pub use hardware::{
     ethercat_aligned_t0,
 };
 pub use live::LiveConfig;
+pub use motion::{
+    MAX_DWELL_S, MAX_PAYLOAD_KG, MAX_PICK_PLACE_CYCLES, MAX_WAYPOINTS, MIN_SEGMENT_M, MotionConfig,
+    PickPlaceConfig, Waypoint, WaypointIssue, check_waypoint, check_waypoints, repeats,
+};
 pub use motion_limits::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;
@@ -105,6 +110,9 @@ pub struct StackConfig {
     /// The approach to the task's start pose and the settle test (the run's phases,
     /// `run.phases`).
     pub approach: ApproachConfig,
+    /// The lab's own motions (`[motion]`: a waypoint path, the pick-and-place cycle), the
+    /// planner's limits and the limits of the feasibility check of every motion.
+    pub motion: MotionConfig,
 }
 
 impl StackConfig {
@@ -204,6 +212,15 @@ impl StackConfig {
         self.fault_injection.validate()?;
         self.hardware.validate()?;
         self.approach.validate()?;
+        self.motion.validate()?;
+        // A task the gate would trip at its first fast stroke is refused here.
+        if self.motion.max_joint_speed_rad_s > self.safety.motion.qdot_max_radps {
+            return bad(format!(
+                "motion.max_joint_speed_rad_s ({}) must not exceed the gate's joint rate limit \
+                 safety.motion.qdot_max_radps ({})",
+                self.motion.max_joint_speed_rad_s, self.safety.motion.qdot_max_radps
+            ));
+        }
         self.validate_poses()?;
         if self.hardware.plant == PlantKind::Ethercat {
             if self.run.clock != ClockMode::Realtime {
