@@ -5,6 +5,8 @@
 //! - [`kinematics`]: IK (elbow out), FK (closed form), Jacobian `J` (`Xdot = J qdot`), `Jdot`.
 //! - [`dynamics`]: `M(q)`, `C(q, qdot) qdot`, `G(q)`, the regressor `Y`, forward dynamics.
 //! - [`trajectory`]: the semi-elliptic pick-and-place reference, in Cartesian and joint space.
+//! - [`motion`]: the motion a run executes (the ellipse, a held pose, a planned waypoint path
+//!   or pick-and-place cycle), the path file's parser, the planner, the feasibility check.
 //! - [`control`]: velocity estimation and the three laws (ST-SMC, FF-ST-SMC, AFF-ST-SMC).
 //! - [`plant`]: the simulated robot (mismatch, friction, encoders, RK4 substeps).
 //! - [`safety`]: the supervisor's safety decisions, pure: the torque limiter
@@ -18,6 +20,7 @@ pub mod control;
 pub mod dynamics;
 pub mod kinematics;
 pub mod metrics;
+pub mod motion;
 pub mod params;
 pub mod phases;
 pub mod plant;
