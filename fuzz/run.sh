@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 seconds="${1:-60}"
-targets=(config_toml mcap_report mcap_recover mcap_replay virtual_drive_frames ethercat_replies)
+targets=(config_toml motion_path mcap_report mcap_recover mcap_replay virtual_drive_frames ethercat_replies)
 export RUSTC_BOOTSTRAP=1
 # -s none: no sanitizer (the parsers are safe Rust; libFuzzer itself finds the panics, the
 # timeouts and the memory limits); -a: debug assertions on (an overflow is a crash).

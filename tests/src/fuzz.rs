@@ -14,6 +14,7 @@
 //! | `mcap_recover` | an MCAP file | `recorder recover` into memory | an error names the file; what it writes has every message it says and passes `report`'s index checks |
 //! | `mcap_replay` | an MCAP file | `supervisor replay` (reading, configuration, the in-process replay) | an error has a message |
 //! | `virtual_drive_frames` | EtherCAT frames, each a little-endian `u16` length and its bytes | the virtual drives' `Bus::process` (datagrams, registers, SII, mailbox, process data) | no panic, the frame's length kept |
+//! | `motion_path` | a waypoint path file (CSV) | `delta_core::motion::path_file::parse`, the workspace check, the planner, a few samples | an error has a message naming the line (but for an empty or too short file); a parsed path keeps the rules (2 to 10 000 points, finite, no repeat) and its lines in order; a path inside the workspace plans |
 //! | `ethercat_replies` | replies to the master's datagrams | ethercrab's `PduRx::receive_frame` (what the driver's frame pump calls on each received frame) with a datagram in flight, and the driver's decoding of the process data | no panic; a reply is taken or refused |
 
 use std::io::Cursor;
@@ -28,6 +29,66 @@ pub const CONFIG_ORIGIN: &str = "fuzz-input.toml";
 
 /// Largest input the targets are run with, bytes (CI passes it as `-max_len`).
 pub const MAX_LEN: usize = 1 << 20;
+
+/// The waypoint path file (`supervisor run --path FILE`): the parser, the workspace check,
+/// then the planner and a few samples of the planned path.
+pub fn motion_path(data: &[u8]) {
+    use delta_core::config::{MAX_WAYPOINTS, MotionConfig, check_waypoints};
+    use delta_core::motion::path_file::{self, PathFileError};
+    use delta_core::motion::{Motion, PathKind, PathLimits, PlannedPath};
+    use delta_core::params::RobotParams;
+
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let file = match path_file::parse(text) {
+        Ok(file) => file,
+        Err(e) => {
+            let msg = e.to_string();
+            assert!(!msg.is_empty(), "an error without a message");
+            if !matches!(e, PathFileError::Empty | PathFileError::TooFew { .. }) {
+                assert!(msg.starts_with("line "), "an error naming no line: {msg}");
+            }
+            return;
+        }
+    };
+    let n = file.waypoints.len();
+    assert!((2..=MAX_WAYPOINTS).contains(&n), "a path of {n} points");
+    assert_eq!(file.lines.len(), n, "a line for every point");
+    assert!(
+        file.lines.windows(2).all(|w| w[0] < w[1]),
+        "the points' lines out of order"
+    );
+    if let Err(e) = check_waypoints(&file.waypoints) {
+        panic!("a parsed path breaks the configuration's rules: {e}");
+    }
+    let robot = RobotParams::paper();
+    if let Err(e) = file.check_workspace(&robot) {
+        let msg = e.to_string();
+        assert!(msg.starts_with("line "), "an error naming no line: {msg}");
+        return;
+    }
+    let limits = PathLimits::from_config(&MotionConfig::default());
+    let path = PlannedPath::plan(PathKind::Waypoints, &file.waypoints, &limits, &robot, 1)
+        .unwrap_or_else(|e| panic!("a path inside the workspace does not plan: {e}"));
+    let d = path.duration_s();
+    assert!(d.is_finite() && d > 0.0, "a duration of {d} s");
+    let motion = Motion::Path(path);
+    for k in 0..=16 {
+        let t = d * f64::from(k) / 16.0;
+        // Between two points inside the workspace the line may leave it: an error, not a
+        // panic, and never a NaN.
+        if let Ok(j) = motion.joint(t) {
+            assert!(
+                j.q_rad
+                    .iter()
+                    .chain(j.qdd_radps2.iter())
+                    .all(|v| v.is_finite())
+            );
+        }
+        assert!(motion.next_rest_s(t) >= t);
+    }
+}
 
 /// The TOML configuration.
 pub fn config_toml(data: &[u8]) {

@@ -56,6 +56,11 @@ fn when_the_config_corpus_is_parsed_expect_every_property_held() {
 }
 
 #[test]
+fn when_the_path_file_corpus_is_parsed_and_planned_expect_every_property_held() {
+    run_all("motion_path", fuzz::motion_path);
+}
+
+#[test]
 fn when_the_mcap_corpus_is_reported_expect_every_property_held() {
     run_all("mcap_report", fuzz::mcap_report);
 }
