@@ -421,12 +421,19 @@ impl Motion {
         }
     }
 
-    /// The time span the feasibility check samples, s: a path's duration; for a motion that
-    /// repeats or holds, `run_duration_s`, at most [`feasibility::MAX_REPEATING_CHECK_S`]
-    /// (every stroke after that repeats one already checked).
+    /// The time span the feasibility check samples, s: a waypoint path's duration; for a
+    /// motion that repeats or holds, `run_duration_s`; for a repeated path (pick-and-place)
+    /// its whole duration. Either at most [`feasibility::MAX_REPEATING_CHECK_S`] (but at
+    /// least one whole cycle): every cycle after that repeats one already checked, at another
+    /// phase of the sampling (10 000 pick-and-place cycles would otherwise be 3 hours of
+    /// samples).
     pub fn check_span_s(&self, run_duration_s: f64) -> f64 {
-        self.duration_s()
-            .unwrap_or_else(|| run_duration_s.min(feasibility::MAX_REPEATING_CHECK_S))
+        let cap = feasibility::MAX_REPEATING_CHECK_S;
+        match self {
+            Self::Ellipse(_) | Self::Hold(_) => run_duration_s.min(cap),
+            Self::Path(p) if p.repeats() > 1 => p.duration_s().min(cap.max(p.cycle_duration_s())),
+            Self::Path(p) => p.duration_s(),
+        }
     }
 
     /// The feasibility check of this motion ([`feasibility::check`]) over

@@ -344,6 +344,7 @@ pub fn parse_and_check(text: &str, robot: &RobotParams) -> Result<PathFile, Path
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
 
     fn err(text: &str) -> PathFileError {
         parse(text).unwrap_err()
@@ -569,5 +570,39 @@ mod tests {
         let text = "x_m,y_m,z_m,dwell_s\n0,0,-0.4,0\n0.1,0,-0.4,600\n";
         let sut = parse(text).unwrap();
         crate::config::check_waypoints(&sut.waypoints).unwrap();
+    }
+
+    proptest! {
+        #[test]
+        fn when_points_are_written_as_csv_expect_them_read_back_bit_for_bit(
+            pts in proptest::collection::vec(
+                (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..0.0, 0.0f64..MAX_DWELL_S), 2..50),
+        ) {
+            let points: Vec<Waypoint> = pts
+                .iter()
+                .map(|&(x_m, y_m, z_m, dwell_s)| Waypoint { x_m, y_m, z_m, dwell_s })
+                .collect();
+            prop_assume!(crate::config::check_waypoints(&points).is_ok());
+            let mut text = String::from("x_m,y_m,z_m,dwell_s\n");
+            for w in &points {
+                text.push_str(&format!("{},{},{},{}\n", w.x_m, w.y_m, w.z_m, w.dwell_s));
+            }
+            let sut = parse(&text).unwrap();
+            prop_assert_eq!(sut.waypoints, points);
+        }
+
+        #[test]
+        fn when_any_text_is_parsed_expect_a_path_or_an_error_naming_its_line(
+            text in "[0-9xyzdwelms_,.#e+\\- \n]{0,300}",
+        ) {
+            match parse(&text) {
+                Ok(p) => {
+                    prop_assert!(p.waypoints.len() >= 2);
+                    prop_assert!(crate::config::check_waypoints(&p.waypoints).is_ok());
+                }
+                Err(PathFileError::Empty | PathFileError::TooFew { .. }) => {}
+                Err(e) => prop_assert!(e.to_string().starts_with("line "), "{}", e),
+            }
+        }
     }
 }
