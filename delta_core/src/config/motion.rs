@@ -133,7 +133,7 @@ pub enum WaypointIssue {
     #[error(
         "point {index} repeats point {} (closer than {MIN_SEGMENT_M} m): a segment needs a \
          direction",
-        index - 1
+        index.saturating_sub(1)
     )]
     Repeated {
         /// Which point (the second of the two).

@@ -92,7 +92,7 @@ pub enum MotionError {
     NoWaypoints,
     /// The jerk-limited planner refused a segment (it should not for a finite, positive
     /// length and limits: a planner defect, reported rather than hidden).
-    #[error("the planner failed on segment {segment} (waypoint {segment} to {}): {reason}", segment + 1)]
+    #[error("the planner failed on segment {segment} (waypoint {segment} to {}): {reason}", segment.saturating_add(1))]
     Planner {
         /// 0-based index of the segment (from waypoint `segment` to `segment + 1`).
         segment: usize,

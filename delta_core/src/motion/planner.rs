@@ -243,7 +243,7 @@ fn plan_segment(
     let p = traj
         .profiles
         .first()
-        .map(|dofs| dofs[0])
+        .and_then(|dofs| dofs.get(0).copied())
         .ok_or("rsruckig returned no profile")?;
     if p.brake.duration != 0.0 {
         return Err("rsruckig planned a brake pre-trajectory from rest");
