@@ -52,7 +52,7 @@ use super::{ConfigError, finite_nonneg, finite_pos};
 
 /// Most waypoints a path may have (the file's data lines; the pick-and-place cycle plans
 /// seven). Bounds the memory (about 400 bytes a point planned), the planning time (1 000
-/// points plan in about 1.4 ms: `cargo bench -p delta_core --bench motion`) and the size of
+/// points plan in 0.6 to 1.4 ms here: `cargo bench -p delta_core --bench motion`) and the size of
 /// the resolved configuration that every process and the log carry (about 80 bytes of TOML
 /// a point).
 pub const MAX_WAYPOINTS: usize = 10_000;

@@ -421,6 +421,15 @@ impl Collector {
         }
     }
 
+    /// This sample is outside the workspace: a workspace violation, and no joint quantity
+    /// to continue an excursion with (they end).
+    fn outside(&mut self, kind: ViolationKind, t_s: f64, x_m: [f64; 3]) {
+        self.hit(0, kind, 1.0, t_s, x_m);
+        for s in 1..SLOTS {
+            self.clear(s);
+        }
+    }
+
     /// This sample does not violate `slot`: an excursion there ends.
     fn clear(&mut self, slot: usize) {
         if let Some(o) = self.open[slot].take() {
@@ -509,7 +518,7 @@ where
         let j = match sample(t_s) {
             Ok(j) => j,
             Err(MotionError::OutOfWorkspace { x_m, reason, .. }) => {
-                c.hit(0, ViolationKind::Workspace { reason }, 1.0, t_s, x_m);
+                c.outside(ViolationKind::Workspace { reason }, t_s, x_m);
                 continue;
             }
             Err(e) => return Err(e),
@@ -520,7 +529,7 @@ where
         let tau = match m.inverse_dynamics(&j.q_rad, &j.qd_radps, &j.qdd_radps2) {
             Ok(tau) => tau,
             Err(reason) => {
-                c.hit(0, ViolationKind::Workspace { reason }, 1.0, t_s, x_m);
+                c.outside(ViolationKind::Workspace { reason }, t_s, x_m);
                 continue;
             }
         };
