@@ -13,6 +13,7 @@ mod control;
 mod fault_injection;
 mod hardware;
 mod live;
+mod model;
 mod motion;
 mod plant;
 mod realtime;
@@ -42,6 +43,7 @@ pub use hardware::{
     ethercat_aligned_t0,
 };
 pub use live::LiveConfig;
+pub use model::{COULOMB_FEEDFORWARD_SMOOTHING_RAD_S, ModelConfig};
 pub use motion::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;
@@ -105,6 +107,9 @@ pub struct StackConfig {
     /// The approach to the task's start pose and the settle test (the run's phases,
     /// `run.phases`).
     pub approach: ApproachConfig,
+    /// The controllers' model when it is not `robot`'s (`[model]`: an identified robot's
+    /// lumped parameters and friction; empty by default, which changes nothing).
+    pub model: ModelConfig,
 }
 
 impl StackConfig {
@@ -204,6 +209,7 @@ impl StackConfig {
         self.fault_injection.validate()?;
         self.hardware.validate()?;
         self.approach.validate()?;
+        self.model.validate()?;
         self.validate_poses()?;
         if self.hardware.plant == PlantKind::Ethercat {
             if self.run.clock != ClockMode::Realtime {
