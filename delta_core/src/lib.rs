@@ -11,11 +11,14 @@
 //!   ([`safety::limiter`]) and the safety monitor ([`safety::Monitor`]: deadlines, liveness,
 //!   the latch, the safe stop).
 //! - [`sim`]: the in-process closed loop (trajectory + law + monitor + plant) and its metrics.
+//! - [`identification`]: the robot's dynamic model from an excitation run (issue 29):
+//!   excitation, zero-phase filtering, least squares, the `[model]` snippet.
 //! - [`config`]: the serde configuration tree shared by every process.
 
 pub mod config;
 pub mod control;
 pub mod dynamics;
+pub mod identification;
 pub mod kinematics;
 pub mod metrics;
 pub mod params;
