@@ -10,14 +10,18 @@
 //! - [`fit`]: Gautier and Khalil's (weighted) least squares on `tau = Y Theta + b qd +
 //!   c sign(qd)`, the identifiability check, the statistics, the validation on a second
 //!   motion, and the `[model]` snippet ([`crate::config::ModelConfig`]).
+//! - [`closed_loop`]: the excitation tracked by a law on the simulated plant, in process (the
+//!   offline evidence and the benches).
 //!
 //! Offline code: the fit allocates; sampling the excitation does not. The configuration
 //! imports nothing from here.
 
+pub mod closed_loop;
 pub mod excitation;
 pub mod filter;
 pub mod fit;
 
+pub use closed_loop::{ExcitationRun, run_excitation_in_process};
 pub use excitation::{
     ExcitationDesign, ExcitationDesignOptions, ExcitationError, ExcitationLimits, ExcitationPeaks,
     FeasibilityError, FourierExcitation, check_excitation, default_centre_q_rad, design_excitation,
