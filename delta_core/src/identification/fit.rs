@@ -676,9 +676,10 @@ pub fn filter_motion(
     }
     // Gautier's parallel filtering: every column through the filter the torque went
     // through, so a torque that steps with sign(qd) meets a column that steps alike.
+    // Row i's friction columns are zero but for joint i's: those stay zero.
     let mut series = vec![0.0; n];
     for i in 0..3 {
-        for c in 0..N_COLUMNS {
+        for c in [0, 1, 2, VISCOUS + i, COULOMB + i] {
             for (v, r) in series.iter_mut().zip(&rows) {
                 *v = r[i][c];
             }
