@@ -60,6 +60,27 @@ fn errors_percent(est: &IdentifiedModel, truth: &IdentifiedModel) -> [f64; 9] {
     std::array::from_fn(|c| 100.0 * (e[c] / t[c] - 1.0))
 }
 
+/// Prints the estimates against the truth (shown with `--nocapture`).
+fn print_estimates(name: &str, r: &FitReport, truth: &IdentifiedModel) {
+    let e = errors_percent(&r.model, truth);
+    let (x, t, pct) = (r.model.as_vector(), truth.as_vector(), r.std_percent());
+    println!(
+        "{name}: condition number {:.1}, R^2 {:?}",
+        r.condition_number, r.r_squared
+    );
+    for (c, p) in [
+        "I_arm", "m_tp", "m_req", "b_1", "b_2", "b_3", "c_1", "c_2", "c_3",
+    ]
+    .iter()
+    .enumerate()
+    {
+        println!(
+            "  {p:6} estimate {:.6e} (std {:.2} %)  true {:.6e}  error {:+.3} %",
+            x[c], pct[c], t[c], e[c]
+        );
+    }
+}
+
 fn worst(e: &[f64]) -> f64 {
     e.iter().fold(0.0, |m: f64, v| m.max(v.abs()))
 }
@@ -126,6 +147,7 @@ fn when_designed_expect_a_well_conditioned_feasible_and_deterministic_excitation
 fn when_the_default_mismatch_is_identified_expect_theta_within_3_and_friction_within_10_percent() {
     let cfg = mismatch("default");
     let (_, r) = excite_and_fit(&cfg, 12);
+    print_estimates("default mismatch", &r, &truth(&cfg));
     let e = errors_percent(&r.model, &truth(&cfg));
     assert!(worst(&e[..3]) < 3.0, "theta {e:?}");
     assert!(worst(&e[3..]) < 10.0, "friction {e:?}");
@@ -140,6 +162,7 @@ fn when_a_large_or_a_far_mismatch_is_identified_expect_the_same_accuracy() {
     for name in ["large", "far"] {
         let cfg = mismatch(name);
         let (_, r) = excite_and_fit(&cfg, 12);
+        print_estimates(&format!("{name} mismatch"), &r, &truth(&cfg));
         let e = errors_percent(&r.model, &truth(&cfg));
         assert!(worst(&e[..3]) < 3.0, "{name}: theta {e:?}");
         assert!(worst(&e[3..]) < 10.0, "{name}: friction {e:?}");
@@ -192,6 +215,11 @@ fn when_validated_on_the_papers_ellipse_expect_the_torque_predicted_within_a_few
         })
         .collect();
     let v = validate(&cfg.robot, &r.model, &samples, &FitOptions::default()).unwrap();
+    // The task itself as a fit's source (what `--from` a task run would give).
+    match fit(&cfg.robot, &samples, &FitOptions::default()) {
+        Ok(f) => print_estimates("fit on the ellipse (10 s task)", &f, &truth(&cfg)),
+        Err(e) => println!("fit on the ellipse (10 s task): {e}"),
+    }
     let nominal = IdentifiedModel::from_model_config(&ModelConfig::default(), &cfg.robot);
     let v0 = validate(&cfg.robot, &nominal, &samples, &FitOptions::default()).unwrap();
     println!(
