@@ -13,6 +13,7 @@ mod control;
 mod fault_injection;
 mod hardware;
 mod live;
+mod model;
 mod motion;
 mod motion_limits;
 mod plant;
@@ -47,6 +48,7 @@ pub use motion::{
     MAX_DWELL_S, MAX_PAYLOAD_KG, MAX_PICK_PLACE_CYCLES, MAX_WAYPOINTS, MIN_SEGMENT_M, MotionConfig,
     PickPlaceConfig, Waypoint, WaypointIssue, check_waypoint, check_waypoints, repeats,
 };
+pub use model::{COULOMB_FEEDFORWARD_SMOOTHING_RAD_S, ModelConfig};
 pub use motion_limits::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;
@@ -113,6 +115,9 @@ pub struct StackConfig {
     /// The lab's own motions (`[motion]`: a waypoint path, the pick-and-place cycle), the
     /// planner's limits and the limits of the feasibility check of every motion.
     pub motion: MotionConfig,
+    /// The controllers' model when it is not `robot`'s (`[model]`: an identified robot's
+    /// lumped parameters and friction; empty by default, which changes nothing).
+    pub model: ModelConfig,
 }
 
 impl StackConfig {
@@ -221,6 +226,7 @@ impl StackConfig {
                 self.motion.max_joint_speed_rad_s, self.safety.motion.qdot_max_radps
             ));
         }
+        self.model.validate()?;
         self.validate_poses()?;
         if self.hardware.plant == PlantKind::Ethercat {
             if self.run.clock != ClockMode::Realtime {
