@@ -9,6 +9,8 @@
 //!   or pick-and-place cycle), the path file's parser, the planner, the feasibility check.
 //! - [`control`]: velocity estimation and the three laws (ST-SMC, FF-ST-SMC, AFF-ST-SMC).
 //! - [`plant`]: the simulated robot (mismatch, friction, encoders, RK4 substeps).
+//! - [`hardware`]: the [`hardware::Hardware`] trait a drive implements (read, write, end of a
+//!   period, limits, faults, enable, disable), and the simulated robot behind it.
 //! - [`safety`]: the supervisor's safety decisions, pure: the torque limiter
 //!   ([`safety::limiter`]) and the safety monitor ([`safety::Monitor`]: deadlines, liveness,
 //!   the latch, the safe stop).
@@ -20,6 +22,7 @@
 pub mod config;
 pub mod control;
 pub mod dynamics;
+pub mod hardware;
 pub mod identification;
 pub mod kinematics;
 pub mod metrics;

@@ -16,7 +16,7 @@ pub const GRAVITY_MPS2: f64 = 9.81;
 /// The pose a parked robot rests in, rad: every rear arm 40 deg below the horizontal, the
 /// plate lowered at the centre of the work area (0, 0, -0.542 m), inside the soft joint limits
 /// and the joint stops, 0.64 rad (joint 3) from the task's start pose. Where
-/// `plant_sim virtual-drive --start-pose parked` (its default) starts the robot: after a
+/// `virtual_drive --start-pose parked` (its default) starts the robot: after a
 /// power-up a real robot stands where its brakes held it, not at the start of the path.
 pub const PARKED_Q_RAD: [f64; 3] = [-0.7, -0.7, -0.7];
 

@@ -97,11 +97,6 @@ impl RtObtained {
             yn(self.dma_latency_held)
         )
     }
-
-    /// True while the dma latency file is held open.
-    pub fn holds_dma_file(&self) -> bool {
-        self.dma_file.is_some()
-    }
 }
 
 /// Applies `req` to the calling thread and process. See the module docs.

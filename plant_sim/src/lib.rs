@@ -7,8 +7,10 @@
 //! - [`realtime`]: the realtime loop (samples at T0 + k period, applies gated torques as they
 //!   arrive, zero-order hold with the real transport delay, watchdog, skip-ahead).
 //! - [`lockstep`]: publishes sample k, waits for gated torque k, steps exactly one period.
-//! - [`virtual_drive`]: test equipment, three emulated EtherCAT CiA 402 drives moving the
-//!   simulated robot (`plant_sim virtual-drive --interface IF`).
+//!
+//! The drives: [`SimHardware`] (the simulated robot, `delta_core::hardware`) or the EtherCAT
+//! driver (the `ethercat` crate); the emulated drives the tests run it against are test
+//! equipment in the `virtual_drive` crate, not in this process.
 //!
 //! The plant trusts only the gate (issue 13; [`cycle::Cycle::receive`]):
 //! - a torque that does not come from the gate's publisher (iceoryx2's origin of the sample,
@@ -24,12 +26,10 @@
 //!   carries `SENSOR_FLAG_WATCHDOG`, whether or not the supervisor is alive.
 
 pub mod cycle;
-pub mod ethercat;
 pub mod fault;
 pub mod hardware;
 pub mod lockstep;
 pub mod realtime;
-pub mod virtual_drive;
 
 pub use hardware::{Hardware, Limits, Reading, SimHardware, Status};
 

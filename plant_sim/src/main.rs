@@ -1,10 +1,6 @@
 //! `plant_sim --config FILE --instance NAME [--t0-ns N]`: the simulated robot.
 //! Exit codes: 0 done (or stopped on request), 1 runtime error, 2 bad arguments or config.
 //!
-//! `plant_sim virtual-drive --interface IF [...]`: three virtual EtherCAT drives on `IF`, test
-//! equipment for `supervisor run --plant ethercat` without hardware
-//! ([`plant_sim::virtual_drive::cli`]).
-//!
 //! The shared child-process entry (arguments, logging, config, real-time set-up, report) is
 //! `delta_rt::child`; this file states what is the plant's own: its role, ports, core and
 //! priority, loops and timing stages.
@@ -18,7 +14,7 @@ use delta_ipc::{GateIdentity, OpenError, Peers, PlantPorts, Role, StackNode, ope
 use delta_rt::child::{ChildArgs, ChildProcess};
 use delta_rt::timing::StageStats;
 
-use plant_sim::ethercat::EthercatHardware;
+use ethercat::EthercatHardware;
 use plant_sim::{PlantReport, PlantSimError, SimHardware};
 
 /// Counts the loop's allocations (`delta_rt::alloc_count`).
@@ -150,9 +146,5 @@ impl ChildProcess for PlantSim {
 }
 
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().collect();
-    if args.get(1).map(String::as_str) == Some("virtual-drive") {
-        return plant_sim::virtual_drive::cli::main_with_args(&args[2..]);
-    }
     delta_rt::child::main::<PlantSim>(|| Args::try_parse().map(|a| a.child))
 }

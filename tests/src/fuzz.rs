@@ -218,7 +218,7 @@ pub fn encode_frames<'a>(frames: impl IntoIterator<Item = &'a [u8]>) -> Vec<u8> 
 
 /// The virtual drives (three, with the simulated robot) processing the master's frames.
 pub fn virtual_drive_frames(data: &[u8]) {
-    use plant_sim::virtual_drive::Bus;
+    use virtual_drive::Bus;
     let mut bus = Bus::with_robot(&StackConfig::default());
     for frame in frames(data).take(4096) {
         let mut f = frame.to_vec();
@@ -324,7 +324,7 @@ mod ethercat {
         let mut guard = master().lock().unwrap_or_else(|p| p.into_inner());
         let m = &mut *guard;
         let md = m.md;
-        let mut bus = plant_sim::virtual_drive::Bus::new(3);
+        let mut bus = virtual_drive::Bus::new(3);
         let mut rest = data;
         let mut cx = Context::from_waker(Waker::noop());
         let mut fut = std::pin::pin!(async move {
@@ -337,7 +337,7 @@ mod ethercat {
                     .sdo_read::<u32>(0x1000, 0)
                     .await
                     .map_err(|e| format!("SDO 0x1000: {e:?}"))?;
-                let _ = plant_sim::ethercat::cia402::State::from_statusword(ty as u16);
+                let _ = ethercat::cia402::State::from_statusword(ty as u16);
             }
             Ok::<(), String>(())
         });
@@ -386,7 +386,7 @@ mod ethercat {
     fn datagrams(data: &[u8]) {
         let mut guard = master().lock().unwrap_or_else(|p| p.into_inner());
         let m = &mut *guard;
-        let mut bus = plant_sim::virtual_drive::Bus::new(3);
+        let mut bus = virtual_drive::Bus::new(3);
         let mut rest = data;
         let mut cx = Context::from_waker(Waker::noop());
         while rest.len() >= 5 {
@@ -419,12 +419,10 @@ mod ethercat {
                         .map(|r| {
                             // The driver's decoding of the drives' inputs (its own
                             // mapping's layout).
-                            let layout = plant_sim::ethercat::pdo::ProcessLayout::standard();
+                            let layout = ethercat::pdo::ProcessLayout::standard();
                             for drive in r.chunks(layout.in_len.max(1)) {
                                 if let Some(i) = layout.decode(drive) {
-                                    let _ = plant_sim::ethercat::cia402::State::from_statusword(
-                                        i.statusword,
-                                    );
+                                    let _ = ethercat::cia402::State::from_statusword(i.statusword);
                                 }
                             }
                         })

@@ -179,7 +179,7 @@ impl Drives {
                 p
             })
             .collect();
-        // SCHED_FIFO 90, as `plant_sim virtual-drive` takes: hardware answers within
+        // SCHED_FIFO 90, as `virtual_drive` takes: hardware answers within
         // microseconds whatever the host runs (the simulator sleeps in recv between frames).
         let child = Command::new("ip")
             .args(["netns", "exec", &veth.netns, "chrt", "-f", "90"])

@@ -7,7 +7,7 @@
 //!
 //! Cargo does not build another package's binaries for a test, so the first call to
 //! [`bin_dir`] in a test process runs
-//! `cargo build --release --bins -p supervisor -p controller -p plant_sim -p recorder` into the
+//! `cargo build --release --bins -p supervisor -p controller -p plant_sim -p recorder -p virtual_drive` into the
 //! test's own target directory (`<target>/release/`; a no-op when they are up to date). It
 //! builds **release** binaries whatever the test's profile: the realtime tests measure a 1 ms
 //! loop, and debug code on a loaded machine misses its deadlines for its own reasons, which
@@ -41,7 +41,13 @@ pub mod soem;
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 /// The process binaries the tests spawn.
-pub const STACK_BINARIES: [&str; 4] = ["supervisor", "controller", "plant_sim", "recorder"];
+pub const STACK_BINARIES: [&str; 5] = [
+    "supervisor",
+    "controller",
+    "plant_sim",
+    "recorder",
+    "virtual_drive",
+];
 
 /// The examples the tests spawn (of the packages in [`STACK_BINARIES`]).
 pub const STACK_EXAMPLES: [&str; 1] = ["external_plant"];
@@ -949,13 +955,13 @@ impl VethPair {
         pair
     }
 
-    /// `plant_sim virtual-drive --interface <the drives' end>`, to run in the drives'
+    /// `virtual_drive --interface <the drives' end>`, to run in the drives'
     /// namespace (`ip netns exec`, which execs it: the child's pid is the emulator's).
     pub fn drives(&self) -> Command {
         let mut c = Command::new("ip");
         c.args(["netns", "exec", &self.netns])
-            .arg(bin("plant_sim"))
-            .args(["virtual-drive", "--interface", &self.slave]);
+            .arg(bin("virtual_drive"))
+            .args(["--interface", &self.slave]);
         c
     }
 
@@ -993,7 +999,7 @@ impl Drop for VethPair {
     }
 }
 
-/// `plant_sim virtual-drive ARGS` on the drives' end of a [`VethPair`] (stdout discarded,
+/// `virtual_drive ARGS` on the drives' end of a [`VethPair`] (stdout discarded,
 /// stderr kept), given 200 ms to bind its socket before discovery starts: killed on drop, or
 /// stopped with SIGTERM by [`VirtualDrives::finish`] so that it prints what each drive saw.
 #[derive(Debug)]
@@ -1008,7 +1014,7 @@ impl VirtualDrives {
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
-            .expect("plant_sim virtual-drive");
+            .expect("virtual_drive");
         std::thread::sleep(Duration::from_millis(200));
         Self(Some(child))
     }
@@ -1017,7 +1023,7 @@ impl VirtualDrives {
     pub fn finish(mut self) -> String {
         let c = self.0.take().expect("the emulator process");
         send_signal(c.id(), libc::SIGTERM);
-        let out = c.wait_with_output().expect("wait plant_sim virtual-drive");
+        let out = c.wait_with_output().expect("wait virtual_drive");
         String::from_utf8_lossy(&out.stderr).into_owned()
     }
 }

@@ -1,5 +1,5 @@
 //! `supervisor run --plant ethercat`: the refusals before anything starts (exit 2, a message
-//! naming what is wrong, nothing left running), and those of `plant_sim virtual-drive`. Needs
+//! naming what is wrong, nothing left running), and those of `virtual_drive`. Needs
 //! no bus.
 
 use delta_tests::{run, stack_processes, unique_instance};
@@ -169,25 +169,27 @@ fn when_doctor_checks_a_veth_down_then_up_expect_the_link_to_fail_then_pass() {
 
 #[test]
 fn when_the_virtual_drive_gets_bad_arguments_expect_exit_2_naming_them() {
+    // clap's words (the emulator's arguments are clap's, as every binary's), each naming the
+    // argument.
     for (args, must_mention) in [
-        (&[][..], "--interface IF is required"),
-        (&["--interface", "x", "--axes", "2"][..], "3 axes only"),
+        (&[][..], "--interface <INTERFACE>"),
+        (&["--interface", "x", "--axes", "2"][..], "'--axes <AXES>'"),
         (
             &["--interface", "x", "--pdo", "nope"][..],
-            "one of configurable, fixed, refuse",
+            "possible values: configurable, fixed, refuse, refuse-no-torque",
         ),
         (
             &["--interface", "x", "--device-type", "zz"][..],
             "not a hex u32",
         ),
-        (&["--interface", "x", "--bogus"][..], "unknown argument"),
+        (&["--interface", "x", "--bogus"][..], "'--bogus'"),
         (
             &["--interface", "x", "--stall-ms", "5"][..],
-            "--stall-ms goes with --stall-at-frame or --stall-after-ms",
+            "--stall-at-frame",
         ),
         (
             &["--interface", "x", "--stall-after-ms", "100"][..],
-            "--stall-ms goes with --stall-at-frame or --stall-after-ms",
+            "--stall-ms",
         ),
         (
             &[
@@ -198,18 +200,21 @@ fn when_the_virtual_drive_gets_bad_arguments_expect_exit_2_naming_them() {
                 "--stall-ms",
                 "5",
             ][..],
-            "not a number",
+            "'--stall-after-ms <MS>'",
         ),
         (
             &["--interface", "x", "--stall-at-frame", "-1"][..],
-            "not a number",
+            "--stall-at-frame",
+        ),
+        (
+            &["--interface", "x", "--drop-frames", "3"][..],
+            "--drop-frames-after-ms",
         ),
     ] {
-        let out = std::process::Command::new(delta_tests::bin("plant_sim"))
-            .arg("virtual-drive")
+        let out = std::process::Command::new(delta_tests::bin("virtual_drive"))
             .args(args)
             .output()
-            .expect("plant_sim virtual-drive");
+            .expect("virtual_drive");
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
         assert!(stderr.contains(must_mention), "{args:?}: {stderr}");
@@ -218,10 +223,10 @@ fn when_the_virtual_drive_gets_bad_arguments_expect_exit_2_naming_them() {
 
 #[test]
 fn when_the_virtual_drive_gets_a_missing_interface_expect_exit_1_naming_it() {
-    let out = std::process::Command::new(delta_tests::bin("plant_sim"))
-        .args(["virtual-drive", "--interface", "nosuchecat0"])
+    let out = std::process::Command::new(delta_tests::bin("virtual_drive"))
+        .args(["--interface", "nosuchecat0"])
         .output()
-        .expect("plant_sim virtual-drive");
+        .expect("virtual_drive");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("nosuchecat0"), "{stderr}");

@@ -1,5 +1,5 @@
 //! The EtherCAT driver in this process against virtual drives over real frames: a veth pair
-//! (`delta_tests::VethPair`, as root), the emulator (`plant_sim::virtual_drive`) on a thread of
+//! (`delta_tests::VethPair`, as root), the emulator (`virtual_drive`) on a thread of
 //! this process on the drives' end, `EthercatHardware` (ethercrab) on the master's: the
 //! driver's own rules (faults, lost frames, the dead link) judged frame by frame.
 
@@ -9,15 +9,15 @@ use std::time::Duration;
 
 use delta_core::Vector3;
 use delta_core::config::{ClockMode, PlantKind, StackConfig};
+use ethercat::EthercatHardware;
+use ethercat::cia402::State;
+use ethercat::driver::fault;
+use ethercat::txrx;
+use ethercat::units::AxisScale;
 use plant_sim::Hardware;
-use plant_sim::ethercat::EthercatHardware;
-use plant_sim::ethercat::cia402::State;
-use plant_sim::ethercat::driver::fault;
-use plant_sim::ethercat::txrx;
-use plant_sim::ethercat::units::AxisScale;
 
 use delta_tests::VethPair;
-use plant_sim::virtual_drive::{Bus, LATE_REPLY_MS, inject, raw_socket, serve};
+use virtual_drive::{Bus, LATE_REPLY_MS, inject, raw_socket, serve};
 
 /// A reading, the periods without one read again (bounded: a run of lost frames latches the
 /// fault, and the read then gives a reading).
@@ -47,7 +47,7 @@ fn when_the_driver_runs_virtual_drives_over_veth_expect_enable_torque_following_
         let (stop, faults) = (Arc::clone(&stop), Arc::clone(&faults));
         std::thread::spawn(move || {
             // Hardware answers within microseconds whatever the host runs: the stand-in gets
-            // SCHED_FIFO above the driver's threads, as `plant_sim virtual-drive` does.
+            // SCHED_FIFO above the driver's threads, as `virtual_drive` does.
             let param = libc::sched_param { sched_priority: 90 };
             // SAFETY: plain syscall on this thread with a valid parameter.
             unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };

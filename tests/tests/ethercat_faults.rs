@@ -1,5 +1,5 @@
 //! The EtherCAT faults through the whole stack: `supervisor run --plant ethercat` against the
-//! `plant_sim virtual-drive` (three emulated CiA 402 drives) on a veth pair of each test's
+//! `virtual_drive` (three emulated CiA 402 drives) on a veth pair of each test's
 //! own, the drives' end in a network namespace of its own (as root; removed on drop). Mid-run: a drive's fault bit, the link going down. At
 //! start: a device of another profile, another PDO layout (fixed, or the mapping refused),
 //! an ESC that refuses OP. Without root every test says so and passes vacuously.

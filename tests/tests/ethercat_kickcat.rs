@@ -8,7 +8,7 @@
 //! assignment and mapping). Root is needed (veth, raw sockets); without it every test says
 //! so and passes vacuously, as the other EtherCAT tests do.
 //!
-//! Our own virtual drive (`plant_sim virtual-drive`, tests/tests/ethercat_*.rs) stays for what
+//! Our own virtual drive (`virtual_drive`, tests/tests/ethercat_*.rs) stays for what
 //! KickCAT does not model: SYNC0/SYNC1 timing (KickCAT runs its drive at each frame, and its
 //! SYNC0 registers stay as written: the driver refuses its SYNC0, below), the drive's Fault
 //! state and fault reset, stalls injected at a frame.

@@ -1,6 +1,6 @@
 //! The whole stack on EtherCAT without hardware: `supervisor run --plant ethercat` (the
 //! supervisor, the controller, the gate, and plant_sim's EtherCAT driver) against the
-//! `plant_sim virtual-drive` (three emulated CiA 402 drives moving the simulated robot)
+//! `virtual_drive` (three emulated CiA 402 drives moving the simulated robot)
 //! on a veth pair this test creates (as root, uniquely named; the drives' end in a network
 //! namespace it creates too) and removes. Without root the
 //! test says so and passes vacuously.
@@ -94,7 +94,7 @@ fn when_the_stack_runs_on_virtual_ethercat_drives_expect_a_clean_tracked_run() {
     // simulated plant is the 10 s comparison's subject, below.
     let rmse = json["rmse_t_mm"].as_f64().expect("rmse_t_mm");
     assert!(rmse < 5.0, "tracking RMSE {rmse} mm: {json}");
-    // The drives start parked (`plant_sim virtual-drive`'s default, -0.7 rad on every joint),
+    // The drives start parked (`virtual_drive`'s default, -0.7 rad on every joint),
     // far from the path's start: the run held that pose, approached the start, settled, ran
     // the 1 s task and parked (docs/SAFETY.md, "The run's phases").
     let phases: Vec<(String, u64)> = json["phases"]
@@ -313,7 +313,7 @@ fn run_against_drives(
         .args(drive_args)
         .stderr(std::process::Stdio::piped())
         .spawn()
-        .expect("plant_sim virtual-drive");
+        .expect("virtual_drive");
     std::thread::sleep(std::time::Duration::from_millis(200));
     let inst = unique_instance(label);
     let sut = run(&[
@@ -332,9 +332,7 @@ fn run_against_drives(
         cfg_path,
     ]);
     delta_tests::send_signal(drives.id(), libc::SIGTERM);
-    let seen = drives
-        .wait_with_output()
-        .expect("wait plant_sim virtual-drive");
+    let seen = drives.wait_with_output().expect("wait virtual_drive");
     assert!(stack_processes(&inst).is_empty(), "processes left");
     (sut, String::from_utf8_lossy(&seen.stderr).into_owned())
 }
@@ -461,7 +459,7 @@ fn when_the_stack_runs_10_s_on_virtual_ethercat_drives_expect_no_fault_and_the_s
                     .drives()
                     .args(["--start-pose", "start"])
                     .spawn()
-                    .expect("plant_sim virtual-drive");
+                    .expect("virtual_drive");
                 std::thread::sleep(std::time::Duration::from_millis(200));
                 Killed(c)
             },

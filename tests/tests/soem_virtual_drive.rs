@@ -1,5 +1,5 @@
 //! A second master against the virtual drives: SOEM (pysoem, `delta_tests::soem`) reads the
-//! three drives of `plant_sim virtual-drive` on a veth pair (the drives' end in a network
+//! three drives of `virtual_drive` on a veth pair (the drives' end in a network
 //! namespace, as root; without root every test says so and passes vacuously) the way a user
 //! with another master would, and after our own stack ran on them:
 //!
@@ -20,7 +20,7 @@ use delta_tests::{
 };
 use serde_json::Value;
 
-/// The drives' vendor id, product code, revision (`plant_sim::virtual_drive`).
+/// The drives' vendor id, product code, revision (`virtual_drive`).
 const VENDOR_ID: u64 = 0x0ECA;
 const PRODUCT_CODE: u64 = 0x0402;
 const REVISION: u64 = 1;

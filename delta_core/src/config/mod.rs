@@ -44,11 +44,11 @@ pub use hardware::{
     ethercat_aligned_t0,
 };
 pub use live::LiveConfig;
+pub use model::{COULOMB_FEEDFORWARD_SMOOTHING_RAD_S, ModelConfig};
 pub use motion::{
     MAX_DWELL_S, MAX_PAYLOAD_KG, MAX_PICK_PLACE_CYCLES, MAX_WAYPOINTS, MIN_SEGMENT_M, MotionConfig,
     PickPlaceConfig, Waypoint, WaypointIssue, check_waypoint, check_waypoints, repeats,
 };
-pub use model::{COULOMB_FEEDFORWARD_SMOOTHING_RAD_S, ModelConfig};
 pub use motion_limits::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;

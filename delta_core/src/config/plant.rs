@@ -38,7 +38,7 @@ pub struct PlantConfig {
     /// Initial Cartesian offset of the plate from the trajectory's start point, m (with
     /// `initial_q_rad` unset).
     pub initial_offset_m: [f64; 3],
-    /// Where the simulated robot (and `plant_sim virtual-drive`'s robot, unless its
+    /// Where the simulated robot (and `virtual_drive`'s robot, unless its
     /// `--start-pose` says otherwise) starts, at rest: joint angles, rad. `None` (the
     /// default): the trajectory's start point plus `initial_offset_m`.
     pub initial_q_rad: Option<[f64; 3]>,

@@ -1,10 +1,10 @@
 //! `supervisor ethercat check --interface IF --workspace-clear [--axis N] [--torque-nm T]
-//! [--config FILE] [--json]`: the first power-up check (`plant_sim::ethercat::check`), printed
+//! [--config FILE] [--json]`: the first power-up check (`ethercat::check`), printed
 //! per axis. A real robot moves during it: without `--workspace-clear` it refuses (exit 2),
 //! before the bus is opened. Exit 0 when every finding agrees with the configuration, 1 when
 //! one disagrees (the key to change is named), 2 bad input (nothing enabled).
 
-use plant_sim::ethercat::check::{self, AxisCheck, CheckRequest};
+use ethercat::check::{self, AxisCheck, CheckRequest};
 use serde_json::{Value, json};
 
 use crate::cli::{ArgsEthercatCheck, ethercat_config};

@@ -1,12 +1,12 @@
 //! `supervisor ethercat scan --interface IF [--config FILE] [--json]`: the bus read
-//! (`plant_sim::ethercat::scan`), printed as a table or one JSON object. Exit 0 when a start
+//! (`ethercat::scan`), printed as a table or one JSON object. Exit 0 when a start
 //! would get past the drives' set-up, 1 when it would be refused (why is printed), 2 bad input
 //! (no such interface, a bad configuration).
 
-use plant_sim::ethercat::identity::DriveId;
-use plant_sim::ethercat::pdo::{AssignedPdo, Assignment};
-use plant_sim::ethercat::scan::{self, BusScan, DeviceScan, sii_pdo_text};
-use plant_sim::ethercat::sii::SiiPdo;
+use ethercat::identity::DriveId;
+use ethercat::pdo::{AssignedPdo, Assignment};
+use ethercat::scan::{self, BusScan, DeviceScan, sii_pdo_text};
+use ethercat::sii::SiiPdo;
 use serde_json::{Value, json};
 
 use crate::cli::{ArgsEthercatScan, ethercat_config};

@@ -1,5 +1,4 @@
-//! `plant_sim virtual-drive`: an EtherCAT slave emulator on a raw AF_PACKET socket, test
-//! equipment: three ESCs in a chain (a frame passes through each in order, then comes back),
+//! `virtual_drive`: an EtherCAT slave emulator on a raw AF_PACKET socket, test equipment: three ESCs in a chain (a frame passes through each in order, then comes back),
 //! each a 64 KiB register and process RAM space, with a simulated CiA 402 drive behind it. It
 //! answers masters as a drive does (SOEM's and ethercrab's, checked by the tests; what it
 //! conforms to and what it does not model: docs/ETHERCAT.md, "The virtual drive").
@@ -21,14 +20,15 @@
 //!   CoE server of [`coe`] over the object dictionary of [`od`];
 //! - the process data as the dictionary maps it (0x1C12 / 0x1C13 and the PDOs they assign,
 //!   fixed at PRE-OP -> SAFE-OP), and in each exchange the drive: controlword through the
-//!   CiA 402 transitions (`plant_sim::ethercat::cia402::drive_transition`), target torque
+//!   CiA 402 transitions (`ethercat::cia402::drive_transition`), target torque
 //!   (limited to the max torque 0x6072, scaled by its rated torque 0x6076) into a unit-inertia
 //!   motor integrated at the frame times, or into the simulated robot ([`Bus::with_robot`]);
 //!   statusword, position, velocity, torque and error code back, in the dictionary and the
 //!   inputs alike.
 //!
-//! Used in process by `plant_sim/tests/ethercat_virtual_drive.rs` and as a process by
-//! `plant_sim virtual-drive` ([`cli`]: the stack's tests, and users without hardware).
+//! Used in process by `tests/tests/ethercat_driver.rs` and the fuzz targets, and as a process,
+//! the binary `virtual_drive` ([`cli`]: the stack's tests, and users without hardware). Test
+//! equipment: neither the plant's nor the supervisor's binary contains it.
 
 pub mod cli;
 pub mod coe;
@@ -38,11 +38,11 @@ pub mod sii;
 use std::collections::VecDeque;
 use std::time::Instant;
 
-use crate::ethercat::cia402::{State, drive_transition};
-use crate::ethercat::units::AxisScale;
 use delta_core::Vector3;
 use delta_core::config::{EthercatAxisConfig, StackConfig};
 use delta_core::plant::Plant;
+use ethercat::cia402::{State, drive_transition};
+use ethercat::units::AxisScale;
 
 use coe::{CoeServer, MAILBOX_HEADER, Reply};
 use od::{Dictionary, DriveIdentity};
@@ -234,7 +234,7 @@ const SM_LAYOUT: sii::Layout = sii::Layout {
 /// The text of 0x2000 for a drive of `axis`.
 fn axis_text(axis: &EthercatAxisConfig) -> String {
     format!(
-        "plant_sim virtual-drive, test equipment: a CiA 402 drive in cyclic synchronous torque \
+        "virtual_drive, test equipment: a CiA 402 drive in cyclic synchronous torque \
          mode; counts_per_rev {}, gear_ratio {}, direction {}, zero_offset_rad {}, \
          rated_torque_mnm {}, max_torque_permille {}",
         axis.counts_per_rev,
@@ -837,7 +837,7 @@ struct Robot {
     max_step_ns: u64,
     /// Frames since the last SYNC0.
     frames_since_sync0: u32,
-    /// What the motion of the robot saw (`plant_sim virtual-drive` prints it on exit).
+    /// What the motion of the robot saw (`virtual_drive` prints it on exit).
     stats: RobotStats,
 }
 

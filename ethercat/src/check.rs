@@ -32,9 +32,10 @@ use delta_core::config::StackConfig;
 use delta_core::dynamics::DeltaModel;
 use delta_core::{Matrix3, Vector3};
 
-use super::driver::{EthercatError, EthercatHardware};
+use super::driver::EthercatHardware;
+use super::error::EthercatError;
 use super::identity::DriveId;
-use crate::hardware::Hardware;
+use delta_core::hardware::Hardware;
 
 /// Zero torque before the pulses, to measure the drift without torque.
 pub const BASELINE: Duration = Duration::from_millis(60);
@@ -414,7 +415,7 @@ fn brake(
 fn read_now(
     hw: &mut EthercatHardware,
     period_ns: u64,
-) -> Result<crate::hardware::Reading, EthercatError> {
+) -> Result<delta_core::hardware::Reading, EthercatError> {
     loop {
         if let Some(r) = hw.read(delta_rt::clock::monotonic_ns())? {
             return Ok(r);

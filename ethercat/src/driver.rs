@@ -47,26 +47,24 @@
 use std::time::{Duration, Instant};
 
 use delta_core::Vector3;
-use delta_core::config::{ETHERCRAB_EPOCH_OFFSET_NS, EthercatConfig, StackConfig};
-use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op};
+use delta_core::config::{EthercatConfig, StackConfig};
+use ethercrab::subdevice_group::{HasDc, NoDc, Op};
 use ethercrab::{
-    DcSync, MainDevice, MainDeviceConfig, PduStorage, RegisterAddress, RetryBehaviour,
-    SubDeviceGroup, SubDevicePdi, SubDeviceRef, Timeouts, TxRxResponse,
+    MainDevice, RegisterAddress, SubDeviceGroup, SubDevicePdi, SubDeviceRef, TxRxResponse,
 };
 use futures_lite::future::block_on;
-use thiserror::Error;
 
 use super::cia402::{self, Controlword, Drive, Shutdown, ShutdownPhase, State, Target};
+use super::error::EthercatError;
 use super::identity::{DriveId, error_code_text};
 use super::link::{Carrier, FrameKind, FrameLoss};
 use super::pdo::{DriveInputs, ProcessLayout};
 use super::probe;
-use super::setup::{self, LimitUse};
-use super::sii::{self, Sii};
-use super::sync::{self, DcFault, DriveSync, Timing};
+use super::startup;
+use super::sync::Timing;
 use super::txrx;
 use super::units::AxisScale;
-use crate::hardware::{Hardware, Limits, Reading, Status};
+use delta_core::hardware::{Hardware, Limits, Reading, Status};
 
 pub use super::pdo::{RXPDO_ENTRIES, TXPDO_ENTRIES};
 
@@ -75,11 +73,6 @@ pub const MAX_SUBDEVICES: usize = 8;
 /// Process data image size, bytes (3 drives of 5 + 12 bytes with the driver's mapping; a
 /// drive's own mapping may be larger).
 pub const PDI_LEN: usize = 256;
-const MAX_FRAMES: usize = 16;
-const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
-
-/// ethercrab's frame storage: one per process ([`PduStorage::try_split`] succeeds once).
-static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
 
 /// Bytes of the outputs of the driver's own mapping (controlword u16, target torque i16, mode i8).
 pub const RXPDO_LEN: usize = 5;
@@ -93,11 +86,6 @@ pub const ENABLE_LEAD_PERIODS: u64 = 2;
 pub const MODE_CST: i8 = 10;
 /// Device type 0x1000, low word: the CiA 402 profile.
 pub const PROFILE_402: u32 = 402;
-/// SYNC0 starts this long after it is configured (ethercrab's start delay).
-const SYNC0_START_DELAY: Duration = Duration::from_millis(100);
-/// The two reads of the DC checks ([`sync::check_clock`], [`sync::check_pulses`]) are this
-/// far apart.
-const DC_CHECK_INTERVAL: Duration = Duration::from_millis(30);
 
 /// The bits of [`Status::fault_code`] (latched: once set, set for the rest of the run).
 pub mod fault {
@@ -108,228 +96,13 @@ pub mod fault {
     /// The working counter of the process data was not the expected one.
     pub const WORKING_COUNTER: u32 = 1 << 8;
     /// Frames were lost (not back within `hardware.ethercat.frame_timeout_us`) in
-    /// `safety.max_consecutive_misses` periods in a row ([`super::super::link::FrameLoss`]).
+    /// `safety.max_consecutive_misses` periods in a row ([`crate::link::FrameLoss`]).
     pub const FRAME_LOST: u32 = 1 << 9;
     /// A drive's EtherCAT state left OP.
     pub const LEFT_OP: u32 = 1 << 10;
     /// A frame was lost and the interface reports no carrier: the link is dead
-    /// ([`super::super::link::Carrier`]).
+    /// ([`crate::link::Carrier`]).
     pub const LINK_DOWN: u32 = 1 << 11;
-}
-
-/// Why the EtherCAT hardware cannot start or go on. Every variant about one drive names it
-/// ([`DriveId`]: position, name, vendor, product).
-#[derive(Debug, Error)]
-pub enum EthercatError {
-    /// The interface does not exist.
-    #[error("EtherCAT: no network interface {0:?} (ip link)")]
-    NoInterface(String),
-    /// The raw socket cannot be opened (no CAP_NET_RAW: run as root).
-    #[error(
-        "EtherCAT: cannot open a raw socket on {interface:?}: {source} (needs root or CAP_NET_RAW)"
-    )]
-    Socket {
-        /// The interface.
-        interface: String,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// ethercrab failed at a step.
-    #[error("EtherCAT: {step}: {source} ({})", txrx::COUNTERS.summary())]
-    Bus {
-        /// What was being done.
-        step: &'static str,
-        /// ethercrab's error.
-        source: ethercrab::error::Error,
-    },
-    /// An SDO of a drive failed.
-    #[error("EtherCAT: {drive}: SDO {index:#06x}:{sub}: {source}")]
-    Sdo {
-        /// The drive.
-        drive: DriveId,
-        /// Object.
-        index: u16,
-        /// Sub-index.
-        sub: u8,
-        /// ethercrab's error.
-        source: ethercrab::error::Error,
-    },
-    /// The SII of a drive could not be read or parsed.
-    #[error("EtherCAT: {drive}: its SII (EEPROM): {why}")]
-    Sii {
-        /// The drive.
-        drive: DriveId,
-        /// What failed.
-        why: String,
-    },
-    /// The configured drive is not on the bus (fewer drives than axes).
-    #[error(
-        "EtherCAT: no drive at position {position} (hardware.ethercat.axes[{axis}].slave_position): \
-         the bus has {found} device(s){bus}"
-    )]
-    MissingDrive {
-        /// The axis.
-        axis: usize,
-        /// Configured position.
-        position: u16,
-        /// Devices found.
-        found: usize,
-        /// The devices found, named (": drive at position 0 (...), ...").
-        bus: String,
-    },
-    /// The device is not a CiA 402 drive.
-    #[error("EtherCAT: {drive} is not a CiA 402 drive: {why}")]
-    NotADrive {
-        /// The device.
-        drive: DriveId,
-        /// Its device type or what it lacks.
-        why: String,
-    },
-    /// The drive's process data lacks what the driver needs (its own mapping kept, or the
-    /// driver's refused).
-    #[error("EtherCAT: {drive}: its process data cannot run it: {detail}")]
-    PdoLayout {
-        /// The drive.
-        drive: DriveId,
-        /// What is missing or wrong, the PDOs it assigns, and the SDO of the driver's mapping
-        /// it refused, if any.
-        detail: String,
-    },
-    /// The drive's process data are not the sizes of its PDOs.
-    #[error(
-        "EtherCAT: {drive} maps {inputs} input and {outputs} output bytes, expected {expected_inputs} \
-         and {expected_outputs} (its PDOs)"
-    )]
-    Mapping {
-        /// The drive.
-        drive: DriveId,
-        /// Input bytes.
-        inputs: usize,
-        /// Output bytes.
-        outputs: usize,
-        /// Input bytes of its PDOs.
-        expected_inputs: usize,
-        /// Output bytes of its PDOs.
-        expected_outputs: usize,
-    },
-    /// The drive's rated torque is not the configured one.
-    #[error(
-        "EtherCAT: {drive} reports rated torque 0x6076 = {drive_mnm} mN m, \
-         hardware.ethercat.axes[{axis}].rated_torque_mnm = {configured_mnm} mN m: {:.1} % apart, \
-         more than hardware.ethercat.rated_torque_tolerance_permille ({tolerance_permille} per \
-         mille){}",
-        diff_permille / 10.0,
-        if *written { " after writing it (write_rated_torque = true): the drive did not take it" }
-        else { ". Set rated_torque_mnm to the motor's (the drive's 0x6076); write_rated_torque = \
-                true writes it instead (commissioning only)" }
-    )]
-    RatedTorque {
-        /// The drive.
-        drive: DriveId,
-        /// The axis.
-        axis: usize,
-        /// 0x6076.
-        drive_mnm: u32,
-        /// `rated_torque_mnm`.
-        configured_mnm: u32,
-        /// How far apart, per mille of the configured.
-        diff_permille: f64,
-        /// `rated_torque_tolerance_permille`.
-        tolerance_permille: u16,
-        /// `write_rated_torque` was set.
-        written: bool,
-    },
-    /// The forced torque limit object is absent.
-    #[error(
-        "EtherCAT: hardware.ethercat.axes[{axis}].torque_limit_object asks for {object}, but \
-         {drive} has no such object (\"auto\" uses what it has)"
-    )]
-    TorqueLimitObject {
-        /// The drive.
-        drive: DriveId,
-        /// The axis.
-        axis: usize,
-        /// The object asked for.
-        object: &'static str,
-    },
-    /// The configured synchronisation cannot run.
-    #[error("EtherCAT: {0}")]
-    Sync(String),
-    /// A drive that claims DC whose clock or SYNC0 does not run.
-    #[error(
-        "EtherCAT: {drive} claims DC ({modes}) but {fault}; the timing of \"{mode}\" cannot \
-         hold on it: run it SM-synchronous (hardware.ethercat.sync_mode = \"sm\")"
-    )]
-    DcNotRunning {
-        /// The drive.
-        drive: DriveId,
-        /// What its SII offers.
-        modes: String,
-        /// What was seen.
-        fault: DcFault,
-        /// The mode that was to run.
-        mode: Timing,
-    },
-    /// A drive did not reach the EtherCAT state OP (its ESC refused it) in time.
-    #[error(
-        "EtherCAT: {drive} did not reach OP within {timeout_ms} ms: it is in {state} (AL status \
-         code {al_status}); no torque was sent"
-    )]
-    NotOp {
-        /// The drive.
-        drive: DriveId,
-        /// How long it was waited for (`hardware.ethercat.enable_timeout_ms`, or less when
-        /// the start was stopped).
-        timeout_ms: u64,
-        /// Its EtherCAT state.
-        state: String,
-        /// Its AL status code (why, by the ESC).
-        al_status: String,
-    },
-    /// The drives did not reach Operation enabled in time.
-    #[error("EtherCAT: drives not in Operation enabled within {timeout_ms} ms: {states}")]
-    EnableTimeout {
-        /// The limit.
-        timeout_ms: u64,
-        /// Each drive and its last state.
-        states: String,
-    },
-    /// A drive is in Fault at start: refused without a fault reset request, or the requested
-    /// reset did not clear it.
-    #[error("EtherCAT: {drive} is in Fault (error code {error_code}): {hint}")]
-    DriveInFault {
-        /// The drive.
-        drive: DriveId,
-        /// Its error code 0x603F, with its meaning, or why it is not known.
-        error_code: String,
-        /// What to do.
-        hint: &'static str,
-    },
-    /// `PduStorage` was split already (one EtherCAT master per process).
-    #[error("EtherCAT: the master can be opened once per process")]
-    AlreadyOpen,
-}
-
-impl EthercatError {
-    fn bus(step: &'static str) -> impl FnOnce(ethercrab::error::Error) -> Self {
-        move |source| Self::Bus { step, source }
-    }
-
-    /// A start-up refusal of the drive itself or the configuration against it (bad input:
-    /// exit 2 for the tools), as opposed to the bus failing.
-    pub fn is_bad_input(&self) -> bool {
-        matches!(
-            self,
-            Self::NoInterface(_)
-                | Self::MissingDrive { .. }
-                | Self::NotADrive { .. }
-                | Self::PdoLayout { .. }
-                | Self::RatedTorque { .. }
-                | Self::TorqueLimitObject { .. }
-                | Self::Sync(_)
-                | Self::DcNotRunning { .. }
-        )
-    }
 }
 
 type GroupDc = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, Op, HasDc>;
@@ -338,13 +111,13 @@ type Pdi<'g> = SubDevicePdi<'g, PDI_LEN, ethercrab::DefaultLock>;
 
 /// The group in OP: with a DC reference clock (its time in every frame), or without one (no
 /// drive has DC: SM-synchronous, readings dated by the time asked).
-enum Bus {
+pub(crate) enum Bus {
     Dc(GroupDc),
     Free(GroupFree),
 }
 
 impl Bus {
-    fn subdevice<'g>(
+    pub(crate) fn subdevice<'g>(
         &'g self,
         md: &'static MainDevice<'static>,
         index: usize,
@@ -369,9 +142,9 @@ impl Bus {
 
 /// One joint's drive: where it is in the group and its scale.
 #[derive(Debug, Clone, Copy)]
-struct Axis {
-    index: usize,
-    scale: AxisScale,
+pub(crate) struct Axis {
+    pub(crate) index: usize,
+    pub(crate) scale: AxisScale,
 }
 
 /// Encodes the outputs of the driver's own mapping (little endian, in mapping order).
@@ -466,408 +239,27 @@ impl core::fmt::Debug for EthercatHardware {
     }
 }
 
-/// Checks that `interface` exists (before anything else).
-pub fn check_interface(interface: &str) -> Result<(), EthercatError> {
-    delta_core::config::check_interface_name(interface)
-        .map_err(|_| EthercatError::NoInterface(interface.into()))?;
-    if std::path::Path::new("/sys/class/net")
-        .join(interface)
-        .exists()
-    {
-        Ok(())
-    } else {
-        Err(EthercatError::NoInterface(interface.into()))
-    }
-}
-
-/// Checks that a raw socket can be opened on `interface` (root or CAP_NET_RAW).
-pub fn check_raw_socket(interface: &str) -> Result<(), EthercatError> {
-    // SAFETY: plain socket(2); the descriptor is closed below.
-    let fd = unsafe {
-        libc::socket(
-            libc::AF_PACKET,
-            libc::SOCK_RAW,
-            i32::from((0x88A4u16).to_be()),
-        )
-    };
-    if fd < 0 {
-        return Err(EthercatError::Socket {
-            interface: interface.into(),
-            source: std::io::Error::last_os_error(),
-        });
-    }
-    // SAFETY: fd is ours.
-    unsafe { libc::close(fd) };
-    Ok(())
-}
-
-fn spawn_txrx(
-    cfg: &StackConfig,
-    e: &EthercatConfig,
-    tx: ethercrab::PduTx<'static>,
-    rx: ethercrab::PduRx<'static>,
-) -> Result<(), EthercatError> {
-    let socket_err = |source| EthercatError::Socket {
-        interface: e.interface.clone(),
-        source,
-    };
-    let pump = txrx::Pump::open(&e.interface).map_err(socket_err)?;
-    let core = cfg.realtime.plant_core;
-    let prio = e.txrx_priority;
-    std::thread::Builder::new()
-        .name("ethercat-txrx".into())
-        .spawn(move || {
-            // Pinned to the plant's core, above the plant's loop: the loop's frame wakes it on
-            // the same core (no cross-core wake-up, docs/ARCHITECTURE.md).
-            let _ = delta_rt::rt::setup_realtime(&delta_rt::rt::RtRequest {
-                core,
-                fifo_priority: Some(prio),
-                lock_memory: false,
-                hold_dma_latency: false,
-                require: false,
-            });
-            // Its allocations count in the plant loop's figure (`loop_allocations`): the
-            // pump is on the cycle's path.
-            delta_rt::alloc_count::arm_helper_thread();
-            pump.run(tx, rx);
-        })
-        .map_err(socket_err)?;
-    Ok(())
-}
-
-/// The EtherCAT master of this process, its bus in PRE-OP: the frame pump started, the
-/// devices discovered. Start-up only; once per process ([`EthercatError::AlreadyOpen`]).
-pub(crate) struct Master {
-    pub(crate) md: &'static MainDevice<'static>,
-    pub(crate) group: SubDeviceGroup<
-        MAX_SUBDEVICES,
-        PDI_LEN,
-        ethercrab::DefaultLock,
-        ethercrab::subdevice_group::PreOp,
-    >,
-}
-
-impl Master {
-    /// Opens the bus of `cfg.hardware.ethercat.interface` up to PRE-OP.
-    pub(crate) fn open(cfg: &StackConfig) -> Result<Self, EthercatError> {
-        let e = &cfg.hardware.ethercat;
-        check_interface(&e.interface)?;
-        let (tx, rx, pdu_loop) = PDU_STORAGE
-            .try_split()
-            .map_err(|_| EthercatError::AlreadyOpen)?;
-        spawn_txrx(cfg, e, tx, rx)?;
-        // ethercrab's own timeout is the start-up one; the cycle's frames have a deadline of
-        // their own (`exchange`).
-        let startup_frame_timeout = Duration::from_millis(e.startup_frame_timeout_ms);
-        // One master per process (the storage splits once): it lives as long as the process.
-        let md: &'static MainDevice<'static> = Box::leak(Box::new(MainDevice::new(
-            pdu_loop,
-            Timeouts {
-                pdu: startup_frame_timeout,
-                // The EEPROM's busy-wait (frames polling its status) within the same bound:
-                // ethercrab's 10 ms default failed a start on a 30 ms stall of one reply.
-                eeprom: startup_frame_timeout,
-                state_transition: Duration::from_secs(5),
-                mailbox_response: Duration::from_millis(1000),
-                ..Timeouts::default()
-            },
-            MainDeviceConfig {
-                // At start-up a frame lost on the wire is sent again this many times before
-                // the start fails (in the cycle `exchange` resends on its own deadline).
-                retry_behaviour: RetryBehaviour::Count(usize::from(e.frame_retries)),
-                ..MainDeviceConfig::default()
-            },
-        )));
-        let group =
-            block_on(md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercrab::std::ethercat_now))
-                .map_err(EthercatError::bus("discovery (INIT -> PRE-OP)"))?;
-        Ok(Self { md, group })
-    }
-
-    /// Every device found, named, in bus order.
-    pub(crate) fn ids(&self) -> Vec<DriveId> {
-        self.group
-            .iter(self.md)
-            .enumerate()
-            .map(|(p, sd)| probe::drive_id(p as u16, &sd))
-            .collect()
-    }
-}
-
-/// The devices found, for [`EthercatError::MissingDrive`].
-fn bus_list(ids: &[DriveId]) -> String {
-    if ids.is_empty() {
-        return String::new();
-    }
-    let names: Vec<String> = ids.iter().map(ToString::to_string).collect();
-    format!(": {}", names.join(", "))
-}
-
-/// What [`check_drive`] found of one axis's device.
-pub(crate) struct DriveFacts {
-    pub(crate) sii: Sii,
-    pub(crate) device_type: u32,
-}
-
-/// The device at an axis's position is a CiA 402 drive with a CoE mailbox supporting CST
-/// (0x6502, when it has it); its SII is read. PRE-OP.
-pub(crate) fn check_drive<S: core::ops::Deref<Target = ethercrab::SubDevice>>(
-    md: &MainDevice<'_>,
-    sd: &SubDeviceRef<'_, S>,
-    id: &DriveId,
-) -> Result<DriveFacts, EthercatError> {
-    // The driver needs the DC op modes of the SII (the rest ethercrab read at discovery).
-    let image =
-        probe::read_sii(md, sd, Some(&[sii::category::DC])).map_err(|e| EthercatError::Sii {
-            drive: id.clone(),
-            why: e.to_string(),
-        })?;
-    let sii = Sii::parse(&image).map_err(|e| EthercatError::Sii {
-        drive: id.clone(),
-        why: e.to_string(),
-    })?;
-    if !sii.mailbox.coe() {
-        return Err(EthercatError::NotADrive {
-            drive: id.clone(),
-            why: format!(
-                "it has no CoE mailbox (its SII's mailbox protocols: {})",
-                if sii.mailbox.0 == 0 {
-                    "none".to_string()
-                } else {
-                    sii.mailbox.names().join(", ")
-                }
-            ),
-        });
-    }
-    let device_type: u32 = probe::read_required(sd, 0x1000, 0).map_err(|f| EthercatError::Sdo {
-        drive: id.clone(),
-        index: f.index,
-        sub: f.sub,
-        source: f.source,
-    })?;
-    if device_type & 0xFFFF != PROFILE_402 {
-        return Err(EthercatError::NotADrive {
-            drive: id.clone(),
-            why: format!("device type {device_type:#010x}, not profile 402"),
-        });
-    }
-    let modes: Option<u32> =
-        probe::read_object(sd, setup::OBJ_SUPPORTED_MODES, 0).map_err(|f| EthercatError::Sdo {
-            drive: id.clone(),
-            index: f.index,
-            sub: f.sub,
-            source: f.source,
-        })?;
-    if let Some(m) = modes
-        && m & setup::SUPPORTED_MODE_CST == 0
-    {
-        return Err(EthercatError::NotADrive {
-            drive: id.clone(),
-            why: format!(
-                "its supported drive modes 0x6502 = {m:#010x} lack cyclic synchronous torque \
-                 (bit 9)"
-            ),
-        });
-    }
-    Ok(DriveFacts { sii, device_type })
-}
-
 impl EthercatHardware {
     /// Discovers and configures the drives of `cfg.hardware.ethercat` up to OP requested
-    /// (module docs). Allocates; before the loop.
+    /// (module docs; the steps: [`crate::startup::start`]). Allocates; before the loop.
     pub fn open(cfg: &StackConfig) -> Result<Self, EthercatError> {
+        let started = startup::start(cfg)?;
+        Ok(Self::in_op_requested(cfg, started))
+    }
+
+    /// The driver of a bus that [`startup::start`] brought to OP requested: every output byte
+    /// zero (a drive's own mapping may carry set-points the driver does not use), then the
+    /// driver's objects with the drives' voltage disabled.
+    fn in_op_requested(cfg: &StackConfig, st: startup::Started) -> Self {
         let e = &cfg.hardware.ethercat;
-        let master = Master::open(cfg)?;
-        let all_ids = master.ids();
-        let Master { md, mut group } = master;
-        let period = Duration::from_nanos(cfg.run.period_ns);
-        let found = group.len();
-        for (i, a) in e.axes.iter().enumerate() {
-            if usize::from(a.slave_position) >= found {
-                return Err(EthercatError::MissingDrive {
-                    axis: i,
-                    position: a.slave_position,
-                    found,
-                    bus: bus_list(&all_ids),
-                });
-            }
-        }
-        let axes = [0, 1, 2].map(|i| Axis {
-            index: usize::from(e.axes[i].slave_position),
-            scale: AxisScale::of(&e.axes[i]),
-        });
-        let ids = axes.map(|a| all_ids[a.index].clone());
-        for mut sd in group.iter_mut(md) {
-            sd.set_dc_sync(DcSync::Disabled);
-        }
-        // What every axis's device is, and what it supports.
-        let mut facts = Vec::with_capacity(3);
-        for (i, id) in ids.iter().enumerate() {
-            let sd = group
-                .subdevice(md, axes[i].index)
-                .map_err(EthercatError::bus("drive lookup"))?;
-            facts.push(check_drive(md, &sd, id)?);
-        }
-        // The synchronisation: configured, or the best every drive's SII offers.
-        let drive_sync: Vec<DriveSync> = (0..3)
-            .map(|i| DriveSync {
-                id: ids[i].clone(),
-                esc_dc: group
-                    .subdevice(md, axes[i].index)
-                    .is_ok_and(|sd| sd.dc_support().any()),
-                dc_modes: facts[i].sii.dc_modes.clone(),
-            })
-            .collect();
-        let decision = sync::choose(e.sync_mode, &drive_sync)
-            .map_err(|r| EthercatError::Sync(r.to_string()))?;
-        for w in &decision.warnings {
-            tracing::warn!("EtherCAT: {w}");
-        }
-        let timing = decision.timing;
-        let latch_after_sync0_ns = timing.latch_after_sync0_ns(e, cfg.run.period_ns);
-        // Per drive: the PDOs, the mode, the rated torque, the torque limit.
-        let mut layouts = [ProcessLayout::standard(); 3];
-        for (i, a) in e.axes.iter().enumerate() {
-            let id = &ids[i];
-            let mut sd = group
-                .iter_mut(md)
-                .nth(axes[i].index)
-                .expect("position checked above");
-            let pdos = setup::configure_pdos(&sd, id)?;
-            block_on(sd.sdo_write(0x6060, 0, MODE_CST)).map_err(|source| EthercatError::Sdo {
-                drive: id.clone(),
-                index: 0x6060,
-                sub: 0,
-                source,
-            })?;
-            let rated = setup::rated_torque(&sd, id, i, a, e.rated_torque_tolerance_permille)?;
-            let limit = setup::torque_limit(&sd, id, i, a)?;
-            if limit == LimitUse::None {
-                tracing::warn!(
-                    "EtherCAT: {}",
-                    setup::no_limit_warning(id, i, a, cfg.safety.torque_limit_nm)
-                );
-            }
-            let unmapped: Vec<String> = pdos
-                .layout
-                .unmapped()
-                .iter()
-                .map(|o| format!("{:#06x} {}", o.index, o.name))
-                .collect();
-            tracing::info!(
-                "EtherCAT: {id} (revision {:#010x}, device type {:#010x}) is axis {i}: {}; \
-                 mode CST (0x6060 = 10); {rated}; torque limit {limit}{}{}",
-                id.revision,
-                facts[i].device_type,
-                pdos.describe(),
-                if limit == LimitUse::None {
-                    String::new()
-                } else {
-                    format!(" = {} per mille", a.max_torque_permille)
-                },
-                if unmapped.is_empty() {
-                    String::new()
-                } else {
-                    format!("; not in its process data: {}", unmapped.join(", "))
-                },
-            );
-            layouts[i] = pdos.layout;
-            sd.set_dc_sync(match timing {
-                // SYNC0: the drives apply the target; SYNC1, this long after it: they latch
-                // their inputs (just before the next sampling instant).
-                Timing::Sync0Sync1 => DcSync::Sync01 {
-                    sync1_period: Duration::from_nanos(latch_after_sync0_ns.unwrap_or_default()),
-                },
-                Timing::Sync0 => DcSync::Sync0,
-                Timing::Sm => DcSync::Disabled,
-            });
-        }
-        let group = block_on(group.into_pre_op_pdi(md))
-            .map_err(EthercatError::bus("process data mapping (PRE-OP with PDI)"))?;
-        for (i, id) in ids.iter().enumerate() {
-            let sd = group
-                .subdevice(md, axes[i].index)
-                .map_err(EthercatError::bus("drive lookup"))?;
-            let (inputs, outputs) = (sd.inputs_raw().len(), sd.outputs_raw().len());
-            if inputs != layouts[i].in_len || outputs != layouts[i].out_len {
-                return Err(EthercatError::Mapping {
-                    drive: id.clone(),
-                    inputs,
-                    outputs,
-                    expected_inputs: layouts[i].in_len,
-                    expected_outputs: layouts[i].out_len,
-                });
-            }
-        }
-        let expected_wkc = expected_wkc(
-            group
-                .iter(md)
-                .map(|sd| (sd.inputs_raw().len(), sd.outputs_raw().len())),
-        );
-        // ethercrab takes the first drive with a DC unit as the reference clock.
-        let has_reference = group.iter(md).any(|sd| sd.dc_support().any());
-        let bus = if has_reference {
-            // The DC clocks on the host's, so that the drives' events (and, SM-synchronous, the
-            // frames' passage) fall where the loop's instants are.
-            let dc_drives: Vec<_> = group.iter(md).filter(|sd| sd.dc_support().any()).collect();
-            let alignment = align_dc_to_host(&dc_drives, timing.sync0_after_sample_ns(e))?;
-            drop(dc_drives);
-            tracing::info!(
-                "EtherCAT: timing {} ({}): {}; DC clock {} us off the host's, put on it (dated \
-                 by a {} us round trip)",
-                timing,
-                decision.why,
-                timing.describe(e),
-                alignment.error_ns / 1000,
-                alignment.round_trip_ns / 1000,
-            );
-            let group = block_on(group.configure_dc_sync(
-                md,
-                DcConfiguration {
-                    start_delay: SYNC0_START_DELAY,
-                    sync0_period: period,
-                    sync0_shift: Duration::ZERO,
-                },
-            ))
-            .map_err(EthercatError::bus("DC SYNC0 configuration"))?;
-            check_dc_runs(
-                md,
-                &group,
-                &axes,
-                &ids,
-                &drive_sync,
-                timing,
-                cfg.run.period_ns,
-            )?;
-            let group = block_on(group.into_safe_op(md))
-                .map_err(EthercatError::bus("PRE-OP -> SAFE-OP"))?;
-            Bus::Dc(
-                block_on(group.request_into_op(md))
-                    .map_err(EthercatError::bus("SAFE-OP -> OP (request)"))?,
-            )
-        } else {
-            tracing::info!(
-                "EtherCAT: timing {} ({}): {}; no drive has a DC clock: readings dated by the \
-                 time asked",
-                timing,
-                decision.why,
-                timing.describe(e),
-            );
-            let group = block_on(group.into_safe_op(md))
-                .map_err(EthercatError::bus("PRE-OP -> SAFE-OP"))?;
-            Bus::Free(
-                block_on(group.request_into_op(md))
-                    .map_err(EthercatError::bus("SAFE-OP -> OP (request)"))?,
-            )
-        };
-        let tau_max_nm = axes.map(|a| a.scale.max_joint_torque_nm());
+        let tau_max_nm = st.axes.map(|a| a.scale.max_joint_torque_nm());
         let shutdown_cycles = (e.shutdown_step_ms * 1_000_000 / cfg.run.period_ns).max(1) as u32;
         let mut hw = Self {
-            maindevice: md,
-            bus,
-            axes,
-            ids,
-            layouts,
+            maindevice: st.md,
+            bus: st.bus,
+            axes: st.axes,
+            ids: st.ids,
+            layouts: st.layouts,
             drives: [Drive::new(); 3],
             states: [State::NotReadyToSwitchOn; 3],
             al_states: [ethercrab::SubDeviceState::None; 3],
@@ -882,11 +274,11 @@ impl EthercatHardware {
             },
             torque_actual_nm: Vector3::zeros(),
             fault_code: 0,
-            expected_wkc,
+            expected_wkc: st.expected_wkc,
             enabled: false,
             disabled: false,
             saturated: false,
-            period,
+            period: Duration::from_nanos(cfg.run.period_ns),
             frame_timeout: Duration::from_micros(e.frame_timeout_us),
             loss: FrameLoss::new(cfg.safety.max_consecutive_misses),
             loss_limit: cfg.safety.max_consecutive_misses,
@@ -899,24 +291,23 @@ impl EthercatHardware {
                 q_min_rad: cfg.plant.q_min_rad,
                 q_max_rad: cfg.plant.q_max_rad,
             },
-            timing,
-            timing_text: format!("timing {timing} ({})", decision.why),
+            timing: st.timing,
+            timing_text: st.timing_text,
             max_latch_to_sample_ns: 0,
             frame_latch_sys_ns: None,
-            latch_after_sync0_ns: latch_after_sync0_ns.filter(|_| has_reference),
+            latch_after_sync0_ns: st.latch_after_sync0_ns,
             latch_anchor: None,
             late_latches: 0,
             dates_held: 0,
         };
-        // Every output byte zero (a drive's own mapping may carry set-points the driver does
-        // not use), then the driver's objects.
+        let md = hw.md();
         for i in 0..3 {
             if let Ok(sd) = hw.bus.subdevice(md, hw.axes[i].index) {
                 sd.outputs_raw_mut().fill(0);
             }
         }
         hw.write_outputs(Controlword::DisableVoltage);
-        Ok(hw)
+        hw
     }
 
     fn md(&self) -> &'static MainDevice<'static> {
@@ -1227,63 +618,6 @@ impl EthercatHardware {
     }
 }
 
-/// Checks, for every axis's drive with a DC unit, that its system time runs with the host's
-/// clock, and with SYNC0 configured that its next SYNC0 pulse (0x0990) advances; refuses the
-/// first that does not ([`EthercatError::DcNotRunning`]). PRE-OP, after SYNC0 was configured
-/// (waits for its start).
-fn check_dc_runs(
-    md: &'static MainDevice<'static>,
-    group: &SubDeviceGroup<
-        MAX_SUBDEVICES,
-        PDI_LEN,
-        ethercrab::DefaultLock,
-        ethercrab::subdevice_group::PreOpPdi,
-        HasDc,
-    >,
-    axes: &[Axis; 3],
-    ids: &[DriveId; 3],
-    drives: &[DriveSync],
-    timing: Timing,
-    period_ns: u64,
-) -> Result<(), EthercatError> {
-    std::thread::sleep(SYNC0_START_DELAY + 2 * Duration::from_nanos(period_ns));
-    // (host ns at the read's middle, 0x0910, 0x0990) per axis, twice.
-    let read = |i: usize| -> Result<Option<(u64, u64, u64)>, EthercatError> {
-        if !drives[i].esc_dc {
-            return Ok(None);
-        }
-        let sd = group
-            .subdevice(md, axes[i].index)
-            .map_err(EthercatError::bus("drive lookup"))?;
-        let before = delta_rt::clock::monotonic_ns();
-        let sys: u64 = block_on(sd.register_read(RegisterAddress::DcSystemTime))
-            .map_err(EthercatError::bus("DC check (system time read)"))?;
-        let after = delta_rt::clock::monotonic_ns();
-        let next: u64 = block_on(sd.register_read(RegisterAddress::DcSyncStartTime))
-            .map_err(EthercatError::bus("DC check (next SYNC0 pulse read)"))?;
-        Ok(Some((before + (after - before) / 2, sys, next)))
-    };
-    let first: Vec<_> = (0..3).map(read).collect::<Result<_, _>>()?;
-    std::thread::sleep(DC_CHECK_INTERVAL);
-    let second: Vec<_> = (0..3).map(read).collect::<Result<_, _>>()?;
-    for i in 0..3 {
-        let (Some(a), Some(b)) = (first[i], second[i]) else {
-            continue;
-        };
-        let refused = |fault| EthercatError::DcNotRunning {
-            drive: ids[i].clone(),
-            modes: drives[i].modes(),
-            fault,
-            mode: timing,
-        };
-        sync::check_clock([(a.0, a.1), (b.0, b.1)]).map_err(refused)?;
-        if timing.uses_sync0() {
-            sync::check_pulses([a.2, b.2], [a.1, b.1], period_ns).map_err(refused)?;
-        }
-    }
-    Ok(())
-}
-
 /// A reading's date ([`date_reading`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Dated {
@@ -1360,68 +694,6 @@ pub fn last_sync1_sys_ns(
 ) -> Option<u64> {
     let since = dc_time_ns.checked_sub(latch_after_sync0_ns)?;
     Some(dc_time_ns - since % period_ns.max(1))
-}
-
-/// Reads of the reference clock taken to align it with the host's clock (the one with the
-/// shortest round trip dates it).
-const DC_ALIGN_READS: usize = 64;
-
-/// What [`align_dc_to_host`] found and did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct DcAlignment {
-    /// The DC system time minus ethercrab's time (the host's clock, `ethercat_now`) before
-    /// the correction, ns: ethercrab's offsets date the clocks from a frame latched earlier
-    /// than its "now", so the drives' clocks ran ahead by hundreds of us (335 us measured on
-    /// veth): the drives' DC events fired that long before the times set for them.
-    pub error_ns: i64,
-    /// The round trip of the read that dated the reference clock, ns (the error's bound
-    /// is half of it).
-    pub round_trip_ns: u64,
-}
-
-/// Moves the DC system time of every DC drive so that SYNC0, started on the system time's
-/// grid, fires `sync0_after_sample_ns` after each of the loop's sampling instants (negative:
-/// before; [`delta_core::config::ethercat_aligned_t0`]; the host's clock is ethercrab's time,
-/// `CLOCK_MONOTONIC` less [`delta_core::config::ETHERCRAB_EPOCH_OFFSET_NS`]), and SYNC1 at its
-/// fixed time after SYNC0. Start-up only (PRE-OP, before SYNC0 is configured): the reference
-/// clock is read [`DC_ALIGN_READS`] times between two stamps of the host's clock; the read
-/// with the shortest round trip dates it at its midpoint. Drift is not corrected.
-fn align_dc_to_host<S>(
-    drives: &[ethercrab::SubDeviceRef<'_, S>],
-    sync0_after_sample_ns: i64,
-) -> Result<DcAlignment, EthercatError> {
-    let lead_ns = -sync0_after_sample_ns;
-    let Some(reference) = drives.first() else {
-        return Ok(DcAlignment::default());
-    };
-    let mut best: Option<(u64, i64)> = None;
-    for _ in 0..DC_ALIGN_READS {
-        let before = delta_rt::clock::monotonic_ns();
-        let sys: u64 = block_on(reference.register_read(RegisterAddress::DcSystemTime))
-            .map_err(EthercatError::bus("DC alignment (system time read)"))?;
-        let after = delta_rt::clock::monotonic_ns();
-        let round_trip = after - before;
-        let host = (before + round_trip / 2).saturating_sub(ETHERCRAB_EPOCH_OFFSET_NS);
-        let error = sys as i64 - host as i64;
-        if best.is_none_or(|(rt, _)| round_trip < rt) {
-            best = Some((round_trip, error));
-        }
-    }
-    let (round_trip_ns, error_ns) = best.unwrap_or_default();
-    let correction = lead_ns - error_ns;
-    for sd in drives {
-        let offset: u64 = block_on(sd.register_read(RegisterAddress::DcSystemTimeOffset))
-            .map_err(EthercatError::bus("DC alignment (offset read)"))?;
-        block_on(sd.register_write(
-            RegisterAddress::DcSystemTimeOffset,
-            offset.wrapping_add_signed(correction),
-        ))
-        .map_err(EthercatError::bus("DC alignment (offset write)"))?;
-    }
-    Ok(DcAlignment {
-        error_ns,
-        round_trip_ns,
-    })
 }
 
 impl Hardware for EthercatHardware {
@@ -1783,80 +1055,5 @@ mod tests {
         assert_eq!(bits(&TXPDO_ENTRIES), TXPDO_LEN);
         assert_eq!(expected_wkc([(12, 5); 3]), 9);
         assert_eq!(expected_wkc([(12, 5), (4, 0), (0, 2)]), 3 + 1 + 2);
-    }
-
-    #[test]
-    fn when_the_interface_does_not_exist_expect_no_interface() {
-        assert!(matches!(
-            check_interface("nosuchif0"),
-            Err(EthercatError::NoInterface(_))
-        ));
-        assert!(matches!(
-            check_interface("a/b"),
-            Err(EthercatError::NoInterface(_))
-        ));
-        check_interface("lo").unwrap();
-    }
-
-    #[test]
-    fn when_a_drive_is_refused_expect_the_message_to_name_position_name_vendor_and_product() {
-        let drive = DriveId {
-            position: 2,
-            vendor_id: 0x029C,
-            product_code: 0x03B1_1002,
-            name: "EVS-NET-01".into(),
-            ..DriveId::default()
-        };
-        let named = "drive at position 2 (EVS-NET-01, vendor 0x0000029c, product 0x03b11002)";
-        let errors = [
-            EthercatError::NotADrive {
-                drive: drive.clone(),
-                why: "device type 0x00020191, not profile 402".into(),
-            },
-            EthercatError::RatedTorque {
-                drive: drive.clone(),
-                axis: 2,
-                drive_mnm: 1000,
-                configured_mnm: 2390,
-                diff_permille: 581.6,
-                tolerance_permille: 10,
-                written: false,
-            },
-            EthercatError::TorqueLimitObject {
-                drive: drive.clone(),
-                axis: 2,
-                object: "0x6072",
-            },
-            EthercatError::DriveInFault {
-                drive: drive.clone(),
-                error_code: error_code_text(0x2310),
-                hint: "clear it",
-            },
-            EthercatError::NotOp {
-                drive: drive.clone(),
-                timeout_ms: 3000,
-                state: "Safe-Operational".into(),
-                al_status: "0x001d".into(),
-            },
-        ];
-        for e in &errors {
-            assert!(e.to_string().contains(named), "{e}");
-        }
-        let m = errors[1].to_string();
-        for part in [
-            "0x6076 = 1000 mN m",
-            "hardware.ethercat.axes[2].rated_torque_mnm = 2390 mN m",
-            "58.2 %",
-            "rated_torque_tolerance_permille (10 per mille)",
-            "write_rated_torque",
-        ] {
-            assert!(m.contains(part), "{part}: {m}");
-        }
-        assert!(
-            errors[3].to_string().contains("0x2310 (current"),
-            "{}",
-            errors[3]
-        );
-        assert!(errors[0].is_bad_input() && !errors[4].is_bad_input());
     }
 }

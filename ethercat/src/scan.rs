@@ -7,12 +7,14 @@ use delta_core::config::{StackConfig, TorqueLimitObject};
 use ethercrab::DcSupport;
 use futures_lite::future::block_on;
 
-use super::driver::{EthercatError, Master, PROFILE_402};
+use super::driver::PROFILE_402;
+use super::error::EthercatError;
 use super::identity::DriveId;
 use super::pdo::{Assignment, ProcessLayout};
 use super::probe;
 use super::setup::{self, LimitUse};
 use super::sii::{DcOpMode, Sii, SiiPdo};
+use super::startup::Master;
 use super::sync::{self, DriveSync};
 
 /// One object the scan reads, and what it found.

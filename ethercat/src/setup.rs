@@ -20,7 +20,7 @@ use delta_core::config::{EthercatAxisConfig, TorqueLimitObject};
 use ethercrab::{SubDevice, SubDeviceRef};
 use futures_lite::future::block_on;
 
-use super::driver::EthercatError;
+use super::error::EthercatError;
 use super::identity::DriveId;
 use super::pdo::{Assignment, ProcessLayout, RXPDO_ENTRIES, TXPDO_ENTRIES};
 use super::probe::{self, SdoFailure};

@@ -604,7 +604,7 @@ fn sdo_information(od: &Dictionary, data: &[u8], capacity: usize) -> Vec<Reply> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::virtual_drive::od::DriveIdentity;
+    use crate::od::DriveIdentity;
 
     const PRE_OP: u8 = 2;
     const SAFE_OP: u8 = 4;
