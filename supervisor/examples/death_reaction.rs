@@ -28,8 +28,9 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use delta_ipc::Role;
 use delta_rt::instance_lock::InstanceLock;
-use supervisor::launch::children::{Proc, Stack};
-use supervisor::launch::watcher::{WatchPlan, with_watcher};
+use gate::process::Proc;
+use gate::watcher::{WatchPlan, with_watcher};
+use supervisor::launch::children::Stack;
 
 #[global_allocator]
 static ALLOC: delta_rt::alloc_count::CountingAlloc = delta_rt::alloc_count::CountingAlloc;

@@ -9,7 +9,6 @@ use delta_rt::instance_lock::InstanceLockError;
 use delta_rt::rt::{RtRequest, setup_realtime};
 use thiserror::Error;
 
-use crate::gate::{self, GateLoopError};
 use crate::launch::children::{
     ChildArgs, LaunchError, Stack, spawn_controller, spawn_plant, spawn_recorder, stop_grace,
     write_config,
@@ -17,6 +16,7 @@ use crate::launch::children::{
 use crate::outcome::{CommandError, CommandResult, print_report};
 use crate::summary::RunSummary;
 use delta_rt::child_report::ChildReport;
+use gate::GateLoopError;
 
 /// `supervisor run`: resolves the configuration and the log path, runs the stack, prints the
 /// summary (text, or one JSON object with `--json`).
@@ -254,7 +254,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     // The processes are watched from an ordinary thread (`crate::launch::watcher`: pidfds of the
     // children, iceoryx2's dead nodes of an external plant), created before this thread takes
     // SCHED_FIFO and its core; the gate only reads what it reports.
-    let plan = crate::launch::watcher::WatchPlan {
+    let plan = gate::watcher::WatchPlan {
         instance: cfg.run.instance.clone(),
         external: match opts.plant {
             PlantSource::Sim => Vec::new(),
@@ -267,10 +267,8 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         },
         count_allocations: false,
     };
-    let (gated, _watcher_stats) = crate::launch::watcher::with_watcher(
-        &mut stack.procs,
-        &plan,
-        |watch| -> Result<_, RunError> {
+    let (gated, _watcher_stats) =
+        gate::watcher::with_watcher(&mut stack.procs, &plan, |watch| -> Result<_, RunError> {
             Ok(match t0_ns {
                 Some(t0) => {
                     let r = &cfg.realtime;
@@ -293,9 +291,8 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                     "lockstep (none requested)".to_string(),
                 ),
             })
-        },
-    )
-    .map_err(RunError::Watcher)?;
+        })
+        .map_err(RunError::Watcher)?;
     let (outcome, rt_desc) = gated?;
 
     // Let the children finish by themselves; stop them if they do not. A stop request
@@ -344,7 +341,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                     _ => None,
                 };
                 let exit = p.exited.map(|e| e.numbers()).unwrap_or_default();
-                faults.push(crate::summary::FaultRecord {
+                faults.push(gate::report::FaultRecord {
                     exit_code: exit.exit_code,
                     signal: exit.signal,
                     code: 0,
@@ -370,7 +367,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         sensor: plant_report.as_ref().and_then(|r| r.published),
         torque_cmd: controller_report.as_ref().and_then(|r| r.published),
     };
-    let loop_allocations = crate::timing::LoopAllocations {
+    let loop_allocations = gate::timing::LoopAllocations {
         controller: controller_report.and_then(|r| r.loop_allocations),
         plant: plant_report.and_then(|r| r.loop_allocations),
         supervisor: outcome.loop_allocations,

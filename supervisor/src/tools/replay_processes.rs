@@ -76,7 +76,7 @@ pub struct ProcessRun {
     pub ended: &'static str,
     /// Its exit, as numbers (`exit_code`, `signal`).
     #[serde(flatten)]
-    pub exit: crate::launch::children::ExitNumbers,
+    pub exit: gate::process::ExitNumbers,
     /// What of the recorded run the process did not run again (`null`: nothing; a lockstep
     /// log without stale cycles).
     pub not_replayed: Option<String>,
@@ -244,8 +244,8 @@ pub struct ControllerProcess {
 }
 
 /// How the controller ended, if it has exited.
-fn exit_of(stack: &mut Stack) -> Option<crate::launch::children::ChildExit> {
-    use crate::launch::children::ChildExit;
+fn exit_of(stack: &mut Stack) -> Option<gate::process::ChildExit> {
+    use gate::process::ChildExit;
     let p = stack.procs.first_mut()?;
     if p.exited.is_none() {
         p.exited = match p.child.try_wait() {

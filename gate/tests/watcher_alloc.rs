@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use delta_core::safety::limiter::FaultReason;
 use delta_ipc::Role;
-use supervisor::launch::children::Proc;
-use supervisor::launch::watcher::{WatchPlan, with_watcher};
+use gate::process::Proc;
+use gate::watcher::{WatchPlan, with_watcher};
 
 #[global_allocator]
 static ALLOC: delta_rt::alloc_count::CountingAlloc = delta_rt::alloc_count::CountingAlloc;

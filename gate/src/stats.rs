@@ -13,7 +13,7 @@ use delta_ipc::{CMD_FLAG_SENSOR_STALE, ControllerState, SensorSample, SeqTracker
 use delta_rt::attribution::{CycleStamps, Shares, Stage, StageCounts, attribute};
 use delta_rt::clock::monotonic_ns;
 
-use crate::summary::{Drops, LatencyHist};
+use crate::report::{Drops, LatencyHist};
 use crate::timing::StackTiming;
 
 /// What the gate measured about the run.

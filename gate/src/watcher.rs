@@ -15,7 +15,7 @@
 //! The thread allocates nothing after its set-up (the death messages are written into
 //! buffers reserved then; only a dead-node listing allocates): `with_watcher`'s
 //! [`WatcherStats`] counts its wake-ups and, when asked, its allocations
-//! (`supervisor/tests/watcher_alloc.rs`). The gate only does a `try_recv` on the channel
+//! (`gate/tests/watcher_alloc.rs`). The gate only does a `try_recv` on the channel
 //! (`std::sync::mpsc::sync_channel`, array-backed: no allocation, no lock). The watcher thread is
 //! created before the gate's thread takes SCHED_FIFO and its core, so it stays an ordinary
 //! thread.
@@ -35,8 +35,7 @@ use std::time::{Duration, Instant};
 use delta_core::safety::limiter::FaultReason;
 use delta_ipc::Role;
 
-use crate::gate::{ProcessDeath, Watch};
-use crate::launch::children::{ChildExit, Proc};
+use crate::process::{ChildExit, Proc, ProcessDeath, Watch};
 
 /// How often iceoryx2's nodes are listed for dead peers that are not children, ms.
 pub const NODE_CHECK_INTERVAL_MS: u64 = 100;

@@ -15,8 +15,14 @@
 
 pub mod lockstep;
 pub mod origin;
+pub mod process;
 pub mod realtime;
+pub mod report;
 pub mod stats;
+pub mod timing;
+pub mod watcher;
+
+pub use process::{ProcessDeath, Watch};
 
 pub use lockstep::run_lockstep;
 pub use realtime::run_realtime;
@@ -39,7 +45,7 @@ use delta_ipc::{
 use delta_rt::clock::monotonic_ns;
 use thiserror::Error;
 
-use crate::summary::{Drops, FaultRecord, LatencyHist};
+use crate::report::{Drops, FaultRecord, LatencyHist};
 use stats::GateStats;
 
 /// Errors that end the gate loop (faults are not errors: they are latched and reported).
@@ -51,26 +57,6 @@ pub enum GateLoopError {
 }
 
 delta_ipc::ipc_error_from!(GateLoopError);
-
-/// A process of the stack that ended.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ProcessDeath {
-    /// Which process.
-    pub reason: FaultReason,
-    /// How (exit status).
-    pub detail: String,
-    /// It exited with status 0: its loop ran to its end (or it was asked to stop).
-    pub finished: bool,
-    /// How it ended, as numbers (both `None` for an external peer seen dead by iceoryx2).
-    pub exit: crate::launch::children::ExitNumbers,
-}
-
-/// Something the gate loop asks about the other processes, every few ms (the launcher's
-/// `waitpid`, iceoryx2's dead-node detection).
-pub trait Watch {
-    /// A process that died since the last call, if any.
-    fn poll(&mut self) -> Option<ProcessDeath>;
-}
 
 /// What the gate loop observed.
 #[derive(Debug, Clone)]
@@ -115,7 +101,7 @@ pub struct GateOutcome {
     /// The cycle at which the recorder was found dead, if it died (`recorder.required` off).
     pub recorder_lost_at: Option<u64>,
     /// What the plant last reported applying (its last sensor sample).
-    pub plant_applied: Option<crate::summary::PlantApplied>,
+    pub plant_applied: Option<crate::report::PlantApplied>,
     /// After torque off: the plant acknowledged it (`None`: no torque off was sent).
     pub torque_off_acknowledged: Option<bool>,
     /// A second SIGINT cut the stop short (torque off at once).
@@ -754,7 +740,7 @@ impl<'a> GateIo<'a> {
             plant_applied: self
                 .last_sensor
                 .as_ref()
-                .map(crate::summary::PlantApplied::of),
+                .map(crate::report::PlantApplied::of),
             torque_off_acknowledged: self.off_acknowledged.or(mon
                 .phase()
                 .eq(&Phase::TorqueOff)
