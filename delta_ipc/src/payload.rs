@@ -453,6 +453,20 @@ impl Event {
         }
     }
 
+    /// The same event, its message written from `args` and cut as [`Event::new`] cuts it (at
+    /// [`EVENT_MESSAGE_LEN`] bytes on a char boundary), without allocating: the gate's fault
+    /// events are formatted on its loop.
+    pub fn with_message_args(mut self, args: core::fmt::Arguments<'_>) -> Self {
+        let mut w = MessageWriter {
+            buf: [0u8; EVENT_MESSAGE_LEN],
+            len: 0,
+            full: false,
+        };
+        let _ = core::fmt::write(&mut w, args);
+        self.message = w.buf;
+        self
+    }
+
     /// The message as text (up to the first zero byte; invalid UTF-8 is cut).
     pub fn message_str(&self) -> &str {
         let end = self
@@ -464,6 +478,32 @@ impl Event {
             Ok(s) => s,
             Err(e) => core::str::from_utf8(&self.message[..e.valid_up_to()]).unwrap_or(""),
         }
+    }
+}
+
+/// Writes an event's message into its fixed buffer: the longest prefix of the whole text that
+/// fits on a char boundary, as [`Event::new`] cuts a `&str` (once a piece is cut, nothing after
+/// it is written).
+struct MessageWriter {
+    buf: [u8; EVENT_MESSAGE_LEN],
+    len: usize,
+    full: bool,
+}
+
+impl core::fmt::Write for MessageWriter {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        if self.full {
+            return Ok(());
+        }
+        let room = EVENT_MESSAGE_LEN - self.len;
+        let mut end = s.len().min(room);
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.buf[self.len..self.len + end].copy_from_slice(&s.as_bytes()[..end]);
+        self.len += end;
+        self.full = end < s.len();
+        Ok(())
     }
 }
 
@@ -591,6 +631,20 @@ mod tests {
         let sut = Event::new(0, 0, 0, EventKind::FaultLatched, 0, NO_JOINT, 0.0, &long);
         assert!(sut.message_str().len() <= EVENT_MESSAGE_LEN);
         assert!(sut.message_str().chars().all(|c| c == 'é'));
+    }
+
+    #[test]
+    fn when_a_message_is_formatted_expect_the_same_bytes_as_the_text_cut() {
+        let e = || Event::new(0, 0, 0, EventKind::FaultLatched, 0, NO_JOINT, 0.0, "");
+        for (a, b) in [
+            ("joint 1: commanded ", "23.000001 N m"),
+            ("ab", &"é".repeat(40)[..]),
+        ] {
+            let whole = format!("{a}{b}");
+            let sut = e().with_message_args(format_args!("{a}{b}"));
+            let expected = Event::new(0, 0, 0, EventKind::FaultLatched, 0, NO_JOINT, 0.0, &whole);
+            assert_eq!(sut.message, expected.message, "{whole}");
+        }
     }
 
     #[test]

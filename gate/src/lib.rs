@@ -15,6 +15,7 @@
 
 pub mod lockstep;
 pub mod origin;
+pub mod ports;
 pub mod process;
 pub mod realtime;
 pub mod report;
@@ -22,6 +23,7 @@ pub mod stats;
 pub mod timing;
 pub mod watcher;
 
+pub use ports::GatePorts;
 pub use process::{ProcessDeath, Watch};
 
 pub use lockstep::run_lockstep;
@@ -33,14 +35,14 @@ use delta_core::metrics::TrackingMetrics;
 use delta_core::phases::{PhasePlan, RunPhase};
 use delta_core::safety::limiter::FaultReason;
 use delta_core::safety::monitor::{
-    Action, CommandIn, DeathIn, Input, Monitor, MonitorConfig, Phase, PhaseIn, SensorIn, Step,
+    Action, CommandIn, DeathIn, Fault, Input, Monitor, MonitorConfig, Notes, Phase, PhaseIn,
+    SensorIn, Step,
 };
-use delta_ipc::services::publish;
 use delta_ipc::{
     CMD_FLAG_LAW_ERROR, CMD_FLAG_SENSOR_STALE, Event, EventKind, GATED_FLAG_FINAL, GateVerdictCode,
-    GatedTorque, NO_JOINT, NO_SEQ, SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_WATCHDOG,
+    GatedTorque, NO_JOINT, NO_SEQ, PublisherId, SENSOR_FLAG_HARDWARE_FAULT, SENSOR_FLAG_WATCHDOG,
     SUPERVISOR_FLAG_PARK_REQUESTED, SUPERVISOR_FLAG_RUN_COMPLETE, SensorSample, SupervisorMode,
-    SupervisorPorts, SupervisorState, TorqueCmd, TorqueMode,
+    SupervisorState, TorqueCmd, TorqueMode,
 };
 use delta_rt::clock::monotonic_ns;
 use thiserror::Error;
@@ -137,8 +139,12 @@ fn monitor(cfg: &StackConfig, t0_ns: Option<u64>) -> Monitor {
 
 /// Takes the pending stop requests (signals, the control input) and the e-stop, and feeds
 /// them to the monitor (once per wake-up; allocation-free).
-fn take_requests(io: &mut GateIo<'_>, mon: &mut Monitor, now_ns: u64) -> Result<(), GateLoopError> {
-    let (stop, estop) = delta_ipc::control::take_control(&io.ports.control.port);
+fn take_requests<P: GatePorts>(
+    io: &mut GateIo<'_, P>,
+    mon: &mut Monitor,
+    now_ns: u64,
+) -> Result<(), GateLoopError> {
+    let (stop, estop) = io.ports.take_control();
     if estop {
         io.feed(mon, now_ns, Input::EStop)?;
     }
@@ -156,6 +162,21 @@ pub fn stop_input() -> Input {
         Input::StopNow
     } else {
         Input::StopRequest
+    }
+}
+
+/// The record of the latched fault `f` (`death`: the death that latched it, whose message it
+/// takes). At the end of the run: it allocates.
+fn fault_record(f: &Fault, death: Option<&ProcessDeath>) -> FaultRecord {
+    let exit = death.map(|d| d.exit).unwrap_or_default();
+    FaultRecord {
+        code: f.reason.code(),
+        reason: f.reason.as_str().to_string(),
+        cycle: f.cycle,
+        detected_cycle: f.detected_cycle,
+        message: death.map_or_else(|| f.to_string(), |d| d.detail.clone()),
+        exit_code: exit.exit_code,
+        signal: exit.signal,
     }
 }
 
@@ -204,13 +225,15 @@ fn death_in(d: &ProcessDeath) -> Input {
 }
 
 /// The gate's ports and what it reports: events, `supervisor_state`, torques, statistics.
-struct GateIo<'a> {
+struct GateIo<'a, P: GatePorts> {
     cfg: &'a StackConfig,
     /// `cfg.max_cycles()`, computed once (it plans the phases: a trajectory is built).
     max_cycles: u64,
-    ports: &'a SupervisorPorts,
+    ports: &'a P,
     stats: GateStats,
-    fault: Option<FaultRecord>,
+    /// The death that latched the fault, if a death did (its message is the fault's; the
+    /// record is made at the end of the run, off the loop).
+    latched_death: Option<ProcessDeath>,
     event_seq: u64,
     /// The next `GatedTorque::gate_seq` (one counter for every message the gate publishes).
     gate_seq: u64,
@@ -226,12 +249,8 @@ struct GateIo<'a> {
     origin: origin::CommandOrigin,
 }
 
-impl<'a> GateIo<'a> {
-    fn new(
-        cfg: &'a StackConfig,
-        ports: &'a SupervisorPorts,
-        origin: origin::CommandOrigin,
-    ) -> Self {
+impl<'a, P: GatePorts> GateIo<'a, P> {
+    fn new(cfg: &'a StackConfig, ports: &'a P, origin: origin::CommandOrigin) -> Self {
         Self {
             cfg,
             max_cycles: cfg.max_cycles(),
@@ -241,7 +260,7 @@ impl<'a> GateIo<'a> {
                     cfg.safety.deadline_us * 1000,
                     cfg.realtime.phase_offset_us * 1000,
                 ),
-            fault: None,
+            latched_death: None,
             event_seq: 0,
             gate_seq: 0,
             last_sensor: None,
@@ -255,8 +274,8 @@ impl<'a> GateIo<'a> {
     /// True when `sample` came from the controller's publisher. Anything else is ignored:
     /// counted, and reported as a `foreign-command` event (the first, then whenever the total
     /// doubles) in `cycle`. Allocation-free.
-    fn is_from_controller(&mut self, sample: &delta_ipc::Received<TorqueCmd>, cycle: u64) -> bool {
-        match self.origin.admit(sample) {
+    fn is_from_controller(&mut self, from: PublisherId, cycle: u64) -> bool {
+        match self.origin.admit_from(from) {
             origin::Admission::Controller => true,
             origin::Admission::Refused { report } => {
                 if let Some(total) = report {
@@ -274,6 +293,7 @@ impl<'a> GateIo<'a> {
         }
     }
 
+    /// Publishes an event with the text `msg`.
     fn event(
         &mut self,
         cycle: u64,
@@ -283,6 +303,20 @@ impl<'a> GateIo<'a> {
         value: f64,
         msg: &str,
     ) {
+        let e = self.next_event(cycle, kind, reason, joint, value);
+        self.ports
+            .publish_event(e.with_message_args(format_args!("{msg}")));
+    }
+
+    /// The next event (numbered, stamped now), without its text yet.
+    fn next_event(
+        &mut self,
+        cycle: u64,
+        kind: EventKind,
+        reason: u32,
+        joint: u32,
+        value: f64,
+    ) -> Event {
         let e = Event::new(
             self.event_seq,
             cycle,
@@ -291,10 +325,10 @@ impl<'a> GateIo<'a> {
             reason,
             joint,
             value,
-            msg,
+            "",
         );
         self.event_seq += 1;
-        let _ = publish(&self.ports.events.publisher, None, e);
+        e
     }
 
     fn publish_state(&self, mon: &Monitor, seq: u64, mode: SupervisorMode, missed: u64) {
@@ -324,7 +358,7 @@ impl<'a> GateIo<'a> {
             }),
             published: 0, // set by the port (`Outgoing::send`)
         };
-        let _ = self.ports.state.send(None, st);
+        self.ports.publish_state(st);
     }
 
     /// `supervisor_state` for cycle `seq`, as the monitor is now.
@@ -343,16 +377,13 @@ impl<'a> GateIo<'a> {
         }
         self.gate_seq += 1;
         self.stats.on_torque(&g.tau_nm);
-        publish(
-            &self.ports.torque.publisher,
-            Some(&self.ports.torque_ready.port),
-            g,
-        )?;
+        self.ports.publish_torque(g)?;
         Ok(())
     }
 
-    /// Publishes what `step` says: its events, the fault, the torque, `supervisor_state`.
-    /// `cmd`: the command fed (and its arrival time); `death`: the death fed.
+    /// Publishes what `step` says: its events, the fault, the torque, `supervisor_state`, in
+    /// that order. `cmd`: the command fed (and its arrival time); `death`: the death fed.
+    /// Allocation-free on every path (the fault's record is made at the end of the run).
     fn apply(
         &mut self,
         mon: &Monitor,
@@ -360,65 +391,65 @@ impl<'a> GateIo<'a> {
         cmd: Option<(&TorqueCmd, u64)>,
         death: Option<&ProcessDeath>,
     ) -> Result<(), GateLoopError> {
+        self.publish_notes(mon, step);
+        let latched = step.fault.filter(|_| step.latched);
+        if let Some(f) = latched {
+            self.publish_latch(&f, step.notes.safe_stop_started, death);
+        }
+        self.publish_stop_notes(mon, &step.notes);
+        if let Some(f) = latched {
+            self.state_now(mon, f.cycle);
+        }
+        self.publish_action(mon, step, cmd)
+    }
+
+    /// The events of a step's notes before its fault: the phase, a stop or park request, the
+    /// park's end, foreign torques, a late command, a clamp.
+    fn publish_notes(&mut self, mon: &Monitor, step: &Step) {
         let n = &step.notes;
         if let Some(p) = n.phase {
+            let start = p.start;
             self.event(
-                p.start,
+                start,
                 EventKind::PhaseChanged,
                 p.phase.code(),
                 NO_JOINT,
-                p.start as f64,
+                start as f64,
                 p.phase.as_str(),
             );
         }
         if let Some(cycle) = n.stop_requested {
-            self.event(
-                cycle,
-                EventKind::StopRequested,
-                0,
-                NO_JOINT,
-                0.0,
-                if n.park_requested.is_some() {
-                    "stop requested: park, then safe stop (category 1)"
-                } else {
-                    "stop requested: safe stop (category 1), then torque off"
-                },
-            );
+            let text = if n.park_requested.is_some() {
+                "stop requested: park, then safe stop (category 1)"
+            } else {
+                "stop requested: safe stop (category 1), then torque off"
+            };
+            self.event(cycle, EventKind::StopRequested, 0, NO_JOINT, 0.0, text);
             if n.safe_stop_started && !step.latched {
                 self.event(cycle, EventKind::SafeStopStarted, 0, NO_JOINT, 0.0, "");
             }
         }
         if n.park_requested.is_some() {
-            delta_ipc::control::send_park_request(&self.ports.park.port);
+            self.ports.request_park();
         }
+        let next = mon.next_cycle();
         if n.park_refused {
-            self.event(
-                mon.next_cycle(),
-                EventKind::SafeStopStarted,
-                0,
-                NO_JOINT,
-                0.0,
-                "the controller did not park: the gate's safe stop",
-            );
+            let text = "the controller did not park: the gate's safe stop";
+            self.event(next, EventKind::SafeStopStarted, 0, NO_JOINT, 0.0, text);
         }
         if n.run_complete {
-            self.event(
-                mon.next_cycle(),
-                EventKind::SafeStopStarted,
-                0,
-                NO_JOINT,
-                0.0,
-                "parked: safe stop (category 1), then torque off",
-            );
+            let text = "parked: safe stop (category 1), then torque off";
+            self.event(next, EventKind::SafeStopStarted, 0, NO_JOINT, 0.0, text);
         }
         if let Some(total) = n.foreign_torques {
+            let text = "the plant refused torques not sent by the gate";
             self.event(
-                mon.next_cycle(),
+                next,
                 EventKind::ForeignTorque,
                 0,
                 NO_JOINT,
                 f64::from(total),
-                "the plant refused torques not sent by the gate",
+                text,
             );
         }
         if let Some(l) = n.late {
@@ -433,59 +464,46 @@ impl<'a> GateIo<'a> {
             );
         }
         if let Some(c) = n.clamp {
-            self.event(
-                c.cycle,
-                EventKind::Clamped,
-                0,
-                u32::from(c.joint),
-                c.tau_cmd_nm,
-                "torque clamped to the limit",
-            );
+            let (joint, text) = (u32::from(c.joint), "torque clamped to the limit");
+            self.event(c.cycle, EventKind::Clamped, 0, joint, c.tau_cmd_nm, text);
         }
-        if let (true, Some(f)) = (step.latched, step.fault) {
-            // The exceptional path: one message, built once.
-            let message = match death {
-                Some(d) => d.detail.clone(),
-                None => f.to_string(),
-            };
-            let joint = f.joint().map_or(NO_JOINT, u32::from);
-            let code = f.reason.code();
-            self.event(
-                f.cycle,
-                EventKind::FaultLatched,
-                code,
-                joint,
-                f.value(),
-                &message,
-            );
-            let exit = death.map(|d| d.exit).unwrap_or_default();
-            self.fault = Some(FaultRecord {
-                code,
-                reason: f.reason.as_str().to_string(),
-                cycle: f.cycle,
-                detected_cycle: f.detected_cycle,
-                message,
-                exit_code: exit.exit_code,
-                signal: exit.signal,
-            });
-            if n.safe_stop_started {
-                self.event(f.cycle, EventKind::SafeStopStarted, code, NO_JOINT, 0.0, "");
-            }
+    }
+
+    /// The fault just latched: its event (the death's message, or the fault's own, formatted
+    /// into the event without allocating) and, category 1, the safe stop's start.
+    fn publish_latch(&mut self, f: &Fault, safe_stop_started: bool, death: Option<&ProcessDeath>) {
+        let joint = f.joint().map_or(NO_JOINT, u32::from);
+        let code = f.reason.code();
+        let e = self.next_event(f.cycle, EventKind::FaultLatched, code, joint, f.value());
+        let e = match death {
+            Some(d) => e.with_message_args(format_args!("{}", d.detail)),
+            None => e.with_message_args(format_args!("{f}")),
+        };
+        self.ports.publish_event(e);
+        if safe_stop_started {
+            self.event(f.cycle, EventKind::SafeStopStarted, code, NO_JOINT, 0.0, "");
         }
+    }
+
+    /// The events of the stop's end: a second Ctrl-C, the plant's acknowledgement, torque off.
+    fn publish_stop_notes(&mut self, mon: &Monitor, n: &Notes) {
         self.stop_escalated |= n.stop_escalated;
         if let Some(ack) = n.off_acknowledged {
             self.off_acknowledged = Some(ack);
+            let text = if ack {
+                "the plant holds zero torque"
+            } else {
+                "the plant did not acknowledge the torque off"
+            };
+            let value = f64::from(u8::from(ack));
+            let cycle = mon.next_cycle();
             self.event(
-                mon.next_cycle(),
+                cycle,
                 EventKind::TorqueOffAcknowledged,
                 0,
                 NO_JOINT,
-                f64::from(u8::from(ack)),
-                if ack {
-                    "the plant holds zero torque"
-                } else {
-                    "the plant did not acknowledge the torque off"
-                },
+                value,
+                text,
             );
         }
         if let Some(t) = n.torque_off {
@@ -499,9 +517,16 @@ impl<'a> GateIo<'a> {
                 t.message,
             );
         }
-        if let (true, Some(f)) = (step.latched, step.fault) {
-            self.state_now(mon, f.cycle);
-        }
+    }
+
+    /// What the monitor's action sends: the gated command, the safe-stop torque or torque off
+    /// (with `supervisor_state` after the last two).
+    fn publish_action(
+        &mut self,
+        mon: &Monitor,
+        step: &Step,
+        cmd: Option<(&TorqueCmd, u64)>,
+    ) -> Result<(), GateLoopError> {
         match (step.action, cmd) {
             (
                 Action::Forward {
@@ -516,21 +541,19 @@ impl<'a> GateIo<'a> {
                 } else {
                     GateVerdictCode::Pass
                 };
-                self.send(
-                    mon,
-                    GatedTorque {
-                        seq,
-                        gate_seq: 0, // set by send
-                        t_sample_ns: c.t_sample_ns,
-                        t_cmd_publish_ns: c.t_publish_ns,
-                        t_gate_recv_ns: t_recv,
-                        t_gate_publish_ns: monotonic_ns(),
-                        tau_nm,
-                        mode: TorqueMode::Normal as u32,
-                        verdict: verdict as u32,
-                        ..GatedTorque::default()
-                    },
-                )?;
+                let g = GatedTorque {
+                    seq,
+                    gate_seq: 0, // set by send
+                    t_sample_ns: c.t_sample_ns,
+                    t_cmd_publish_ns: c.t_publish_ns,
+                    t_gate_recv_ns: t_recv,
+                    t_gate_publish_ns: monotonic_ns(),
+                    tau_nm,
+                    mode: TorqueMode::Normal as u32,
+                    verdict: verdict as u32,
+                    ..GatedTorque::default()
+                };
+                self.send(mon, g)
             }
             (
                 Action::SafeStop {
@@ -544,26 +567,24 @@ impl<'a> GateIo<'a> {
                     _ => ([0.0; 3], TorqueMode::Off),
                 };
                 let now = monotonic_ns();
-                self.send(
-                    mon,
-                    GatedTorque {
-                        seq,
-                        gate_seq: 0, // set by send
-                        t_sample_ns,
-                        t_cmd_publish_ns: 0,
-                        t_gate_recv_ns: now,
-                        t_gate_publish_ns: now,
-                        tau_nm,
-                        mode: mode as u32,
-                        verdict: GateVerdictCode::NotApplicable as u32,
-                        ..GatedTorque::default()
-                    },
-                )?;
+                let g = GatedTorque {
+                    seq,
+                    gate_seq: 0, // set by send
+                    t_sample_ns,
+                    t_cmd_publish_ns: 0,
+                    t_gate_recv_ns: now,
+                    t_gate_publish_ns: now,
+                    tau_nm,
+                    mode: mode as u32,
+                    verdict: GateVerdictCode::NotApplicable as u32,
+                    ..GatedTorque::default()
+                };
+                self.send(mon, g)?;
                 self.state_now(mon, seq);
+                Ok(())
             }
-            _ => {}
+            _ => Ok(()),
         }
-        Ok(())
     }
 
     /// Feeds a command that arrived at `t_recv` (monotonic) and was sampled at `t_sample_ns`
@@ -595,7 +616,7 @@ impl<'a> GateIo<'a> {
             && !matches!(mon.run_phase(), Some(RunPhase::Park | RunPhase::Done))
         {
             // Until the controller parks, every cycle (an event never blocks the gate).
-            delta_ipc::control::send_park_request(&self.ports.park.port);
+            self.ports.request_park();
         }
         let (before, next_before) = (mon.counts(), mon.next_cycle());
         let step = mon.step(now_ns, command_in(cmd, t_sample_ns));
@@ -622,19 +643,24 @@ impl<'a> GateIo<'a> {
         self.apply(mon, &step, None, None)
     }
 
-    /// A process death; `cycle`: where a lost recorder's log ends.
+    /// A process death; `cycle`: where a lost recorder's log ends. The death that latches
+    /// the fault is kept (moved, not copied) for the fault's record.
     fn death(
         &mut self,
         mon: &mut Monitor,
         now_ns: u64,
-        death: &ProcessDeath,
+        death: ProcessDeath,
         cycle: u64,
     ) -> Result<(), GateLoopError> {
-        let step = mon.step(now_ns, death_in(death));
+        let step = mon.step(now_ns, death_in(&death));
         if step.notes.recorder_lost {
             self.stats.on_recorder_lost(cycle);
         }
-        self.apply(mon, &step, None, Some(death))
+        self.apply(mon, &step, None, Some(&death))?;
+        if step.latched {
+            self.latched_death = Some(death);
+        }
+        Ok(())
     }
 
     /// Drains the sensor samples into the monitor (`now_of`: the time of each); true if one
@@ -645,8 +671,7 @@ impl<'a> GateIo<'a> {
         now_of: impl Fn(&SensorSample) -> u64,
     ) -> Result<bool, GateLoopError> {
         let mut got = false;
-        while let Ok(Some(s)) = self.ports.sensor.subscriber.receive() {
-            let s: SensorSample = *s;
+        while let Some(s) = self.ports.receive_sensor() {
             self.stats.on_sensor(&s);
             self.sensor(mon, now_of(&s), &s)?;
             got = true;
@@ -667,8 +692,9 @@ impl<'a> GateIo<'a> {
 
     /// Drains `controller_state` into the statistics.
     fn drain_states(&mut self, mon: &Monitor) {
+        let ports = self.ports;
         self.stats.drain_states(
-            &self.ports.controller_state.subscriber,
+            || ports.receive_controller_state(),
             self.max_cycles,
             mon.fault().map(|f| f.cycle),
         );
@@ -685,8 +711,9 @@ impl<'a> GateIo<'a> {
         let cycles = mon.run_cycles();
         let next = mon.next_cycle();
         let fault_cycle = mon.fault().map(|f| f.cycle);
+        let ports = self.ports;
         self.stats.collect_remaining_states(
-            &self.ports.controller_state.subscriber,
+            || ports.receive_controller_state(),
             cycles,
             fault_cycle,
             next.min(cycles),
@@ -723,7 +750,9 @@ impl<'a> GateIo<'a> {
             missed,
             clamped: counts.clamped,
             max_abs_tau_nm: s.max_abs_tau_nm,
-            fault: self.fault,
+            fault: mon
+                .fault()
+                .map(|f| fault_record(&f, self.latched_death.as_ref())),
             final_mode,
             theta_hat_final: s.theta_hat_final,
             metrics: s.metrics,
@@ -753,3 +782,6 @@ impl<'a> GateIo<'a> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

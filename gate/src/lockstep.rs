@@ -16,7 +16,7 @@ use delta_ipc::{EventKind, NO_JOINT, SupervisorPorts};
 use delta_rt::clock::monotonic_ns;
 
 use super::origin::CommandOrigin;
-use super::{GateIo, GateLoopError, GateOutcome, Watch, monitor};
+use super::{GateIo, GateLoopError, GateOutcome, GatePorts, Watch, monitor};
 
 /// How long the gate waits after its loop for the controller states still in flight.
 const STATES_IN_FLIGHT: Duration = Duration::from_millis(2000);
@@ -47,7 +47,7 @@ pub fn run_lockstep(
                 &ports.torque_cmd.subscriber,
                 &ports.torque_cmd_ready.port,
                 |c| {
-                    if !io.is_from_controller(c, k) {
+                    if !io.is_from_controller(delta_ipc::PublisherId::of_sample(c), k) {
                         return None;
                     }
                     io.stats.cmd_tracker.observe(c.seq);
@@ -80,7 +80,7 @@ pub fn run_lockstep(
             }
         } else {
             // Answer sensor sample k; keep draining the controller's output.
-            while let Ok(Some(_)) = ports.torque_cmd.subscriber.receive() {}
+            while ports.receive_command().is_some() {}
             io.drain_states(&mon);
             // Sample k may be in already (e.g. with the command that latched the fault).
             if mon.last_sample_seq().is_none_or(|seq| seq < k) {
@@ -118,7 +118,7 @@ pub fn run_lockstep(
             }
         }
         if let Some(death) = watch.poll() {
-            io.death(&mut mon, at(k), &death, k)?;
+            io.death(&mut mon, at(k), death, k)?;
         }
         super::take_requests(&mut io, &mut mon, at(k))?;
     }

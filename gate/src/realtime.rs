@@ -15,11 +15,11 @@ use core::time::Duration;
 use delta_core::config::StackConfig;
 use delta_core::safety::monitor::{Input, Phase};
 use delta_ipc::services::{drain_events, poll_events_until_ns, wait_any_event_until_ns};
-use delta_ipc::{EventKind, NO_JOINT, SupervisorPorts, TorqueCmd};
+use delta_ipc::{EventKind, NO_JOINT, SupervisorPorts};
 use delta_rt::clock::monotonic_ns;
 
 use super::origin::CommandOrigin;
-use super::{GateIo, GateLoopError, GateOutcome, Watch, monitor};
+use super::{GateIo, GateLoopError, GateOutcome, GatePorts, Watch, monitor};
 
 /// The realtime gate wakes at least this often, ns (watcher reports, stop requests). Longer
 /// than a period plus the deadline: in a running loop the next deadline comes first, so no
@@ -68,11 +68,10 @@ pub fn run_realtime(
         let now = monotonic_ns();
         // Commands first (the latency path), then everything else.
         let mut new_sensor = false;
-        while let Ok(Some(c)) = ports.torque_cmd.subscriber.receive() {
-            if !io.is_from_controller(&c, mon.next_cycle()) {
+        while let Some((from, cmd)) = ports.receive_command() {
+            if !io.is_from_controller(from, mon.next_cycle()) {
                 continue;
             }
-            let cmd: TorqueCmd = *c;
             let t_recv = monotonic_ns();
             if !new_sensor {
                 // The sample the command answers (the plant's flags are checked first).
@@ -93,7 +92,7 @@ pub fn run_realtime(
         io.feed(&mut mon, now, Input::Tick)?;
         if let Some(death) = watch.poll() {
             let cycle = mon.next_cycle();
-            io.death(&mut mon, monotonic_ns(), &death, cycle)?;
+            io.death(&mut mon, monotonic_ns(), death, cycle)?;
         }
         super::take_requests(&mut io, &mut mon, now)?;
         io.feed(&mut mon, now, Input::Answer)?;

@@ -195,12 +195,11 @@ impl GateStats {
     /// fault) and within the run are measured.
     pub fn drain_states(
         &mut self,
-        sub: &delta_ipc::services::Sub<ControllerState>,
+        mut next: impl FnMut() -> Option<ControllerState>,
         cycles: u64,
         fault_cycle: Option<u64>,
     ) {
-        while let Ok(Some(s)) = sub.receive() {
-            let s: ControllerState = *s;
+        while let Some(s) = next() {
             self.state_tracker.observe(s.seq);
             let before_fault = fault_cycle.is_none_or(|c| s.seq < c);
             if s.seq < cycles && before_fault {
@@ -224,7 +223,7 @@ impl GateStats {
     /// to `want` of them (the metrics are then complete).
     pub fn collect_remaining_states(
         &mut self,
-        sub: &delta_ipc::services::Sub<ControllerState>,
+        mut next: impl FnMut() -> Option<ControllerState>,
         cycles: u64,
         fault_cycle: Option<u64>,
         want: u64,
@@ -232,7 +231,7 @@ impl GateStats {
     ) {
         let end = monotonic_ns() + max_wait.as_nanos() as u64;
         loop {
-            self.drain_states(sub, cycles, fault_cycle);
+            self.drain_states(&mut next, cycles, fault_cycle);
             if self.state_tracker.received >= want || monotonic_ns() >= end {
                 break;
             }
