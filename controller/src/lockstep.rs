@@ -9,7 +9,7 @@ use delta_rt::clock::monotonic_ns;
 use crate::cycle::{Cycle, CycleStamps};
 use crate::{ControllerError, LoopReport};
 
-/// Runs cycles `0..cfg.max_cycles()` in lockstep, until the run's phases are done.
+/// Runs cycles `0..max_cycles(cfg)` (`delta_core::phases`) in lockstep, until the run's phases are done.
 pub fn run_lockstep(
     cfg: &StackConfig,
     ports: &ControllerPorts,
@@ -23,7 +23,7 @@ pub fn run_lockstep(
     let mut report = LoopReport::default();
     let mut tracker = SeqTracker::expecting(0);
     delta_rt::alloc_count::arm();
-    for k in 0..cfg.max_cycles() {
+    for k in 0..delta_core::phases::max_cycles(cfg) {
         delta_rt::alloc_count::warm_up(k);
         // read: wait for sample k.
         let got = receive_seq(

@@ -16,7 +16,7 @@ use delta_rt::clock::{SleepOutcome, monotonic_ns, sleep_then_spin_until_ns};
 use crate::cycle::{Cycle, CycleStamps};
 use crate::{ControllerError, LoopReport};
 
-/// Runs cycles `0..cfg.max_cycles()` against the wall clock, starting at `t0_ns`, until the
+/// Runs cycles `0..max_cycles(cfg)` (`delta_core::phases`) against the wall clock, starting at `t0_ns`, until the
 /// run's phases are done.
 pub fn run_realtime(
     cfg: &StackConfig,
@@ -33,7 +33,7 @@ pub fn run_realtime(
     let phase_ns = cfg.realtime.phase_offset_us * 1000;
     let wait_ns = cfg.realtime.sensor_wait_us * 1000;
     let spin_ns = cfg.realtime.spin_before_wake_us * 1000;
-    let cycles = cfg.max_cycles();
+    let cycles = delta_core::phases::max_cycles(cfg);
 
     let mut report = LoopReport::default();
     let mut tracker = SeqTracker::expecting(0);

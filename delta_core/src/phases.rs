@@ -60,7 +60,7 @@ use core::fmt;
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::config::{ApproachConfig, MotionLimitsConfig, ScenarioKind, StackConfig};
+use crate::config::{ApproachConfig, ConfigError, MotionLimitsConfig, ScenarioKind, StackConfig};
 use crate::kinematics::{DeltaKinematics, KinematicsError};
 use crate::trajectory::{JointRef, Trajectory, TrajectoryError, quintic};
 
@@ -689,6 +689,67 @@ impl PhasePlan {
             k_done: k_hold + self.park_hold_cycles,
         }
     }
+}
+
+/// The most cycles the run of `cfg` can last: with `run.phases`, the hold, the longest
+/// approach, the settle timeout, the task and the longest park ([`PhasePlan::max_cycles`]);
+/// otherwise [`StackConfig::cycles`]. The processes' loops run at most this long; a phased run
+/// ends when the controller is done. It plans the phases (builds the trajectory): call it
+/// once, before a loop, never in one. (Here, not in `config`: the configuration does not
+/// plan.)
+pub fn max_cycles(cfg: &StackConfig) -> u64 {
+    PhasePlan::new(cfg).map_or(cfg.cycles(), |p| p.max_cycles())
+}
+
+/// The poses the run's phases move between, against the soft joint limits (`safety.motion`):
+/// where the simulated robot starts (`plant.initial_q_rad`), the task's start pose and
+/// `approach.park_pose`; and the task's reference itself. Known before anything starts, so a
+/// start that would be refused at the first sample is refused before the processes start
+/// (exit 2): the supervisor calls it on the configuration it resolves, after
+/// [`StackConfig::validate`] (which checks each key, and plans nothing).
+pub fn check_poses(cfg: &StackConfig) -> Result<(), ConfigError> {
+    let m = &cfg.safety.motion;
+    let outside = |q: &[f64; 3]| (0..3).find(|&j| q[j] < m.q_min_rad[j] || q[j] > m.q_max_rad[j]);
+    let limits = |j: usize| {
+        format!(
+            "the soft joint limits [{}, {}] rad (safety.motion.q_min_rad[{j}] / \
+             q_max_rad[{j}])",
+            m.q_min_rad[j], m.q_max_rad[j]
+        )
+    };
+    let plan = PhasePlan::new(cfg)
+        .map_err(|e| ConfigError::Invalid(format!("the task's reference: {e}")))?;
+    if !cfg.run.phases {
+        return Ok(());
+    }
+    let start = plan.start_q_rad();
+    let start = [start[0], start[1], start[2]];
+    if let Some(j) = outside(&start) {
+        return Err(ConfigError::Invalid(format!(
+            "the task's start pose {start:?} rad has joint {j} outside {}",
+            limits(j)
+        )));
+    }
+    if let Some(p) = cfg.approach.park_pose {
+        if let Some(j) = outside(&p) {
+            return Err(ConfigError::Invalid(format!(
+                "approach.park_pose {p:?} rad has joint {j} outside {}",
+                limits(j)
+            )));
+        }
+        crate::kinematics::DeltaKinematics::new(&cfg.robot)
+            .forward(&p.into())
+            .map_err(|e| {
+                ConfigError::Invalid(format!(
+                    "approach.park_pose {p:?} rad has no forward kinematics: {e}"
+                ))
+            })?;
+    }
+    if let Some(q) = cfg.plant.initial_q_rad {
+        plan.check_start(&q.into())
+            .map_err(|e| ConfigError::Invalid(format!("plant.initial_q_rad {q:?}: {e}")))?;
+    }
+    Ok(())
 }
 
 /// The instants of one run, decided as it goes: planned at its first measurement

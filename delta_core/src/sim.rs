@@ -216,7 +216,7 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
     )
     .with_phases(plan);
     let period_ns = cfg.run.period_ns;
-    let cycles = cfg.max_cycles();
+    let cycles = crate::phases::max_cycles(cfg);
     let period_s = cfg.period_s();
     let transient_cycles = (opts.transient_s / period_s).round().max(0.0) as u64;
 

@@ -18,7 +18,7 @@ use iceoryx2::service::builder::publish_subscribe::{
 };
 use thiserror::Error;
 
-use crate::services::{Role, Topic};
+use crate::topics::{Role, Topic};
 
 /// Longest instance name (`delta_core::config::validate_instance_name`), bytes.
 pub const MAX_INSTANCE_LEN: usize = 48;

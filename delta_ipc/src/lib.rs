@@ -75,6 +75,7 @@ pub mod seq;
 pub mod services;
 pub mod stop;
 pub mod time;
+pub mod topics;
 
 pub use error::{IpcError, OpenError, SendError, WaitError};
 pub use origin::{GateIdentity, PublisherId, PublisherIdentity, Received};

@@ -31,10 +31,9 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
 use crate::error::WaitError;
-use crate::services::{Ipc, Payload, Pub, PubSubService, Role, node_name};
-
-/// A received sample of the stack: its payload and who sent it.
-pub type Received<T> = iceoryx2::sample::Sample<Ipc, T, ()>;
+use crate::services::{Payload, Pub, PubSubService, node_name};
+pub use crate::topics::Received;
+use crate::topics::{Ipc, Role};
 
 /// The system-wide id of a publisher (iceoryx2's `UniquePublisherId`, by its raw value, so
 /// that it is `Copy`, comparable and can be made in tests).

@@ -41,12 +41,10 @@ use iceoryx2::service::builder::publish_subscribe::{
 
 use crate::error::{Endpoint, IceoryxCause, InstanceName};
 pub use crate::error::{IpcError, OpenError, SendError, WaitError};
-use crate::payload::{
-    ControllerState, Event, GatedTorque, SensorSample, SupervisorState, TorqueCmd,
-};
+pub use crate::topics::{Role, Topic};
 
 /// The service type of the whole stack (inter-process, ports used from one thread).
-pub type Ipc = ipc::Service;
+pub use crate::topics::Ipc;
 /// A publisher of the stack.
 pub type Pub<T> = Publisher<Ipc, T, ()>;
 /// A subscriber of the stack.
@@ -60,102 +58,6 @@ pub type EventService = iceoryx2::service::port_factory::event::PortFactory<Ipc>
 /// What a payload type must be (the bounds iceoryx2 needs, in one name).
 pub trait Payload: Debug + Copy + ZeroCopySend + 'static {}
 impl<T: Debug + Copy + ZeroCopySend + 'static> Payload for T {}
-
-/// The topics of the stack.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Topic {
-    /// [`SensorSample`], plant -> controller, supervisor.
-    Sensor,
-    /// [`TorqueCmd`], controller -> supervisor.
-    TorqueCmd,
-    /// [`GatedTorque`], supervisor -> plant.
-    Torque,
-    /// [`ControllerState`], controller -> supervisor, recorder.
-    ControllerState,
-    /// [`SupervisorState`], supervisor -> recorder.
-    SupervisorState,
-    /// [`Event`], supervisor -> recorder.
-    Events,
-}
-
-impl Topic {
-    /// Every topic.
-    pub const ALL: [Topic; 6] = [
-        Self::Sensor,
-        Self::TorqueCmd,
-        Self::Torque,
-        Self::ControllerState,
-        Self::SupervisorState,
-        Self::Events,
-    ];
-
-    /// The topic part of the service name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Sensor => "sensor",
-            Self::TorqueCmd => "torque_cmd",
-            Self::Torque => "torque",
-            Self::ControllerState => "controller_state",
-            Self::SupervisorState => "supervisor_state",
-            Self::Events => "events",
-        }
-    }
-
-    /// The iceoryx2 type name of the topic's payload.
-    pub fn type_name(self) -> &'static str {
-        // SAFETY: calling `type_name` is harmless; only implementing it is unsafe.
-        unsafe {
-            match self {
-                Self::Sensor => SensorSample::type_name(),
-                Self::TorqueCmd => TorqueCmd::type_name(),
-                Self::Torque => GatedTorque::type_name(),
-                Self::ControllerState => ControllerState::type_name(),
-                Self::SupervisorState => SupervisorState::type_name(),
-                Self::Events => Event::type_name(),
-            }
-        }
-    }
-
-    /// Size of the topic's payload, bytes.
-    pub fn payload_size(self) -> usize {
-        match self {
-            Self::Sensor => size_of::<SensorSample>(),
-            Self::TorqueCmd => size_of::<TorqueCmd>(),
-            Self::Torque => size_of::<GatedTorque>(),
-            Self::ControllerState => size_of::<ControllerState>(),
-            Self::SupervisorState => size_of::<SupervisorState>(),
-            Self::Events => size_of::<Event>(),
-        }
-    }
-}
-
-/// Who opens the ports.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    /// The simulated robot or a hardware driver.
-    Plant,
-    /// The controller.
-    Controller,
-    /// The supervisor (gate + launcher).
-    Supervisor,
-    /// The recorder.
-    Recorder,
-    /// A test probe or tool.
-    Probe,
-}
-
-impl Role {
-    /// The name used in node names.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Plant => "plant",
-            Self::Controller => "controller",
-            Self::Supervisor => "supervisor",
-            Self::Recorder => "recorder",
-            Self::Probe => "probe",
-        }
-    }
-}
 
 fn iox(
     instance: &str,
@@ -669,7 +571,7 @@ pub fn receive_seq<T: Payload>(
 pub fn wait_for<T: Payload, R>(
     sub: &Sub<T>,
     listener: &Listener<Ipc>,
-    mut take: impl FnMut(&crate::origin::Received<T>) -> Option<R>,
+    mut take: impl FnMut(&crate::topics::Received<T>) -> Option<R>,
     spin_ns: u64,
     timeout_ns: u64,
 ) -> Result<Option<R>, ()> {

@@ -48,12 +48,11 @@ use std::time::{Duration, Instant};
 
 use delta_core::Vector3;
 use delta_core::config::{EthercatConfig, StackConfig};
-use ethercrab::subdevice_group::{HasDc, NoDc, Op};
-use ethercrab::{
-    MainDevice, RegisterAddress, SubDeviceGroup, SubDevicePdi, SubDeviceRef, TxRxResponse,
-};
+use ethercrab::{MainDevice, RegisterAddress};
 use futures_lite::future::block_on;
 
+use super::bus::{Axis, Bus};
+pub use super::bus::{MAX_SUBDEVICES, MODE_CST, PDI_LEN, PROFILE_402, expected_wkc};
 use super::cia402::{self, Controlword, Drive, Shutdown, ShutdownPhase, State, Target};
 use super::error::EthercatError;
 use super::identity::{DriveId, error_code_text};
@@ -68,12 +67,6 @@ use delta_core::hardware::{Hardware, Limits, Reading, Status};
 
 pub use super::pdo::{RXPDO_ENTRIES, TXPDO_ENTRIES};
 
-/// Most drives on the bus the group holds.
-pub const MAX_SUBDEVICES: usize = 8;
-/// Process data image size, bytes (3 drives of 5 + 12 bytes with the driver's mapping; a
-/// drive's own mapping may be larger).
-pub const PDI_LEN: usize = 256;
-
 /// Bytes of the outputs of the driver's own mapping (controlword u16, target torque i16, mode i8).
 pub const RXPDO_LEN: usize = 5;
 /// Bytes of the inputs of the driver's own mapping (statusword u16, position i32, velocity
@@ -82,11 +75,6 @@ pub const TXPDO_LEN: usize = 12;
 /// Periods before the first sampling instant at which [`Hardware::enable`] enables operation
 /// (the drives are then in Operation enabled, with zero torque, by the first sample).
 pub const ENABLE_LEAD_PERIODS: u64 = 2;
-/// Cyclic synchronous torque mode (0x6060).
-pub const MODE_CST: i8 = 10;
-/// Device type 0x1000, low word: the CiA 402 profile.
-pub const PROFILE_402: u32 = 402;
-
 /// The bits of [`Status::fault_code`] (latched: once set, set for the rest of the run).
 pub mod fault {
     /// Bits 0-2: the axis's drive reports a fault (statusword bit 3).
@@ -105,61 +93,11 @@ pub mod fault {
     pub const LINK_DOWN: u32 = 1 << 11;
 }
 
-type GroupDc = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, Op, HasDc>;
-type GroupFree = SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, ethercrab::DefaultLock, Op, NoDc>;
-type Pdi<'g> = SubDevicePdi<'g, PDI_LEN, ethercrab::DefaultLock>;
-
-/// The group in OP: with a DC reference clock (its time in every frame), or without one (no
-/// drive has DC: SM-synchronous, readings dated by the time asked).
-pub(crate) enum Bus {
-    Dc(GroupDc),
-    Free(GroupFree),
-}
-
-impl Bus {
-    pub(crate) fn subdevice<'g>(
-        &'g self,
-        md: &'static MainDevice<'static>,
-        index: usize,
-    ) -> Result<SubDeviceRef<'static, Pdi<'g>>, ethercrab::error::Error> {
-        match self {
-            Self::Dc(g) => g.subdevice(md, index),
-            Self::Free(g) => g.subdevice(md, index),
-        }
-    }
-
-    /// One frame: the process data, the DC time (if any drive has a clock), the AL states.
-    async fn tx_rx(
-        &self,
-        md: &'static MainDevice<'static>,
-    ) -> Result<TxRxResponse<MAX_SUBDEVICES, Option<u64>>, ethercrab::error::Error> {
-        match self {
-            Self::Dc(g) => g.tx_rx_sync_system_time(md).await,
-            Self::Free(g) => g.tx_rx_sync_system_time(md).await,
-        }
-    }
-}
-
-/// One joint's drive: where it is in the group and its scale.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Axis {
-    pub(crate) index: usize,
-    pub(crate) scale: AxisScale,
-}
-
 /// Encodes the outputs of the driver's own mapping (little endian, in mapping order).
 pub fn outputs_bytes(controlword: u16, torque_permille: i16, mode: i8) -> [u8; RXPDO_LEN] {
     let mut out = [0u8; RXPDO_LEN];
     ProcessLayout::standard().encode(&mut out, controlword, torque_permille, mode);
     out
-}
-
-/// The working counter of an LRW over drives with `inputs` and `outputs` bytes: +1 for a
-/// drive read, +2 for one written.
-pub fn expected_wkc(io: impl IntoIterator<Item = (usize, usize)>) -> u16 {
-    io.into_iter()
-        .map(|(i, o)| u16::from(i > 0) + 2 * u16::from(o > 0))
-        .sum()
 }
 
 /// Three CiA 402 drives on EtherCAT (module docs).

@@ -12,6 +12,7 @@
 //! - [`sync`]: the synchronisation mode and the DC checks, pure.
 //! - [`probe`]: what is read of a drive by SDO and from its SII (start-up, the scan).
 //! - [`setup`]: what the driver sets up on a drive: PDOs, rated torque, torque limit.
+//! - [`bus`]: the group in OP, each joint's drive on it, the sizes and CiA 402 constants.
 //! - [`startup`]: the bus from discovery to OP requested, one step per function.
 //! - [`driver`]: [`EthercatHardware`], the drives through ethercrab: the cycle, the enable and
 //!   the shutdown.
@@ -21,6 +22,7 @@
 //! - [`txrx`]: the frame pump (raw socket), tolerant of late replies.
 //! - [`link`]: a lost frame as a missed cycle; the run of them and the dead link as faults.
 
+pub mod bus;
 pub mod check;
 pub mod cia402;
 pub mod driver;

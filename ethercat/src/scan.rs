@@ -7,7 +7,7 @@ use delta_core::config::{StackConfig, TorqueLimitObject};
 use ethercrab::DcSupport;
 use futures_lite::future::block_on;
 
-use super::driver::PROFILE_402;
+use super::bus::PROFILE_402;
 use super::error::EthercatError;
 use super::identity::DriveId;
 use super::pdo::{Assignment, ProcessLayout};

@@ -26,7 +26,7 @@ use ethercrab::{
 };
 use futures_lite::future::block_on;
 
-use crate::driver::{Axis, Bus, MAX_SUBDEVICES, MODE_CST, PDI_LEN, PROFILE_402, expected_wkc};
+use crate::bus::{Axis, Bus, MAX_SUBDEVICES, MODE_CST, PDI_LEN, PROFILE_402, expected_wkc};
 use crate::error::EthercatError;
 use crate::identity::DriveId;
 use crate::pdo::ProcessLayout;

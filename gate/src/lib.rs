@@ -227,7 +227,7 @@ fn death_in(d: &ProcessDeath) -> Input {
 /// The gate's ports and what it reports: events, `supervisor_state`, torques, statistics.
 struct GateIo<'a, P: GatePorts> {
     cfg: &'a StackConfig,
-    /// `cfg.max_cycles()`, computed once (it plans the phases: a trajectory is built).
+    /// `delta_core::phases::max_cycles`, computed once (it plans the phases: a trajectory is built).
     max_cycles: u64,
     ports: &'a P,
     stats: GateStats,
@@ -253,7 +253,7 @@ impl<'a, P: GatePorts> GateIo<'a, P> {
     fn new(cfg: &'a StackConfig, ports: &'a P, origin: origin::CommandOrigin) -> Self {
         Self {
             cfg,
-            max_cycles: cfg.max_cycles(),
+            max_cycles: delta_core::phases::max_cycles(cfg),
             ports,
             stats: GateStats::new(cfg.run.period_ns, cfg.run.clock == ClockMode::Realtime)
                 .with_deadline(

@@ -32,7 +32,7 @@ pub fn run_lockstep(
     let mut io = GateIo::new(cfg, ports, origin);
     let period_ns = cfg.run.period_ns;
     let at = |k: u64| k * period_ns;
-    let cycles = cfg.max_cycles();
+    let cycles = delta_core::phases::max_cycles(cfg);
     let t_start = monotonic_ns();
     io.event(0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "lockstep");
     let mut k = 0u64;

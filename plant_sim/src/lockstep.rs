@@ -23,7 +23,7 @@ use crate::cycle::{Cycle, Verdict};
 use crate::hardware::Hardware;
 use crate::{PlantReport, PlantSimError};
 
-/// Runs `0..cfg.max_cycles()` periods of `hw` in lockstep (a complete run ends after the
+/// Runs `0..max_cycles(cfg)` (`delta_core::phases`) periods of `hw` in lockstep (a complete run ends after the
 /// acknowledgement of the gate's final torque off), applying the torques of the publisher
 /// of `gate` only ([`crate::connect`]): enables it, runs the loop, and disables it on every
 /// exit path.
@@ -54,7 +54,7 @@ where
     let period_ns = cfg.run.period_ns;
     let mut cycle = Cycle::new(cfg, gate_id, 0);
     delta_rt::alloc_count::arm();
-    for k in 0..cfg.max_cycles() {
+    for k in 0..delta_core::phases::max_cycles(cfg) {
         delta_rt::alloc_count::warm_up(k);
         let t_k = k * period_ns;
         // read

@@ -43,7 +43,7 @@ use crate::{PlantReport, PlantSimError};
 /// sample late, ns.
 pub const INTEGRATION_MARGIN_NS: u64 = 50_000;
 
-/// Runs `0..cfg.max_cycles()` periods of `hw` against the wall clock from `t0_ns` (a complete
+/// Runs `0..max_cycles(cfg)` (`delta_core::phases`) periods of `hw` against the wall clock from `t0_ns` (a complete
 /// run ends after the acknowledgement of the gate's final torque off), applying the
 /// torques of the publisher of `gate` only ([`crate::connect`]): enables it, runs the loop,
 /// and disables it on every exit path.
@@ -76,7 +76,7 @@ where
     PlantSimError: From<H::Error>,
 {
     let period_ns = cfg.run.period_ns;
-    let cycles = cfg.max_cycles();
+    let cycles = delta_core::phases::max_cycles(cfg);
     let mut cycle = Cycle::new(cfg, gate_id, t0_ns);
     let faults = crate::fault::PlantFaults::new(&cfg.fault_injection);
 

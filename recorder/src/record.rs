@@ -370,7 +370,10 @@ pub fn run_metadata(cfg: &StackConfig, config_path: &Path) -> BTreeMap<String, S
     m.insert("period_ns".into(), cfg.run.period_ns.to_string());
     m.insert("cycles".into(), cfg.cycles().to_string());
     m.insert("phases".into(), cfg.run.phases.to_string());
-    m.insert("max_cycles".into(), cfg.max_cycles().to_string());
+    m.insert(
+        "max_cycles".into(),
+        delta_core::phases::max_cycles(cfg).to_string(),
+    );
     m.insert(
         "gains".into(),
         match cfg.run.controller {

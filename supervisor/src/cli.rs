@@ -319,6 +319,7 @@ pub fn load_config(args: &ConfigArgs) -> Result<StackConfig, delta_core::config:
         cfg.run.instance = i.clone();
     }
     cfg.validate()?;
+    delta_core::phases::check_poses(&cfg)?;
     Ok(cfg)
 }
 
@@ -356,6 +357,7 @@ pub fn run_config(args: &RunArgs) -> Result<StackConfig, delta_core::config::Con
         cfg.hardware.ethercat.fault_reset_at_start = true;
     }
     cfg.validate()?;
+    delta_core::phases::check_poses(&cfg)?;
     Ok(cfg)
 }
 

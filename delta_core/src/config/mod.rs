@@ -161,15 +161,6 @@ impl StackConfig {
         (self.run.duration_s * 1e9 / self.run.period_ns as f64).round() as u64
     }
 
-    /// The most cycles the run can last: with `run.phases`, the hold, the longest approach,
-    /// the settle timeout, the task and the longest park
-    /// ([`crate::phases::PhasePlan::max_cycles`]); otherwise [`StackConfig::cycles`]. The
-    /// processes' loops run at most this long; a phased run ends when the controller is done.
-    /// It plans the phases (builds the trajectory): call it once, before a loop, never in one.
-    pub fn max_cycles(&self) -> u64 {
-        crate::phases::PhasePlan::new(self).map_or(self.cycles(), |p| p.max_cycles())
-    }
-
     /// Control period, s.
     pub fn period_s(&self) -> f64 {
         self.run.period_ns as f64 * 1e-9
@@ -227,7 +218,6 @@ impl StackConfig {
             ));
         }
         self.model.validate()?;
-        self.validate_poses()?;
         if self.hardware.plant == PlantKind::Ethercat {
             if self.run.clock != ClockMode::Realtime {
                 return bad(
@@ -281,58 +271,6 @@ impl StackConfig {
                     ));
                 }
             }
-        }
-        Ok(())
-    }
-}
-
-impl StackConfig {
-    /// The poses the run's phases move between, against the soft joint limits
-    /// (`safety.motion`): where the simulated robot starts (`plant.initial_q_rad`), the task's
-    /// start pose and `approach.park_pose`. Known before anything starts, so a start that
-    /// would be refused at the first sample is refused here (exit 2).
-    fn validate_poses(&self) -> Result<(), ConfigError> {
-        let m = &self.safety.motion;
-        let outside =
-            |q: &[f64; 3]| (0..3).find(|&j| q[j] < m.q_min_rad[j] || q[j] > m.q_max_rad[j]);
-        let limits = |j: usize| {
-            format!(
-                "the soft joint limits [{}, {}] rad (safety.motion.q_min_rad[{j}] / \
-                 q_max_rad[{j}])",
-                m.q_min_rad[j], m.q_max_rad[j]
-            )
-        };
-        let plan = crate::phases::PhasePlan::new(self)
-            .map_err(|e| ConfigError::Invalid(format!("the task's reference: {e}")))?;
-        if !self.run.phases {
-            return Ok(());
-        }
-        let start = plan.start_q_rad();
-        let start = [start[0], start[1], start[2]];
-        if let Some(j) = outside(&start) {
-            return Err(ConfigError::Invalid(format!(
-                "the task's start pose {start:?} rad has joint {j} outside {}",
-                limits(j)
-            )));
-        }
-        if let Some(p) = self.approach.park_pose {
-            if let Some(j) = outside(&p) {
-                return Err(ConfigError::Invalid(format!(
-                    "approach.park_pose {p:?} rad has joint {j} outside {}",
-                    limits(j)
-                )));
-            }
-            crate::kinematics::DeltaKinematics::new(&self.robot)
-                .forward(&p.into())
-                .map_err(|e| {
-                    ConfigError::Invalid(format!(
-                        "approach.park_pose {p:?} rad has no forward kinematics: {e}"
-                    ))
-                })?;
-        }
-        if let Some(q) = self.plant.initial_q_rad {
-            plan.check_start(&q.into())
-                .map_err(|e| ConfigError::Invalid(format!("plant.initial_q_rad {q:?}: {e}")))?;
         }
         Ok(())
     }

@@ -477,7 +477,13 @@ impl Motion {
                 limits,
             )),
             Self::Path(p) => {
-                let cycle_at = |k: f64| p.replanned(&p.limits().scaled(k), 1);
+                let cycle_at = |k: f64| {
+                    let q = p.replanned(&p.limits().scaled(k), 1)?;
+                    Ok::<_, MotionError>(match p.kind() {
+                        PathKind::Waypoints => q,
+                        PathKind::PickPlace { payload_kg } => pick_place::marked(q, payload_kg),
+                    })
+                };
                 let search = feasibility::fastest_by(|k| {
                     let q = cycle_at(k)?;
                     feasibility::check(

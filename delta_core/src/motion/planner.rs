@@ -395,14 +395,11 @@ impl PlannedPath {
         self.limits
     }
 
-    /// The same path planned again under `limits`, `repeats` times, with its marks (what
-    /// [`super::Motion::fastest`] searches over: the dwells stay, the moves speed up).
+    /// The same path planned again under `limits`, `repeats` times, without marks (what
+    /// [`super::Motion::fastest`] searches over: the dwells stay, the moves speed up; the
+    /// motion marks a pick-and-place cycle again).
     pub fn replanned(&self, limits: &PathLimits, repeats: u32) -> Result<Self, MotionError> {
-        let p = Self::plan(self.kind, &self.waypoints, limits, &self.robot, repeats)?;
-        Ok(match self.kind {
-            PathKind::Waypoints => p,
-            PathKind::PickPlace { payload_kg } => super::pick_place::marked(p, payload_kg),
-        })
+        Self::plan(self.kind, &self.waypoints, limits, &self.robot, repeats)
     }
 
     /// The whole duration (every repetition), s.

@@ -152,7 +152,7 @@ impl MonitorConfig {
     /// The realtime monitor of `cfg` for a run whose cycle 0 starts at `t0_ns` (monotonic).
     pub fn realtime(cfg: &StackConfig, t0_ns: u64) -> Self {
         let s = &cfg.safety;
-        let cycles = cfg.max_cycles();
+        let cycles = crate::phases::max_cycles(cfg);
         let deadline_ns = s.deadline_ns();
         Self {
             period_ns: cfg.run.period_ns.max(1),
@@ -190,7 +190,7 @@ impl MonitorConfig {
         let period_ns = cfg.run.period_ns.max(1);
         Self {
             period_ns,
-            cycles: cfg.max_cycles(),
+            cycles: crate::phases::max_cycles(cfg),
             t0_ns: 0,
             limiter: Gate::new(s),
             deadline: None,

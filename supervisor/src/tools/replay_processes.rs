@@ -347,7 +347,7 @@ impl ControllerProcess {
             stack,
             config_path,
             instance: cfg.run.instance.clone(),
-            cycles: cfg.max_cycles(),
+            cycles: delta_core::phases::max_cycles(cfg),
             answered: 0,
             done: false,
         })
