@@ -64,6 +64,8 @@ use crate::config::{ApproachConfig, ConfigError, MotionLimitsConfig, ScenarioKin
 use crate::kinematics::{DeltaKinematics, KinematicsError};
 use crate::trajectory::{JointRef, Trajectory, TrajectoryError, quintic};
 
+pub use crate::safety::transitions::TransitionError;
+
 /// The settle test's speed is the mean speed over this window, s (a mean over many encoder
 /// counts: one count of a 17-bit encoder in one period is 0.048 rad/s).
 pub const SETTLE_SPEED_WINDOW_S: f64 = 0.02;
@@ -412,7 +414,7 @@ pub struct PhasePlan {
     period_s: f64,
     hold_cycles: u64,
     approach: ApproachConfig,
-    settle_cycles: u64,
+    pub(crate) settle_cycles: u64,
     settle_timeout_cycles: u64,
     speed_window_cycles: u64,
     task_cycles: u64,
@@ -757,17 +759,17 @@ pub fn check_poses(cfg: &StackConfig) -> Result<(), ConfigError> {
 /// stop request. `Copy`: the controller and the gate each keep their own.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Timeline {
-    phases: bool,
+    pub(crate) phases: bool,
     q_hold_rad: Vector3<f64>,
     approach: JointQuintic,
-    k_approach: u64,
-    k_settle: u64,
+    pub(crate) k_approach: u64,
+    pub(crate) k_settle: u64,
     /// The gate accepted the controller's start of the settle test (`k_settle` is its cycle
     /// from then on, and a second announcement is refused).
-    settle_announced: bool,
-    k_task: Option<u64>,
+    pub(crate) settle_announced: bool,
+    pub(crate) k_task: Option<u64>,
     task_cycles: u64,
-    park: Option<ParkPlan>,
+    pub(crate) park: Option<ParkPlan>,
 }
 
 impl Timeline {
@@ -927,130 +929,6 @@ impl Timeline {
         let at = self.reference(plan, k)?;
         self.park = Some(plan.plan_park(k, prev, &at, self.k_task));
         Ok(())
-    }
-
-    /// The gate's check of a transition the controller announced: `to` from cycle `start`
-    /// (`stop_requested`: a park may start early; `settled`: the gate's own settle test holds
-    /// at `start`). Adopts it (the gate's reference follows the announced instants) or says
-    /// why it is refused.
-    pub fn check_transition(
-        &mut self,
-        plan: &PhasePlan,
-        to: RunPhase,
-        start: u64,
-        stop_requested: bool,
-        settled: bool,
-    ) -> Result<(), TransitionError> {
-        let from = self.phase_at(start.saturating_sub(1));
-        let near = |expected: u64| start.abs_diff(expected) <= plan.tolerance_cycles(to);
-        let refuse = |expected: Option<u64>| {
-            Err(TransitionError {
-                from,
-                to,
-                start,
-                expected,
-                overdue: false,
-            })
-        };
-        if !self.phases {
-            return refuse(None);
-        }
-        match to {
-            RunPhase::Hold => refuse(Some(0)),
-            RunPhase::Approach => {
-                if from == RunPhase::Hold && near(self.k_approach) {
-                    let n = self.k_settle - self.k_approach;
-                    self.k_approach = start;
-                    self.k_settle = start + n;
-                    Ok(())
-                } else {
-                    refuse(Some(self.k_approach))
-                }
-            }
-            RunPhase::Settle => {
-                // After the approach by the gate's plan, or up to the tolerance into its own
-                // settle test (the controller's approach one grid step longer).
-                if !self.settle_announced
-                    && matches!(from, RunPhase::Approach | RunPhase::Settle)
-                    && near(self.k_settle)
-                {
-                    self.k_settle = start;
-                    self.settle_announced = true;
-                    Ok(())
-                } else {
-                    refuse(Some(self.k_settle))
-                }
-            }
-            RunPhase::Task => {
-                let earliest = self.k_settle + plan.settle_cycles;
-                if from == RunPhase::Settle && start >= earliest && settled {
-                    self.k_task = Some(start);
-                    Ok(())
-                } else {
-                    refuse(Some(earliest))
-                }
-            }
-            RunPhase::Park => {
-                let at_end = self.k_task_end().is_some_and(|e| e == start);
-                if self.park.is_none() && (at_end || stop_requested) && from != RunPhase::Done {
-                    self.start_park(plan, start).map_err(|_| TransitionError {
-                        from,
-                        to,
-                        start,
-                        expected: self.k_task_end(),
-                        overdue: false,
-                    })
-                } else {
-                    refuse(self.k_task_end())
-                }
-            }
-            RunPhase::Done => match self.park {
-                Some(mut p) if from == RunPhase::Park && near(p.k_done) => {
-                    p.k_done = start;
-                    self.park = Some(p);
-                    Ok(())
-                }
-                p => refuse(p.map(|p| p.k_done)),
-            },
-        }
-    }
-}
-
-/// A transition the gate refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct TransitionError {
-    /// The phase the gate's timeline had.
-    pub from: RunPhase,
-    /// The phase announced.
-    pub to: RunPhase,
-    /// The cycle it was announced from (overdue: the command's cycle).
-    pub start: u64,
-    /// The cycle the gate expected it (`None`: not at all).
-    pub expected: Option<u64>,
-    /// Not announced at all by `start`, past the expected cycle and the tolerance (the
-    /// controller still announced `from`).
-    pub overdue: bool,
-}
-
-impl fmt::Display for TransitionError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.overdue {
-            write!(
-                f,
-                "the controller had not announced {} by cycle {} (still {})",
-                self.to, self.start, self.from
-            )?;
-        } else {
-            write!(
-                f,
-                "the controller announced {} from cycle {} after {}",
-                self.to, self.start, self.from
-            )?;
-        }
-        match self.expected {
-            Some(e) => write!(f, "; the gate's plan expected it at cycle {e}"),
-            None => write!(f, "; the gate's plan has no such transition"),
-        }
     }
 }
 

@@ -23,7 +23,9 @@ use delta_ipc::{
 };
 
 use crate::hardware::{Hardware, Reading};
-use crate::{PlantReport, PlantSimError, Watchdog};
+use delta_core::safety::watchdog::Watchdog;
+
+use crate::{PlantReport, PlantSimError};
 
 /// The torque a gated sample asks for (`Off` and unknown modes: zero), before the plant's own
 /// checks ([`Cycle::receive`]).
@@ -330,7 +332,7 @@ impl Cycle {
         let tau_nm = if self.torque_off_latched() {
             Vector3::zeros()
         } else {
-            let clamped_nm = wanted_nm.map(|v| v.clamp(-self.limit_nm, self.limit_nm));
+            let clamped_nm = delta_core::safety::limiter::plant_clamp_nm(wanted_nm, self.limit_nm);
             if clamped_nm != wanted_nm {
                 self.report.torques_clamped += 1;
             }

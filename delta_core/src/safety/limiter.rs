@@ -260,6 +260,13 @@ impl Gate {
     }
 }
 
+/// The plant's own clamp, independent of the gate's verdict: every joint of a gated torque
+/// to `[-limit_nm, limit_nm]` (`safety.torque_limit_nm`). A non-finite value is not clamped
+/// here: the plant turns the torque off for it (`plant_sim::cycle`).
+pub fn plant_clamp_nm(tau_nm: Vector3<f64>, limit_nm: f64) -> Vector3<f64> {
+    tau_nm.map(|v| v.clamp(-limit_nm, limit_nm))
+}
+
 /// The safe-stop torque: gravity compensation plus joint damping, `G(q) - D qdot`, clamped
 /// to the gate's limit. Where the model cannot be evaluated (singular or non-finite state)
 /// it is zero torque: the safe stop never produces NaN.

@@ -9,14 +9,24 @@
 //!   silent plant), the latch and the safe-stop timing, and returns what to send: forward the
 //!   gated torque, send the safe-stop torque, or turn the torque off.
 //!
-//! Who runs it: the supervisor's gate loops (`supervisor/src/gate/realtime.rs`,
-//! `lockstep.rs`, thin I/O around it) and the in-process simulation ([`crate::sim`]).
+//! - [`transitions`]: the gate's check of every phase transition the controller announces,
+//!   against its own plan of the run (`phase-sequence` when refused).
+//! - [`watchdog`]: the plant's watchdog, the last line of defence: no fresh gated torque for
+//!   `plant.watchdog_periods` turns the torque off, on the plant's own clock; and
+//!   [`limiter::plant_clamp_nm`], the plant's own clamp of every torque to the limit.
+//!
+//! Who runs them: the gate crate's loops (`gate/src/realtime.rs`, `lockstep.rs`, thin I/O
+//! around the monitor), the in-process simulation ([`crate::sim`]), and the plant process
+//! (`plant_sim::cycle`: the watchdog and the clamp). Every rule has this one home;
+//! docs/SAFETY.md points to each.
 //!
 //! Time is in nanoseconds in both clocks: the realtime gate passes the monotonic clock, the
 //! lockstep gate and the simulation pass `k * period` for cycle k.
 
 pub mod limiter;
 pub mod monitor;
+pub mod transitions;
+pub mod watchdog;
 
 pub use limiter::{FaultReason, Gate, GateOutput, GateVerdict, safe_stop_torque};
 pub use monitor::{
