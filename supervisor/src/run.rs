@@ -161,33 +161,73 @@ fn wait_for_external_plant(
     Ok(())
 }
 
-/// Runs the stack described by `cfg` and returns its summary.
+/// Runs the stack described by `cfg` and returns its summary: the refusals before anything
+/// starts, the children, the gate (on this thread, with the watcher beside it), the children's
+/// end, the summary.
 pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, RunError> {
-    crate::launch::preflight::check_fault_injection(cfg, opts.allow_fault_injection)?;
-    crate::launch::preflight::check_external_plant(cfg, opts.plant == PlantSource::External)?;
-    crate::launch::preflight::check_ethercat(cfg)?;
-    // One stack per instance: the lock first (atomic, held by every process of the stack until
-    // the last exits), then the processes that do not take it (an external plant, another
-    // build) by their live iceoryx2 nodes. Both before this process creates its node.
-    let lock = delta_rt::instance_lock::InstanceLock::acquire(
-        &cfg.run.instance,
-        Role::Supervisor.as_str(),
-    )?;
-    crate::launch::preflight::check_instance_free(&cfg.run.instance)?;
-    let live = opts
-        .live
-        .as_deref()
-        .map(crate::launch::preflight::check_live_address)
-        .transpose()?;
+    let (lock, live) = refuse_before_start(cfg, opts)?;
     delta_rt::signal::install_stop_handler();
     let node = StackNode::new(&delta_rt::ipc_settings(cfg), Role::Supervisor)?;
     let ports = open_supervisor_ports(&node)?;
     let config_path = write_config(cfg)?;
-    let stack_config_path = config_path.clone();
     let mut stack = Stack::new(config_path.clone(), lock).with_stop_grace(stop_grace(cfg));
+    let t0_ns = t0_of(cfg);
+    let child = ChildArgs {
+        config_path: config_path.clone(),
+        instance: cfg.run.instance.clone(),
+        t0_ns,
+        with_recorder: opts.record.is_some() || live.is_some(),
+        lock_fd: stack.lock_fd(),
+    };
+    start_children(cfg, opts, &ports, &mut stack, &child, live)?;
+    let origin = wait_for_children(cfg, &ports, &mut stack, child.with_recorder)?;
+    let (outcome, rt_desc) = gate_the_run(cfg, opts, &ports, &mut stack, t0_ns, origin)?;
+    let children_ok = end_children(&mut stack, &outcome);
+    Ok(summarise(
+        cfg,
+        &outcome,
+        &stack,
+        &config_path,
+        rt_desc,
+        children_ok,
+    ))
+}
 
-    let realtime = cfg.run.clock == ClockMode::Realtime;
-    let t0_ns = realtime.then(|| {
+/// The refusals before anything starts (exit 2): fault injection, an external plant, the
+/// EtherCAT configuration, the instance (its lock first, held by every process of the stack
+/// until the last exits, then the processes that do not take it, by their live iceoryx2
+/// nodes; both before this process creates its node), the live view's address.
+fn refuse_before_start(
+    cfg: &StackConfig,
+    opts: &RunOptions,
+) -> Result<
+    (
+        delta_rt::instance_lock::InstanceLock,
+        Option<std::net::SocketAddr>,
+    ),
+    RunError,
+> {
+    use crate::launch::preflight as pre;
+    pre::check_fault_injection(cfg, opts.allow_fault_injection)?;
+    pre::check_external_plant(cfg, opts.plant == PlantSource::External)?;
+    pre::check_ethercat(cfg)?;
+    let lock = delta_rt::instance_lock::InstanceLock::acquire(
+        &cfg.run.instance,
+        Role::Supervisor.as_str(),
+    )?;
+    pre::check_instance_free(&cfg.run.instance)?;
+    let live = opts
+        .live
+        .as_deref()
+        .map(pre::check_live_address)
+        .transpose()?;
+    Ok((lock, live))
+}
+
+/// T0, the start of cycle 0 on the monotonic clock (realtime only): far enough ahead for the
+/// children to be up by then.
+fn t0_of(cfg: &StackConfig) -> Option<u64> {
+    (cfg.run.clock == ClockMode::Realtime).then(|| {
         let now = delta_rt::clock::monotonic_ns();
         match cfg.hardware.plant {
             // The drives sample at SYNC0: T0 on its grid makes every t_k a SYNC0 instant. The
@@ -198,27 +238,40 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
             ),
             delta_core::config::PlantKind::Sim => now + START_MARGIN_NS,
         }
-    });
-    let peers = Peers {
-        recorder: opts.record.is_some() || live.is_some(),
-    };
-    let child = ChildArgs {
-        config_path,
-        instance: cfg.run.instance.clone(),
-        t0_ns,
-        with_recorder: peers.recorder,
-        lock_fd: stack.lock_fd(),
-    };
-    if peers.recorder {
-        stack.push(spawn_recorder(&child, opts.record.as_deref(), live)?);
+    })
+}
+
+/// The recorder (if the run records or serves the live view), the plant (or the wait for an
+/// external one), then the controller.
+fn start_children(
+    cfg: &StackConfig,
+    opts: &RunOptions,
+    ports: &delta_ipc::SupervisorPorts,
+    stack: &mut Stack,
+    child: &ChildArgs,
+    live: Option<std::net::SocketAddr>,
+) -> Result<(), RunError> {
+    if child.with_recorder {
+        stack.push(spawn_recorder(child, opts.record.as_deref(), live)?);
     }
     match opts.plant {
-        PlantSource::Sim => stack.push(spawn_plant(&child)?),
-        PlantSource::External => wait_for_external_plant(cfg, &ports)?,
+        PlantSource::Sim => stack.push(spawn_plant(child)?),
+        PlantSource::External => wait_for_external_plant(cfg, ports)?,
     }
-    stack.push(spawn_controller(&child)?);
+    stack.push(spawn_controller(child)?);
+    Ok(())
+}
 
-    // Wait for the children's ports; a child that dies meanwhile ends the wait at once.
+/// Waits for the children's ports (a child that dies meanwhile ends the wait at once), then
+/// pins the controller's publisher of `torque_cmd`, the only one the gate trusts
+/// (`gate::origin`).
+fn wait_for_children(
+    cfg: &StackConfig,
+    ports: &delta_ipc::SupervisorPorts,
+    stack: &mut Stack,
+    recorder: bool,
+) -> Result<gate::origin::CommandOrigin, RunError> {
+    let peers = Peers { recorder };
     let connect = Duration::from_millis(delta_ipc::CONNECT_TIMEOUT_MS);
     let mut died: Option<String> = None;
     delta_ipc::services::wait_until(
@@ -238,33 +291,39 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     if let Some(detail) = died {
         return Err(RunError::ChildFailed(detail));
     }
-    // The gate trusts only the controller's publisher of `torque_cmd` (`gate::origin`).
     let controller_pid = stack
         .procs
         .iter()
         .find(|p| p.role == Role::Controller)
         .map(|p| p.child.id());
-    let origin = gate::origin::pin_controller(
+    Ok(gate::origin::pin_controller(
         &ports.torque_cmd.service,
         &cfg.run.instance,
         controller_pid,
         connect,
-    )?;
+    )?)
+}
 
-    // The processes are watched from an ordinary thread (`crate::launch::watcher`: pidfds of the
-    // children, iceoryx2's dead nodes of an external plant), created before this thread takes
-    // SCHED_FIFO and its core; the gate only reads what it reports.
+/// The gate, on this thread (realtime: SCHED_FIFO on its core, given back at the end), with
+/// the processes watched from an ordinary thread (`gate::watcher`: pidfds of the children,
+/// iceoryx2's dead nodes of an external plant), created before this thread takes SCHED_FIFO
+/// and its core; the gate only reads what it reports. Returns what the gate observed and the
+/// real-time settings it got.
+fn gate_the_run(
+    cfg: &StackConfig,
+    opts: &RunOptions,
+    ports: &delta_ipc::SupervisorPorts,
+    stack: &mut Stack,
+    t0_ns: Option<u64>,
+    origin: gate::origin::CommandOrigin,
+) -> Result<(gate::GateOutcome, String), RunError> {
     let plan = gate::watcher::WatchPlan {
         instance: cfg.run.instance.clone(),
         external: match opts.plant {
             PlantSource::Sim => Vec::new(),
             PlantSource::External => vec![Role::Plant],
         },
-        core: if realtime {
-            cfg.realtime.plant_core
-        } else {
-            None
-        },
+        core: t0_ns.and(cfg.realtime.plant_core),
         count_allocations: false,
     };
     let (gated, _watcher_stats) =
@@ -283,26 +342,30 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
                         hold_dma_latency: false,
                         require: r.require,
                     })?;
-                    let o = gate::run_realtime(cfg, &ports, watch, t0, origin)?;
+                    let o = gate::run_realtime(cfg, ports, watch, t0, origin)?;
                     (o, obtained.describe())
                 }
                 None => (
-                    gate::run_lockstep(cfg, &ports, watch, origin)?,
+                    gate::run_lockstep(cfg, ports, watch, origin)?,
                     "lockstep (none requested)".to_string(),
                 ),
             })
         })
         .map_err(RunError::Watcher)?;
-    let (outcome, rt_desc) = gated?;
+    gated
+}
 
-    // Let the children finish by themselves; stop them if they do not. A stop request
-    // (SIGINT/SIGTERM to the supervisor; in process groups of their own, the children did not
-    // get the terminal's signal, `crate::launch::children`) ended in the category-1 stop, whose
-    // final torque off the plant acknowledged: they end as after a complete run (the plant
-    // once it has applied it, the recorder once it has its last sample). Stopping them at once
-    // lost the plant's last samples from the log on a loaded machine. After a fault, or a
-    // stop that did not end in the final torque off (the paper's protocol, a second Ctrl-C),
-    // they are stopped at once.
+/// Lets the children finish by themselves, or stops them; true when every one of them ended
+/// by itself with status 0.
+///
+/// A stop request (SIGINT/SIGTERM to the supervisor; in process groups of their own, the
+/// children did not get the terminal's signal, `crate::launch::children`) ended in the
+/// category-1 stop, whose final torque off the plant acknowledged: they end as after a
+/// complete run (the plant once it has applied it, the recorder once it has its last sample).
+/// Stopping them at once lost the plant's last samples from the log on a loaded machine. After
+/// a fault, or a stop that did not end in the final torque off (the paper's protocol, a second
+/// Ctrl-C), they are stopped at once.
+fn end_children(stack: &mut Stack, outcome: &gate::GateOutcome) -> bool {
     let ended_in_order = !outcome.stopped || (outcome.run_complete && !outcome.stop_escalated);
     let clean_exit = if outcome.fault.is_none() && ended_in_order {
         stack.wait_all(Duration::from_secs(3))
@@ -310,8 +373,6 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         false
     };
     stack.shutdown();
-    let children_ok = clean_exit && stack.all_succeeded();
-
     if outcome.stopped {
         eprintln!(
             "supervisor: {}",
@@ -323,6 +384,60 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
             }
         );
     }
+    clean_exit && stack.all_succeeded()
+}
+
+/// The faults of the run: the gate's, else (a run that was not stopped) every child that did
+/// not end with status 0. The recorder's death does not stop the robot (`recorder.required`
+/// off): the run goes on, and the fault says from which cycle on the log is missing.
+fn run_faults(
+    outcome: &gate::GateOutcome,
+    stack: &Stack,
+    children_ok: bool,
+) -> Vec<gate::report::FaultRecord> {
+    if let Some(f) = &outcome.fault {
+        return vec![f.clone()];
+    }
+    if outcome.stopped || children_ok {
+        return Vec::new();
+    }
+    stack
+        .procs
+        .iter()
+        .filter(|p| !p.exited.is_some_and(|e| e.success()))
+        .map(|p| {
+            let lost_at = match p.role {
+                Role::Recorder => outcome.recorder_lost_at,
+                _ => None,
+            };
+            let exit = p.exited.map(|e| e.numbers()).unwrap_or_default();
+            gate::report::FaultRecord {
+                exit_code: exit.exit_code,
+                signal: exit.signal,
+                code: 0,
+                reason: format!("{}-failed", p.role.as_str()),
+                cycle: lost_at.unwrap_or(outcome.cycles),
+                detected_cycle: lost_at.unwrap_or(outcome.cycles),
+                message: format!(
+                    "{} ended with {}",
+                    p.role.as_str(),
+                    p.exited
+                        .map_or_else(|| "no exit status".into(), |e| e.to_string())
+                ),
+            }
+        })
+        .collect()
+}
+
+/// The run's summary: what the gate observed, the children's own end-of-run reports.
+fn summarise(
+    cfg: &StackConfig,
+    outcome: &gate::GateOutcome,
+    stack: &Stack,
+    config_path: &std::path::Path,
+    rt_desc: String,
+    children_ok: bool,
+) -> RunSummary {
     let exit_code = if outcome.stopped {
         EXIT_STOPPED
     } else if outcome.fault.is_some() || !children_ok {
@@ -330,38 +445,11 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
     } else {
         0
     };
-    let mut faults: Vec<_> = outcome.fault.iter().cloned().collect();
-    if outcome.fault.is_none() && !outcome.stopped && !children_ok {
-        for p in &stack.procs {
-            if !p.exited.is_some_and(|e| e.success()) {
-                // The recorder's death does not stop the robot (`recorder.required` off): the
-                // run goes on, and the summary says from which cycle on the log is missing.
-                let lost_at = match p.role {
-                    Role::Recorder => outcome.recorder_lost_at,
-                    _ => None,
-                };
-                let exit = p.exited.map(|e| e.numbers()).unwrap_or_default();
-                faults.push(gate::report::FaultRecord {
-                    exit_code: exit.exit_code,
-                    signal: exit.signal,
-                    code: 0,
-                    reason: format!("{}-failed", p.role.as_str()),
-                    cycle: lost_at.unwrap_or(outcome.cycles),
-                    detected_cycle: lost_at.unwrap_or(outcome.cycles),
-                    message: format!(
-                        "{} ended with {}",
-                        p.role.as_str(),
-                        p.exited
-                            .map_or_else(|| "no exit status".into(), |e| e.to_string())
-                    ),
-                });
-            }
-        }
-    }
+    let faults = run_faults(outcome, stack, children_ok);
     let wall_s = outcome.wall_ns as f64 * 1e-9;
-    let controller_report = ChildReport::take(&stack_config_path, Role::Controller);
-    let plant_report = ChildReport::take(&stack_config_path, Role::Plant);
-    let recorder = ChildReport::take(&stack_config_path, Role::Recorder).and_then(|r| r.recorder);
+    let controller_report = ChildReport::take(config_path, Role::Controller);
+    let plant_report = ChildReport::take(config_path, Role::Plant);
+    let recorder = ChildReport::take(config_path, Role::Recorder).and_then(|r| r.recorder);
     let timing = outcome.timing.report(plant_report.as_ref());
     let published = crate::summary::Published {
         sensor: plant_report.as_ref().and_then(|r| r.published),
@@ -372,7 +460,7 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         plant: plant_report.and_then(|r| r.loop_allocations),
         supervisor: outcome.loop_allocations,
     };
-    Ok(RunSummary {
+    RunSummary {
         controller: cfg.run.controller.as_str().into(),
         scenario: cfg.run.scenario.as_str().into(),
         clock: cfg.run.clock.as_str().into(),
@@ -416,5 +504,5 @@ pub fn run_stack(cfg: &StackConfig, opts: &RunOptions) -> Result<RunSummary, Run
         loop_allocations,
         recorder,
         processes: stack.exits(),
-    })
+    }
 }

@@ -347,11 +347,27 @@ fn ordering_table(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyh
     Ok(())
 }
 
-fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Result<()> {
-    let both = [ScenarioKind::Nominal, ScenarioKind::HighSpeed];
-    let all = ControllerKind::ALL;
-    let aff = [ControllerKind::AffStSmc];
+const BOTH: [ScenarioKind; 2] = [ScenarioKind::Nominal, ScenarioKind::HighSpeed];
+const ALL: [ControllerKind; 3] = ControllerKind::ALL;
+const AFF: [ControllerKind; 1] = [ControllerKind::AffStSmc];
 
+/// The control-quality study's sweeps: one lever at a time (docs/CONTROL_STUDY.md).
+fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Result<()> {
+    for lever in [
+        sweep_velocity,
+        sweep_st_smc_gains,
+        sweep_xi,
+        sweep_initial_estimate,
+        sweep_projection,
+        sweep_adapted,
+    ] {
+        lever(out, cfg, args)?;
+    }
+    Ok(())
+}
+
+/// The study's lever: The velocity estimate (shared by all three laws), without and with measurement noise.
+fn sweep_velocity(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Result<()> {
     // 1. Velocity estimate (shared by all three laws).
     let estimators = [
         (
@@ -388,8 +404,8 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         out,
         "Lever: velocity estimate (all laws share it)",
         &variants,
-        &all,
-        &both,
+        &ALL,
+        &BOTH,
         args,
         false,
     );
@@ -408,12 +424,16 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         out,
         "Lever: velocity estimate with 1e-4 rad measurement noise",
         &variants,
-        &all,
+        &ALL,
         &[ScenarioKind::Nominal],
         args,
         false,
     );
+    Ok(())
+}
 
+/// The study's lever: ST-SMC's gains by the stated rule, and the alternatives.
+fn sweep_st_smc_gains(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Result<()> {
     // 2. ST-SMC gains by the stated rule, and the alternatives.
     let (g_nom, l_nom) = st_smc_rule(cfg, ScenarioKind::Nominal, 1.0)?;
     let (g_hs, l_hs) = st_smc_rule(cfg, ScenarioKind::HighSpeed, 1.0)?;
@@ -476,11 +496,15 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         "Lever: ST-SMC gains (k1, k2)",
         &st_variants,
         &[ControllerKind::StSmc],
-        &both,
+        &BOTH,
         args,
         false,
     );
+    Ok(())
+}
 
+/// The study's lever: AFF-ST-SMC's adaptation gain Xi (m_tp).
+fn sweep_xi(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Result<()> {
     // 3. Adaptation gain Xi (m_tp).
     let variants: Vec<Variant> = [0.01, 0.03, 0.1, 0.3, 0.5, 1.0, 3.0]
         .iter()
@@ -494,7 +518,7 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         out,
         "Lever: adaptation gain Xi (m_tp)",
         &variants,
-        &aff,
+        &AFF,
         &[
             ScenarioKind::Nominal,
             ScenarioKind::HighSpeed,
@@ -503,7 +527,15 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         args,
         true,
     );
+    Ok(())
+}
 
+/// The study's lever: AFF-ST-SMC's initial estimate of m_tp.
+fn sweep_initial_estimate(
+    out: &mut String,
+    cfg: &StackConfig,
+    args: &ArgsStudy,
+) -> anyhow::Result<()> {
     // 4. Initial estimate.
     let m_nom = cfg.robot.m_tp_kg();
     let m_true = m_nom + cfg.plant.payload_kg;
@@ -533,7 +565,7 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         out,
         "Lever: initial estimate of m_tp",
         &variants,
-        &aff,
+        &AFF,
         &[
             ScenarioKind::Nominal,
             ScenarioKind::HighSpeed,
@@ -542,7 +574,11 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         args,
         true,
     );
+    Ok(())
+}
 
+/// The study's lever: AFF-ST-SMC's projection and leakage (the payload-step scenario too).
+fn sweep_projection(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Result<()> {
     // 5. Projection and leakage (payload-step scenario too).
     let variants = vec![
         variant("default bounds, no leakage", cfg, |_| {}),
@@ -560,12 +596,16 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         out,
         "Lever: projection and leakage",
         &variants,
-        &aff,
+        &AFF,
         &[ScenarioKind::Nominal, ScenarioKind::PayloadStep],
         args,
         true,
     );
+    Ok(())
+}
 
+/// The study's lever: AFF-ST-SMC adapting m_tp only, or all three parameters.
+fn sweep_adapted(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Result<()> {
     // 6. Adapt m_tp only, or all three parameters.
     let theta = cfg.robot.theta();
     let xi_m = cfg.control.aff_st_smc.xi[THETA_M_TP];
@@ -596,8 +636,8 @@ fn sweeps(out: &mut String, cfg: &StackConfig, args: &ArgsStudy) -> anyhow::Resu
         out,
         "Lever: adapt m_tp only or all of [I_arm, m_tp, m_req]",
         &variants,
-        &aff,
-        &both,
+        &AFF,
+        &BOTH,
         args,
         true,
     );
