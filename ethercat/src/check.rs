@@ -19,6 +19,12 @@
 //! - **torque actual**: 0x6077 during the pulses against the torque commanded, within
 //!   [`TORQUE_TOLERANCE`] (or 2 per mille).
 //!
+//! Every torque the check sends and every reading it gets pass through the gate's own limits
+//! ([`GateLimits`], the rules of `delta_core::safety::limiter` the monitor applies in a run):
+//! the torque limiter, the torque rate, the soft joint limits and the joint rate. A pulse or a
+//! motion beyond them turns the torque off and stops the check, naming the limit and its key
+//! ([`CheckError::Limit`], exit 1).
+//!
 //! A pulse during which the loop lost more than a period (a stall of the host, frames lost in
 //! two periods in a row) is made again, at most [`PULSE_TRIES`] times. A lost frame is a
 //! sample missing (the driver's rule, `ethercat::link`: a fault only for a dead link or
@@ -28,8 +34,11 @@
 
 use std::time::Duration;
 
-use delta_core::config::StackConfig;
+use delta_core::config::{MotionLimitsConfig, StackConfig};
 use delta_core::dynamics::DeltaModel;
+use delta_core::safety::limiter::{
+    FaultReason, Gate, GateVerdict, joint_outside_soft_limits, joint_too_fast, torque_too_fast,
+};
 use delta_core::{Matrix3, Vector3};
 
 use super::driver::EthercatHardware;
@@ -72,6 +81,10 @@ pub enum CheckError {
     /// The request does not fit the configuration.
     #[error("{0}")]
     BadRequest(String),
+    /// A pulse, or the motion it made, broke one of the gate's own limits ([`GateLimits`]):
+    /// the torque was turned off, the check stopped.
+    #[error("the check stopped: {0} (the gate's limit, as in a run)")]
+    Limit(String),
     /// The bus or a drive refused.
     #[error(transparent)]
     Ethercat(#[from] EthercatError),
@@ -82,8 +95,102 @@ impl CheckError {
     pub fn is_bad_input(&self) -> bool {
         match self {
             Self::BadRequest(_) => true,
+            Self::Limit(_) => false,
             Self::Ethercat(e) => e.is_bad_input(),
         }
+    }
+}
+
+/// The gate's limits, as a run's gate enforces them, on every torque the check sends and
+/// every reading it gets (`delta_core::safety::limiter`: the same rules the monitor applies):
+/// the torque limiter (a torque beyond `safety.torque_limit_nm` plus its tolerance, or not
+/// finite, refused), the torque rate (`safety.motion.torque_rate_max_nm_per_s`), the soft
+/// joint limits and the joint rate (`safety.motion`). A torque within the limit but above it
+/// less the tolerance is clamped, as the gate clamps it.
+#[derive(Debug, Clone)]
+pub struct GateLimits {
+    gate: Gate,
+    motion: MotionLimitsConfig,
+    /// The last torque sent and when, ns.
+    last_tau: Option<(u64, [f64; 3])>,
+    /// The last reading and its time, ns.
+    last_q: Option<(u64, [f64; 3])>,
+}
+
+impl GateLimits {
+    /// The limits of `cfg` (`[safety]`).
+    pub fn of(cfg: &StackConfig) -> Self {
+        Self {
+            gate: Gate::new(&cfg.safety),
+            motion: cfg.safety.motion,
+            last_tau: None,
+            last_q: None,
+        }
+    }
+
+    /// The torque limit, N m.
+    pub fn limit_nm(&self) -> f64 {
+        self.gate.limit_nm()
+    }
+
+    /// The torque limiter's tolerance above the limit, N m.
+    pub fn gate_tolerance(&self) -> f64 {
+        self.gate.tolerance_nm()
+    }
+
+    /// `tau_nm` to be sent at `t_ns`: what the gate would forward, or why it would not.
+    pub fn torque(&mut self, tau_nm: &Vector3<f64>, t_ns: u64) -> Result<Vector3<f64>, String> {
+        let out = self.gate.check(tau_nm);
+        if let GateVerdict::Fault { reason, joint } = out.verdict {
+            return Err(format!(
+                "{reason}: joint {joint} commanded {} N m (safety.torque_limit_nm {} N m)",
+                tau_nm[usize::from(joint)],
+                self.gate.limit_nm()
+            ));
+        }
+        let tau = [out.tau_nm[0], out.tau_nm[1], out.tau_nm[2]];
+        if let Some((t0, tau0)) = self.last_tau
+            && t_ns > t0
+            && let Some((joint, rate)) =
+                torque_too_fast(&tau0, &tau, (t_ns - t0) as f64 * 1e-9, &self.motion)
+        {
+            return Err(format!(
+                "{}: joint {joint}'s torque changed at {rate:.0} N m/s \
+                 (safety.motion.torque_rate_max_nm_per_s {})",
+                FaultReason::TorqueRateLimit,
+                self.motion.torque_rate_max_nm_per_s
+            ));
+        }
+        self.last_tau = Some((t_ns, tau));
+        Ok(out.tau_nm)
+    }
+
+    /// A reading `q_rad` at `t_ns`: inside the soft joint limits, slower than the joint rate
+    /// limit.
+    pub fn reading(&mut self, q_rad: &Vector3<f64>, t_ns: u64) -> Result<(), String> {
+        let q = [q_rad[0], q_rad[1], q_rad[2]];
+        if let Some((joint, q_j)) = joint_outside_soft_limits(&q, &self.motion) {
+            return Err(format!(
+                "{}: joint {joint} at {q_j:.4} rad, outside the soft limits \
+                 (safety.motion.q_min_rad[{joint}] {}, safety.motion.q_max_rad[{joint}] {})",
+                FaultReason::JointPositionLimit,
+                self.motion.q_min_rad[usize::from(joint)],
+                self.motion.q_max_rad[usize::from(joint)]
+            ));
+        }
+        if let Some((t0, q0)) = self.last_q
+            && t_ns > t0
+            && let Some((joint, rate)) =
+                joint_too_fast(&q0, &q, (t_ns - t0) as f64 * 1e-9, &self.motion)
+        {
+            return Err(format!(
+                "{}: joint {joint} moved at {rate:.2} rad/s (safety.motion.qdot_max_radps {})",
+                FaultReason::JointVelocityLimit,
+                self.motion.qdot_max_radps
+            ));
+        }
+        self.last_q = Some((t_ns, q));
+        Ok(())
     }
 }
 
@@ -295,17 +402,53 @@ pub fn fit_accel(samples: &[(f64, f64)]) -> Option<f64> {
 /// One sample of a phase: time s, counts, torque actual per mille.
 type Sample = (f64, i32, Option<i16>);
 
+/// The drives through the gate's limits: every torque the check sends and every reading it
+/// gets is judged by [`GateLimits`]; a torque or a reading beyond them turns the torque off
+/// and stops the check ([`CheckError::Limit`]).
+struct Guarded<'a> {
+    hw: &'a mut EthercatHardware,
+    limits: GateLimits,
+}
+
+impl Guarded<'_> {
+    /// The reading of `t_ns` (none: its frame was lost), within the soft limits and the joint
+    /// rate limit.
+    fn read(&mut self, t_ns: u64) -> Result<Option<delta_core::hardware::Reading>, CheckError> {
+        let r = self.hw.read(t_ns)?;
+        if let Some(r) = &r
+            && let Err(why) = self.limits.reading(&r.q_rad, r.t_valid_ns)
+        {
+            return Err(self.stop(t_ns, why));
+        }
+        Ok(r)
+    }
+
+    /// Sends `tau_nm` at `t_ns` as the gate would forward it, or refuses it.
+    fn write(&mut self, tau_nm: &Vector3<f64>, t_ns: u64) -> Result<(), CheckError> {
+        match self.limits.torque(tau_nm, t_ns) {
+            Ok(tau) => Ok(self.hw.write(&tau, t_ns)?),
+            Err(why) => Err(self.stop(t_ns, why)),
+        }
+    }
+
+    /// Zero torque at once, and the reason.
+    fn stop(&mut self, t_ns: u64, why: String) -> CheckError {
+        let _ = self.hw.write(&Vector3::zeros(), t_ns);
+        CheckError::Limit(why)
+    }
+}
+
 /// Runs one phase of axis `i` with joint torque `tau_nm` for at most `max`, until the joint
 /// moved `max_move_rad` (none: the whole time); returns its samples and whether the loop
 /// lost more than a period in it.
 fn phase(
-    hw: &mut EthercatHardware,
+    hw: &mut Guarded<'_>,
     i: usize,
     tau_nm: f64,
     max: Duration,
     max_move_rad: Option<f64>,
     period_ns: u64,
-) -> Result<(Vec<Sample>, bool), EthercatError> {
+) -> Result<(Vec<Sample>, bool), CheckError> {
     let mut tau = Vector3::zeros();
     tau[i] = tau_nm;
     let start_ns = delta_rt::clock::monotonic_ns();
@@ -335,7 +478,7 @@ fn phase(
             disturbed = true;
         }
         last_t = Some(t_ns);
-        let inp = hw.inputs()[i];
+        let inp = hw.hw.inputs()[i];
         samples.push((
             t_ns.saturating_sub(start_ns) as f64 * 1e-9,
             inp.position,
@@ -354,13 +497,8 @@ fn phase(
 /// Brakes axis `i` with `torque_nm` against its motion until its velocity changes sign (or
 /// [`MAX_PULSE`]), then zero torque: a pulse leaves the joint moving, and a drive's quick
 /// stop is not to be relied on (KickCAT's drive has none: it coasts).
-fn brake(
-    hw: &mut EthercatHardware,
-    i: usize,
-    torque_nm: f64,
-    period_ns: u64,
-) -> Result<(), EthercatError> {
-    let dir = if hw.scales()[i].direction < 0 {
+fn brake(hw: &mut Guarded<'_>, i: usize, torque_nm: f64, period_ns: u64) -> Result<(), CheckError> {
+    let dir = if hw.hw.scales()[i].direction < 0 {
         -1.0
     } else {
         1.0
@@ -383,7 +521,7 @@ fn brake(
             t_next += period_ns;
             continue;
         };
-        let inp = hw.inputs()[i];
+        let inp = hw.hw.inputs()[i];
         // Counts/s: the drive's velocity, else the position's difference.
         let v = inp.velocity.map(f64::from).or_else(|| {
             last.filter(|(t, _)| r.t_valid_ns > *t)
@@ -413,9 +551,9 @@ fn brake(
 /// `safety.max_consecutive_misses` periods in a row with a lost frame latch the driver's fault,
 /// and the read then gives the last reading (flagged).
 fn read_now(
-    hw: &mut EthercatHardware,
+    hw: &mut Guarded<'_>,
     period_ns: u64,
-) -> Result<delta_core::hardware::Reading, EthercatError> {
+) -> Result<delta_core::hardware::Reading, CheckError> {
     loop {
         if let Some(r) = hw.read(delta_rt::clock::monotonic_ns())? {
             return Ok(r);
@@ -455,87 +593,183 @@ pub fn check(cfg: &StackConfig, req: &CheckRequest) -> Result<Vec<AxisCheck>, Ch
         )));
     }
     let mut hw = EthercatHardware::open(cfg)?;
-    let model = DeltaModel::new(&cfg.robot);
-    let period_ns = cfg.run.period_ns;
     let axes: Vec<usize> = req.axis.map_or_else(|| vec![0, 1, 2], |a| vec![a]);
     let mut out = Vec::new();
     for i in axes {
-        let mut active = [false; 3];
-        active[i] = true;
-        hw.set_active(active);
-        let t_enable = delta_rt::clock::monotonic_ns() + 4 * period_ns;
-        hw.enable(t_enable)?;
-        let (base, _) = phase(&mut hw, i, 0.0, BASELINE, None, period_ns)?;
-        let q = read_now(&mut hw, period_ns)?.q_rad;
-        let inertia = model.mass_matrix(&q).map(|m| m[(i, i)]).unwrap_or(0.0);
-        let scale = hw.scales()[i];
-        let mut pulses = Vec::new();
-        for sign in [1.0, -1.0] {
-            let tau = sign * torque_nm;
-            let mut tries = 0;
-            let samples = loop {
-                tries += 1;
-                let (s, disturbed) =
-                    phase(&mut hw, i, tau, MAX_PULSE, Some(MAX_MOVE_RAD), period_ns)?;
-                brake(&mut hw, i, torque_nm, period_ns)?;
-                if !disturbed || tries >= PULSE_TRIES {
-                    break s;
-                }
-            };
-            let torques: Vec<f64> = samples
-                .iter()
-                .skip(TORQUE_SETTLE_SAMPLES)
-                .filter_map(|(_, _, t)| t.map(f64::from))
-                .collect();
-            pulses.push(Pulse {
-                torque_nm: tau,
-                permille: scale.nm_to_permille(tau),
-                duration_s: samples.last().map_or(0.0, |s| s.0) - samples[0].0,
-                samples: samples.len(),
-                moved_counts: i64::from(samples.last().map_or(0, |s| s.1))
-                    - i64::from(samples[0].1),
-                accel_counts_s2: fit(&samples),
-                torque_actual_permille: (!torques.is_empty())
-                    .then(|| torques.iter().sum::<f64>() / torques.len() as f64),
-                tries,
-            });
-        }
-        hw.shutdown_drives();
-        let pulses = [pulses[0], pulses[1]];
-        let a = &e.axes[i];
-        let m = AxisModel {
-            direction: a.direction,
-            counts_per_rad: 1.0 / scale.rad_per_count(),
-            inertia_kgm2: inertia,
-        };
-        let baseline = fit(&base);
-        let mut findings = evaluate(i, &m, baseline, &pulses);
-        let fault = hw.status().fault_code;
-        if fault != 0 {
-            findings.push(Finding {
-                what: "fault",
-                agrees: Some(false),
-                detail: hw.describe_fault().join("; "),
-                key: None,
-            });
-        }
-        out.push(AxisCheck {
-            axis: i,
-            drive: hw.ids()[i].clone(),
-            q_start_rad: q[i],
-            inertia_kgm2: inertia,
-            baseline_counts_s2: baseline,
-            pulses,
-            findings,
-        });
+        out.push(check_axis(cfg, &mut hw, i, torque_nm)?);
     }
     hw.disable();
     Ok(out)
 }
 
+/// Axis `i` alone enabled, through the gate's limits: the drift without torque, a pulse of
+/// `+torque_nm` and one of `-torque_nm`, each braked; then quick stop and disable, and the
+/// findings.
+fn check_axis(
+    cfg: &StackConfig,
+    hw: &mut EthercatHardware,
+    i: usize,
+    torque_nm: f64,
+) -> Result<AxisCheck, CheckError> {
+    let period_ns = cfg.run.period_ns;
+    let mut active = [false; 3];
+    active[i] = true;
+    hw.set_active(active);
+    hw.enable(delta_rt::clock::monotonic_ns() + 4 * period_ns)?;
+    let mut g = Guarded {
+        hw,
+        limits: GateLimits::of(cfg),
+    };
+    let (base, _) = phase(&mut g, i, 0.0, BASELINE, None, period_ns)?;
+    let q = read_now(&mut g, period_ns)?.q_rad;
+    let inertia = DeltaModel::new(&cfg.robot)
+        .mass_matrix(&q)
+        .map(|m| m[(i, i)])
+        .unwrap_or(0.0);
+    let pulses = [
+        pulse(&mut g, i, torque_nm, torque_nm, period_ns)?,
+        pulse(&mut g, i, -torque_nm, torque_nm, period_ns)?,
+    ];
+    let hw = g.hw;
+    hw.shutdown_drives();
+    let scale = hw.scales()[i];
+    let a = &cfg.hardware.ethercat.axes[i];
+    let m = AxisModel {
+        direction: a.direction,
+        counts_per_rad: 1.0 / scale.rad_per_count(),
+        inertia_kgm2: inertia,
+    };
+    let baseline = fit(&base);
+    let mut findings = evaluate(i, &m, baseline, &pulses);
+    if hw.status().fault_code != 0 {
+        findings.push(Finding {
+            what: "fault",
+            agrees: Some(false),
+            detail: hw.describe_fault().join("; "),
+            key: None,
+        });
+    }
+    Ok(AxisCheck {
+        axis: i,
+        drive: hw.ids()[i].clone(),
+        q_start_rad: q[i],
+        inertia_kgm2: inertia,
+        baseline_counts_s2: baseline,
+        pulses,
+        findings,
+    })
+}
+
+/// One pulse of `tau` on axis `i`, braked with `brake_nm` after it, made again (at most
+/// [`PULSE_TRIES`]) while a stall of the host disturbed it.
+fn pulse(
+    g: &mut Guarded<'_>,
+    i: usize,
+    tau: f64,
+    brake_nm: f64,
+    period_ns: u64,
+) -> Result<Pulse, CheckError> {
+    let mut tries = 0;
+    let samples = loop {
+        tries += 1;
+        let (s, disturbed) = phase(g, i, tau, MAX_PULSE, Some(MAX_MOVE_RAD), period_ns)?;
+        brake(g, i, brake_nm, period_ns)?;
+        if !disturbed || tries >= PULSE_TRIES {
+            break s;
+        }
+    };
+    let torques: Vec<f64> = samples
+        .iter()
+        .skip(TORQUE_SETTLE_SAMPLES)
+        .filter_map(|(_, _, t)| t.map(f64::from))
+        .collect();
+    Ok(Pulse {
+        torque_nm: tau,
+        permille: g.hw.scales()[i].nm_to_permille(tau),
+        duration_s: samples.last().map_or(0.0, |s| s.0) - samples.first().map_or(0.0, |s| s.0),
+        samples: samples.len(),
+        moved_counts: i64::from(samples.last().map_or(0, |s| s.1))
+            - i64::from(samples.first().map_or(0, |s| s.1)),
+        accel_counts_s2: fit(&samples),
+        torque_actual_permille: (!torques.is_empty())
+            .then(|| torques.iter().sum::<f64>() / torques.len() as f64),
+        tries,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn limits(edit: impl FnOnce(&mut StackConfig)) -> GateLimits {
+        let mut cfg = StackConfig::default();
+        edit(&mut cfg);
+        GateLimits::of(&cfg)
+    }
+
+    #[test]
+    fn when_a_pulse_is_beyond_the_gates_torque_limit_expect_it_refused_naming_the_key() {
+        let mut sut = limits(|_| {});
+        let err = sut
+            .torque(&Vector3::new(30.0, 0.0, 0.0), 0)
+            .expect_err("30 N m is beyond 23 N m");
+        assert!(err.contains("safety.torque_limit_nm"), "{err}");
+        assert!(err.contains("joint 0"), "{err}");
+        let err = sut
+            .torque(&Vector3::new(0.0, f64::NAN, 0.0), MS)
+            .expect_err("not finite");
+        assert!(err.contains("joint 1"), "{err}");
+    }
+
+    #[test]
+    fn when_a_pulse_is_within_the_tolerance_above_the_limit_expect_it_clamped_as_the_gate_does() {
+        let mut sut = limits(|_| {});
+        let tau = sut
+            .torque(
+                &Vector3::new(23.0 + 0.5 * sut.gate_tolerance(), 0.0, 0.0),
+                0,
+            )
+            .expect("within the tolerance");
+        assert_eq!(tau[0], sut.limit_nm());
+    }
+
+    #[test]
+    fn when_a_pulse_steps_faster_than_the_torque_rate_limit_expect_it_refused_naming_the_key() {
+        let mut sut = limits(|c| c.safety.motion.torque_rate_max_nm_per_s = 1000.0);
+        sut.torque(&Vector3::zeros(), 0).expect("zero");
+        // 1.15 N m in one period: 1150 N m/s.
+        let err = sut
+            .torque(&Vector3::new(1.15, 0.0, 0.0), MS)
+            .expect_err("1150 N m/s above 1000");
+        assert!(
+            err.contains("safety.motion.torque_rate_max_nm_per_s"),
+            "{err}"
+        );
+        // The default (20 000 N m/s) lets the check's default pulse through.
+        let mut sut = limits(|_| {});
+        sut.torque(&Vector3::zeros(), 0).expect("zero");
+        sut.torque(&Vector3::new(1.15, 0.0, 0.0), MS)
+            .expect("the default pulse");
+    }
+
+    #[test]
+    fn when_a_pulse_takes_a_joint_past_a_soft_limit_or_too_fast_expect_the_check_stopped() {
+        let mut sut = limits(|c| c.safety.motion.q_max_rad = [0.5; 3]);
+        sut.reading(&Vector3::new(0.4, 0.0, 0.0), 0)
+            .expect("inside");
+        let err = sut
+            .reading(&Vector3::new(0.6, 0.0, 0.0), MS)
+            .expect_err("past 0.5 rad");
+        assert!(err.contains("safety.motion.q_max_rad[0]"), "{err}");
+        let mut sut = limits(|_| {});
+        sut.reading(&Vector3::zeros(), 0).expect("at rest");
+        let err = sut
+            .reading(&Vector3::new(0.0, 0.05, 0.0), MS)
+            .expect_err("50 rad/s above 40");
+        assert!(err.contains("safety.motion.qdot_max_radps"), "{err}");
+    }
 
     fn pulse(torque_nm: f64, permille: i16, accel: f64, actual: Option<f64>) -> Pulse {
         Pulse {

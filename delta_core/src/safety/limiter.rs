@@ -12,7 +12,7 @@
 
 use nalgebra::Vector3;
 
-use crate::config::SafetyConfig;
+use crate::config::{MotionLimitsConfig, SafetyConfig};
 use crate::dynamics::DeltaModel;
 
 /// Why the supervisor latched a fault. The `u32` codes are part of the IPC contract (events,
@@ -213,6 +213,11 @@ impl Gate {
         self.limit_nm
     }
 
+    /// The tolerance above the limit within which a torque is clamped, not a fault, N m.
+    pub fn tolerance_nm(&self) -> f64 {
+        self.tolerance_nm
+    }
+
     /// Gates one command. Allocation-free; the output is finite and within the limit.
     pub fn check(&self, tau_cmd_nm: &Vector3<f64>) -> GateOutput {
         if let Some(joint) = tau_cmd_nm.iter().position(|v| !v.is_finite()) {
@@ -258,6 +263,54 @@ impl Gate {
             }
         })
     }
+}
+
+/// The joint and value of the largest of `f(0..3)` (the first on a tie); a NaN is the worst of
+/// all (infinite): a value that cannot be judged fails the check.
+pub(crate) fn worst(f: impl Fn(usize) -> f64) -> Option<(u8, f64)> {
+    let mut best: Option<(u8, f64)> = None;
+    for j in 0..3 {
+        let v = f(j);
+        if v.is_nan() {
+            return Some((j as u8, f64::INFINITY));
+        }
+        if best.is_none_or(|(_, b)| v > b) {
+            best = Some((j as u8, v));
+        }
+    }
+    best
+}
+
+/// The gate's joint-position rule (`joint-position-limit`): the first joint outside the soft
+/// limits `m.q_min_rad` / `m.q_max_rad`, with its angle, rad.
+pub fn joint_outside_soft_limits(q_rad: &[f64; 3], m: &MotionLimitsConfig) -> Option<(u8, f64)> {
+    (0..3)
+        .find(|&j| q_rad[j] < m.q_min_rad[j] || q_rad[j] > m.q_max_rad[j])
+        .map(|j| (j as u8, q_rad[j]))
+}
+
+/// The gate's joint-rate rule (`joint-velocity-limit`): the fastest joint between two
+/// samples `dt_s` apart when it is above `m.qdot_max_radps`, with its rate, rad/s.
+pub fn joint_too_fast(
+    q_prev_rad: &[f64; 3],
+    q_rad: &[f64; 3],
+    dt_s: f64,
+    m: &MotionLimitsConfig,
+) -> Option<(u8, f64)> {
+    worst(|j| (q_rad[j] - q_prev_rad[j]).abs() / dt_s).filter(|&(_, v)| v > m.qdot_max_radps)
+}
+
+/// The gate's torque-rate rule (`torque-rate-limit`): the joint whose torque changed fastest
+/// between two forwarded torques `dt_s` apart when that is above
+/// `m.torque_rate_max_nm_per_s`, with its rate, N m/s.
+pub fn torque_too_fast(
+    tau_prev_nm: &[f64; 3],
+    tau_nm: &[f64; 3],
+    dt_s: f64,
+    m: &MotionLimitsConfig,
+) -> Option<(u8, f64)> {
+    worst(|j| (tau_nm[j] - tau_prev_nm[j]).abs() / dt_s)
+        .filter(|&(_, v)| v > m.torque_rate_max_nm_per_s)
 }
 
 /// The plant's own clamp, independent of the gate's verdict: every joint of a gated torque

@@ -27,7 +27,10 @@
 
 use nalgebra::Vector3;
 
-use super::limiter::{FaultReason, Gate, GateVerdict, safe_stop_torque};
+use super::limiter::{
+    FaultReason, Gate, GateVerdict, joint_outside_soft_limits, joint_too_fast, safe_stop_torque,
+    torque_too_fast, worst,
+};
 use super::timing::{LOCKSTEP_PLANT_TIMEOUT_NS, RUN_END_GRACE_NS};
 use crate::config::{EStopCategory, MotionLimitsConfig, SafeStopConfig, StackConfig};
 use crate::dynamics::DeltaModel;
@@ -1087,9 +1090,7 @@ impl Monitor {
         let tau_nm = [out.tau_nm[0], out.tau_nm[1], out.tau_nm[2]];
         if let (Some(m), Some((seq0, tau0))) = (self.cfg.motion, self.last_forward) {
             let dt_s = (c.seq - seq0) as f64 * self.cfg.period_ns as f64 * 1e-9;
-            if let Some((joint, rate)) = worst(|j| (tau_nm[j] - tau0[j]).abs() / dt_s)
-                && rate > m.torque_rate_max_nm_per_s
-            {
+            if let Some((joint, rate)) = torque_too_fast(&tau0, &tau_nm, dt_s, &m) {
                 self.latch(
                     now_ns,
                     c.seq,
@@ -1427,15 +1428,12 @@ impl Monitor {
         notes: &mut Notes,
     ) {
         let q = s.q_rad;
-        if let Some(j) = (0..3).find(|&j| q[j] < m.q_min_rad[j] || q[j] > m.q_max_rad[j]) {
+        if let Some((joint, q_rad)) = joint_outside_soft_limits(&q, m) {
             self.latch(
                 now_ns,
                 s.seq,
                 FaultReason::JointPositionLimit,
-                Evidence::JointPosition {
-                    joint: j as u8,
-                    q_rad: q[j],
-                },
+                Evidence::JointPosition { joint, q_rad },
                 notes,
             );
             return;
@@ -1444,9 +1442,7 @@ impl Monitor {
             && p.seq < s.seq
         {
             let dt_s = (s.seq - p.seq) as f64 * self.cfg.period_ns as f64 * 1e-9;
-            if let Some((joint, qdot_radps)) = worst(|j| (q[j] - p.q_rad[j]).abs() / dt_s)
-                && qdot_radps > m.qdot_max_radps
-            {
+            if let Some((joint, qdot_radps)) = joint_too_fast(&p.q_rad, &q, dt_s, m) {
                 self.latch(
                     now_ns,
                     s.seq,
@@ -1765,19 +1761,4 @@ impl Monitor {
             }
         }
     }
-}
-
-/// The joint with the largest `f(j)` and that value (`None`: all NaN).
-fn worst(f: impl Fn(usize) -> f64) -> Option<(u8, f64)> {
-    let mut best: Option<(u8, f64)> = None;
-    for j in 0..3 {
-        let v = f(j);
-        if v.is_nan() {
-            return Some((j as u8, f64::INFINITY));
-        }
-        if best.is_none_or(|(_, b)| v > b) {
-            best = Some((j as u8, v));
-        }
-    }
-    best
 }
