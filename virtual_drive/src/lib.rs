@@ -1102,6 +1102,7 @@ impl Bus {
     }
 
     /// Processes an EtherCAT frame (Ethernet header included) in place; false if not one.
+    /// Each datagram passes every drive in bus order ([`Bus::datagram`]).
     pub fn process(&mut self, frame: &mut [u8]) -> bool {
         if frame.len() < 16 || frame[12] != 0x88 || frame[13] != 0xA4 {
             return false;
@@ -1109,147 +1110,219 @@ impl Bus {
         // Locally administered source: the master ignores its own frames.
         frame[6] |= 0x02;
         let now_ns = self.start.elapsed().as_nanos() as u64;
-        let n = self.slaves.len();
-        let hdr = u16::from_le_bytes([frame[14], frame[15]]);
-        let total = usize::from(hdr & 0x07FF);
-        let mut at = 16;
-        let end = (16 + total).min(frame.len());
+        let end = end_of(frame);
         // The robot moves up to now, the drives latched their inputs at the last SYNC0, and
         // the outputs of this frame apply from now on (`step_robot`).
-        if self.robot.is_some() && frame_has_logical(frame, end_of(frame)) {
+        if self.robot.is_some() && frame_has_logical(frame, end) {
             self.step_robot(now_ns, self.positions);
         }
+        let mut at = 16;
         while at + 12 <= end {
-            let cmd = frame[at];
-            let mut adp = u16::from_le_bytes([frame[at + 2], frame[at + 3]]);
-            let ado = usize::from(u16::from_le_bytes([frame[at + 4], frame[at + 5]]));
-            let laddr = u32::from_le_bytes(frame[at + 2..at + 6].try_into().unwrap());
-            let lenf = u16::from_le_bytes([frame[at + 6], frame[at + 7]]);
-            let len = usize::from(lenf & 0x07FF);
-            let more = lenf & 0x8000 != 0;
-            let d0 = at + 10;
-            if d0 + len + 2 > frame.len() {
-                break;
-            }
-            self.commands[usize::from(cmd & 0x0F)] += 1;
-            // The working counter is 16 bits and wraps, as an ESC's does (a frame that comes
-            // with 0xFFFF panicked here: found by the `virtual_drive_frames` fuzz target).
-            let mut wkc = u16::from_le_bytes([frame[d0 + len], frame[d0 + len + 1]]);
-            for (pos, s) in self.slaves.iter_mut().enumerate() {
-                let data = &mut frame[d0..d0 + len];
-                let station = get16(&s.mem, 0x0010);
-                let ado_ok = ado + len <= MEM;
-                match cmd {
-                    1..=3 | 13 => {
-                        let me = adp == 0;
-                        adp = adp.wrapping_add(1);
-                        if !ado_ok {
-                            continue;
-                        }
-                        if cmd == 13 {
-                            if me {
-                                s.before_read(ado, len, now_ns);
-                                data.copy_from_slice(&s.mem[ado..ado + len]);
-                            } else {
-                                s.mem[ado..ado + len].copy_from_slice(data);
-                                s.after_write(ado, len, now_ns, pos, n);
-                            }
-                            wkc = wkc.wrapping_add(1);
-                        } else if me {
-                            wkc = wkc.wrapping_add(rw(s, cmd - 1, ado, data, now_ns, pos, n));
-                        }
-                    }
-                    4..=6 | 14 => {
-                        let me = adp == station;
-                        if !ado_ok {
-                            continue;
-                        }
-                        if cmd == 14 {
-                            if me {
-                                s.before_read(ado, len, now_ns);
-                                data.copy_from_slice(&s.mem[ado..ado + len]);
-                            } else {
-                                s.mem[ado..ado + len].copy_from_slice(data);
-                                s.after_write(ado, len, now_ns, pos, n);
-                            }
-                            wkc = wkc.wrapping_add(1);
-                        } else if me {
-                            wkc = wkc.wrapping_add(rw(s, cmd - 4, ado, data, now_ns, pos, n));
-                        }
-                    }
-                    7..=9 => {
-                        adp = adp.wrapping_add(1);
-                        if !ado_ok {
-                            continue;
-                        }
-                        wkc = wkc.wrapping_add(match cmd {
-                            7 => {
-                                s.before_read(ado, len, now_ns);
-                                for (d, m) in data.iter_mut().zip(&s.mem[ado..ado + len]) {
-                                    *d |= *m;
-                                }
-                                s.after_read(ado, len);
-                                1
-                            }
-                            8 => {
-                                s.mem[ado..ado + len].copy_from_slice(data);
-                                s.after_write(ado, len, now_ns, pos, n);
-                                1
-                            }
-                            _ => {
-                                s.before_read(ado, len, now_ns);
-                                let old = s.mem[ado..ado + len].to_vec();
-                                s.mem[ado..ado + len].copy_from_slice(data);
-                                s.after_write(ado, len, now_ns, pos, n);
-                                for (d, m) in data.iter_mut().zip(&old) {
-                                    *d |= *m;
-                                }
-                                3
-                            }
-                        });
-                    }
-                    10..=12 => {
-                        if pos == 2 && self.inject & inject::DRIVE2_NO_PDO != 0 {
-                            continue;
-                        }
-                        if pos == 1 && self.inject & inject::DRIVE1_FAULT != 0 {
-                            if !s.state.is_fault() && self.drive1_fault_at.is_none() {
-                                self.drive1_fault_at = Some(FaultMark {
-                                    monotonic_ns: delta_rt::clock::monotonic_ns(),
-                                    frame: self.frames,
-                                });
-                            }
-                            s.fault();
-                        }
-                        // An ESC takes the outputs only in OP (SAFE-OP: inputs only).
-                        let op = get16(&s.mem, 0x0130) & 0x0F == 8;
-                        let (r, w) = s.logical(if op { cmd } else { 10 }, laddr, data);
-                        // The drive runs its cycle on every exchange (with the outputs it
-                        // holds when they were not taken).
-                        if w || (!op && r && cmd == 12) {
-                            s.drive_cycle(now_ns as f64 * 1e-9);
-                        }
-                        wkc = wkc.wrapping_add(
-                            u16::from(r)
-                                + 2 * u16::from(w && cmd == 12)
-                                + u16::from(w && cmd == 11),
-                        );
-                    }
-                    _ => {}
-                }
-            }
-            // Auto-increment and broadcast addresses come back incremented.
-            if matches!(cmd, 1..=3 | 7..=9 | 13) {
-                frame[at + 2..at + 4].copy_from_slice(&adp.to_le_bytes());
-            }
-            frame[d0 + len..d0 + len + 2].copy_from_slice(&wkc.to_le_bytes());
-            at = d0 + len + 2;
-            if !more {
-                break;
+            match self.datagram(frame, at, now_ns) {
+                Some((next, true)) => at = next,
+                _ => break,
             }
         }
         self.frames += 1;
         true
+    }
+
+    /// The datagram at `at` through every drive: its data read or written, its working counter
+    /// (16 bits, wrapping, as an ESC's: a frame that came with 0xFFFF panicked here, found by
+    /// the `virtual_drive_frames` fuzz target) and its auto-increment or broadcast address
+    /// incremented. Returns where the next one starts and whether there is one (none: a
+    /// datagram longer than the frame).
+    fn datagram(&mut self, frame: &mut [u8], at: usize, now_ns: u64) -> Option<(usize, bool)> {
+        let d = Datagram::at(frame, at)?;
+        self.commands[usize::from(d.cmd & 0x0F)] += 1;
+        let mut wkc = u16::from_le_bytes([frame[d.data + d.len], frame[d.data + d.len + 1]]);
+        let mut adp = d.adp;
+        for pos in 0..self.slaves.len() {
+            let data = &mut frame[d.data..d.data + d.len];
+            wkc = wkc.wrapping_add(self.slave_datagram(pos, &d, &mut adp, data, now_ns));
+        }
+        if matches!(d.cmd, 1..=3 | 7..=9 | 13) {
+            frame[at + 2..at + 4].copy_from_slice(&adp.to_le_bytes());
+        }
+        frame[d.data + d.len..d.data + d.len + 2].copy_from_slice(&wkc.to_le_bytes());
+        Some((d.data + d.len + 2, d.more))
+    }
+
+    /// Drive `pos` serves datagram `d` (`adp`: its address as it passes, incremented by the
+    /// auto-increment and broadcast commands); returns what it adds to the working counter.
+    fn slave_datagram(
+        &mut self,
+        pos: usize,
+        d: &Datagram,
+        adp: &mut u16,
+        data: &mut [u8],
+        now_ns: u64,
+    ) -> u16 {
+        let n = self.slaves.len();
+        let s = &mut self.slaves[pos];
+        let (ado, len) = (d.ado, d.len);
+        let ado_ok = ado + len <= MEM;
+        match d.cmd {
+            // Auto-increment (position) addressing: APRD/APWR/APRW, ARMW.
+            1..=3 | 13 => {
+                let me = *adp == 0;
+                *adp = adp.wrapping_add(1);
+                if !ado_ok {
+                    return 0;
+                }
+                addressed(s, d.cmd, 13, 1, me, ado, data, now_ns, (pos, n))
+            }
+            // Configured (station) addressing: FPRD/FPWR/FPRW, FRMW.
+            4..=6 | 14 => {
+                let me = *adp == get16(&s.mem, 0x0010);
+                if !ado_ok {
+                    return 0;
+                }
+                addressed(s, d.cmd, 14, 4, me, ado, data, now_ns, (pos, n))
+            }
+            // Broadcast: BRD/BWR/BRW.
+            7..=9 => {
+                *adp = adp.wrapping_add(1);
+                if !ado_ok {
+                    return 0;
+                }
+                broadcast(s, d.cmd, ado, data, now_ns, (pos, n))
+            }
+            // Logical, through the FMMUs: LRD/LWR/LRW.
+            10..=12 => self.logical(pos, d.cmd, d.laddr, data, now_ns),
+            _ => 0,
+        }
+    }
+
+    /// Drive `pos` serves a logical datagram (the process data): the injected faults first,
+    /// then its FMMUs (the outputs only in OP), then its drive's cycle.
+    fn logical(&mut self, pos: usize, cmd: u8, laddr: u32, data: &mut [u8], now_ns: u64) -> u16 {
+        if pos == 2 && self.inject & inject::DRIVE2_NO_PDO != 0 {
+            return 0;
+        }
+        if pos == 1 && self.inject & inject::DRIVE1_FAULT != 0 {
+            if !self.slaves[pos].state.is_fault() && self.drive1_fault_at.is_none() {
+                self.drive1_fault_at = Some(FaultMark {
+                    monotonic_ns: delta_rt::clock::monotonic_ns(),
+                    frame: self.frames,
+                });
+            }
+            self.slaves[pos].fault();
+        }
+        let s = &mut self.slaves[pos];
+        // An ESC takes the outputs only in OP (SAFE-OP: inputs only).
+        let op = get16(&s.mem, 0x0130) & 0x0F == 8;
+        let (r, w) = s.logical(if op { cmd } else { 10 }, laddr, data);
+        // The drive runs its cycle on every exchange (with the outputs it holds when they
+        // were not taken).
+        if w || (!op && r && cmd == 12) {
+            s.drive_cycle(now_ns as f64 * 1e-9);
+        }
+        u16::from(r) + 2 * u16::from(w && cmd == 12) + u16::from(w && cmd == 11)
+    }
+}
+
+/// One datagram's header, as read from the frame.
+#[derive(Debug, Clone, Copy)]
+struct Datagram {
+    cmd: u8,
+    /// Its address field: the auto-increment or station address.
+    adp: u16,
+    /// Its register offset.
+    ado: usize,
+    /// Its logical address (the same four bytes).
+    laddr: u32,
+    /// Its data length, bytes.
+    len: usize,
+    /// Another datagram follows.
+    more: bool,
+    /// Where its data starts.
+    data: usize,
+}
+
+impl Datagram {
+    /// The datagram at `at` (none: its data and working counter do not fit in the frame).
+    fn at(frame: &[u8], at: usize) -> Option<Self> {
+        let lenf = u16::from_le_bytes([frame[at + 6], frame[at + 7]]);
+        let d = Self {
+            cmd: frame[at],
+            adp: u16::from_le_bytes([frame[at + 2], frame[at + 3]]),
+            ado: usize::from(u16::from_le_bytes([frame[at + 4], frame[at + 5]])),
+            laddr: u32::from_le_bytes([frame[at + 2], frame[at + 3], frame[at + 4], frame[at + 5]]),
+            len: usize::from(lenf & 0x07FF),
+            more: lenf & 0x8000 != 0,
+            data: at + 10,
+        };
+        (d.data + d.len + 2 <= frame.len()).then_some(d)
+    }
+}
+
+/// A drive addressed by position or station (`me`: the datagram is for it): `rmw` (ARMW,
+/// FRMW) read by it and written by the others; the others read, write or both by it
+/// (`cmd - base`: 0 read, 1 write, 2 both). The working counter it adds.
+#[allow(clippy::too_many_arguments)]
+fn addressed(
+    s: &mut Slave,
+    cmd: u8,
+    rmw: u8,
+    base: u8,
+    me: bool,
+    ado: usize,
+    data: &mut [u8],
+    now_ns: u64,
+    (pos, n): (usize, usize),
+) -> u16 {
+    let len = data.len();
+    if cmd == rmw {
+        if me {
+            s.before_read(ado, len, now_ns);
+            data.copy_from_slice(&s.mem[ado..ado + len]);
+        } else {
+            s.mem[ado..ado + len].copy_from_slice(data);
+            s.after_write(ado, len, now_ns, pos, n);
+        }
+        1
+    } else if me {
+        rw(s, cmd - base, ado, data, now_ns, pos, n)
+    } else {
+        0
+    }
+}
+
+/// A broadcast read (OR of every drive's data), write, or both; the working counter it adds.
+fn broadcast(
+    s: &mut Slave,
+    cmd: u8,
+    ado: usize,
+    data: &mut [u8],
+    now_ns: u64,
+    (pos, n): (usize, usize),
+) -> u16 {
+    let len = data.len();
+    match cmd {
+        7 => {
+            s.before_read(ado, len, now_ns);
+            for (d, m) in data.iter_mut().zip(&s.mem[ado..ado + len]) {
+                *d |= *m;
+            }
+            s.after_read(ado, len);
+            1
+        }
+        8 => {
+            s.mem[ado..ado + len].copy_from_slice(data);
+            s.after_write(ado, len, now_ns, pos, n);
+            1
+        }
+        _ => {
+            s.before_read(ado, len, now_ns);
+            let old = s.mem[ado..ado + len].to_vec();
+            s.mem[ado..ado + len].copy_from_slice(data);
+            s.after_write(ado, len, now_ns, pos, n);
+            for (d, m) in data.iter_mut().zip(&old) {
+                *d |= *m;
+            }
+            3
+        }
     }
 }
 
