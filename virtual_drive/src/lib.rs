@@ -1298,32 +1298,7 @@ fn broadcast(
     now_ns: u64,
     (pos, n): (usize, usize),
 ) -> u16 {
-    let len = data.len();
-    match cmd {
-        7 => {
-            s.before_read(ado, len, now_ns);
-            for (d, m) in data.iter_mut().zip(&s.mem[ado..ado + len]) {
-                *d |= *m;
-            }
-            s.after_read(ado, len);
-            1
-        }
-        8 => {
-            s.mem[ado..ado + len].copy_from_slice(data);
-            s.after_write(ado, len, now_ns, pos, n);
-            1
-        }
-        _ => {
-            s.before_read(ado, len, now_ns);
-            let old = s.mem[ado..ado + len].to_vec();
-            s.mem[ado..ado + len].copy_from_slice(data);
-            s.after_write(ado, len, now_ns, pos, n);
-            for (d, m) in data.iter_mut().zip(&old) {
-                *d |= *m;
-            }
-            3
-        }
-    }
+    access(s, cmd - 7, Merge::Or, ado, data, now_ns, pos, n)
 }
 
 /// The end of the datagrams of an EtherCAT frame.
@@ -1359,11 +1334,39 @@ fn rw(
     pos: usize,
     n: usize,
 ) -> u16 {
+    access(s, kind, Merge::Copy, ado, data, now_ns, pos, n)
+}
+
+/// How a read puts the drive's memory into the datagram: copied (an addressed read) or OR-ed
+/// into what the drives before it put there (a broadcast read).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Merge {
+    Copy,
+    Or,
+}
+
+/// Drive `s`'s memory at `ado` read into `data` (`kind` 0), written from it (1), or both, the
+/// read of the memory as it was before the write (2); the working counter it adds (1, 1, 3).
+#[allow(clippy::too_many_arguments)]
+fn access(
+    s: &mut Slave,
+    kind: u8,
+    merge: Merge,
+    ado: usize,
+    data: &mut [u8],
+    now_ns: u64,
+    pos: usize,
+    n: usize,
+) -> u16 {
     let len = data.len();
+    let read_into = |data: &mut [u8], mem: &[u8]| match merge {
+        Merge::Copy => data.copy_from_slice(mem),
+        Merge::Or => data.iter_mut().zip(mem).for_each(|(d, m)| *d |= *m),
+    };
     match kind {
         0 => {
             s.before_read(ado, len, now_ns);
-            data.copy_from_slice(&s.mem[ado..ado + len]);
+            read_into(data, &s.mem[ado..ado + len]);
             s.after_read(ado, len);
             1
         }
@@ -1377,7 +1380,7 @@ fn rw(
             let old = s.mem[ado..ado + len].to_vec();
             s.mem[ado..ado + len].copy_from_slice(data);
             s.after_write(ado, len, now_ns, pos, n);
-            data.copy_from_slice(&old);
+            read_into(data, &old);
             3
         }
     }

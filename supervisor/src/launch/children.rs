@@ -292,27 +292,11 @@ impl Stack {
                 libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM);
             }
         }
-        let start = Instant::now();
-        loop {
-            let mut alive = false;
+        if !self.wait_all(grace) {
             for p in self.procs.iter_mut().filter(|p| p.exited.is_none()) {
-                match p.child.try_wait() {
-                    Ok(Some(st)) => p.exited = Some(ChildExit::Status(st)),
-                    Ok(None) => alive = true,
-                    Err(_) => p.exited = Some(ChildExit::Unknown),
-                }
+                let _ = p.child.kill();
+                p.exited = Some(ChildExit::from_wait(p.child.wait()));
             }
-            if !alive {
-                break;
-            }
-            if start.elapsed() >= grace {
-                for p in self.procs.iter_mut().filter(|p| p.exited.is_none()) {
-                    let _ = p.child.kill();
-                    p.exited = Some(ChildExit::from_wait(p.child.wait()));
-                }
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(5));
         }
     }
 
