@@ -95,7 +95,7 @@ mod tests {
     fn a_step() -> ControllerStep {
         let cfg = StackConfig::default();
         let mut core = ControllerCore::new(&cfg).unwrap();
-        let q = core.trajectory().start_q_rad();
+        let q = core.motion().start_q_rad();
         core.step(0, &q).unwrap()
     }
 

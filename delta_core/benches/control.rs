@@ -46,7 +46,7 @@ fn bench_core(c: &mut Criterion) {
         // empty approach and the settle are its first 600 steps).
         cfg.run.duration_s = 86_400.0;
         let mut core = ControllerCore::new(&cfg).unwrap();
-        let q0 = core.trajectory().start_q_rad();
+        let q0 = core.motion().start_q_rad();
         let mut k = 0u64;
         c.bench_function(&format!("controller_core_step/{}", kind.as_str()), |b| {
             b.iter(|| {

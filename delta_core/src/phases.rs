@@ -60,9 +60,10 @@ use core::fmt;
 use nalgebra::Vector3;
 use thiserror::Error;
 
-use crate::config::{ApproachConfig, ConfigError, MotionLimitsConfig, ScenarioKind, StackConfig};
+use crate::config::{ApproachConfig, ConfigError, MotionLimitsConfig, StackConfig};
 use crate::kinematics::{DeltaKinematics, KinematicsError};
-use crate::trajectory::{JointRef, Trajectory, TrajectoryError, quintic};
+use crate::motion::{Motion, MotionError};
+use crate::trajectory::{JointRef, quintic};
 
 pub use crate::safety::transitions::TransitionError;
 
@@ -208,9 +209,9 @@ pub enum PhaseError {
         /// The kinematic failure.
         source: KinematicsError,
     },
-    /// The task's reference could not be evaluated (cannot happen for a validated path).
+    /// The task's reference could not be evaluated (cannot happen for a checked motion).
     #[error("task reference: {0}")]
-    Trajectory(#[from] TrajectoryError),
+    Motion(#[from] MotionError),
     /// A reference's forward kinematics failed.
     #[error("reference kinematics: {0}")]
     Kinematics(#[from] KinematicsError),
@@ -390,23 +391,6 @@ pub struct ParkPlan {
     pub k_done: u64,
 }
 
-/// What the task phase follows.
-#[derive(Debug, Clone)]
-enum TaskRef {
-    /// The paper's path.
-    Path(Trajectory),
-    /// The start pose, held (the `hold` scenario).
-    Hold(Trajectory),
-}
-
-impl TaskRef {
-    fn trajectory(&self) -> &Trajectory {
-        match self {
-            Self::Path(t) | Self::Hold(t) => t,
-        }
-    }
-}
-
 /// Everything the phases are planned from (the configuration), and the task's reference.
 #[derive(Debug, Clone)]
 pub struct PhasePlan {
@@ -421,7 +405,9 @@ pub struct PhasePlan {
     park_hold_cycles: u64,
     soft: MotionLimitsConfig,
     kin: DeltaKinematics,
-    task: TaskRef,
+    /// The task's motion (`crate::motion::of_run`: the paper's ellipse, a held pose, a
+    /// planned path).
+    motion: Motion,
 }
 
 /// Seconds to whole periods, rounded.
@@ -431,8 +417,8 @@ fn cycles_of(s: f64, period_s: f64) -> u64 {
 
 impl PhasePlan {
     /// The plan of `cfg` (its `run`, `approach`, `safety.motion` and the task's trajectory).
-    pub fn new(cfg: &StackConfig) -> Result<Self, TrajectoryError> {
-        let trajectory = Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)?;
+    pub fn new(cfg: &StackConfig) -> Result<Self, MotionError> {
+        let motion = crate::motion::of_run(cfg)?;
         let period_s = cfg.period_s();
         let a = cfg.approach;
         Ok(Self {
@@ -448,10 +434,7 @@ impl PhasePlan {
             park_hold_cycles: cycles_of(cfg.run.park_hold_s, period_s),
             soft: cfg.safety.motion,
             kin: DeltaKinematics::new(&cfg.robot),
-            task: match cfg.run.scenario {
-                ScenarioKind::Hold => TaskRef::Hold(trajectory),
-                _ => TaskRef::Path(trajectory),
-            },
+            motion,
         })
     }
 
@@ -460,9 +443,9 @@ impl PhasePlan {
         self.enabled
     }
 
-    /// The task's trajectory (for the `hold` scenario: the one whose start pose is held).
-    pub fn trajectory(&self) -> &Trajectory {
-        self.task.trajectory()
+    /// The task's motion.
+    pub fn motion(&self) -> &Motion {
+        &self.motion
     }
 
     /// Cycles of the task (`run.duration_s`).
@@ -487,7 +470,7 @@ impl PhasePlan {
 
     /// The task's start pose, rad.
     pub fn start_q_rad(&self) -> Vector3<f64> {
-        self.trajectory().start_q_rad()
+        self.motion.start_q_rad()
     }
 
     /// The control period, s.
@@ -580,10 +563,7 @@ impl PhasePlan {
 
     /// The reference of the task at task time `t_s`.
     fn task_ref(&self, t_s: f64) -> Result<JointRef, PhaseError> {
-        match &self.task {
-            TaskRef::Path(t) => Ok(t.joint(t_s)?),
-            TaskRef::Hold(t) => self.rest_ref(&t.start_q_rad()),
-        }
+        Ok(self.motion.joint(t_s)?)
     }
 
     /// A reference at rest at `q`.
@@ -620,7 +600,7 @@ impl PhasePlan {
         let longest_move = self.plan_move(Vector3::zeros(), span).cycles(self.period_s);
         let v = self.approach.max_joint_speed_rad_s;
         let stop = 1.5 * v / self.approach.max_joint_accel_rad_s2;
-        let stroke = self.trajectory().half_period_s();
+        let stroke = self.motion.longest_stroke_s();
         let to_rest = cycles_of(stop.max(stroke) * 2.0, self.period_s) + 2;
         let park_move = if self.approach.park_pose.is_some() {
             longest_move
@@ -648,12 +628,14 @@ impl PhasePlan {
         k_task: Option<u64>,
     ) -> ParkPlan {
         let p = self.period_s;
-        let (start, k_rest, q_rest) = match (prev, &self.task, k_task) {
-            (RunPhase::Task, TaskRef::Path(t), Some(k_task)) => {
+        let held = matches!(self.motion, Motion::Hold(_));
+        let (start, k_rest, q_rest) = match (prev, k_task) {
+            (RunPhase::Task, Some(k_task)) if !held => {
+                // To the end of the current stroke of the motion (the ellipse's half period,
+                // a path's next waypoint), along the path the gate already checked.
                 let t_park = (k_park - k_task) as f64 * p;
-                let half = t.half_period_s();
-                let t_rest = (t_park / half).ceil() * half;
-                let q_rest = t.joint(t_rest).map_or(at.q_rad, |r| r.q_rad);
+                let t_rest = self.motion.next_rest_s(t_park);
+                let q_rest = self.motion.joint(t_rest).map_or(at.q_rad, |r| r.q_rad);
                 let k_rest = k_task + (t_rest / p).ceil() as u64;
                 (
                     ParkStart::Stroke { t_rest_s: t_rest },
@@ -661,7 +643,7 @@ impl PhasePlan {
                     q_rest,
                 )
             }
-            (RunPhase::Approach, _, _) => {
+            (RunPhase::Approach, _) => {
                 let s = StopProfile::plan(
                     at.q_rad,
                     at.qd_radps,
@@ -1299,7 +1281,7 @@ mod tests {
         assert!(!t.has_phases());
         assert_eq!((t.phase_at(0), t.k_task()), (RunPhase::Task, Some(0)));
         let r = t.reference(&sut, 1234).unwrap();
-        assert_eq!(r, sut.trajectory().joint(1234.0 * P).unwrap());
+        assert_eq!(r, sut.motion().joint(1234.0 * P).unwrap());
         assert_eq!(t.phase_at(u64::MAX / 2), RunPhase::Task);
     }
 

@@ -43,13 +43,13 @@ use crate::config::{PlantConfig, ScenarioKind, StackConfig};
 use crate::dynamics::DeltaModel;
 use crate::kinematics::{DeltaKinematics, KinematicsError};
 use crate::params::{GRAVITY_MPS2, RobotParams, THETA_I_ARM, THETA_M_REQ, THETA_M_TP};
-use crate::trajectory::{Trajectory, TrajectoryError};
+use crate::trajectory::TrajectoryError;
 
 /// Velocity scale of the `tanh` smoothing of Coulomb friction, rad/s.
 pub const COULOMB_SMOOTHING_RADPS: f64 = 0.01;
 
 /// Why the plant cannot be built or stepped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
 pub enum PlantError {
     /// The state left the workspace or reached a singular configuration.
     #[error("the robot left its workspace: {0}")]
@@ -57,6 +57,9 @@ pub enum PlantError {
     /// The start point is not on a feasible reference.
     #[error("reference trajectory: {0}")]
     Trajectory(#[from] TrajectoryError),
+    /// The run's motion cannot be built (the robot starts at its start).
+    #[error("the run's motion: {0}")]
+    Motion(#[from] crate::motion::MotionError),
     /// A torque given to the plant was NaN or infinite.
     #[error("non-finite torque given to the plant")]
     NonFiniteTorque,
@@ -306,10 +309,14 @@ pub struct Plant {
     rng: ChaCha8Rng,
     noise_rad: Vector3<f64>,
     payload_kg: f64,
-    step_at_cycle: Option<u64>,
-    /// The payload step's cycle from the task's start (`payload-step`).
-    step_after_task_cycles: Option<u64>,
-    step_kg: f64,
+    /// The payload's changes, `(cycles after the task's start, payload on the plate from then
+    /// on, kg)`, in order: the motion's (pick-and-place picks and places its part) and the
+    /// `payload-step` scenario's step. The controller is not told.
+    payload_events: Vec<(u64, f64)>,
+    /// The next of them to come.
+    next_payload_event: usize,
+    /// The task's first cycle, once known (the paper's protocol: 0).
+    k_task: Option<u64>,
 }
 
 impl Plant {
@@ -359,7 +366,7 @@ impl Plant {
         let model = DeltaModel::with_theta(&robot, theta);
         let dynamics = TrueDynamics::new(&robot, p, theta);
         let kin = DeltaKinematics::new(&robot);
-        let trajectory = Trajectory::new(&cfg.trajectory, cfg.run.scenario, &robot)?;
+        let motion = crate::motion::of_run(cfg)?;
         let q_rad = match p.initial_q_rad {
             Some(q) => {
                 let q = Vector3::from(q);
@@ -367,7 +374,7 @@ impl Plant {
                 q
             }
             None => {
-                let x0 = trajectory.cartesian(0.0).x_m + Vector3::from(p.initial_offset_m);
+                let x0 = motion.cartesian(0.0).x_m + Vector3::from(p.initial_offset_m);
                 kin.inverse(&x0)?
             }
         };
@@ -376,12 +383,7 @@ impl Plant {
                 "the start point is outside the joint stops plant.q_min_rad / plant.q_max_rad",
             ));
         }
-        let step_after_task_cycles = (cfg.run.scenario == ScenarioKind::PayloadStep).then(|| {
-            (cfg.trajectory.payload_step_at_fraction * cfg.cycles() as f64).round() as u64
-        });
-        // With the run's phases the task starts when the robot has settled
-        // ([`Plant::set_task_start`]); the paper's protocol starts it at cycle 0.
-        let step_at_cycle = step_after_task_cycles.filter(|_| !cfg.run.phases);
+        let payload_events = Self::payload_events(cfg, &motion, payload_kg);
         let quantum_rad =
             (p.encoder_bits > 0).then(|| std::f64::consts::TAU / 2f64.powi(p.encoder_bits as i32));
         let mut sut = Self {
@@ -403,31 +405,61 @@ impl Plant {
             rng: ChaCha8Rng::seed_from_u64(p.noise_seed),
             noise_rad: Vector3::zeros(),
             payload_kg,
-            step_at_cycle,
-            step_after_task_cycles,
-            step_kg: cfg.trajectory.payload_step_kg,
+            payload_events,
+            next_payload_event: 0,
+            k_task: None,
         };
         sut.draw_noise();
-        if step_at_cycle == Some(0) {
-            sut.set_payload(sut.payload_kg + sut.step_kg);
+        // With the run's phases the task starts when the robot has settled
+        // ([`Plant::set_task_start`]); the paper's protocol starts it at cycle 0.
+        if !cfg.run.phases {
+            sut.set_task_start(0);
         }
         Ok(sut)
     }
 
-    /// The task starts at cycle `k_task` (the run's phases): the `payload-step` scenario's
-    /// payload comes `payload_step_at_fraction` of the task later. Once; no effect without
-    /// the scenario.
-    pub fn set_task_start(&mut self, k_task: u64) {
-        if self.step_at_cycle.is_some() {
-            return;
+    /// The payload's changes of a run of `cfg` with `motion` (`base_kg` on the plate from the
+    /// start), in cycles after the task's start: the motion's events (a part picked, a part
+    /// placed: the payload on the plate is then `base_kg` plus the part), then the
+    /// `payload-step` scenario's step (`trajectory.payload_step_kg` added
+    /// `payload_step_at_fraction` of the task in).
+    fn payload_events(
+        cfg: &StackConfig,
+        motion: &crate::motion::Motion,
+        base_kg: f64,
+    ) -> Vec<(u64, f64)> {
+        let period_s = cfg.period_s();
+        let mut events: Vec<(u64, f64)> = motion
+            .payload_events()
+            .iter()
+            .map(|e| ((e.t_s / period_s).round() as u64, base_kg + e.payload_kg))
+            .collect();
+        if cfg.run.scenario == ScenarioKind::PayloadStep {
+            let at = (cfg.trajectory.payload_step_at_fraction * cfg.cycles() as f64).round() as u64;
+            events.push((at, base_kg + cfg.trajectory.payload_step_kg));
         }
-        if let Some(after) = self.step_after_task_cycles {
-            let at = k_task + after;
-            self.step_at_cycle = Some(at);
-            if at <= self.cycle {
-                self.step_after_task_cycles = None;
-                self.set_payload(self.payload_kg + self.step_kg);
+        events.sort_by_key(|e| e.0);
+        events
+    }
+
+    /// The task starts at cycle `k_task` (the run's phases): the payload's changes count from
+    /// it (the `payload-step` scenario's step, a pick-and-place cycle's parts). Once.
+    pub fn set_task_start(&mut self, k_task: u64) {
+        if self.k_task.is_none() {
+            self.k_task = Some(k_task);
+            self.apply_payload_events();
+        }
+    }
+
+    /// The payload's changes due by the current cycle take effect.
+    fn apply_payload_events(&mut self) {
+        let Some(k_task) = self.k_task else { return };
+        while let Some(&(after, payload_kg)) = self.payload_events.get(self.next_payload_event) {
+            if k_task + after > self.cycle {
+                return;
             }
+            self.next_payload_event += 1;
+            self.set_payload(payload_kg);
         }
     }
 
@@ -526,9 +558,7 @@ impl Plant {
     /// step) take effect, and the next cycle's measurement noise is drawn.
     pub fn end_period(&mut self) {
         self.cycle += 1;
-        if self.step_at_cycle == Some(self.cycle) {
-            self.set_payload(self.payload_kg + self.step_kg);
-        }
+        self.apply_payload_events();
         self.draw_noise();
     }
 
@@ -585,6 +615,7 @@ impl Plant {
 mod tests {
     use super::*;
     use crate::config::PlantConfig;
+    use crate::trajectory::Trajectory;
 
     fn cfg_without_losses() -> StackConfig {
         StackConfig {

@@ -205,7 +205,7 @@ pub fn simulate_with(cfg: &StackConfig, opts: &SimOptions) -> Result<SimResult, 
     // plant process (this model applies exactly what is gated, after `torque_delay_cycles`),
     // and a study of bad gains must see the torque limit's verdict, as before.
     let plan =
-        PhasePlan::new(cfg).map_err(|e| SimError::ControllerSetup(ControlError::Trajectory(e)))?;
+        PhasePlan::new(cfg).map_err(|e| SimError::ControllerSetup(ControlError::Motion(e)))?;
     let mut monitor = Monitor::new(
         MonitorConfig {
             motion: None,

@@ -114,9 +114,10 @@ impl Trajectory {
     ) -> Result<Self, TrajectoryError> {
         let kin = DeltaKinematics::new(robot);
         let peak_g = match scenario {
-            ScenarioKind::Nominal | ScenarioKind::PayloadStep | ScenarioKind::Hold => {
-                cfg.nominal_peak_accel_g
-            }
+            ScenarioKind::Nominal
+            | ScenarioKind::PayloadStep
+            | ScenarioKind::Hold
+            | ScenarioKind::PickPlace => cfg.nominal_peak_accel_g,
             ScenarioKind::HighSpeed => cfg.high_speed_peak_accel_g,
         };
         let positive = |v: f64| v.is_finite() && v > 0.0;

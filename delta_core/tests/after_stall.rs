@@ -273,7 +273,7 @@ fn integral_change_after_gap(
     cfg.control.max_integration_step_periods = max_int_periods;
     let mut core = ControllerCore::with_kind(&cfg, kind)?;
     // Off the reference on every joint, so that every component of s is non-zero.
-    let q = core.trajectory().start_q_rad() + Vector3::new(2e-3, -1e-3, 3e-3);
+    let q = core.motion().start_q_rad() + Vector3::new(2e-3, -1e-3, 3e-3);
     core.step(0, &q)?;
     let after_gap = core.step(gap, &q)?;
     let next = core.step(gap + 1, &q)?;

@@ -14,7 +14,7 @@ fn duration_s(scenario: ScenarioKind) -> f64 {
         ScenarioKind::Nominal => 5.0,
         ScenarioKind::HighSpeed => 4.0,
         ScenarioKind::PayloadStep => 8.0,
-        ScenarioKind::Hold => unreachable!("not a scenario of the paper"),
+        ScenarioKind::Hold | ScenarioKind::PickPlace => unreachable!("not a scenario of the paper"),
     }
 }
 

@@ -65,7 +65,7 @@ proptest! {
         prop_assert!((q_end - start).amax() < 1e-12);
         prop_assert_eq!((v_end, a_end), (Vector3::zeros(), Vector3::zeros()));
         // The task's first reference is that pose at rest too.
-        let task0 = plan.trajectory().joint(0.0).unwrap();
+        let task0 = plan.motion().joint(0.0).unwrap();
         prop_assert!((task0.q_rad - start).amax() < 1e-9);
         prop_assert!(task0.qd_radps.amax() < 1e-9 && task0.qdd_radps2.amax() < 1e-6);
     }

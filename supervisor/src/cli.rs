@@ -171,6 +171,9 @@ pub enum ScenarioArg {
     /// No task motion: enable, approach the task's start pose and hold it until stopped
     /// (without `--duration-s`), then park. The first power-up of a commissioning.
     Hold,
+    /// The standard pick-and-place cycle (`[motion.pick_place]`: up 25 mm, across 305 mm,
+    /// down 25 mm and back, a payload picked and placed), `cycles` times.
+    PickPlace,
 }
 
 /// `--controller`.
@@ -200,6 +203,7 @@ impl From<ScenarioArg> for ScenarioKind {
             ScenarioArg::HighSpeed => ScenarioKind::HighSpeed,
             ScenarioArg::PayloadStep => ScenarioKind::PayloadStep,
             ScenarioArg::Hold => ScenarioKind::Hold,
+            ScenarioArg::PickPlace => ScenarioKind::PickPlace,
         }
     }
 }
@@ -234,10 +238,14 @@ pub struct RunArgs {
     /// Scenario [default: nominal].
     #[arg(long, value_enum)]
     pub scenario: Option<ScenarioArg>,
+    /// A waypoint path to run (CSV `x_m,y_m,z_m[,dwell_s]`, world frame; `motion.path`):
+    /// straight lines, stopping at each point, jerk-limited under `[motion]`'s limits.
+    #[arg(long, value_name = "FILE")]
+    pub path: Option<PathBuf>,
     /// Control law [default: aff-st-smc].
     #[arg(long, value_enum)]
     pub controller: Option<ControllerArg>,
-    /// Robot time to run, s [default: 10].
+    /// Robot time to run, s [default: 10; a path or pick-and-place cycles: their plan].
     #[arg(long, value_name = "S")]
     pub duration_s: Option<f64>,
     /// Configuration and instance.
@@ -356,9 +364,74 @@ pub fn run_config(args: &RunArgs) -> Result<StackConfig, delta_core::config::Con
     if args.fault_reset {
         cfg.hardware.ethercat.fault_reset_at_start = true;
     }
+    resolve_motion(&mut cfg, args.path.as_deref(), args.duration_s.is_some())?;
     cfg.validate()?;
     delta_core::phases::check_poses(&cfg)?;
+    check_motion(&cfg)?;
     Ok(cfg)
+}
+
+/// The run's motion into `cfg`, so that every process and the log carry it whole: a path file
+/// (`path`, else `motion.path`) read into `motion.waypoints` (the file's errors name its line;
+/// exit 2); the length of a motion that has its own (a path, pick-and-place cycles) as
+/// `run.duration_s`, rounded up to whole periods (`duration_given`: `--duration-s` was given:
+/// it must not contradict the plan).
+pub fn resolve_motion(
+    cfg: &mut StackConfig,
+    path: Option<&std::path::Path>,
+    duration_given: bool,
+) -> Result<(), delta_core::config::ConfigError> {
+    use delta_core::config::{ConfigError, ScenarioKind};
+    let bad = |m: String| Err(ConfigError::Invalid(m));
+    let file = path
+        .map(std::path::Path::to_path_buf)
+        .or_else(|| cfg.motion.path.as_ref().map(PathBuf::from));
+    if let Some(file) = file {
+        if cfg.run.scenario == ScenarioKind::PickPlace {
+            return bad(format!(
+                "--path {} and --scenario pick-place: one motion at a time",
+                file.display()
+            ));
+        }
+        let text = std::fs::read_to_string(&file).map_err(|source| ConfigError::Io {
+            path: file.display().to_string(),
+            source,
+        })?;
+        let parsed = delta_core::motion::path_file::parse_and_check(&text, &cfg.robot)
+            .map_err(|e| ConfigError::Invalid(format!("path file {}: {e}", file.display())))?;
+        cfg.motion.waypoints = parsed.waypoints;
+        cfg.motion.path = Some(file.display().to_string());
+    }
+    let motion = delta_core::motion::of_run(cfg)
+        .map_err(|e| ConfigError::Invalid(format!("the run's motion: {e}")))?;
+    if let Some(d) = motion.duration_s() {
+        let period_s = cfg.period_s();
+        let planned_s = (d / period_s).ceil() * period_s;
+        if duration_given && (cfg.run.duration_s - planned_s).abs() > period_s {
+            return bad(format!(
+                "--duration-s {} s: the {} motion lasts its plan, {planned_s:.3} s (leave \
+                 --duration-s out, or change the motion)",
+                cfg.run.duration_s,
+                motion.name()
+            ));
+        }
+        cfg.run.duration_s = planned_s;
+    }
+    Ok(())
+}
+
+/// The run's motion checked before any torque (`delta_core::motion::feasibility`): every
+/// sample inside the workspace and the soft joint limits, the joint speed and acceleration
+/// within `motion.max_joint_*`, the nominal inverse dynamics (with the motion's payload)
+/// within `motion.torque_budget` of `safety.torque_limit_nm`. An infeasible motion is refused
+/// (exit 2) naming every violation: time, point, joint, quantity, value, limit.
+pub fn check_motion(cfg: &StackConfig) -> Result<(), delta_core::config::ConfigError> {
+    let report = delta_core::motion::feasibility::check_run(cfg)
+        .map_err(|e| delta_core::config::ConfigError::Invalid(format!("the run's motion: {e}")))?;
+    match report.refusal() {
+        Some(why) => Err(delta_core::config::ConfigError::Invalid(why)),
+        None => Ok(()),
+    }
 }
 
 /// Arguments of `supervisor model`.

@@ -103,7 +103,7 @@ pub fn paper_figures(s: ScenarioKind) -> Option<PaperTable> {
             [76.48, 75.94],
             [6.0, 5.69],
         )),
-        ScenarioKind::PayloadStep | ScenarioKind::Hold => None,
+        ScenarioKind::PayloadStep | ScenarioKind::Hold | ScenarioKind::PickPlace => None,
     }
 }
 

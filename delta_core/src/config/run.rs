@@ -30,6 +30,10 @@ pub enum ScenarioKind {
     /// No task motion: enable, approach the task's start pose and hold it until stopped (or
     /// for `run.duration_s`). The first power-up of a commissioning; needs `run.phases`.
     Hold,
+    /// The standard pick-and-place test cycle of Delta robots (`[motion.pick_place]`: up
+    /// 25 mm, across 305 mm, down 25 mm and back, a payload picked at one end and released at
+    /// the other), `cycles` times.
+    PickPlace,
 }
 
 /// The control law.
@@ -66,6 +70,7 @@ impl ScenarioKind {
             Self::HighSpeed => "high-speed",
             Self::PayloadStep => "payload-step",
             Self::Hold => "hold",
+            Self::PickPlace => "pick-place",
         }
     }
 }

@@ -8,7 +8,6 @@ use crate::config::{ControllerKind, StackConfig};
 use crate::dynamics::DeltaModel;
 use crate::kinematics::DeltaKinematics;
 use crate::phases::{PhasePlan, RunPhase, Sequencer};
-use crate::trajectory::Trajectory;
 
 /// Everything one control cycle produced (published as the controller's state).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -114,9 +113,9 @@ impl ControllerCore {
         })
     }
 
-    /// The reference trajectory (the task's).
-    pub fn trajectory(&self) -> &Trajectory {
-        self.sequencer.plan().trajectory()
+    /// The task's motion.
+    pub fn motion(&self) -> &crate::motion::Motion {
+        self.sequencer.plan().motion()
     }
 
     /// The run's phases as the controller runs them.

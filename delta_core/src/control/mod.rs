@@ -49,6 +49,9 @@ pub enum ControlError {
     /// The reference cannot be built or evaluated.
     #[error("reference trajectory: {0}")]
     Trajectory(#[from] TrajectoryError),
+    /// The run's motion cannot be built.
+    #[error("the run's motion: {0}")]
+    Motion(#[from] crate::motion::MotionError),
     /// Cycle indices must increase from one step to the next.
     #[error("cycle {k} does not follow cycle {last}")]
     OutOfOrder {

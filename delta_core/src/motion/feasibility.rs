@@ -240,6 +240,22 @@ impl Peak {
     }
 }
 
+/// The check of the motion of a run of `cfg` ([`crate::motion::of_run`]) against the limits
+/// of `cfg` ([`FeasibilityLimits::from_config`]), with the controllers' nominal model (the
+/// identified one with a `[model]` section: `ModelConfig::delta_model`), sampled at the
+/// control period over the motion (a repeating one over `run.duration_s`, at most
+/// [`MAX_REPEATING_CHECK_S`]).
+pub fn check_run(cfg: &StackConfig) -> Result<FeasibilityReport, MotionError> {
+    let motion = crate::motion::of_run(cfg)?;
+    let model = crate::dynamics::DeltaModel::new(&cfg.robot);
+    motion.check_feasibility(
+        cfg.run.duration_s,
+        cfg.period_s(),
+        &model,
+        &FeasibilityLimits::from_config(cfg),
+    )
+}
+
 /// The result of a check: the peaks against each limit, every violation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeasibilityReport {

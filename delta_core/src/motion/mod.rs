@@ -229,6 +229,28 @@ pub(crate) fn arr(v: &Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
 }
 
+/// The motion of a run of `cfg`: the one place that decides it, so that every process (the
+/// controller's reference, the gate's, the plant's payload, the recorder's path) builds the
+/// same from the same configuration, bit for bit.
+///
+/// - `--scenario pick-place`: the pick-and-place cycle of `[motion.pick_place]`;
+/// - waypoints in `motion.waypoints` (`--path FILE` or `motion.path`, read into them by the
+///   supervisor): that path;
+/// - otherwise the paper's ellipse of the scenario (`nominal`, `high-speed`, `payload-step`:
+///   the payload step is the plant's disturbance, not the motion's);
+/// - `--scenario hold`: the start pose of the motion above, held.
+pub fn of_run(cfg: &crate::config::StackConfig) -> Result<Motion, MotionError> {
+    let base = match cfg.run.scenario {
+        ScenarioKind::PickPlace => Motion::pick_place(&cfg.motion, &cfg.robot)?,
+        _ if !cfg.motion.waypoints.is_empty() => Motion::waypoints(&cfg.motion, &cfg.robot)?,
+        scenario => Motion::paper(&cfg.trajectory, scenario, &cfg.robot)?,
+    };
+    match cfg.run.scenario {
+        ScenarioKind::Hold => Motion::hold(base.start_q_rad(), &cfg.robot),
+        _ => Ok(base),
+    }
+}
+
 impl Motion {
     /// The paper's ellipse of `scenario` (`Trajectory::new`, unchanged).
     pub fn paper(

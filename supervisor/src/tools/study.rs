@@ -29,7 +29,7 @@ fn paper_figures(scenario: ScenarioKind) -> Option<[(f64, f64); 3]> {
         ScenarioKind::Nominal => Some([(0.5278, 0.1297), (0.1031, 0.025), (0.089, 0.0216)]),
         // Table IV.
         ScenarioKind::HighSpeed => Some([(0.8205, 0.2136), (0.2053, 0.0545), (0.193, 0.0514)]),
-        ScenarioKind::PayloadStep | ScenarioKind::Hold => None,
+        ScenarioKind::PayloadStep | ScenarioKind::Hold | ScenarioKind::PickPlace => None,
     }
 }
 
