@@ -121,14 +121,20 @@ pub const RATED_TORQUE_MNM: u32 = 1000;
 /// - `zero_offset_rad`: the motors start at raw position 0, which then reads the parked pose
 ///   (`delta_core::params::PARKED_Q_RAD`, where a real robot rests): every run holds it,
 ///   approaches the path's start, settles, and only then runs the task (issue 21's phases);
-/// - the frame deadline of `crate::ETHERCAT_STALL_TOLERANT`, and, because KickCAT serves a
-///   frame in 67-302 us on average (PLATFORM.md; a real ESC takes about a microsecond per
-///   drive), the controller's wait for its sample 900 us and the deadline 1500 us.
+/// - the cycle's frame deadline of the defaults (500 us), although KickCAT is slow: it serves
+///   a frame in 67-302 us on average and up to 2.5 ms (PLATFORM.md; a real ESC answers in
+///   microseconds). Measured 2026-12-25 on this VM (the 4 s run of
+///   `ethercat_kickcat`, about 6600 periods, another engineer's build beside it): 500 us lost
+///   13, 21 and 42 frames per run (longest run 2-3 periods, far below the 20 that fault); 900
+///   us lost 6 and 24 (longest run 4-6). Each lost frame is a missed cycle the plant counts;
+///   a longer deadline buys nothing here;
+/// - because of KickCAT's slow frames, the controller's wait for its sample 900 us and the
+///   deadline 1500 us.
 pub fn stack_toml(extra_axis: &str) -> String {
     let q = delta_core::params::PARKED_Q_RAD;
     let mut s = String::from(
         "[realtime]\nsensor_wait_us = 900\n[safety]\ndeadline_us = 1500\n\
-         [hardware.ethercat]\nframe_timeout_us = 20000\nframe_retries = 0\nsync_mode = \"sm\"\n",
+         [hardware.ethercat]\nsync_mode = \"sm\"\n",
     );
     for (i, q) in q.iter().enumerate() {
         s += &format!(
@@ -181,7 +187,7 @@ impl Drives {
             .collect();
         // SCHED_FIFO 90, as `plant_sim virtual-drive` takes: hardware answers within
         // microseconds whatever the host runs (the simulator sleeps in recv between frames).
-        let child = Command::new("ip")
+        let mut child = Command::new("ip")
             .args(["netns", "exec", &veth.netns, "chrt", "-f", "90"])
             .arg(simulator())
             .args(["-i", &veth.slave, "-s"])
@@ -191,8 +197,13 @@ impl Drives {
             .stderr(Stdio::piped())
             .spawn()
             .expect("ip netns exec ... network_simulator");
-        // It builds the slaves from the ESI (about 0.3 s here), then opens its socket.
-        std::thread::sleep(std::time::Duration::from_millis(800));
+        // It builds the slaves from the ESI (about 0.3 s here), then opens its socket and
+        // serves at once: ready when the socket is bound.
+        veth.wait_for_slave_socket(
+            &mut child,
+            "KickCAT's network_simulator",
+            std::time::Duration::from_secs(20),
+        );
         Self {
             child: Some(child),
             _dir: dir,

@@ -37,6 +37,7 @@ use serde_json::Value;
 
 pub mod kickcat;
 pub mod soem;
+pub mod tap;
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -54,21 +55,6 @@ pub const LIMIT_NM: f64 = 23.0;
 /// controller's wake-up p99 at 813 us where this VM has 0.2 us when quiet): an attempt costs
 /// seconds only when the machine is that noisy.
 pub const MAX_ATTEMPTS: u32 = 5;
-
-/// Most runs an EtherCAT test that needs the cycle's tight frame deadline makes before it
-/// fails ([`conclusive_within`]). More than [`MAX_ATTEMPTS`]: this VM's host stalls a vCPU
-/// for about 10 ms every second or two (measured 2026-12-17: frame round trips of 9.5-10.4 ms
-/// in 4 of 5 runs of 2 s, the steal counter of /proc/stat rising by as much), and a frame of
-/// the default deadline (2 ms, two resends) does not survive one: the run faults on a lost
-/// frame, inconclusive.
-pub const ETHERCAT_ATTEMPTS: u32 = 8;
-
-/// `[hardware.ethercat]` for the EtherCAT tests whose subject is not the frame deadline:
-/// one 20 ms deadline per frame, no resend, which a 10 ms stall of the host does not fault
-/// (the deadline monitor lets it pass too: 20 misses in a row latch). The default (2 ms, two
-/// resends: lost after 6 ms) is for a lab PC, not for this VM ([`ETHERCAT_ATTEMPTS`]).
-pub const ETHERCAT_STALL_TOLERANT: &str =
-    "[hardware.ethercat]\nframe_timeout_us = 20000\nframe_retries = 0\n";
 
 static BUILT: OnceLock<PathBuf> = OnceLock::new();
 
@@ -467,9 +453,64 @@ pub fn conclusive_within<T>(
     panic!("{label}: none of {max_attempts} attempts got to the injected fault: {why:#?}")
 }
 
-/// `Some(why)` when the run latched a fault before cycle `k` (the injection): the machine
-/// pre-empted the check. A fault at or after `k` is the
-/// reaction under test and is left to the caller's assertions.
+/// True for the faults a disturbance of the machine (a stall of this shared VM's host) can
+/// latch by itself: the timing monitors (`deadline-misses`, `controller-silent`, the plant's
+/// watchdog), and `plant-dead` when it is the plant's silence (`no sensor sample for N ms`),
+/// not its death.
+pub fn is_timing_fault(fault: &Value) -> bool {
+    match fault["reason"].as_str() {
+        Some("deadline-misses" | "controller-silent" | "plant-watchdog") => true,
+        Some("plant-dead") => fault["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("no sensor sample for")),
+        _ => false,
+    }
+}
+
+/// What the stack itself recorded of a disturbance of its timing (cycles late, missed,
+/// stale; the loop's worst latency, the stage each late cycle is charged to), or `None` when
+/// it recorded none.
+pub fn timing_evidence(j: &Value) -> Option<String> {
+    let n = |k: &str| j[k].as_u64().unwrap_or(0);
+    let (late, missed, stale) = (
+        n("cycles_late"),
+        n("cycles_missed"),
+        n("stale_sensor_cycles"),
+    );
+    (late + missed + stale > 0).then(|| {
+        format!(
+            "the stack counted {late} cycles late, {missed} missed, {stale} stale; loop latency \
+             max {} us; late by stage {}",
+            j["loop_latency_us"]["max"], j["late_by_stage"]
+        )
+    })
+}
+
+/// `what` with the evidence, when the run's first fault is a timing fault
+/// ([`is_timing_fault`]) and the stack recorded the disturbance ([`timing_evidence`]).
+/// **Panics** otherwise: any other fault (or a timing fault without a late or missed cycle
+/// behind it) is not the machine's doing, and a test never retries it away.
+pub fn machine_disturbed(j: &Value, what: &str) -> String {
+    let f = first_fault(j);
+    match (is_timing_fault(f), timing_evidence(j)) {
+        (true, Some(evidence)) => format!("{what}: {} ({evidence})", f["message"]),
+        (true, None) => panic!(
+            "{what}: a timing fault without a late, missed or stale cycle counted, not a \
+             disturbance of the machine: {}",
+            j["faults"]
+        ),
+        (false, _) => panic!(
+            "{what}: not a timing fault, so not a disturbance of the machine: {}",
+            j["faults"]
+        ),
+    }
+}
+
+/// `Some(why)` when the run latched a fault before cycle `k` (the injection) and that fault
+/// is the machine's: a timing fault with the stack's own record of the disturbance
+/// ([`machine_disturbed`], printed by [`conclusive`]). A fault at or after `k` is the
+/// reaction under test and is left to the caller's assertions. Any other fault before `k`
+/// fails the test (it panics): it did not come from the injection, nor from the machine.
 ///
 /// A fault of the expected reason latched for a cycle before `k` did not come from the
 /// injection either (e.g. `plant-dead` after a stall of the machine): it is pre-emption
@@ -478,19 +519,87 @@ pub fn preempted_before(j: &Value, k: u64, _expected: &[&str]) -> Option<String>
     let f = first_fault(j);
     let reason = f["reason"].as_str()?;
     let cycle = f["cycle"].as_u64().unwrap_or(0);
-    (cycle < k).then(|| format!("{reason} latched for cycle {cycle} < {k}: {}", j["faults"]))
+    (cycle < k).then(|| {
+        machine_disturbed(
+            j,
+            &format!("{reason} latched for cycle {cycle}, before the injection in cycle {k}"),
+        )
+    })
 }
 
 /// `Some(why)` when the run's first fault is not one of `expected` (for faults provoked from
-/// outside at a wall-clock time, e.g. a kill: any other first fault came before it).
+/// outside at a wall-clock time, e.g. a kill: any other first fault came before it) and it
+/// is the machine's ([`machine_disturbed`]); any other first fault fails the test.
 pub fn preempted_by_other(j: &Value, expected: &[&str]) -> Option<String> {
     let reason = first_fault(j)["reason"].as_str()?;
-    (!expected.contains(&reason)).then(|| {
-        format!(
-            "{reason} latched before the provoked fault: {}",
-            j["faults"]
-        )
-    })
+    (!expected.contains(&reason))
+        .then(|| machine_disturbed(j, &format!("{reason} latched before the provoked fault")))
+}
+
+/// What the EtherCAT plant's exit line (or fault text) counts of lost frames: `N sampling
+/// frames lost (periods without a reading), M torque frames lost (torques a period late),
+/// longest run R periods`. The last such line of `stderr`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameLosses {
+    /// Sampling frames lost: periods without a reading (no sample published).
+    pub sampling: u64,
+    /// Torque frames lost: torques that reached the drives a period late.
+    pub torque: u64,
+    /// The longest run of periods with a lost frame.
+    pub longest_run: u64,
+    /// The frame pump's late replies dropped (replies after their frame's deadline).
+    pub late_replies: u64,
+}
+
+impl FrameLosses {
+    /// From the plant's stderr; `None` when it printed no such line (a start that failed).
+    pub fn of(stderr: &str) -> Option<Self> {
+        let line = stderr
+            .lines()
+            .rfind(|l| l.contains("sampling frames lost"))?;
+        Some(Self {
+            sampling: number_before(line, "sampling frames lost")?,
+            torque: number_before(line, "torque frames lost")?,
+            longest_run: number_after(line, "longest run")?,
+            late_replies: stderr
+                .lines()
+                .rev()
+                .find_map(|l| number_after(l, "late replies dropped"))
+                .unwrap_or(0),
+        })
+    }
+}
+
+/// For a run on EtherCAT drives: `Some(why)` when its first fault is the machine's
+/// ([`machine_disturbed`]), or a `hardware-fault` that is only the run of lost frames
+/// (`FRAME_LOST`: frames lost in `safety.max_consecutive_misses` periods in a row, the link
+/// up) the plant counted (the emulator, a process of this host, was not scheduled for that
+/// long). `None` without a fault; panics for any other first fault. Call it only for a
+/// fault that came before what the test provokes.
+pub fn ethercat_disturbed(sut: &RunResult, what: &str) -> Option<String> {
+    let j = sut.json.as_ref()?;
+    let f = first_fault(j);
+    f["reason"].as_str()?;
+    if f["reason"] == "hardware-fault" {
+        let losses = FrameLosses::of(&sut.stderr);
+        let frame_lost = sut.stderr.contains("frames were lost (not back within")
+            && !sut.stderr.contains("the link is down")
+            && !sut.stderr.contains("reports a fault (statusword")
+            && !sut.stderr.contains("working counter was not")
+            && !sut.stderr.contains("left Operation enabled")
+            && !sut.stderr.contains("the bus left OP");
+        return match (frame_lost, losses) {
+            (true, Some(l)) if l.longest_run > 0 => Some(format!(
+                "{what}: hardware-fault of lost frames only (FRAME_LOST): {l:?}; {}",
+                timing_evidence(j).unwrap_or_default()
+            )),
+            _ => panic!(
+                "{what}: a hardware-fault that is not a run of lost frames: {}\n{}",
+                j["faults"], sut.stderr
+            ),
+        };
+    }
+    Some(machine_disturbed(j, what))
 }
 
 /// Pids of the direct children of `pid` (from /proc).
@@ -813,6 +922,17 @@ pub fn wait_for_phase(
     phase: delta_core::phases::RunPhase,
     timeout: Duration,
 ) -> bool {
+    wait_for_supervisor_state(cfg, timeout, |s| s.run_phase == phase.code())
+}
+
+/// Waits (at most `timeout`) until the stack of `cfg` publishes a `supervisor_state` for which
+/// `wanted` is true (e.g. its mode `SupervisorMode::SafeStop`), read on the topic as
+/// [`wait_for_phase`] does; true if one came.
+pub fn wait_for_supervisor_state(
+    cfg: &delta_core::config::StackConfig,
+    timeout: Duration,
+    mut wanted: impl FnMut(&delta_ipc::SupervisorState) -> bool,
+) -> bool {
     use delta_ipc::{Role, StackNode, SupervisorState, Topic};
     let end = std::time::Instant::now() + timeout;
     let settings = delta_rt::ipc_settings(cfg);
@@ -834,7 +954,7 @@ pub fn wait_for_phase(
     };
     while std::time::Instant::now() < end {
         while let Ok(Some(s)) = states.subscriber.receive() {
-            if s.run_phase == phase.code() {
+            if wanted(&s) {
                 return true;
             }
         }
@@ -959,6 +1079,52 @@ impl VethPair {
         c
     }
 
+    /// True once a packet socket (`AF_PACKET`, what an EtherCAT slave emulator answers frames
+    /// on) is bound to the drives' end in its namespace: `/proc/thread-self/net/packet` read
+    /// from a thread in that namespace lists it with the interface's index.
+    pub fn slave_socket_bound(&self) -> bool {
+        self.in_netns(|| {
+            let name = std::ffi::CString::new(self.slave.as_str()).expect("interface name");
+            // SAFETY: a NUL-terminated name; if_nametoindex only reads it.
+            let index = unsafe { libc::if_nametoindex(name.as_ptr()) };
+            if index == 0 {
+                return false;
+            }
+            let Ok(table) = std::fs::read_to_string("/proc/thread-self/net/packet") else {
+                return false;
+            };
+            // sk RefCnt Type Proto Iface R Rmem User Inode
+            table.lines().skip(1).any(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                f.get(4).and_then(|i| i.parse::<u32>().ok()) == Some(index)
+            })
+        })
+    }
+
+    /// Waits (at most `timeout`) until [`VethPair::slave_socket_bound`], or `child` ended;
+    /// panics with what the child printed when it did not come up.
+    pub fn wait_for_slave_socket(&self, child: &mut Child, what: &str, timeout: Duration) {
+        let start = Instant::now();
+        loop {
+            if self.slave_socket_bound() {
+                return;
+            }
+            if let Ok(Some(status)) = child.try_wait() {
+                let mut err = String::new();
+                if let Some(mut e) = child.stderr.take() {
+                    let _ = std::io::Read::read_to_string(&mut e, &mut err);
+                }
+                panic!("{what} ended before it opened its socket ({status}): {err}");
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "{what} did not open its socket on {} within {timeout:?}",
+                self.slave
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     /// `ip -n NS link set <the drives' end> up|down`; true on success.
     pub fn set_slave_up(&self, up: bool) -> bool {
         let state = if up { "up" } else { "down" };
@@ -994,22 +1160,27 @@ impl Drop for VethPair {
 }
 
 /// `plant_sim virtual-drive ARGS` on the drives' end of a [`VethPair`] (stdout discarded,
-/// stderr kept), given 200 ms to bind its socket before discovery starts: killed on drop, or
-/// stopped with SIGTERM by [`VirtualDrives::finish`] so that it prints what each drive saw.
+/// stderr kept), returned once its socket is bound ([`VethPair::wait_for_slave_socket`]), so
+/// that discovery finds it: killed on drop, or stopped with SIGTERM by
+/// [`VirtualDrives::finish`] so that it prints what each drive saw.
 #[derive(Debug)]
 pub struct VirtualDrives(Option<Child>);
 
 impl VirtualDrives {
     /// Starts it with `args`.
     pub fn spawn(veth: &VethPair, args: &[&str]) -> Self {
-        let child = veth
+        let mut child = veth
             .drives()
             .args(args)
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
             .expect("plant_sim virtual-drive");
-        std::thread::sleep(Duration::from_millis(200));
+        veth.wait_for_slave_socket(
+            &mut child,
+            "plant_sim virtual-drive",
+            Duration::from_secs(10),
+        );
         Self(Some(child))
     }
 
@@ -1096,6 +1267,31 @@ pub fn set_interface_down(interface: &str) {
         );
         libc::close(fd);
     }
+}
+
+/// `supervisor stop --instance INST` (the category-1 stop a user asks for), then the run's
+/// end: for the tests that need a stack running until they have done what they check, and no
+/// longer (a long run stopped, instead of a fixed length that must outlast the check).
+pub fn stop_run(sup: Supervisor, instance: &str) -> RunResult {
+    let stop = run(&["stop", "--instance", instance]);
+    assert_eq!(
+        stop.code, 0,
+        "supervisor stop --instance {instance}: {}",
+        stop.stderr
+    );
+    sup.wait_result()
+}
+
+/// Asserts a run ended by [`stop_run`] undisturbed: exit 130 (stopped), no fault, every cycle
+/// it ran completed (its phases, the park after the stop included).
+pub fn assert_stopped_clean(r: &RunResult) {
+    assert_eq!(r.code, 130, "a stopped run: {} {}", r.stdout, r.stderr);
+    let j = r.summary();
+    assert_eq!(fault_reasons(j), Vec::<String>::new(), "{j}");
+    assert_eq!(
+        j["cycles_completed"], j["cycles"],
+        "not every cycle completed: {j}"
+    );
 }
 
 /// The cycles of the task phase in a run's summary (or `recorder report`): its `phases` entry;

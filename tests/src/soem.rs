@@ -7,6 +7,7 @@
 //! `tests/setup.sh` ([`ensure_pysoem`], [`crate::kits`]), and a test fails loudly when it cannot
 //! be.
 
+use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
@@ -63,6 +64,8 @@ pub fn ensure_pysoem() -> String {
 
 /// `soem_probe.py INTERFACE ARGS` (module docs of the script for ARGS): its JSON object.
 /// Panics with its output when it does not print one or takes longer than [`PROBE_TIMEOUT`].
+/// Its stdout and stderr are read on threads of their own while it runs (a report longer
+/// than a pipe's 64 KiB would block it otherwise).
 pub fn probe(interface: &str, args: &[&str]) -> Value {
     ensure_pysoem();
     let mut child = Command::new(python())
@@ -74,23 +77,47 @@ pub fn probe(interface: &str, args: &[&str]) -> Value {
         .stderr(Stdio::piped())
         .spawn()
         .expect("run the SOEM probe");
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_end(&mut buf);
+            }
+            buf
+        })
+    };
+    let out = drain(
+        child
+            .stdout
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let err = drain(
+        child
+            .stderr
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
     let start = Instant::now();
-    while child.try_wait().expect("wait the SOEM probe").is_none() {
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait the SOEM probe") {
+            break Some(status);
+        }
         if start.elapsed() > PROBE_TIMEOUT {
             let _ = child.kill();
-            break;
+            let _ = child.wait();
+            break None;
         }
         std::thread::sleep(Duration::from_millis(20));
-    }
-    let out = child.wait_with_output().expect("the SOEM probe's output");
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    };
+    let stdout = String::from_utf8_lossy(&out.join().expect("the probe's stdout")).into_owned();
+    let stderr = String::from_utf8_lossy(&err.join().expect("the probe's stderr")).into_owned();
     serde_json::from_str(stdout.trim()).unwrap_or_else(|_| {
         panic!(
             "soem_probe.py {interface} {args:?}: no JSON (exit {:?}, {:?}); stdout: {stdout}\n\
-             stderr: {}",
-            out.status.code(),
+             stderr: {stderr}",
+            status.and_then(|s| s.code()),
             start.elapsed(),
-            String::from_utf8_lossy(&out.stderr)
         )
     })
 }

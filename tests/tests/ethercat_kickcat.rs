@@ -16,15 +16,14 @@
 use std::time::Duration;
 
 use delta_tests::kickcat::{self, Drives, RATED_TORQUE_MNM};
+use delta_tests::tap::Tap;
 use delta_tests::{
-    Attempt, ETHERCAT_ATTEMPTS, MAX_ATTEMPTS, RunResult, Supervisor, VethPair, conclusive_within,
-    config_file, first_fault, monotonic_ns, plant_t0_ns, preempted_before, report_fault, run,
+    Attempt, FrameLosses, MAX_ATTEMPTS, RunResult, Supervisor, VethPair, conclusive_within,
+    config_file, ethercat_disturbed, first_fault, monotonic_ns, plant_t0_ns, report_fault, run,
     send_signal, soem, stack_processes, unique_instance,
 };
 use serde_json::Value;
 
-/// `run.period_ns` of the configurations.
-const PERIOD_NS: u64 = 1_000_000;
 /// The three drives, as the driver names them.
 const DRIVE: &str = "(EVS-NET-01, vendor 0x0000029c, product 0x03b11002)";
 
@@ -114,22 +113,30 @@ fn assert_drives_left_disabled(far: &Value, state: u64) {
     }
 }
 
-/// A realtime run the machine made inconclusive: the deadline-miss fault, a frame lost to a
-/// stall longer than the 20 ms deadline, a motion limit tripped in a run the host stalled
-/// (KickCAT's motors stop while no frame comes, the path goes on: the recovery's torques are
-/// the stall's, not the drives'), or more than 10 % of the cycles late or missed.
+/// A realtime run the machine made inconclusive: a fault of the machine's (a timing fault the
+/// stack counted, or a run of lost frames the plant counted: `delta_tests::ethercat_disturbed`,
+/// which fails the test on any other fault), a motion limit tripped in a run the stack counted
+/// at least 20 cycles late or missed (KickCAT's motors stop while no frame comes, the path goes
+/// on: the recovery's torques are the stall's, not the drives'), or more than 10 % of the
+/// cycles late or missed (counted by the stack).
 fn machine_spoiled(sut: &RunResult, cycles: u64) -> Option<String> {
     let j = sut.json.as_ref()?;
     let late = j["cycles_late"].as_u64().unwrap_or(0) + j["cycles_missed"].as_u64().unwrap_or(0);
     let first = first_fault(j)["reason"].as_str().unwrap_or("");
-    let stalled = first == "hardware-fault"
-        && delta_tests::number_after(&sut.stderr, "late replies dropped").unwrap_or(0) > 0;
     let motion = matches!(
         first,
         "torque-rate-limit" | "following-error" | "joint-velocity-limit" | "joint-position-limit"
-    ) && late >= 20;
-    (first == "deadline-misses" || stalled || motion || late > cycles / 10)
-        .then(|| format!("{late} cycles late or missed, faults {}", j["faults"]))
+    );
+    if motion && late >= 20 {
+        return Some(format!(
+            "{first} after {late} cycles late or missed: {}",
+            j["faults"]
+        ));
+    }
+    if !first.is_empty() && !motion {
+        return ethercat_disturbed(sut, "the run faulted");
+    }
+    (late > cycles / 10).then(|| format!("{late} cycles late or missed, faults {}", j["faults"]))
 }
 
 /// Start-up on third-party drives and a clean run: discovery; the SII identity (vendor,
@@ -153,7 +160,7 @@ fn when_the_stack_runs_on_kickcat_drives_expect_identity_mapping_cst_enable_and_
     let cfg = config_file("kc-run", &kickcat::stack_toml(""));
     let cfg_path = cfg.path_str();
     let motors = motors();
-    let (sut, far) = conclusive_within("kickcat run", ETHERCAT_ATTEMPTS, |_| {
+    let (sut, far) = conclusive_within("kickcat run", MAX_ATTEMPTS, |_| {
         let drives = Drives::spawn(&veth, &motors);
         let inst = unique_instance("kc-run");
         let sut = run(&args(&veth.master, &inst, "4", &cfg_path));
@@ -249,11 +256,12 @@ fn when_the_stack_runs_on_kickcat_drives_expect_identity_mapping_cst_enable_and_
     assert_drives_left_disabled(&far, 2);
     println!(
         "KICKCAT RUN: RMSE_T {rmse_t:.4} mm, cycles late {} missed {}, max |tau| {} N m, \
-         sample->applied p50 {} us",
+         sample->applied p50 {} us; {:?}",
         j["cycles_late"],
         j["cycles_missed"],
         j["max_abs_torque_nm"],
-        j["timing"]["sample_to_applied_us"]["p50_us"]
+        j["timing"]["sample_to_applied_us"]["p50_us"],
+        FrameLosses::of(&sut.stderr)
     );
     drop(veth);
 }
@@ -316,11 +324,12 @@ fn when_a_run_is_stopped_estopped_or_interrupted_expect_the_drives_disabled_on_t
                     r.stderr
                 );
                 drop(drives);
-                return Attempt::Preempted(format!(
-                    "the run ended before the {how:?} ({}): {}",
-                    r.stderr.trim(),
-                    j["faults"]
-                ));
+                let why = ethercat_disturbed(
+                    &sut,
+                    &format!("the run ended before the {how:?} ({})", r.stderr.trim()),
+                )
+                .expect("a fault");
+                return Attempt::Preempted(why);
             }
             let sut = sup.wait_result();
             assert!(stack_processes(&inst).is_empty(), "{label}: processes left");
@@ -332,7 +341,10 @@ fn when_a_run_is_stopped_estopped_or_interrupted_expect_the_drives_disabled_on_t
             let first = first_fault(j)["reason"].as_str().unwrap_or("");
             if first != expected {
                 drop(drives);
-                return Attempt::Preempted(format!("{first} latched first: {}", j["faults"]));
+                // Only the machine's fault (counted) is retried; any other fails the test.
+                let why = ethercat_disturbed(&sut, &format!("{first} latched first"))
+                    .unwrap_or_else(|| panic!("{label}: no {expected} latched: {j}"));
+                return Attempt::Preempted(why);
             }
             let far = far_side(&veth.master);
             drop(drives);
@@ -367,66 +379,83 @@ fn when_a_run_is_stopped_estopped_or_interrupted_expect_the_drives_disabled_on_t
     drop(veth);
 }
 
-/// The bus cut mid-run (the drives' end of the link set down, between two time stamps):
-/// `hardware-fault` detected at most 3 cycles after, as with the virtual drives
-/// (docs/ETHERCAT.md), with the frame deadline that bound needs (500 us, two resends).
+/// The bus cut mid-run (the drives' end of the link set down, between two time stamps): the
+/// first frame lost after it finds the carrier gone (the dead link), and that period's sample
+/// carries `hardware-fault`, as with the virtual drives (docs/ETHERCAT.md): judged in the
+/// samples the plant published after the cut (at most 3), not in wall-clock cycles; no normal
+/// torque forwarded for the flagged sample or later, the plant under the torque off.
 #[test]
 #[cfg_attr(
     not(delta_root),
     ignore = "needs root: veth pairs, network namespaces, raw sockets"
 )]
-fn when_the_link_to_kickcat_drives_goes_down_mid_run_expect_hardware_fault_within_3_cycles() {
+fn when_the_link_to_kickcat_drives_goes_down_mid_run_expect_hardware_fault_within_3_samples() {
     delta_tests::require_root();
     let veth = VethPair::new("22l");
-    let toml = kickcat::stack_toml("").replace(
-        "frame_timeout_us = 20000\nframe_retries = 0",
-        "frame_timeout_us = 500\nframe_retries = 2",
-    );
-    let cfg = config_file("kc-link", &toml);
+    let cfg = config_file("kc-link", &kickcat::stack_toml(""));
     let cfg_path = cfg.path_str();
     let motors = motors();
-    let (j, before, after) = conclusive_within("kickcat link down", ETHERCAT_ATTEMPTS, |_| {
+    let label = "kickcat link down";
+    let (sut, tap, t_down, t_up) = conclusive_within(label, MAX_ATTEMPTS, |_| {
         let _ = veth.set_slave_up(true);
         let drives = Drives::spawn(&veth, &motors);
         let inst = unique_instance("kc-link");
         let sup = Supervisor::spawn(&args(&veth.master, &inst, "4", &cfg_path));
+        let mut tap_cfg = delta_core::config::StackConfig::default();
+        tap_cfg.run.instance = inst.clone();
+        let tap = Tap::start(&tap_cfg, Duration::from_secs(20));
         let t0 = plant_t0_ns(sup.pid(), Duration::from_secs(20)).expect("the plant's --t0-ns");
         let at = t0 + 500_000_000;
         while monotonic_ns() < at {
             std::thread::sleep(Duration::from_millis(5));
         }
-        let (before, after) = veth.in_netns(|| {
-            let before = monotonic_ns().saturating_sub(t0) / PERIOD_NS;
+        assert!(
+            tap.wait_for_samples(Duration::from_secs(5)),
+            "the tap saw no sample"
+        );
+        let (t_down, t_up) = veth.in_netns(|| {
+            let before = monotonic_ns();
             delta_tests::set_interface_down(&veth.slave);
-            (before, monotonic_ns().saturating_sub(t0) / PERIOD_NS)
+            (before, monotonic_ns())
         });
         let sut = sup.wait_result();
+        let tap = tap.finish();
         drop(drives);
         assert!(stack_processes(&inst).is_empty(), "processes left");
-        let j = sut.summary().clone();
-        if let Some(why) = preempted_before(&j, before, &["hardware-fault"]) {
+        assert!(tap.error.is_none(), "the tap: {:?}", tap.error);
+        let before = tap.last_before(t_down).map_or(0, |s| s.seq);
+        if let Some(j) = &sut.json
+            && first_fault(j)["cycle"]
+                .as_u64()
+                .is_some_and(|c| c <= before)
+            && let Some(why) = ethercat_disturbed(&sut, "a fault before the link went down")
+        {
             return Attempt::Preempted(why);
         }
-        if first_fault(&j)["reason"] != "hardware-fault" {
-            return Attempt::Preempted(format!("{} first", j["faults"]));
-        }
-        assert_ne!(sut.code, 0, "{}", sut.stderr);
-        assert!(
-            sut.stderr.contains("EtherCAT fault") && sut.stderr.contains("a frame was lost"),
-            "the plant's fault text: {}",
-            sut.stderr
-        );
-        Attempt::Conclusive((j, before, after))
+        Attempt::Conclusive((sut, tap, t_down, t_up))
     });
-    let f = first_fault(&j);
-    let detected = f["detected_cycle"].as_u64().expect("detected_cycle");
-    assert!(
-        detected <= after + 3,
-        "detected in cycle {detected}, more than 3 cycles after the link went down (cycle \
-         {before}..={after}): {j}"
-    );
+    assert_ne!(sut.code, 0, "{}", sut.stderr);
+    let j = sut.summary();
+    let f = first_fault(j);
+    assert_eq!(f["reason"], "hardware-fault", "{j}");
     assert_eq!(j["final_state"], "torque-off", "{j}");
-    report_fault("kickcat link down", &j);
+    assert!(
+        sut.stderr.contains("EtherCAT fault") && sut.stderr.contains("the link is down"),
+        "the plant's fault text: {}",
+        sut.stderr
+    );
+    let (before, flagged, n) =
+        tap.assert_flagged_within(t_down, 3, f["cycle"].as_u64().expect("cycle"), label);
+    report_fault(label, j);
+    println!(
+        "KICKCAT LINK DOWN: cut between monotonic {t_down} and {t_up} ns, after sample {} \
+         (#{}); first flagged sample {} (#{}), sample {n} of those published after; {:?}",
+        before.seq,
+        before.published,
+        flagged.seq,
+        flagged.published,
+        FrameLosses::of(&sut.stderr)
+    );
     drop(veth);
 }
 

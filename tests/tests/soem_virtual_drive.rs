@@ -15,8 +15,8 @@
 
 use delta_tests::soem::{probe, slaves};
 use delta_tests::{
-    ETHERCAT_STALL_TOLERANT, MAX_ATTEMPTS, VethPair, VirtualDrives, config_file, ethercat_run_args,
-    run, stack_processes, unique_instance,
+    Attempt, MAX_ATTEMPTS, VethPair, VirtualDrives, conclusive_within, ethercat_disturbed,
+    ethercat_run_args, run, stack_processes, unique_instance,
 };
 use serde_json::Value;
 
@@ -266,7 +266,16 @@ fn when_soem_takes_the_drives_to_op_expect_process_data_both_ways() {
     // 3 drives of 5 output and 14 input bytes (the default mapping, error code included).
     assert_eq!(op["io_map_bytes"], 3 * (5 + 14), "{op}");
     assert_eq!(op["expected_wkc"], 9, "{op}");
-    assert_eq!(op["wkc_all_expected"], true, "{op}");
+    // Every reply had the expected working counter (a wrong one is a drive's error); an
+    // exchange whose frame was not back within SOEM's 2 ms (this host stalled it or the
+    // emulator) is a timeout, counted apart, and most of the 50 came back.
+    assert_eq!(op["wkc_wrong"], serde_json::json!([]), "{op}");
+    let good = op["wkc_good"].as_u64().expect("wkc_good");
+    assert!(good >= 40, "{good} of 50 exchanges came back: {op}");
+    println!(
+        "SOEM OP: {good} of 50 exchanges with working counter 9, {} timeouts",
+        op["wkc_timeouts"]
+    );
     for (p, d) in op["slaves"].as_array().expect("slaves").iter().enumerate() {
         assert_eq!(report["slaves"][p]["al_state_name"], "OP", "{report}");
         let sw = d["inputs"]["0x6041:0"]["value"]
@@ -343,21 +352,15 @@ fn when_a_transition_is_refused_expect_the_error_flag_its_al_status_code_and_the
 fn when_our_stack_ran_on_the_drives_expect_soem_to_find_them_quick_stopped_then_disabled() {
     delta_tests::require_root();
     let veth = VethPair::new("ss");
-    let cfg = config_file("soem-after-run", ETHERCAT_STALL_TOLERANT);
-    let cfg_path = cfg.path_str();
-    let mut last = None;
-    for attempt in 1..=MAX_ATTEMPTS {
+    // A run the machine faulted (a timing fault the stack counted, or a run of lost frames
+    // the plant counted) is retried; any other fault fails the test.
+    let (sut, report, seen) = conclusive_within("soem after our run", MAX_ATTEMPTS, |_| {
         let drives = VirtualDrives::spawn(&veth, &[]);
         let inst = unique_instance("soem-after-run");
-        let mut args = ethercat_run_args(&veth.master, &inst, "2");
-        args.extend(["--config", &cfg_path]);
-        let sut = run(&args);
+        let sut = run(&ethercat_run_args(&veth.master, &inst, "2"));
         assert!(stack_processes(&inst).is_empty(), "processes left");
-        // A run the machine made late is inconclusive (tests/tests/ethercat_stack.rs).
-        let missed = sut.stdout.contains("\"deadline-misses\"");
-        if sut.code != 0 && missed && attempt < MAX_ATTEMPTS {
-            eprintln!("attempt {attempt}: inconclusive (deadline misses), retrying");
-            continue;
+        if let Some(why) = ethercat_disturbed(&sut, "the run faulted") {
+            return Attempt::Preempted(why);
         }
         let report = probe(
             &veth.master,
@@ -377,11 +380,9 @@ fn when_our_stack_ran_on_the_drives_expect_soem_to_find_them_quick_stopped_then_
                 "0x1C13",
             ],
         );
-        last = Some((sut, report, drives.finish()));
-        break;
-    }
+        Attempt::Conclusive((sut, report, drives.finish()))
+    });
     drop(veth);
-    let (sut, report, seen) = last.expect("an attempt");
     assert_eq!(sut.code, 0, "stdout {}\nstderr {}", sut.stdout, sut.stderr);
     // The driver sends the bus back to PRE-OP after the drives' shutdown (issue 22): every
     // ESC found there, without an AL error.

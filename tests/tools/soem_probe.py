@@ -30,7 +30,9 @@ What it does, in this order:
   `--dc`), SAFE-OP, OP, then CYCLES process data exchanges 1 ms apart. `--set IDX:SUB=VALUE`
   puts VALUE in every slave's outputs where the object is mapped. Reported: the IO map size,
   the states reached, the expected and last working counter, and per slave the mapped
-  objects of its outputs and inputs (offset, bits, value of the last exchange).
+  objects of its outputs and inputs (offset, bits, value of the last exchange). The
+  exchanges' working counters: `wkc_good` (the expected one), `wkc_timeouts` (no reply
+  within SOEM's 2 ms: EC_NOFRAME) and `wkc_wrong` (each reply with another count).
 
 The JSON object goes to stdout; exit 0 when the bus answered (whatever the slaves said), 1 when
 no slave was found or the interface could not be opened, 2 for bad arguments.
@@ -300,7 +302,13 @@ def go_op(master, args, report):
         master.send_processdata()
         wkcs.append(master.receive_processdata(2000))
         time.sleep(0.001)
+    # A frame not back within the 2 ms SOEM waits (EC_NOFRAME, -1: a stall of this host, or
+    # of the emulator, a process of it) is a timeout, not a wrong working counter: a reply
+    # that came back with another count than expected is what a drive's error looks like.
     op["wkc_last"] = wkcs[-1] if wkcs else None
+    op["wkc_good"] = sum(1 for w in wkcs if w == master.expected_wkc)
+    op["wkc_timeouts"] = sum(1 for w in wkcs if w < 0)
+    op["wkc_wrong"] = [w for w in wkcs if w >= 0 and w != master.expected_wkc]
     op["wkc_all_expected"] = all(w == master.expected_wkc for w in wkcs)
     master.read_state()
     op["slaves"] = []
