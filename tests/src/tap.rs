@@ -295,7 +295,12 @@ impl Tap {
 
     /// Waits (at most `timeout`) until the tap has received a sample; true if so.
     pub fn wait_for_samples(&self, timeout: Duration) -> bool {
-        crate::eventually(timeout, || self.samples() > 0)
+        crate::eventually(timeout, || self.samples() > 0 || self.stopped()) && self.samples() > 0
+    }
+
+    /// The tap's thread has ended (it could not connect: [`TapLog::error`] says why).
+    pub fn stopped(&self) -> bool {
+        self.thread.as_ref().is_none_or(JoinHandle::is_finished)
     }
 
     /// Waits (at most `timeout`) until a sample with `flag` (`SENSOR_FLAG_*`) came; true if

@@ -26,7 +26,12 @@ fn start(inst: &str, log: &std::path::Path) -> Supervisor {
         eventually(Duration::from_secs(20), || children_of(pid).len() >= 3),
         "the stack's children did not start"
     );
-    std::thread::sleep(Duration::from_millis(500));
+    // The loops run: the recorder has written their messages (more than its first chunks).
+    assert!(
+        eventually(Duration::from_secs(20), || std::fs::metadata(log)
+            .is_ok_and(|m| m.len() > 200_000)),
+        "nothing recorded"
+    );
     sut
 }
 

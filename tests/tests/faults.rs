@@ -14,12 +14,13 @@
 use std::io::Read;
 use std::time::{Duration, Instant};
 
+use delta_tests::tap::Tap;
 use delta_tests::{
     Attempt, RunResult, Supervisor, TempFile, alive, assert_torque_kept, child_named, children_of,
-    conclusive, eventually, fault_reasons, first_fault, number_after, number_before,
-    preempted_before, preempted_by_other, recorder_recover, recorder_report, report_fault, run,
-    run_with_config, send_signal, spawn_long_lockstep, spawn_with_config, stack_processes,
-    unique_instance,
+    conclusive, eventually, fault_reasons, first_fault, monotonic_ns, number_after, number_before,
+    plant_t0_ns, preempted_before, preempted_by_other, recorder_recover, recorder_report,
+    report_fault, run, run_with_config, send_signal, spawn_long_lockstep, spawn_with_config,
+    stack_processes, unique_instance,
 };
 use serde_json::Value;
 
@@ -28,25 +29,36 @@ use serde_json::Value;
 const K: u64 = 300;
 
 /// The supervisor's timing monitors relaxed as far as the plant's default watchdog (30
-/// periods) allows (deadline 5 ms, 200 ms controller silence; the run of misses stays 20, as
-/// `plant.watchdog_periods` must exceed it), for the test whose subject is the watchdog.
-const RELAXED_GATE: &str = "[safety]\ndeadline_us = 5000\ncontroller_timeout_ms = 200\n";
+/// periods) allows (deadline 5 ms, 200 ms controller and sensor silence; the run of misses
+/// stays 20, as `plant.watchdog_periods` must exceed it), for the test whose subject is the
+/// watchdog.
+const RELAXED_GATE: &str =
+    "[safety]\ndeadline_us = 5000\ncontroller_timeout_ms = 200\nsensor_timeout_ms = 200\n";
 
 /// The supervisor's timing monitors relaxed (deadline 5 ms, 100 consecutive misses, 200 ms
-/// controller silence) and the plant's torque watchdog too (200 periods), for the tests whose
-/// subject is none of them: on a loaded 2-core VM the 500 us default deadline is missed in
-/// bursts.
+/// controller and sensor silence) and the plant's torque watchdog too (200 periods), for the
+/// tests whose subject is none of them: on a loaded 2-core VM the 500 us default deadline is
+/// missed in bursts, and the host stalls a process for tens of ms now and then
+/// (docs/PLATFORM.md).
 const RELAXED: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 100\n\
-                       controller_timeout_ms = 200\n[plant]\nwatchdog_periods = 200\n";
+                       controller_timeout_ms = 200\nsensor_timeout_ms = 200\n\
+                       [plant]\nwatchdog_periods = 200\n";
+
+/// [`RELAXED`] but the plant's silence (`safety.sensor_timeout_ms`, default 50 ms): for the
+/// test whose subject it is.
+const RELAXED_BUT_PLANT_SILENCE: &str = "[safety]\ndeadline_us = 5000\n\
+                                         max_consecutive_misses = 100\n\
+                                         controller_timeout_ms = 200\n\
+                                         [plant]\nwatchdog_periods = 200\n";
 
 /// The miss monitor under test in the two stall tests: the default deadline (500 us), a run
-/// of 50 consecutive misses latches; the controller-silence timeout and the plant's watchdog
-/// (not under test) relaxed beyond the 100 ms stall.
+/// of 50 consecutive misses latches; the controller's and the plant's silence timeouts and the
+/// plant's watchdog (not under test) relaxed beyond the 100 ms stall.
 const STALL_MONITORS: &str = "[safety]\nmax_consecutive_misses = 50\ncontroller_timeout_ms = 500\n\
-                              [plant]\nwatchdog_periods = 200\n";
+                              sensor_timeout_ms = 500\n[plant]\nwatchdog_periods = 200\n";
 
 /// Spawns a realtime stack with `config` and waits until its controller and plant run, then
-/// until `settle` after T0 (1 s after the start, `run::START_MARGIN_NS`).
+/// until `settle` after T0 (the plant's `--t0-ns`, the supervisor's start time of the loops).
 fn spawn_rt(
     instance: &str,
     duration: &str,
@@ -67,11 +79,17 @@ fn spawn_rt(
         ended
             || (child_named(pid, "controller").is_some() && child_named(pid, "plant_sim").is_some())
     });
-    if ended || !started {
+    let t0 = (!ended && started)
+        .then(|| plant_t0_ns(pid, Duration::from_secs(10)))
+        .flatten();
+    let Some(t0) = t0 else {
         let r = sup.wait_result();
         panic!("the stack did not start: exit {}: {}", r.code, r.stderr);
+    };
+    let until = t0 + settle.as_nanos() as u64;
+    while monotonic_ns() < until {
+        std::thread::sleep(Duration::from_millis(2));
     }
-    std::thread::sleep(Duration::from_millis(1000) + settle);
     (sup, cfg)
 }
 
@@ -267,8 +285,10 @@ fn when_plant_is_killed_expect_plant_dead_and_every_process_stopped() {
 
 #[test]
 fn when_plant_stops_publishing_expect_plant_dead_latched() {
+    // The subject is the plant's silence: its monitor keeps its default (50 ms).
     let config = format!(
-        "[run]\nduration_s = 1.0\n{RELAXED}[fault_injection]\nplant_stop_publishing_at_cycle = {K}\n"
+        "[run]\nduration_s = 1.0\n{RELAXED_BUT_PLANT_SILENCE}[fault_injection]\n\
+         plant_stop_publishing_at_cycle = {K}\n"
     );
     let j = conclusive("plant-mute", |_| {
         let (r, _) = run_with_config("plant-mute", &config, &[]);
@@ -312,14 +332,25 @@ fn when_supervisor_hangs_then_is_killed_expect_plant_watchdog_and_no_process_lef
         let mut sup = sup;
         let mut child = sup.child.take().expect("child");
         if !matches!(child.try_wait(), Ok(None)) {
-            // The stack ended (a fault of its own) before the hang: nothing to provoke.
-            let _ = child.wait();
-            return Attempt::Preempted("the run ended before the hang".into());
+            // The stack ended (a fault of its own) before the hang: nothing to provoke. Only
+            // the machine's fault (a timing fault the stack counted) is retried.
+            let r = RunResult::from_output(&child.wait_with_output().expect("wait"));
+            let why = delta_tests::machine_disturbed(r.summary(), "the run ended before the hang");
+            return Attempt::Preempted(why);
         }
+        // The plant's samples, read live: its watchdog's flag says when it tripped.
+        let mut tap_cfg = delta_core::config::StackConfig::default();
+        tap_cfg.run.instance = inst.clone();
+        let tap = Tap::start(&tap_cfg, Duration::from_secs(10));
+        assert!(
+            tap.wait_for_samples(Duration::from_secs(10)),
+            "the tap saw no sample"
+        );
         // A hung supervisor (SIGSTOP): no gated torque reaches the plant, its watchdog must
-        // turn the torque off by itself after plant.watchdog_periods periods.
+        // turn the torque off by itself after plant.watchdog_periods periods: its samples say
+        // so (SENSOR_FLAG_WATCHDOG). Not seen within 10 s: the plant's report says why.
         send_signal(sup_pid, libc::SIGSTOP);
-        std::thread::sleep(Duration::from_millis(300));
+        let tripped = tap.wait_for_flag(delta_ipc::SENSOR_FLAG_WATCHDOG, Duration::from_secs(10));
         // Then killed with -9: PR_SET_PDEATHSIG stops the children.
         let t_kill = Instant::now();
         send_signal(sup_pid, libc::SIGKILL);
@@ -335,7 +366,9 @@ fn when_supervisor_hangs_then_is_killed_expect_plant_watchdog_and_no_process_lef
             );
         }
         let gone = t_kill.elapsed();
+        drop(tap);
         assert!(stack_processes(&inst).is_empty(), "processes left");
+        assert!(tripped, "no sample flagged the plant's watchdog: {stderr}");
         let line = stderr
             .lines()
             .find(|l| l.contains("plant done"))
@@ -611,13 +644,23 @@ fn when_a_whole_stack_is_killed_with_sigkill_expect_restart_on_same_instance() {
     let inst = unique_instance("restart");
     let sup = spawn_long_lockstep(&inst);
     let pid = sup.pid();
-    std::thread::sleep(Duration::from_millis(500));
+    // Running: the plant publishes its samples (read live; the tap drains them, so the
+    // lockstep plant never waits for it).
+    let mut cfg = delta_core::config::StackConfig::default();
+    cfg.run.instance = inst.clone();
+    cfg.run.clock = delta_core::config::ClockMode::Lockstep;
+    let tap = Tap::start(&cfg, Duration::from_secs(20));
+    assert!(
+        tap.wait_for_samples(Duration::from_secs(20)),
+        "the stack never ran"
+    );
     let kids = children_of(pid);
     for k in &kids {
         send_signal(*k, libc::SIGKILL);
     }
     send_signal(pid, libc::SIGKILL);
     drop(sup);
+    drop(tap);
     for k in &kids {
         assert!(eventually(Duration::from_secs(5), || !alive(*k)));
     }

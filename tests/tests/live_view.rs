@@ -13,11 +13,13 @@ use delta_tests::live_client::{
 use delta_tests::{Supervisor, TempFile, recorder_report, spawn_with_config, unique_instance};
 use serde_json::Value;
 
-/// The supervisor's timing monitors relaxed (deadline 5 ms, 100 consecutive misses) and the
-/// plant's watchdog too: the subject is the live view, not the monitors, and the 500 us
-/// default deadline is missed in bursts on a loaded 2-core VM.
+/// The supervisor's timing monitors relaxed (deadline 5 ms, 100 consecutive misses, 200 ms of
+/// the controller's or the plant's silence) and the plant's watchdog too: the subject is the
+/// live view, not the monitors, and the 500 us default deadline is missed in bursts on a
+/// loaded 2-core VM, whose host stalls a process for tens of ms now and then.
 const RELAXED: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 100\n\
-                       controller_timeout_ms = 200\n[plant]\nwatchdog_periods = 200\n";
+                       controller_timeout_ms = 200\nsensor_timeout_ms = 200\n\
+                       [plant]\nwatchdog_periods = 200\n";
 
 /// Asserts that `topic` carries only samples whose `seq` is a multiple of `decimation`, that
 /// consecutive samples are `decimation` apart, and that the multiples missing between the

@@ -4,28 +4,41 @@
 //! from cycle `delta_rt::alloc_count::WARM_UP_CYCLES` on (`loop_allocations` in the `--json`
 //! summary). The steady state must be exactly 0 in every process, in both clocks.
 //!
-//! A latched fault is an exceptional path that may allocate once (its message): a realtime
-//! run that the loaded VM faults on its own is repeated (at most 3 attempts, each printed);
-//! the test fails if no attempt ran clean.
+//! A latched fault is an exceptional path that may allocate once (its message): the realtime
+//! run relaxes the monitors not under test, a run that the loaded VM still faults on its own
+//! (a timing fault, the disturbance counted by the stack) is repeated (at most 3 attempts,
+//! each printed), any other fault fails the test, and so does no attempt run clean.
 
 use delta_tests::{run, unique_instance};
 use serde_json::Value;
 
 const ROLES: [&str; 3] = ["controller", "plant", "supervisor"];
 
-/// One run's `--json` summary.
-fn summary(clock: &str, duration: &str, tag: &str) -> Value {
-    let sut = run(&[
+/// The monitors not under test relaxed for the realtime run (deadline 5 ms, 100 misses in a
+/// row, 200 ms of either peer's silence, the plant's watchdog 200 periods): the subject is
+/// the loops' allocations, and a fault (which may allocate its message) on a stall of this
+/// shared VM's host would leave nothing to check.
+const RELAXED: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 100\n\
+                       controller_timeout_ms = 200\nsensor_timeout_ms = 200\n\
+                       [plant]\nwatchdog_periods = 200\n";
+
+/// One run's `--json` summary (with the configuration file `config`, if given).
+fn summary(clock: &str, duration: &str, tag: &str, config: Option<&str>) -> Value {
+    let mut args = vec![
         "run",
         "--clock",
         clock,
         "--duration-s",
         duration,
-        "--instance",
-        &unique_instance(tag),
         "--no-record",
         "--json",
-    ]);
+    ];
+    let inst = unique_instance(tag);
+    args.extend(["--instance", &inst]);
+    if let Some(c) = config {
+        args.extend(["--config", c]);
+    }
+    let sut = run(&args);
     assert!(sut.code <= 1, "exit {}: stderr: {}", sut.code, sut.stderr);
     let j = sut.json.expect("one JSON object");
     println!(
@@ -43,7 +56,7 @@ fn steady_allocations(j: &Value, role: &str) -> u64 {
 
 #[test]
 fn when_lockstep_runs_expect_zero_steady_state_allocations_in_every_process() {
-    let j = summary("lockstep", "4", "na-ls4");
+    let j = summary("lockstep", "4", "na-ls4", None);
     assert_eq!(j["final_state"], "finished", "{j}");
     for role in ROLES {
         assert_eq!(steady_allocations(&j, role), 0, "{role}: {j}");
@@ -52,13 +65,14 @@ fn when_lockstep_runs_expect_zero_steady_state_allocations_in_every_process() {
 
 #[test]
 fn when_realtime_runs_clean_expect_zero_steady_state_allocations_in_every_process() {
+    let cfg = delta_tests::config_file("na-rt", RELAXED);
+    let cfg_s = cfg.path_str();
     for attempt in 1..=3 {
-        let j = summary("realtime", "2", &format!("na-rt{attempt}"));
+        let j = summary("realtime", "2", &format!("na-rt{attempt}"), Some(&cfg_s));
         if j["final_state"] != "finished" {
-            println!(
-                "attempt {attempt}: the machine faulted the run ({}); again",
-                j["faults"]
-            );
+            // Only the machine's fault (a timing fault the stack counted) is run again.
+            let why = delta_tests::machine_disturbed(&j, "the run faulted");
+            println!("attempt {attempt}: {why}; again");
             continue;
         }
         for role in ROLES {

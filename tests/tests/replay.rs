@@ -12,12 +12,13 @@ use delta_tests::{TempDir, bin, config_file, record_run, recorder_report, unique
 use serde_json::Value;
 
 /// Records a run of `duration_s` with `extra` arguments into `log`.
-fn record(log: &Path, clock: &str, duration_s: &str, extra: &[&str]) {
+fn record(log: &Path, clock: &str, duration_s: &str, extra: &[&str]) -> delta_tests::RunResult {
     let instance = unique_instance("rpl");
     let res = record_run(clock, duration_s, &instance, log, extra);
     // A realtime run on this VM may latch a fault on a host stall; the log is still a log.
     assert!(res.code == 0 || clock == "realtime", "{}", res.stderr);
     assert!(log.exists(), "no log written: {}", res.stderr);
+    res
 }
 
 /// The cycles of a log (`recorder report`): the run's phases around its task included.
@@ -141,20 +142,38 @@ fn when_realtime_log_is_replayed_through_processes_expect_every_command_bit_iden
 fn when_realtime_log_has_stale_and_skipped_cycles_expect_them_replayed_through_processes() {
     // The controller sleeps 5 ms once (the cycles it sleeps through are skipped), and the
     // plant stops publishing at cycle 1500 (every later cycle is stale: the last command held).
+    // The monitors not under test relaxed (the deadline, the run of misses, the controller's
+    // silence, the plant's watchdog), so that a stall of this VM's host does not end the run
+    // before the injections; the plant's silence keeps its default: it ends the run after
+    // the plant stopped publishing.
     let faults = config_file(
         "rpl-faults",
-        "[fault_injection]\ncontroller_stall_at_cycle = 500\ncontroller_stall_ms = 5\n\
+        "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 100\ncontroller_timeout_ms = 200\n\
+         [plant]\nwatchdog_periods = 200\n\
+         [fault_injection]\ncontroller_stall_at_cycle = 500\ncontroller_stall_ms = 5\n\
          plant_stop_publishing_at_cycle = 1500\n",
     );
     let dir = TempDir::new("realtime-stale");
     let log = dir.path("run.mcap");
     let cfg = faults.path_str();
-    record(
-        &log,
-        "realtime",
-        "2",
-        &["--config", &cfg, "--allow-fault-injection"],
-    );
+    // A run the machine faulted before the plant stopped publishing (a timing fault the stack
+    // counted) is recorded again; any other fault fails the test.
+    delta_tests::conclusive("replay stale and skipped", |_| {
+        let r = record(
+            &log,
+            "realtime",
+            "2",
+            &["--config", &cfg, "--allow-fault-injection"],
+        );
+        match r
+            .json
+            .as_ref()
+            .and_then(|j| delta_tests::preempted_before(j, 1500, &[]))
+        {
+            Some(why) => delta_tests::Attempt::Preempted(why),
+            None => delta_tests::Attempt::Conclusive(()),
+        }
+    });
     let j = assert_through_processes_as_in_process(&log);
     let n = |k: &str| j[k].as_u64().unwrap_or_else(|| panic!("{k} in {j}"));
     assert!(n("cycles_held") > 0, "no stale cycle: {j}");

@@ -41,7 +41,7 @@ const RSS_GROWTH_KIB: u64 = 4096;
 /// settings as the 10-minute recorder measurement of docs/RECORDER.md). Every live topic at
 /// full rate, small client queues (the stalled client fills its own within seconds).
 const SOAK_CONFIG: &str = "[safety]\ndeadline_us = 5000\nmax_consecutive_misses = 1000\n\
-    controller_timeout_ms = 2000\nlimit_tolerance_nm = 1000.0\n[safety.motion]\n\
+    controller_timeout_ms = 2000\nsensor_timeout_ms = 2000\nlimit_tolerance_nm = 1000.0\n[safety.motion]\n\
     following_error_rad = 0.5\ntorque_rate_max_nm_per_s = 1000000.0\n[plant]\nwatchdog_periods = 1001\n\
     [live]\nsensor_hz = 1000.0\ntorque_cmd_hz = 1000.0\ntorque_hz = 1000.0\n\
     controller_state_hz = 1000.0\nsupervisor_state_hz = 1000.0\nclient_queue_messages = 64\n";

@@ -147,15 +147,26 @@ fn when_realtime_run_ends_expect_every_cycle_accounted_for_and_limit_kept() {
 fn when_sigint_arrives_expect_stack_stopped_and_no_process_left() {
     // Lockstep with a long duration: still running when the signal comes, whatever the
     // machine's speed (a realtime run could end on a fault first).
-    let sut = spawn_long_lockstep(&unique_instance("int"));
+    let inst = unique_instance("int");
+    let sut = spawn_long_lockstep(&inst);
     let pid = sut.pid();
     let kids = children_of(pid);
-    std::thread::sleep(Duration::from_millis(500)); // the loops run
+    // The loops run: the plant's samples come (read live, drained all along so the lockstep
+    // plant never waits for the tap, which stays until the stack has exited).
+    let mut cfg = delta_core::config::StackConfig::default();
+    cfg.run.instance = inst.clone();
+    cfg.run.clock = delta_core::config::ClockMode::Lockstep;
+    let tap = delta_tests::tap::Tap::start(&cfg, Duration::from_secs(20));
+    assert!(
+        tap.wait_for_samples(Duration::from_secs(20)),
+        "the loops never ran"
+    );
     // SAFETY: kill(2) on our own child.
     unsafe {
         libc::kill(pid as libc::pid_t, libc::SIGINT);
     }
     let out = sut.wait();
+    drop(tap);
     assert_eq!(
         out.status.code(),
         Some(130),
@@ -243,7 +254,12 @@ fn when_sigint_arrives_in_a_recorded_run_expect_the_plant_at_safe_stop_then_zero
         eventually(Duration::from_secs(20), || children_of(pid).len() >= 3),
         "the stack's children did not start"
     );
-    std::thread::sleep(Duration::from_millis(800));
+    // The loops run: the recorder has written their messages (more than its first chunks).
+    assert!(
+        eventually(Duration::from_secs(20), || std::fs::metadata(&log)
+            .is_ok_and(|m| m.len() > 200_000)),
+        "nothing recorded"
+    );
     delta_tests::send_signal(pid, libc::SIGINT);
     let out = sut.wait();
     assert_eq!(
@@ -268,18 +284,27 @@ fn when_a_second_sigint_comes_during_the_safe_stop_expect_torque_off_at_once_and
     // second signal.
     let config = "[run]\nduration_s = 60.0\n[safety]\ndeadline_us = 5000\n\
                   max_consecutive_misses = 100\ncontroller_timeout_ms = 200\n\
+                  sensor_timeout_ms = 200\n\
                   [safety.safe_stop]\nkind = \"gravity-damping\"\nduration_ms = 2000\n\
                   damping_nms_per_rad = 0.5\n[plant]\nwatchdog_periods = 200\n";
     let inst = unique_instance("int2");
     let (sut, _cfg) = delta_tests::spawn_with_config(&inst, config, &["--clock", "realtime"]);
     let pid = sut.pid();
-    assert!(
-        eventually(Duration::from_secs(20), || children_of(pid).len() >= 2),
-        "the stack's children did not start"
-    );
-    std::thread::sleep(Duration::from_millis(1000));
+    // The loops run (0.2 s after T0, the plant's --t0-ns), then the first Ctrl-C; the second
+    // once the gate has begun the stop it asked for (its state: the park accepted, or the
+    // safe stop), read on supervisor_state.
+    let t0 = delta_tests::plant_t0_ns(pid, Duration::from_secs(20)).expect("the plant's T0");
+    while delta_tests::monotonic_ns() < t0 + 200_000_000 {
+        std::thread::sleep(Duration::from_millis(2));
+    }
     delta_tests::send_signal(pid, libc::SIGINT);
-    std::thread::sleep(Duration::from_millis(300));
+    let mut cfg = delta_core::config::StackConfig::default();
+    cfg.run.instance = inst.clone();
+    let stopping = delta_tests::wait_for_supervisor_state(&cfg, Duration::from_secs(20), |s| {
+        s.run_phase == delta_core::phases::RunPhase::Park.code()
+            || s.state == delta_ipc::SupervisorMode::SafeStop as u32
+    });
+    assert!(stopping, "the first Ctrl-C began no stop");
     delta_tests::send_signal(pid, libc::SIGINT);
     let r = sut.wait_result();
     let j = r.summary();
