@@ -216,10 +216,14 @@ fn when_ctrl_c_comes_during_the_approach_expect_the_park_then_a_category_1_stop(
     let dir = TempDir::new("phases-ctrlc");
     let log = dir.path("ctrlc.mcap");
     let s = start_pose();
-    // A slow approach of 0.4 rad (8 s of robot time) after a long hold: the test sees the
-    // approach begin on the supervisor's state and interrupts it there.
+    // A very slow approach of 0.4 rad after a long hold: the test sees the approach begin on
+    // the supervisor's state and interrupts it there. At 0.004 rad/s the quintic lasts 15 x
+    // 0.4 / (8 x 0.004) = 187.5 s of robot time, seconds of wall time even in lockstep: a
+    // SIGINT the test (or this VM's host) delays by that much still comes in the approach.
+    // The stop is judged from where the park began (the log), not from when the signal came.
+    let speed = 0.004;
     let toml = format!(
-        "[run]\nhold_s = 5.0\n[approach]\nmax_joint_speed_rad_s = 0.075\n\
+        "[run]\nhold_s = 5.0\n[approach]\nmax_joint_speed_rad_s = {speed}\n\
          [plant]\ninitial_q_rad = [{}, {}, {}]\n",
         s[0] + 0.4,
         s[1],
@@ -267,9 +271,28 @@ fn when_ctrl_c_comes_during_the_approach_expect_the_park_then_a_category_1_stop(
         .map(|(k, _)| *k)
         .unwrap();
     let q_end = sensor.iter().find(|x| x.seq == last_parked).unwrap().q_rad;
+    // Where the park began: still on the approach, far from the start pose.
+    let q_park = sensor.iter().find(|x| x.seq == k_park).unwrap().q_rad;
+    let tol = StackConfig::default().approach.settle_tol_rad;
     assert!(
-        q_end[0] > s[0] + 0.01 && q_end[0] < s[0] + 0.4,
+        q_park[0] > s[0] + 0.01 && q_park[0] < s[0] + 0.4 + tol,
+        "the park began at {q_park:?}, not on the approach (start {s:?})"
+    );
+    // It came to rest where it was when the park began: from at most the approach's speed,
+    // the stop covers far less than a hundredth of a radian.
+    assert!(
+        (0..3).all(|i| (q_end[i] - q_park[i]).abs() < 0.01),
+        "stood at {q_end:?}, the park began at {q_park:?}"
+    );
+    assert!(
+        q_end[0] > s[0] + 0.01 && q_end[0] < s[0] + 0.4 + tol,
         "stood at {q_end:?} (start {s:?})"
+    );
+    println!(
+        "PHASES CTRL-C: the park began in cycle {k_park} at {q_park:?} (approach at {speed} \
+         rad/s from {:.4} to {:.4}), came to rest at {q_end:?}",
+        s[0] + 0.4,
+        s[0]
     );
     let q_prev = sensor
         .iter()
