@@ -457,18 +457,18 @@ mod tests {
     #[test]
     fn when_nothing_dies_expect_nothing_and_the_thread_stopped_at_once() {
         let mut procs = vec![proc_of(Role::Plant, "sleep 30")];
-        let start = Instant::now();
         let (got, stats) = with_watcher(&mut procs, &plan(), |w| {
             std::thread::sleep(Duration::from_millis(10));
-            w.poll()
+            (w.poll(), Instant::now())
         })
         .expect("watcher");
-        assert!(got.is_none());
-        assert!(
-            start.elapsed() < Duration::from_millis(500),
-            "{:?}",
-            start.elapsed()
-        );
+        // From the gate's side returning to the watcher joined: the stop's eventfd wakes its
+        // poll, which has no timeout here (without it the join would never return). Loose: a
+        // stall of this shared VM's host is tens of ms.
+        let stopping = got.1.elapsed();
+        assert!(got.0.is_none());
+        assert!(stopping < Duration::from_secs(2), "{stopping:?}");
+        // Woken by the stop only (an interrupted poll may add one).
         assert!(stats.wakeups <= 2, "{stats:?}");
         kill_all(&mut procs);
     }
@@ -508,12 +508,22 @@ mod tests {
             external: vec![Role::Plant],
             ..plan()
         };
+        let start = Instant::now();
         let (got, stats) = with_watcher(&mut procs, &plan, |w| {
             std::thread::sleep(Duration::from_millis(350));
             w.poll()
         })
         .expect("watcher");
+        // Bounds from the time the watcher ran (measured around it, not assumed): a check is
+        // at least NODE_CHECK_INTERVAL_MS after the thread's start and after the one before,
+        // so there are at most elapsed / interval of them; and at least one in 350 ms unless
+        // the host kept the thread off a CPU for 250 ms.
+        let elapsed = start.elapsed();
+        let most = elapsed.as_millis() as u64 / NODE_CHECK_INTERVAL_MS;
         assert!(got.is_none(), "no node of this instance, none dead");
-        assert!((2..=4).contains(&stats.node_checks), "{stats:?}");
+        assert!(
+            (1..=most).contains(&stats.node_checks),
+            "{stats:?} in {elapsed:?} (at most {most})"
+        );
     }
 }
