@@ -102,7 +102,9 @@ fn assert_refusal_names_lock(stderr: &str, instance: &str) {
 
 #[test]
 fn when_two_supervisors_start_together_expect_exactly_one_runs_and_the_other_exits_2() {
-    for i in 0..20 {
+    // The lock is one flock(2) (atomic in the kernel): the iterations vary which of the two
+    // gets there first, they do not hunt a race window: 8 of them (20 before issue 27).
+    for i in 0..8 {
         let instance = unique_instance("twin");
         let mut a = short_lockstep_run(&instance, &format!("twin{i}a"));
         let mut b = short_lockstep_run(&instance, &format!("twin{i}b"));
@@ -228,6 +230,14 @@ fn when_a_child_was_started_by_hand_expect_a_supervisor_refused_beside_it() {
         sup.stderr().contains("plant"),
         "the message says who holds it: {}",
         sup.stderr()
+    );
+    // The plant still held the lock when the supervisor was refused: it is alive (a lockstep
+    // plant alone gives up after 10 s of waiting for its peers).
+    let mut plant = plant;
+    assert!(
+        matches!(plant.child.try_wait(), Ok(None)),
+        "the hand-started plant had ended: {}",
+        plant.stderr()
     );
     drop(plant);
 }

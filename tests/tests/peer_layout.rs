@@ -8,8 +8,8 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use delta_tests::{
-    RunResult, Supervisor, alive, children_of, eventually, fault_reasons, send_signal,
-    stack_processes, unique_instance,
+    RunResult, Supervisor, alive, children_of, eventually, send_signal, stack_processes,
+    unique_instance,
 };
 
 /// The exit code of `foreign_peer` when the service exists with another layout.
@@ -168,23 +168,34 @@ fn when_a_foreign_layout_peer_looks_like_a_stack_process_expect_exit_2_instance_
 
 #[test]
 fn when_a_foreign_layout_peer_joins_a_running_stack_expect_peer_refused_and_run_unaffected() {
-    // Lockstep runs much faster than real time (600 s of robot time in some seconds) and
-    // bit-for-bit deterministically: the run must complete every cycle with no fault.
+    // Lockstep, deterministic: the run must complete every cycle with no fault. A long run
+    // (an hour of robot time) that is surely still running when the peer tries, stopped once
+    // the peer was refused (`supervisor stop`, exit 130).
     let inst = unique_instance("foreign-join");
-    let sup = Supervisor::spawn(&lockstep_args(&inst, "600"));
+    let sup = Supervisor::spawn(&lockstep_args(&inst, "3600"));
     let pid = sup.pid();
     assert!(
         eventually(Duration::from_secs(20), || children_of(pid).len() >= 2),
         "the stack did not start"
     );
-    std::thread::sleep(Duration::from_millis(200));
+    // The loops run (the plant's samples come; the tap drains them, so the lockstep plant
+    // never waits for it, and stays until the stack has exited).
+    let mut cfg = delta_core::config::StackConfig::default();
+    cfg.run.instance = inst.clone();
+    cfg.run.clock = delta_core::config::ClockMode::Lockstep;
+    let tap = delta_tests::tap::Tap::start(&cfg, Duration::from_secs(20));
+    assert!(
+        tap.wait_for_samples(Duration::from_secs(20)),
+        "the loops never ran"
+    );
     let peer = Command::new(env!("CARGO_BIN_EXE_foreign_peer"))
         .args(["--instance", &inst, "--hold-s", "0"])
         .output()
         .expect("run foreign_peer");
     let still_running = alive(pid);
     let peer_err = String::from_utf8_lossy(&peer.stderr);
-    let r = sup.wait_result();
+    let r = delta_tests::stop_run(sup, &inst);
+    drop(tap);
 
     assert!(
         still_running,
@@ -196,11 +207,9 @@ fn when_a_foreign_layout_peer_joins_a_running_stack_expect_peer_refused_and_run_
             && peer_err.contains("another payload layout"),
         "{peer_err}"
     );
-    assert_eq!(r.code, 0, "the run was disturbed: {}", r.stderr);
+    // Undisturbed: stopped (130), no fault, every cycle it ran completed.
+    delta_tests::assert_stopped_clean(&r);
     let j = r.summary();
-    assert_eq!(fault_reasons(j), Vec::<String>::new(), "{j}");
-    delta_tests::assert_every_cycle_completed(j, 600_000);
-    assert_eq!(j["final_state"], "finished", "{j}");
     assert!(eventually(Duration::from_secs(5), || stack_processes(
         &inst
     )

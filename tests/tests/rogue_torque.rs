@@ -51,6 +51,28 @@ fn rogue(instance: &str, args: &[&str]) -> Output {
         .expect("run rogue_torque")
 }
 
+/// Waits until the loops of the stack of `instance` run: lockstep, its plant's samples come
+/// (read live by a tap, which drains them all along and must live until the stack has exited:
+/// returned); realtime, 0.3 s after T0 (the plant's `--t0-ns`).
+fn wait_for_loops(instance: &str, clock: &str, sup_pid: u32) -> Option<delta_tests::tap::Tap> {
+    if clock == "lockstep" {
+        let mut cfg = delta_core::config::StackConfig::default();
+        cfg.run.instance = instance.to_owned();
+        cfg.run.clock = delta_core::config::ClockMode::Lockstep;
+        let tap = delta_tests::tap::Tap::start(&cfg, Duration::from_secs(20));
+        assert!(
+            tap.wait_for_samples(Duration::from_secs(20)),
+            "the loops never ran"
+        );
+        return Some(tap);
+    }
+    let t0 = delta_tests::plant_t0_ns(sup_pid, Duration::from_secs(20)).expect("the plant's T0");
+    while delta_tests::monotonic_ns() < t0 + 300_000_000 {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    None
+}
+
 /// Waits until the stack of `sup` runs its controller and plant.
 fn wait_for_children(sup: &mut Supervisor) {
     let pid = sup.pid();
@@ -70,21 +92,25 @@ fn wait_for_children(sup: &mut Supervisor) {
 fn when_a_rogue_joins_a_running_stack_expect_its_torque_publisher_refused_and_the_run_unaffected() {
     for clock in ["lockstep", "realtime"] {
         let inst = unique_instance("rogue-join");
-        let (duration, settle_ms) = match clock {
-            "lockstep" => ("60", 200),
-            _ => ("3", 1300), // T0 is 1 s after the start
-        };
+        // Lockstep: a long run (an hour of robot time), surely running when the rogue tries,
+        // stopped once it was refused. Realtime: 3 s, the rogue 0.3 s after T0.
+        let duration = if clock == "lockstep" { "3600" } else { "3" };
         let (mut sup, _cfg) = spawn_with_config(
             &inst,
             RELAXED_GATE,
             &["--clock", clock, "--duration-s", duration],
         );
         wait_for_children(&mut sup);
-        std::thread::sleep(Duration::from_millis(settle_ms));
+        let tap = wait_for_loops(&inst, clock, sup.pid());
         let out = rogue(&inst, &["--clock", clock]);
         let still_running = alive(sup.pid());
         let err = String::from_utf8_lossy(&out.stderr).into_owned();
-        let r = sup.wait_result();
+        let r = if clock == "lockstep" {
+            delta_tests::stop_run(sup, &inst)
+        } else {
+            sup.wait_result()
+        };
+        drop(tap);
 
         let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
         assert!(
@@ -104,10 +130,9 @@ fn when_a_rogue_joins_a_running_stack_expect_its_torque_publisher_refused_and_th
         );
         let j = r.summary();
         if clock == "lockstep" {
-            // Deterministic: the run is unaffected.
-            assert_eq!(r.code, 0, "{}", r.stderr);
+            // Deterministic: the run is unaffected (stopped, no fault, every cycle completed).
+            delta_tests::assert_stopped_clean(&r);
             assert_eq!(fault_reasons(j), Vec::<String>::new(), "{j}");
-            delta_tests::assert_every_cycle_completed(j, 60_000);
         }
         assert!(eventually(Duration::from_secs(5), || stack_processes(
             &inst
@@ -367,7 +392,17 @@ fn when_a_rogue_sends_u64_max_stamps_and_the_gate_hangs_expect_the_watchdog_trip
             &["--clock", "realtime", "--duration-s", "30"],
         );
         wait_for_children(&mut sup);
-        std::thread::sleep(Duration::from_millis(1300)); // T0 + 0.3 s
+        wait_for_loops(&inst, "realtime", sup.pid()); // T0 + 0.3 s
+        // The plant's samples, read live: its watchdog's flag says when it tripped. (The
+        // test's configuration: the services' settings must be the stack's.)
+        let mut tap_cfg =
+            delta_core::config::StackConfig::from_toml_str(&config, None).expect("the config");
+        tap_cfg.run.instance = inst.clone();
+        let tap = delta_tests::tap::Tap::start(&tap_cfg, Duration::from_secs(10));
+        assert!(
+            tap.wait_for_samples(Duration::from_secs(10)),
+            "the tap saw no sample"
+        );
         let out = rogue(
             &inst,
             &[
@@ -383,18 +418,24 @@ fn when_a_rogue_sends_u64_max_stamps_and_the_gate_hangs_expect_the_watchdog_trip
         let sup_pid = sup.pid();
         let mut child = sup.child.take().expect("child");
         if !matches!(child.try_wait(), Ok(None)) {
-            // The stack ended (a fault of its own) before the hang: nothing to provoke.
+            // The stack ended (a fault of its own) before the hang: nothing to provoke. Only
+            // the machine's fault (a timing fault the stack counted) is retried.
             let r = RunResult::from_output(&child.wait_with_output().expect("wait"));
-            return Attempt::Preempted(format!("the run ended first: {}", r.stderr));
+            drop(tap);
+            let why = delta_tests::machine_disturbed(r.summary(), "the run ended first");
+            return Attempt::Preempted(why);
         }
+        // Hung: the plant's watchdog trips by itself (its samples' flag), then the kill.
         send_signal(sup_pid, libc::SIGSTOP);
-        std::thread::sleep(Duration::from_millis(300));
+        let tripped = tap.wait_for_flag(delta_ipc::SENSOR_FLAG_WATCHDOG, Duration::from_secs(10));
         send_signal(sup_pid, libc::SIGKILL);
         let mut stderr = String::new();
         if let Some(mut e) = child.stderr.take() {
             let _ = e.read_to_string(&mut stderr); // EOF once every child closed it
         }
         let _ = child.wait();
+        drop(tap);
+        assert!(tripped, "no sample flagged the plant's watchdog: {stderr}");
         assert!(
             eventually(Duration::from_secs(5), || stack_processes(&inst).is_empty()),
             "processes left"
@@ -440,14 +481,16 @@ const SPARE_CMD_PUBLISHER: &str = "[fault_injection]\ntorque_cmd_spare_publisher
 #[test]
 fn when_a_rogue_joins_torque_cmd_of_a_running_stack_expect_its_publisher_refused() {
     let inst = unique_instance("rogue-cmd-join");
+    // A long run (an hour of robot time), stopped once the rogue was refused.
     let (mut sup, _cfg) =
-        spawn_with_config(&inst, "", &["--clock", "lockstep", "--duration-s", "60"]);
+        spawn_with_config(&inst, "", &["--clock", "lockstep", "--duration-s", "3600"]);
     wait_for_children(&mut sup);
-    std::thread::sleep(Duration::from_millis(200));
+    let tap = wait_for_loops(&inst, "lockstep", sup.pid());
     let out = rogue(&inst, &["--clock", "lockstep", "--topic", "torque_cmd"]);
     let still_running = alive(sup.pid());
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    let r = sup.wait_result();
+    let r = delta_tests::stop_run(sup, &inst);
+    drop(tap);
     assert!(still_running, "the run ended before the rogue tried");
     assert_eq!(out.status.code(), Some(ROGUE_REFUSED), "{err}");
     assert!(
@@ -457,8 +500,7 @@ fn when_a_rogue_joins_torque_cmd_of_a_running_stack_expect_its_publisher_refused
         "{err}"
     );
     let j = r.summary();
-    assert_eq!(r.code, 0, "{}", r.stderr);
-    delta_tests::assert_every_cycle_completed(j, 60_000);
+    delta_tests::assert_stopped_clean(&r);
     assert_eq!(j["foreign_commands"], 0, "{j}");
     println!(
         "ROGUE joining torque_cmd of a running stack: exit {ROGUE_REFUSED}, {}",
