@@ -1287,7 +1287,7 @@ pub fn stop_run(sup: Supervisor, instance: &str) -> RunResult {
 pub fn assert_stopped_clean(r: &RunResult) {
     assert_eq!(r.code, 130, "a stopped run: {} {}", r.stdout, r.stderr);
     let j = r.summary();
-    assert_eq!(fault_reasons(j), Vec::<String>::new(), "{j}");
+    assert_eq!(fault_reasons(j), Vec::<String>::new(), "{j}\n{}", r.stderr);
     assert_eq!(
         j["cycles_completed"], j["cycles"],
         "not every cycle completed: {j}"

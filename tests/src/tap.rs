@@ -10,8 +10,11 @@
 //! so a test thread that is not scheduled for a while loses nothing; a loss would show as a
 //! jump in `published`, which [`TapLog::contiguous`] checks). It is created once the
 //! supervisor's node is alive (a node of the instance alive before `supervisor run` makes it
-//! refuse the instance) and must live until the stack has exited: a peer that leaves mid-run
-//! makes the others' iceoryx2 ports allocate.
+//! refuse the instance), subscribes to `sensor` and `torque` only once the gate runs its loop
+//! (a subscriber there before the stack's own would be counted as one of them: the
+//! publishers start on a subscriber count), so it misses the first cycles, and must live
+//! until the stack has exited: a peer that leaves mid-run makes the others' iceoryx2 ports
+//! allocate.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
@@ -20,7 +23,8 @@ use std::time::{Duration, Instant};
 
 use delta_core::config::StackConfig;
 use delta_ipc::{
-    GatedTorque, Role, SENSOR_FLAG_HARDWARE_FAULT, SensorSample, StackNode, Topic, TorqueMode,
+    GatedTorque, Role, SENSOR_FLAG_HARDWARE_FAULT, SensorSample, StackNode, SupervisorMode,
+    SupervisorState, Topic, TorqueMode,
 };
 
 /// One sample of `sensor`, as the tap received it.
@@ -233,6 +237,33 @@ impl Tap {
                     }
                     std::thread::sleep(Duration::from_millis(2));
                 };
+                // Not a peer of the start: the publishers of sensor and torque begin once their
+                // subscribers are the stack's (`delta_ipc::Peers`, a count), so a subscriber
+                // that came first would stand in for one (in lockstep the stack then waits
+                // for ever). The tap subscribes to them only once the gate runs its loop (its
+                // state, a topic no publisher waits for), and drains that topic all along.
+                let states = match delta_ipc::ports::incoming::<SupervisorState>(
+                    &node,
+                    Topic::SupervisorState,
+                ) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        log.error = Some(format!("the tap's supervisor_state port: {e}"));
+                        return log;
+                    }
+                };
+                let starting = SupervisorMode::Starting as u32;
+                let mut running = false;
+                while !running {
+                    if stop.load(Ordering::Relaxed) || Instant::now() >= end {
+                        log.error = Some(format!("{supervisor} never ran its loop"));
+                        return log;
+                    }
+                    while let Ok(Some(s)) = states.subscriber.receive() {
+                        running |= s.state != starting;
+                    }
+                    std::thread::sleep(Duration::from_micros(200));
+                }
                 let ports = delta_ipc::ports::incoming::<SensorSample>(&node, Topic::Sensor)
                     .and_then(|s| {
                         delta_ipc::ports::incoming::<GatedTorque>(&node, Topic::Torque)
@@ -264,6 +295,7 @@ impl Tap {
                         samples.fetch_add(1, Ordering::Relaxed);
                         flags.fetch_or(s.flags, Ordering::Relaxed);
                     }
+                    while let Ok(Some(_)) = states.subscriber.receive() {}
                     while let Ok(Some(g)) = torque.subscriber.receive() {
                         let g: GatedTorque = *g;
                         log.torque.push(TapTorque {

@@ -100,7 +100,16 @@ fn when_a_second_stack_uses_a_running_instance_expect_exit_2_and_first_unharmed(
     let inst = unique_instance("dup");
     let first = spawn_long_lockstep(&inst);
     let pid = first.pid();
-    std::thread::sleep(Duration::from_millis(300));
+    // The loops run: the plant's samples come (a tap drains them, so the lockstep plant never
+    // waits for it; it stays until the stack has exited).
+    let mut cfg = delta_core::config::StackConfig::default();
+    cfg.run.instance = inst.clone();
+    cfg.run.clock = delta_core::config::ClockMode::Lockstep;
+    let tap = delta_tests::tap::Tap::start(&cfg, Duration::from_secs(20));
+    assert!(
+        tap.wait_for_samples(Duration::from_secs(20)),
+        "the loops never ran"
+    );
     let before: Vec<u32> = stack_processes(&inst);
 
     let second = run(&[
@@ -130,6 +139,7 @@ fn when_a_second_stack_uses_a_running_instance_expect_exit_2_and_first_unharmed(
 
     delta_tests::send_signal(pid, libc::SIGINT);
     let out = first.wait();
+    drop(tap);
     assert_eq!(out.status.code(), Some(130));
     assert!(eventually(Duration::from_secs(5), || stack_processes(
         &inst

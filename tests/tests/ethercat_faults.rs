@@ -324,14 +324,17 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_samples_and_th
     println!(
         "ETHERCAT LINK DOWN: cut between monotonic {t_down} and {t_up} ns, after sample {} \
          (#{}); first flagged sample {} (#{}), sample {n} of those published after; fault latched for \
-         cycle {}, detected in cycle {}; {:?}",
+         cycle {}, detected in cycle {}; {:?}; the plant's last sample {} (torque off \
+         acknowledged: {}; a dead link: the drives could not be sent the zero)",
         before.seq,
         before.published,
         flagged.seq,
         flagged.published,
         f["cycle"],
         f["detected_cycle"],
-        FrameLosses::of(&r.sut.stderr)
+        FrameLosses::of(&r.sut.stderr),
+        j["plant_applied"],
+        j["torque_off_acknowledged"]
     );
     drop(veth);
 }

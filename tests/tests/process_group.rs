@@ -67,7 +67,12 @@ fn when_the_whole_process_group_gets_sigint_expect_only_the_supervisor_to_get_it
             "child {k} is in process group {g:?}, the supervisor's is {pid}"
         );
     }
-    std::thread::sleep(Duration::from_millis(300)); // the loops run
+    // The loops run: the recorder has written their messages (more than its first chunks).
+    assert!(
+        eventually(Duration::from_secs(20), || std::fs::metadata(log.path())
+            .is_ok_and(|m| m.len() > 200_000)),
+        "nothing recorded"
+    );
 
     // Ctrl-C: SIGINT to the whole process group of the supervisor.
     // SAFETY: kill(2) with a negative pid: the process group the test created.
