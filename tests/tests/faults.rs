@@ -410,9 +410,12 @@ fn when_controller_stalls_once_expect_misses_counted_and_no_fault() {
         let (r, _) = run_with_config("stall-short", &config, &[]);
         let j = r.summary().clone();
         assert_torque_kept(&j);
-        match preempted_before(&j, K, &[]) {
-            Some(why) => Attempt::Preempted(why),
-            None => Attempt::Conclusive((r, j)),
+        // No fault is expected at all: a 5 ms stall misses about 5 cycles, far from 50. A
+        // streak of 50 (or a silence) needs a stall of the machine on top, which the stack
+        // counted: retried. Any other fault fails the test.
+        match fault_reasons(&j).is_empty() {
+            true => Attempt::Conclusive((r, j)),
+            false => Attempt::Preempted(delta_tests::machine_disturbed(&j, "the run faulted")),
         }
     });
     let misses = j["deadline_misses"].as_u64().unwrap_or(0);
@@ -470,9 +473,11 @@ fn when_recorder_stalls_expect_run_unaffected_and_log_readable() {
         let (r, _) = run_with_config("rec-stall", &config, &["--record", &log_s]);
         let j = r.summary().clone();
         assert_torque_kept(&j);
-        match preempted_before(&j, K, &[]) {
-            Some(why) => Attempt::Preempted(why),
-            None => Attempt::Conclusive((r, j)),
+        // No fault is expected: a timing fault the stack counted (the machine's) is retried,
+        // any other fails the test.
+        match fault_reasons(&j).is_empty() {
+            true => Attempt::Conclusive((r, j)),
+            false => Attempt::Preempted(delta_tests::machine_disturbed(&j, "the run faulted")),
         }
     });
     // The control loop does not wait for the recorder (realtime publishers discard).
