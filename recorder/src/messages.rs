@@ -1,56 +1,19 @@
 //! The JSON records of the project's own topics, as they are written to the log.
 //!
 //! These structs are the log contract: the recorder converts each IPC payload into one of
-//! them, serialises it with `serde_json`, and `report` reads them back with the same structs.
-//! Every field carries its unit in its name; every record carries `seq` (the control cycle it
-//! belongs to). Times (`t_*_ns`) are nanoseconds of the monotonic clock (`CLOCK_MONOTONIC`,
-//! or virtual time in lockstep mode), as the payloads carry them.
+//! them ([`crate::convert`]), serialises it with `serde_json`, and `report` reads them back
+//! with the same structs. Every field carries its unit in its name; every record carries `seq`
+//! (the control cycle it belongs to). Times (`t_*_ns`) are nanoseconds of the monotonic clock
+//! (`CLOCK_MONOTONIC`, or virtual time in lockstep mode), as the payloads carry them.
 //!
-//! Each record type also describes its fields ([`LogRecord::FIELDS`]), from which the
-//! `jsonschema` of its channel is built ([`crate::schema::record_schema`]); a unit test checks
-//! that the serialised keys and the schema's properties are the same.
+//! Each channel's `jsonschema` is derived from its struct ([`schemars::JsonSchema`],
+//! [`crate::schema::record_schema`]): the field's doc comment is its description, so a field
+//! is written once. A unit test checks that the serialised keys and the schema's properties
+//! are the same. Doc comments of the fields are therefore written for the user of the log
+//! (they are shown in the schema), not for the code.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
-
-/// The JSON type of one field, for the channel's schema.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FieldKind {
-    /// Unsigned integer (`u64`, `u32`).
-    Integer,
-    /// Floating point number.
-    Number,
-    /// `[x, y, z]` or `[joint 1, joint 2, joint 3]`, numbers.
-    Vec3,
-    /// `true` / `false`.
-    Bool,
-    /// Text.
-    Text,
-    /// Array of unsigned integers.
-    IntegerArray,
-    /// Array of strings.
-    TextArray,
-}
-
-/// One field of a record: its JSON name (with its unit), type and meaning.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Field {
-    /// JSON key.
-    pub name: &'static str,
-    /// JSON type.
-    pub kind: FieldKind,
-    /// What the value means, with its unit.
-    pub description: &'static str,
-}
-
-const fn f(name: &'static str, kind: FieldKind, description: &'static str) -> Field {
-    Field {
-        name,
-        kind,
-        description,
-    }
-}
-
-use FieldKind::{Bool, Integer, Number, Text, Vec3};
 
 /// `serde_json` writes a non-finite number as `null`; read it back as NaN, so that a log of a
 /// run whose controller produced NaN (a fault) still reads.
@@ -65,17 +28,14 @@ fn nullable_vec3<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 3], D::
 }
 
 /// A record written to one of the project's own topics.
-pub trait LogRecord: Serialize + DeserializeOwned {
+pub trait LogRecord: Serialize + DeserializeOwned + JsonSchema {
     /// MCAP topic (channel) name.
     const TOPIC: &'static str;
     /// Position of the topic in [`RECORD_TOPICS`].
     const INDEX: usize;
-    /// Name of the channel's schema (`delta.<Name>`).
+    /// Name (and title) of the channel's schema (`delta.<Name>`); its description is the
+    /// struct's doc comment.
     const SCHEMA_NAME: &'static str;
-    /// What the topic carries.
-    const DESCRIPTION: &'static str;
-    /// The fields, in serialisation order.
-    const FIELDS: &'static [Field];
     /// The record's `seq` (the MCAP sequence).
     fn seq(&self) -> u64;
     /// The control cycle the record belongs to (lockstep log times derive from it).
@@ -133,8 +93,20 @@ pub const CYCLIC_TOPICS: [&str; 5] = [
     TOPIC_SUPERVISOR_STATE,
 ];
 
-/// One measurement of the robot (`/delta/sensor`), from `delta_ipc::SensorSample`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// The stack's topics the recorder counts (received, lost, never published, foreign), in the
+/// order of its counters (`/delta/recorder`'s `topics`): the cyclic ones, then the events.
+pub const COUNTED_TOPICS: [&str; 6] = [
+    CYCLIC_TOPICS[0],
+    CYCLIC_TOPICS[1],
+    CYCLIC_TOPICS[2],
+    CYCLIC_TOPICS[3],
+    CYCLIC_TOPICS[4],
+    TOPIC_EVENTS,
+];
+
+/// Joint measurement published by the plant or driver.
+// `/delta/sensor`, from `delta_ipc::SensorSample`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct SensorRecord {
     /// Control cycle.
     pub seq: u64,
@@ -155,6 +127,7 @@ pub struct SensorRecord {
     pub tau_applied_gate_seq: u64,
     /// Mode of the torque in effect: `normal`, `safe-stop` or `off`.
     #[serde(default)]
+    #[schemars(with = "String")]
     pub tau_applied_mode: ModeRecord,
     /// The plant's watchdog has turned the torque off.
     pub watchdog_tripped: bool,
@@ -167,7 +140,7 @@ pub struct SensorRecord {
     #[serde(default)]
     pub refused_torques: u64,
     /// Samples its publisher had published on the topic, this one included (0: a log of a
-    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    /// build before issue 23): a jump is a sample lost on the way.
     #[serde(default)]
     pub published: u64,
 }
@@ -204,58 +177,6 @@ impl LogRecord for SensorRecord {
     const TOPIC: &'static str = TOPIC_SENSOR;
     const INDEX: usize = 0;
     const SCHEMA_NAME: &'static str = "delta.SensorSample";
-    const DESCRIPTION: &'static str = "Joint measurement published by the plant or driver";
-    const FIELDS: &'static [Field] = &[
-        f("seq", Integer, "Control cycle"),
-        f("t_sample_ns", Integer, "Sampling time, ns"),
-        f("t_publish_ns", Integer, "Publication time, ns (monotonic)"),
-        f("q_rad", Vec3, "Measured joint angles, rad"),
-        f(
-            "tau_applied_nm",
-            Vec3,
-            "Torque applied during the last period, N m",
-        ),
-        f(
-            "tau_applied_seq",
-            Integer,
-            "seq of the torque in effect (2^64-1: none)",
-        ),
-        f(
-            "tau_applied_gate_seq",
-            Integer,
-            "gate_seq of the torque in effect (2^64-1: none)",
-        ),
-        f(
-            "tau_applied_mode",
-            Text,
-            "Mode of the torque in effect: normal, safe-stop or off",
-        ),
-        f(
-            "watchdog_tripped",
-            Bool,
-            "The plant's watchdog turned the torque off",
-        ),
-        f(
-            "torque_non_finite",
-            Bool,
-            "A non-finite torque arrived; the plant turned the torque off",
-        ),
-        f(
-            "torque_gaps",
-            Integer,
-            "Gated torques lost on the way, total",
-        ),
-        f(
-            "refused_torques",
-            Integer,
-            "Torques refused (not from the gate), total",
-        ),
-        f(
-            "published",
-            Integer,
-            "Samples published on the topic so far, this one included (0: not counted)",
-        ),
-    ];
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -270,8 +191,9 @@ impl LogRecord for SensorRecord {
     }
 }
 
-/// The controller's command (`/delta/torque_cmd`), before the gate; `delta_ipc::TorqueCmd`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// Torque commanded by the controller, before the gate.
+// `/delta/torque_cmd`, from `delta_ipc::TorqueCmd`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct TorqueCmdRecord {
     /// Control cycle.
     pub seq: u64,
@@ -290,8 +212,8 @@ pub struct TorqueCmdRecord {
     pub sensor_stale: bool,
     /// The control law failed; the torque is zero.
     pub law_error: bool,
-    /// The run's phase of this cycle (`delta_core::phases::RunPhase::code`: 1 hold, 2
-    /// approach, 3 settle, 4 task, 5 park, 6 done; 0: none).
+    /// The run's phase of this cycle: 1 hold, 2 approach, 3 settle, 4 task, 5 park, 6 done;
+    /// 0: none.
     #[serde(default)]
     pub phase: u32,
     /// The first cycle of that phase.
@@ -301,7 +223,7 @@ pub struct TorqueCmdRecord {
     #[serde(default)]
     pub park_requested: bool,
     /// Samples its publisher had published on the topic, this one included (0: a log of a
-    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    /// build before issue 23): a jump is a sample lost on the way.
     #[serde(default)]
     pub published: u64,
 }
@@ -310,45 +232,6 @@ impl LogRecord for TorqueCmdRecord {
     const TOPIC: &'static str = TOPIC_TORQUE_CMD;
     const INDEX: usize = 1;
     const SCHEMA_NAME: &'static str = "delta.TorqueCmd";
-    const DESCRIPTION: &'static str = "Torque commanded by the controller, before the gate";
-    const FIELDS: &'static [Field] = &[
-        f("seq", Integer, "Control cycle"),
-        f(
-            "t_sample_ns",
-            Integer,
-            "Sampling time of the answered sensor sample, ns",
-        ),
-        f(
-            "t_sensor_recv_ns",
-            Integer,
-            "Sensor sample received, ns (monotonic)",
-        ),
-        f("t_wake_ns", Integer, "Controller wake-up, ns (monotonic)"),
-        f("t_publish_ns", Integer, "Command published, ns (monotonic)"),
-        f("tau_nm", Vec3, "Commanded torque, N m"),
-        f(
-            "sensor_stale",
-            Bool,
-            "The sensor sample was late; the last one was reused",
-        ),
-        f("law_error", Bool, "The control law failed"),
-        f(
-            "phase",
-            Integer,
-            "Run phase: 1 hold, 2 approach, 3 settle, 4 task, 5 park, 6 done",
-        ),
-        f("phase_start_seq", Integer, "First cycle of the phase"),
-        f(
-            "park_requested",
-            Bool,
-            "The supervisor had asked for the park (a stop request)",
-        ),
-        f(
-            "published",
-            Integer,
-            "Samples published on the topic so far, this one included (0: not counted)",
-        ),
-    ];
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -363,8 +246,9 @@ impl LogRecord for TorqueCmdRecord {
     }
 }
 
-/// The gate's output (`/delta/torque`): the torque sent to the plant; `delta_ipc::GatedTorque`.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+/// Torque the gate sends to the plant (applied torque).
+// `/delta/torque`, from `delta_ipc::GatedTorque`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct GatedTorqueRecord {
     /// Control cycle.
     pub seq: u64,
@@ -408,47 +292,6 @@ impl LogRecord for GatedTorqueRecord {
     const TOPIC: &'static str = TOPIC_TORQUE;
     const INDEX: usize = 2;
     const SCHEMA_NAME: &'static str = "delta.GatedTorque";
-    const DESCRIPTION: &'static str = "Torque the gate sends to the plant (applied torque)";
-    const FIELDS: &'static [Field] = &[
-        f("seq", Integer, "Control cycle"),
-        f("gate_seq", Integer, "The gate's message counter"),
-        f(
-            "t_sample_ns",
-            Integer,
-            "Sampling time of the answered sensor sample, ns",
-        ),
-        f(
-            "t_cmd_publish_ns",
-            Integer,
-            "Command published by the controller, ns",
-        ),
-        f(
-            "t_gate_recv_ns",
-            Integer,
-            "Command received by the gate, ns",
-        ),
-        f("t_gate_publish_ns", Integer, "Gated torque published, ns"),
-        f("tau_nm", Vec3, "Torque sent to the plant, N m"),
-        f("mode", Text, "normal, safe-stop or off"),
-        f("verdict", Text, "pass, clamped, fault or n/a"),
-        f("clamped", Bool, "The command was clamped to the limit"),
-        f(
-            "limit_nm",
-            Number,
-            "Per-joint torque limit of the gate, N m",
-        ),
-        f("neg_limit_nm", Number, "Minus the torque limit, N m"),
-        f(
-            "run_phase",
-            Text,
-            "Run phase the gate accepted: hold, approach, settle, task, park, done",
-        ),
-        f(
-            "final_stop",
-            Bool,
-            "The last message of a complete run (torque off after the park)",
-        ),
-    ];
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -463,9 +306,10 @@ impl LogRecord for GatedTorqueRecord {
     }
 }
 
-/// The controller's state (`/delta/controller_state`): reference, errors, law internals,
-/// timing; `delta_ipc::ControllerState` plus the errors in mm and deg for plots.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// Controller reference, errors, law internals and timing.
+// `/delta/controller_state`, from `delta_ipc::ControllerState`, plus the errors in mm and
+// deg for plots.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct ControllerStateRecord {
     /// Control cycle.
     pub seq: u64,
@@ -537,7 +381,7 @@ pub struct ControllerStateRecord {
     #[serde(default)]
     pub park_requested: bool,
     /// Samples its publisher had published on the topic, this one included (0: a log of a
-    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    /// build before issue 23): a jump is a sample lost on the way.
     #[serde(default)]
     pub published: u64,
 }
@@ -551,67 +395,6 @@ impl LogRecord for ControllerStateRecord {
     const TOPIC: &'static str = TOPIC_CONTROLLER_STATE;
     const INDEX: usize = 3;
     const SCHEMA_NAME: &'static str = "delta.ControllerState";
-    const DESCRIPTION: &'static str = "Controller reference, errors, law internals and timing";
-    const FIELDS: &'static [Field] = &[
-        f("seq", Integer, "Control cycle"),
-        f(
-            "t_sample_ns",
-            Integer,
-            "Sampling time of the sensor sample used, ns",
-        ),
-        f("qd_rad", Vec3, "Reference joint angles, rad"),
-        f("qd_dot_radps", Vec3, "Reference joint rates, rad/s"),
-        f("q_meas_rad", Vec3, "Measured joint angles, rad"),
-        f("qdot_est_radps", Vec3, "Estimated joint velocities, rad/s"),
-        f("xd_m", Vec3, "Reference plate position, m"),
-        f(
-            "x_meas_m",
-            Vec3,
-            "Plate position from FK of the measured angles, m",
-        ),
-        f("e_x_m", Vec3, "Cartesian tracking error Xd - FK(q), m"),
-        f("e_q_rad", Vec3, "Joint tracking error qd - q, rad"),
-        f("e_x_mm", Vec3, "Cartesian tracking error, mm"),
-        f("e_q_deg", Vec3, "Joint tracking error, deg"),
-        f("s_radps", Vec3, "Sliding variable s, rad/s"),
-        f("w_nm", Vec3, "Super-twisting integral term w, N m"),
-        f(
-            "theta_hat",
-            Vec3,
-            "Estimated parameters [I_arm kg m^2, m_tp kg, m_req kg m]",
-        ),
-        f("m_tp_hat_kg", Number, "Estimated plate mass m_tp, kg"),
-        f("tau_cmd_nm", Vec3, "Commanded torque, N m"),
-        f("wake_latency_ns", Integer, "Wake-up latency, ns"),
-        f("compute_ns", Integer, "Compute time of the law, ns"),
-        f(
-            "sensor_stale",
-            Bool,
-            "The sensor sample was late; the last one was reused",
-        ),
-        f("law_error", Bool, "The control law failed"),
-        f(
-            "sensor_gaps",
-            Integer,
-            "Sensor samples lost on the way, total",
-        ),
-        f(
-            "phase",
-            Integer,
-            "Run phase: 1 hold, 2 approach, 3 settle, 4 task, 5 park, 6 done",
-        ),
-        f("phase_start_seq", Integer, "First cycle of the phase"),
-        f(
-            "park_requested",
-            Bool,
-            "The supervisor had asked for the park (a stop request)",
-        ),
-        f(
-            "published",
-            Integer,
-            "Samples published on the topic so far, this one included (0: not counted)",
-        ),
-    ];
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -623,9 +406,9 @@ impl LogRecord for ControllerStateRecord {
     }
 }
 
-/// The supervisor's state (`/delta/supervisor_state`), once per cycle;
-/// `delta_ipc::SupervisorState`.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+/// Supervisor state and counters, once per cycle.
+// `/delta/supervisor_state`, from `delta_ipc::SupervisorState`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct SupervisorStateRecord {
     /// Control cycle.
     pub seq: u64,
@@ -665,7 +448,7 @@ pub struct SupervisorStateRecord {
     #[serde(default)]
     pub run_complete: bool,
     /// Samples its publisher had published on the topic, this one included (0: a log of a
-    /// build before issue 23): a jump is a sample lost on the way ([`crate::losses`]).
+    /// build before issue 23): a jump is a sample lost on the way.
     #[serde(default)]
     pub published: u64,
 }
@@ -674,74 +457,6 @@ impl LogRecord for SupervisorStateRecord {
     const TOPIC: &'static str = TOPIC_SUPERVISOR_STATE;
     const INDEX: usize = 4;
     const SCHEMA_NAME: &'static str = "delta.SupervisorState";
-    const DESCRIPTION: &'static str = "Supervisor state and counters";
-    const FIELDS: &'static [Field] = &[
-        f("seq", Integer, "Control cycle"),
-        f("t_ns", Integer, "Publication time, ns (monotonic)"),
-        f(
-            "state",
-            Text,
-            "starting, running, safe-stop, torque-off or finished",
-        ),
-        f(
-            "fault_reason",
-            Integer,
-            "Latched fault reason code, 0 if none",
-        ),
-        f(
-            "fault_reason_name",
-            Text,
-            "Latched fault reason, empty if none",
-        ),
-        f(
-            "fault_cycle",
-            Integer,
-            "Cycle of the latched fault (2^64-1: none)",
-        ),
-        f(
-            "deadline_late_total",
-            Integer,
-            "Commands after the deadline, total",
-        ),
-        f(
-            "deadline_missed_total",
-            Integer,
-            "Commands that never came, total",
-        ),
-        f(
-            "consecutive_misses",
-            Integer,
-            "Current streak of late or missed cycles",
-        ),
-        f(
-            "max_abs_tau_nm",
-            Number,
-            "Largest |tau| forwarded so far, N m",
-        ),
-        f("cycles_gated", Integer, "Cycles gated so far"),
-        f("cycles_clamped", Integer, "Cycles clamped so far"),
-        f("cmd_gaps", Integer, "Commands lost on the way, total"),
-        f(
-            "run_phase",
-            Text,
-            "Run phase the gate accepted: hold, approach, settle, task, park, done",
-        ),
-        f(
-            "park_requested",
-            Bool,
-            "A stop request asked the controller to park",
-        ),
-        f(
-            "run_complete",
-            Bool,
-            "The controller is done (parked); the final stop runs",
-        ),
-        f(
-            "published",
-            Integer,
-            "Samples published on the topic so far, this one included (0: not counted)",
-        ),
-    ];
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -753,8 +468,9 @@ impl LogRecord for SupervisorStateRecord {
     }
 }
 
-/// One event of the stack (`/delta/events`); `delta_ipc::Event`.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+/// Events of the stack (faults, phase changes).
+// `/delta/events`, from `delta_ipc::Event`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct EventRecord {
     /// Running number of the event.
     pub seq: u64,
@@ -784,19 +500,6 @@ impl LogRecord for EventRecord {
     const TOPIC: &'static str = TOPIC_EVENTS;
     const INDEX: usize = 5;
     const SCHEMA_NAME: &'static str = "delta.Event";
-    const DESCRIPTION: &'static str = "Events of the stack (faults, phase changes)";
-    const FIELDS: &'static [Field] = &[
-        f("seq", Integer, "Running number of the event"),
-        f("cycle", Integer, "Control cycle of the event"),
-        f("t_ns", Integer, "Time of the event, ns (monotonic)"),
-        f("kind", Text, "Kind of event"),
-        f("reason", Integer, "Reason code, 0 if none"),
-        f("reason_name", Text, "Reason, empty if none"),
-        f("joint", Integer, "Joint concerned (1 to 3), 0 if none"),
-        f("value", Number, "Value that goes with the event"),
-        f("message", Text, "Human-readable text"),
-        f("is_fault", Bool, "The event is a latched fault"),
-    ];
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -808,9 +511,10 @@ impl LogRecord for EventRecord {
     }
 }
 
-/// Per-topic counters of the recorder (`/delta/recorder`), written periodically and at the
-/// end, so that even a cut file says what was lost.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+/// Recorder counters: samples received, lost and never published per topic, every second
+/// and at the end (so that even a cut file says what was lost).
+// `/delta/recorder`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct RecorderStatsRecord {
     /// Number of this stats record.
     pub seq: u64,
@@ -822,8 +526,8 @@ pub struct RecorderStatsRecord {
     pub topics: Vec<String>,
     /// Samples received per topic (from the stack's writer of the topic).
     pub received: Vec<u64>,
-    /// Samples published but not recorded, per topic (jumps in the publisher's count,
-    /// `recorder::losses`; before issue 23: every `seq` gap).
+    /// Samples published but not recorded, per topic (jumps in the publisher's count;
+    /// before issue 23: every `seq` gap).
     pub lost: Vec<u64>,
     /// Cycles never published, per topic (missed or skipped by the stack: `seq` gaps that no
     /// lost sample explains).
@@ -857,52 +561,6 @@ impl LogRecord for RecorderStatsRecord {
     const TOPIC: &'static str = TOPIC_RECORDER;
     const INDEX: usize = 6;
     const SCHEMA_NAME: &'static str = "delta.RecorderStats";
-    const DESCRIPTION: &'static str =
-        "Recorder counters: samples received, lost and never published per topic";
-    const FIELDS: &'static [Field] = &[
-        f("seq", Integer, "Number of this stats record"),
-        f("t_ns", Integer, "Time the counters were read, ns"),
-        f("cycle", Integer, "Last control cycle seen"),
-        f("topics", FieldKind::TextArray, "Topic names (array)"),
-        f(
-            "received",
-            FieldKind::IntegerArray,
-            "Samples received per topic (array)",
-        ),
-        f(
-            "lost",
-            FieldKind::IntegerArray,
-            "Samples published but not recorded, per topic (array)",
-        ),
-        f(
-            "never_published",
-            FieldKind::IntegerArray,
-            "Cycles never published (missed or skipped by the stack), per topic (array)",
-        ),
-        f(
-            "foreign",
-            FieldKind::IntegerArray,
-            "Samples from publishers other than the stack's own, per topic (array)",
-        ),
-        f("final_stats", Bool, "Last record of the recorder"),
-        f("live_on", Bool, "The live view is on"),
-        f(
-            "live_queued",
-            FieldKind::IntegerArray,
-            "Samples handed to the live view per topic, after decimation (array)",
-        ),
-        f(
-            "live_queue_dropped",
-            FieldKind::IntegerArray,
-            "Samples the live view lost per topic, its queue full (array)",
-        ),
-        f(
-            "live_client_dropped",
-            Integer,
-            "Messages dropped for slow live-view clients, total",
-        ),
-        f("live_clients", Integer, "Live-view clients connected"),
-    ];
     fn seq(&self) -> u64 {
         self.seq
     }

@@ -289,12 +289,15 @@ pub fn write_synthetic(path: &Path, s: &Synthetic) -> (f64, f64) {
 
 /// Annotation keywords the validator ignores; any other unknown keyword fails the test, so
 /// that the validator is never silently lax.
-const ANNOTATIONS: [&str; 5] = [
+const ANNOTATIONS: [&str; 6] = [
     "title",
     "description",
     "$comment",
     "$schema",
     "contentEncoding",
+    // Derived schemas say the width of a number (`uint64`, `double`): an annotation in
+    // draft 2020-12.
+    "format",
 ];
 
 fn type_matches(t: &str, v: &Value) -> bool {
