@@ -14,7 +14,7 @@ use crate::timing::StageStats;
 use delta_ipc::Role;
 
 /// The recorder's counters at its end (in the report of role `recorder`).
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RecorderCounts {
     /// The stack's topics, in the order of the counters.
     pub topics: Vec<String>,
@@ -28,10 +28,56 @@ pub struct RecorderCounts {
     /// Samples from publishers other than the stack's own, per topic.
     #[serde(default)]
     pub foreign: Vec<u64>,
-    /// The log file, if one was written (`None`: live view only).
+    /// The log file, if one was written (`None`: live view only): the file, or a split
+    /// run's folder.
     pub log: Option<String>,
     /// The live view's counters, if it was on.
     pub live: Option<LiveCounts>,
+    /// What the log came to: its files, what the disk budget deleted, and whether and why it
+    /// stopped before the run's end (`None`: live view only, or a recorder of an older build).
+    #[serde(default)]
+    pub recording: Option<RecordingOutcome>,
+}
+
+/// What a run's log came to (the recorder's account, for the run's summary).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RecordingOutcome {
+    /// Every sample the recorder received from the run's start to its end is on disk: no
+    /// file deleted by the budget, no stop, no failed write.
+    pub complete: bool,
+    /// The split run's manifest (`None`: one file).
+    pub manifest: Option<String>,
+    /// The files the run left, each with its size in bytes.
+    pub files: Vec<(String, u64)>,
+    /// Files the disk budget deleted (`recorder.on_budget = "delete-oldest"`).
+    pub dropped_files: u64,
+    /// Their bytes.
+    pub dropped_bytes: u64,
+    /// The first control cycle still on disk (after the deletions).
+    pub first_cycle_kept: u64,
+    /// Why and from when the recording stopped before the run's end (`None`: it did not).
+    pub stopped: Option<RecordingStop>,
+    /// The longest close of a file, ms.
+    pub max_close_ms: f64,
+}
+
+/// Why and from when a recording stopped before the run's end.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RecordingStop {
+    /// `budget` (`recorder.max_total_size_mb`, `on_budget = "stop"`) or `write-error` (a
+    /// full disk, any I/O error).
+    pub kind: String,
+    /// The first control cycle not (wholly) in the log.
+    pub from_cycle: u64,
+    /// The log time from which on nothing is in the log, ns since the Unix epoch.
+    pub from_log_time_ns: Option<u64>,
+    /// What happened.
+    pub reason: String,
+    /// The file being written.
+    pub file: String,
+    /// That file was closed valid with its summary (else it ends at its last complete chunk,
+    /// and `recorder recover` finishes it).
+    pub file_complete: bool,
 }
 
 /// What the live view (`--live`) served and dropped.

@@ -46,13 +46,14 @@ use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServerHand
 use serde::Serialize;
 use thiserror::Error;
 
+use crate::convert;
 use crate::live_relay::{self, RelayCounters};
+use crate::messages::COUNTED_TOPICS as TOPICS;
 use crate::messages::{
     ControllerStateRecord, EventRecord, GatedTorqueRecord, LogRecord, RECORD_TOPICS,
     RecorderStatsRecord, SensorRecord, SupervisorStateRecord, TOPIC_LOG, TOPIC_SCENE, TOPIC_TF,
     TorqueCmdRecord,
 };
-use crate::record::{self, TOPICS};
 use crate::writer::LogClock;
 use crate::{foxglove as fx, schema};
 
@@ -252,7 +253,7 @@ impl LiveView {
                 ClockMode::Lockstep => LogClock::virtual_from_now(cfg.run.period_ns),
             },
             kin: DeltaKinematics::new(&cfg.robot),
-            path_m: record::reference_path_m(cfg)
+            path_m: convert::reference_path_m(cfg)
                 .into_iter()
                 .map(fx::Xyz::from)
                 .collect(),
@@ -417,23 +418,23 @@ impl Publisher {
                 pose,
             } => {
                 if r {
-                    self.record(&record::sensor_record(&sample));
+                    self.record(&convert::sensor_record(&sample));
                 }
-                if pose && let Some(g) = record::geometry_of(&self.kin, &sample.q_rad) {
+                if pose && let Some(g) = convert::geometry_of(&self.kin, &sample.q_rad) {
                     let t = self.clock.log_time_ns(sample.seq, sample.t_sample_ns);
                     self.log(CH_TF, t, &fx::frame_transforms(t, &g));
                     self.log(CH_SCENE, t, &fx::scene_update(t, &g, &self.path_m));
                 }
             }
-            LiveSample::TorqueCmd(t) => self.record(&record::torque_cmd_record(&t)),
+            LiveSample::TorqueCmd(t) => self.record(&convert::torque_cmd_record(&t)),
             LiveSample::Torque(t) => {
                 let limit = self.limit_nm;
-                self.record(&record::torque_record(&t, limit))
+                self.record(&convert::torque_record(&t, limit))
             }
-            LiveSample::ControllerState(c) => self.record(&record::controller_state_record(&c)),
-            LiveSample::SupervisorState(s) => self.record(&record::supervisor_state_record(&s)),
+            LiveSample::ControllerState(c) => self.record(&convert::controller_state_record(&c)),
+            LiveSample::SupervisorState(s) => self.record(&convert::supervisor_state_record(&s)),
             LiveSample::Event(e) => {
-                let ev = record::event_record(&e);
+                let ev = convert::event_record(&e);
                 self.record(&ev);
                 let t = self.clock.log_time_ns(ev.cycle, ev.t_ns);
                 self.log(CH_LOG, t, &fx::event_log_line(t, &ev));

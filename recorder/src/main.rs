@@ -2,8 +2,11 @@
 //!
 //! Exit codes: 0 done, 1 error, 2 bad input: bad arguments, a log `report` or `recover` cannot
 //! read (missing, empty, not MCAP, cut short, damaged: the message names the file and the byte
-//! offset), or `record` refused because the instance is in use (its lock,
-//! `delta_rt::instance_lock`, is held by another stack).
+//! offset; a split run with a missing, cut or foreign file: `report` prints the report of the
+//! rest, `partial`, and exits 2), or `record` refused because the instance is in use (its lock,
+//! `delta_rt::instance_lock`, is held by another stack); 3: `record` stopped before the run's
+//! end because the recording could not go on (a write failed, or the disk budget was reached
+//! with `recorder.on_budget = "stop"`): its files are closed valid, the log is incomplete.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -43,9 +46,10 @@ enum Command {
         #[arg(long, value_name = "FD")]
         instance_lock_fd: Option<i32>,
     },
-    /// Metrics and timing of a log: RMSE, counts and gaps, misses, faults, percentiles.
+    /// Metrics and timing of a log: RMSE, counts and gaps, misses, faults, percentiles. A
+    /// split run is one run: its folder or its manifest.
     Report {
-        /// The MCAP log.
+        /// The MCAP log, or a split run's folder or manifest.
         file: PathBuf,
         /// Print one JSON object instead of text.
         #[arg(long)]
@@ -54,34 +58,92 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         plots: Option<PathBuf>,
     },
-    /// Rebuild a log cut short by a crash: every complete chunk is kept.
+    /// Rebuild a log cut short by a crash: every complete chunk is kept. A split run (its
+    /// folder or manifest) is repaired in place: each cut file rebuilt (the cut one kept as
+    /// `.cut`), the manifest rewritten.
     Recover {
-        /// The damaged log.
+        /// The damaged log, or a split run's folder or manifest.
         input: PathBuf,
-        /// The rebuilt log (must not be the input).
-        output: PathBuf,
+        /// The rebuilt log (must not be the input); none for a split run.
+        output: Option<PathBuf>,
     },
 }
 
+/// A split run could be read only in part (exit 2, after its report).
+#[derive(Debug, thiserror::Error)]
+#[error("{0} could be read only in part: {1}")]
+struct PartialRun(String, String);
+
 fn report(file: PathBuf, json: bool, plots: Option<PathBuf>) -> anyhow::Result<()> {
-    let contents = recorder::reader::read_log(&file)?;
-    let rep = recorder::report::build_report(&file.display().to_string(), &contents);
+    let (rep, figures) = recorder::report::build(&file, plots.is_some())?;
     if json {
         println!("{}", serde_json::to_string_pretty(&rep)?);
     } else {
         print!("{}", recorder::report::render_text(&rep));
     }
-    if let Some(dir) = plots {
-        let limit = recorder::report::torque_limit_nm(&contents);
-        let written = recorder::plots::write_plots(&dir, &contents, limit)?;
+    if let (Some(dir), Some(f)) = (plots, figures) {
+        let written = recorder::plots::write_plots(
+            &dir,
+            &f.data,
+            &f.wake,
+            &f.loop_latency,
+            f.torque_limit_nm,
+        )?;
         for p in written {
             eprintln!("wrote {}", p.display());
         }
     }
+    if rep.partial {
+        return Err(PartialRun(rep.file.clone(), rep.problems.join("; ")).into());
+    }
     Ok(())
 }
 
-fn recover(input: PathBuf, output: PathBuf) -> anyhow::Result<()> {
+fn recover(input: PathBuf, output: Option<PathBuf>) -> anyhow::Result<()> {
+    let Some(output) = output else {
+        let r = recorder::recover::recover_run(&input)?;
+        if r.repaired.is_empty() {
+            println!(
+                "every file of {} ended properly: nothing rebuilt",
+                r.dir.display()
+            );
+        }
+        for f in &r.repaired {
+            println!(
+                "recovered {} messages spanning {:.3} s into {} (the cut file kept as {})",
+                f.summary.messages,
+                f.summary.span_s(),
+                r.dir.join(&f.name).display(),
+                f.kept_as.display()
+            );
+            if let Some(why) = &f.summary.stopped_because {
+                println!("  reading stopped at the cut: {why}");
+            }
+        }
+        for (name, why) in &r.unrepairable {
+            println!("could not rebuild {name}: {why}");
+        }
+        for name in &r.missing {
+            println!("missing: {name} (listed in the manifest, not in the folder)");
+        }
+        println!(
+            "manifest rewritten: {}",
+            r.dir.join(recorder::manifest::MANIFEST_FILE).display()
+        );
+        return Ok(());
+    };
+    if std::fs::metadata(&input).is_ok_and(|m| m.is_dir())
+        || input
+            .file_name()
+            .is_some_and(|n| n == recorder::manifest::MANIFEST_FILE)
+    {
+        return Err(recorder::recover::RecoverError::Usage(format!(
+            "{} is a split run: it is repaired in place (recorder recover {}), without OUT",
+            input.display(),
+            input.display()
+        ))
+        .into());
+    }
     let s = recorder::recover::recover(&input, &output)?;
     println!(
         "recovered {} messages spanning {:.3} s into {}{}",
@@ -103,13 +165,17 @@ fn recover(input: PathBuf, output: PathBuf) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The recorder's exit code when the recording stopped before the run's end (a write failed,
+/// or the disk budget was reached with `on_budget = "stop"`): the log is incomplete.
+const EXIT_RECORDING_STOPPED: u8 = 3;
+
 fn record(
     config: PathBuf,
     instance: Option<String>,
     out: Option<PathBuf>,
     live: Option<std::net::SocketAddr>,
     instance_lock_fd: Option<i32>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<ExitCode> {
     let mut cfg = delta_core::config::StackConfig::from_file(&config)
         .with_context(|| format!("loading {}", config.display()))?;
     if let Some(i) = instance {
@@ -126,13 +192,91 @@ fn record(
     if let Some(by) = delta_rt::signal::stopped_by() {
         eprintln!("recorder: {by}");
     }
-    match &out {
-        Some(out) => eprintln!(
-            "recorder: {} messages written to {} ({})",
-            s.messages_written,
-            out.display(),
-            s.stopped_because
-        ),
+    print_record_summary(&s);
+    // For the supervisor's summary (read and removed by `supervisor run`).
+    let report = delta_rt::child_report::ChildReport {
+        role: delta_ipc::Role::Recorder.as_str().into(),
+        cycles: s.received.first().copied().unwrap_or(0),
+        loop_allocations: None,
+        published: None,
+        stages: Default::default(),
+        recorder: Some(delta_rt::child_report::RecorderCounts {
+            topics: s.topics.clone(),
+            received: s.received.clone(),
+            lost: s.lost.clone(),
+            never_published: s.never_published.clone(),
+            foreign: s.foreign.clone(),
+            log: s.log.as_ref().map(|l| l.path.display().to_string()),
+            live: s.live.clone(),
+            recording: s.log.as_ref().map(recording_outcome),
+        }),
+    };
+    if let Err(e) = report.write(&config, delta_ipc::Role::Recorder) {
+        eprintln!("recorder: cannot write the end-of-run report: {e}");
+    }
+    Ok(if s.log.as_ref().is_some_and(|l| l.stop.is_some()) {
+        ExitCode::from(EXIT_RECORDING_STOPPED)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// The log's account for the supervisor's summary.
+fn recording_outcome(l: &recorder::split::RunOutcome) -> delta_rt::child_report::RecordingOutcome {
+    delta_rt::child_report::RecordingOutcome {
+        complete: l.stop.is_none() && l.dropped_files == 0,
+        manifest: l.manifest.as_ref().map(|m| m.display().to_string()),
+        files: l.files.clone(),
+        dropped_files: l.dropped_files,
+        dropped_bytes: l.dropped_bytes,
+        first_cycle_kept: l.first_cycle_kept,
+        stopped: l
+            .stop
+            .as_ref()
+            .map(|s| delta_rt::child_report::RecordingStop {
+                kind: s.kind.into(),
+                from_cycle: s.from_cycle,
+                from_log_time_ns: s.from_log_time_ns,
+                reason: s.reason.clone(),
+                file: s.file.display().to_string(),
+                file_complete: s.file_complete,
+            }),
+        max_close_ms: l.max_close_ms,
+    }
+}
+
+/// The recorder's exit lines: what it wrote, received and lost.
+fn print_record_summary(s: &recorder::record::RecordSummary) {
+    match &s.log {
+        Some(l) => {
+            eprintln!(
+                "recorder: {} messages written to {} ({})",
+                l.messages,
+                l.path.display(),
+                s.stopped_because
+            );
+            if l.files.len() > 1 || l.manifest.is_some() {
+                eprintln!(
+                    "recorder: {} files, the longest close {:.1} ms{}",
+                    l.files.len(),
+                    l.max_close_ms,
+                    if l.dropped_files > 0 {
+                        format!(
+                            "; {} oldest files ({} bytes) deleted by the disk budget",
+                            l.dropped_files, l.dropped_bytes
+                        )
+                    } else {
+                        String::new()
+                    }
+                );
+            }
+            if let Some(stop) = &l.stop {
+                eprintln!(
+                    "recorder: the log is INCOMPLETE from cycle {} on ({}): {}",
+                    stop.from_cycle, stop.kind, stop.reason
+                );
+            }
+        }
         None => eprintln!("recorder: no log written ({})", s.stopped_because),
     }
     eprintln!("recorder: topic                       received      lost  never published");
@@ -155,27 +299,6 @@ fn record(
             l.address, l.connections, l.queued, l.queue_dropped, l.client_dropped
         );
     }
-    // For the supervisor's summary (read and removed by `supervisor run`).
-    let report = delta_rt::child_report::ChildReport {
-        role: delta_ipc::Role::Recorder.as_str().into(),
-        cycles: s.received.first().copied().unwrap_or(0),
-        loop_allocations: None,
-        published: None,
-        stages: Default::default(),
-        recorder: Some(delta_rt::child_report::RecorderCounts {
-            topics: s.topics.clone(),
-            received: s.received.clone(),
-            lost: s.lost.clone(),
-            never_published: s.never_published.clone(),
-            foreign: s.foreign.clone(),
-            log: out.as_ref().map(|p| p.display().to_string()),
-            live: s.live.clone(),
-        }),
-    };
-    if let Err(e) = report.write(&config, delta_ipc::Role::Recorder) {
-        eprintln!("recorder: cannot write the end-of-run report: {e}");
-    }
-    Ok(())
 }
 
 /// Errors that are the input's fault (exit 2): the instance in use (another stack holds its
@@ -187,6 +310,7 @@ fn is_bad_input(e: &anyhow::Error) -> bool {
     e.downcast_ref::<delta_rt::instance_lock::InstanceLockError>()
         .is_some()
         || e.downcast_ref::<recorder::reader::ReadError>().is_some()
+        || e.downcast_ref::<PartialRun>().is_some()
         || e.downcast_ref::<RecoverError>()
             .is_some_and(|r| !matches!(r, RecoverError::Write(_)))
 }
@@ -208,11 +332,13 @@ fn main() -> ExitCode {
             live,
             instance_lock_fd,
         } => record(config, instance, out, live, instance_lock_fd),
-        Command::Report { file, json, plots } => report(file, json, plots),
-        Command::Recover { input, output } => recover(input, output),
+        Command::Report { file, json, plots } => {
+            report(file, json, plots).map(|()| ExitCode::SUCCESS)
+        }
+        Command::Recover { input, output } => recover(input, output).map(|()| ExitCode::SUCCESS),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("recorder: error: {e:#}");
             ExitCode::from(if is_bad_input(&e) { 2 } else { 1 })

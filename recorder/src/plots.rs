@@ -8,14 +8,18 @@
 //! - `latency_histogram.svg`: wake-up latency and sensor-to-torque latency (us).
 //!
 //! Long series are reduced to the minimum and maximum per horizontal pixel, so the envelope
-//! (and every spike) survives and the file stays small.
+//! (and every spike) survives and the file stays small. The series are gathered as the log is
+//! read ([`PlotData`], filled by the report's one pass): each keeps the first, lowest, highest
+//! and last point of at most [`SERIES_BUCKETS`] time buckets, which double in width as the run
+//! grows, so their memory does not grow with the log.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
-use crate::reader::LogContents;
+use crate::messages::GatedTorqueRecord;
+use crate::report::Hist;
 
 /// Errors of writing the figures.
 #[derive(Debug, Error)]
@@ -358,30 +362,40 @@ pub fn render_lines(fig: &LineFigure) -> String {
 }
 
 /// Renders a histogram of values (us) as SVG: `bins` equal bins from 0 to the 99.9th
-/// percentile, plus an overflow bin; counts on a log scale.
-pub fn render_histogram(title: &str, x_label: &str, sets: &[(String, Vec<f64>)]) -> String {
+/// percentile, plus an overflow bin; counts on a log scale. `sets`: each a legend and its
+/// values as `(value us, count)`.
+pub fn render_histogram(title: &str, x_label: &str, sets: &[(String, Vec<(f64, u64)>)]) -> String {
     let bins = 60usize;
-    let mut all: Vec<f64> = sets
+    let mut all: Vec<(f64, u64)> = sets
         .iter()
         .flat_map(|(_, v)| v.iter().copied())
-        .filter(|v| v.is_finite())
+        .filter(|(v, _)| v.is_finite())
         .collect();
-    all.sort_by(f64::total_cmp);
-    let hi = if all.is_empty() {
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let total: u64 = all.iter().map(|v| v.1).sum();
+    let hi = if total == 0 {
         1.0
     } else {
-        let idx = ((0.999 * all.len() as f64).ceil() as usize).clamp(1, all.len()) - 1;
-        all[idx].max(all[0] + 1e-3)
+        let rank = ((0.999 * total as f64).ceil() as u64).clamp(1, total);
+        let mut seen = 0;
+        let at = all
+            .iter()
+            .find(|(_, n)| {
+                seen += n;
+                seen >= rank
+            })
+            .map_or(1.0, |v| v.0);
+        at.max(all[0].0 + 1e-3)
     };
-    let lo = all.first().copied().unwrap_or(0.0).min(0.0);
+    let lo = all.first().map_or(0.0, |v| v.0).min(0.0);
     let width = (hi - lo) / bins as f64;
     let mut counts: Vec<Vec<u64>> = Vec::new();
     let mut max_count = 1u64;
     for (_, v) in sets {
         let mut c = vec![0u64; bins + 1];
-        for &x in v.iter().filter(|x| x.is_finite()) {
+        for &(x, n) in v.iter().filter(|(x, _)| x.is_finite()) {
             let b = (((x - lo) / width).floor().max(0.0) as usize).min(bins);
-            c[b] += 1;
+            c[b] += n;
         }
         max_count = max_count.max(c.iter().copied().max().unwrap_or(0));
         counts.push(c);
@@ -436,46 +450,181 @@ fn write_file(dir: &Path, name: &str, text: &str) -> Result<PathBuf, PlotError> 
     Ok(path)
 }
 
-/// Writes the figures of a log into `dir` (created if needed); returns their paths.
+/// Most time buckets a [`Series`] of [`PlotData`] keeps (about twice the plot's width in
+/// pixels, so the decimation to the width still sees every extreme).
+pub const SERIES_BUCKETS: usize = 2048;
+
+/// One bucket of a gathered series: its first, lowest, highest and last point `(ns, y)`.
+#[derive(Debug, Clone, Copy)]
+struct Bucket([(u64, f64); 4]);
+
+impl Bucket {
+    fn new(p: (u64, f64)) -> Self {
+        Self([p; 4])
+    }
+
+    fn add(&mut self, p: (u64, f64)) {
+        if p.1 < self.0[1].1 {
+            self.0[1] = p;
+        }
+        if p.1 > self.0[2].1 {
+            self.0[2] = p;
+        }
+        self.0[3] = p;
+    }
+
+    fn merge(&mut self, later: &Bucket) {
+        let [_, min, max, last] = later.0;
+        self.add(min);
+        self.add(max);
+        self.0[3] = last;
+    }
+}
+
+/// A series gathered in time buckets (see the module's documentation).
+#[derive(Debug, Clone, Default)]
+struct Gathered {
+    origin_ns: Option<u64>,
+    width_ns: u64,
+    buckets: Vec<Option<Bucket>>,
+}
+
+impl Gathered {
+    fn push(&mut self, t_ns: u64, y: f64) {
+        if !y.is_finite() {
+            return;
+        }
+        let origin = *self.origin_ns.get_or_insert(t_ns);
+        if self.width_ns == 0 {
+            self.width_ns = 1_000_000;
+        }
+        let mut i = (t_ns.saturating_sub(origin) / self.width_ns) as usize;
+        while i >= SERIES_BUCKETS {
+            // Twice as wide: pairs merged.
+            let old = std::mem::take(&mut self.buckets);
+            for pair in old.chunks(2) {
+                let merged = match (pair[0], pair.get(1).copied().flatten()) {
+                    (Some(mut a), Some(b)) => {
+                        a.merge(&b);
+                        Some(a)
+                    }
+                    (a, b) => a.or(b),
+                };
+                self.buckets.push(merged);
+            }
+            self.width_ns *= 2;
+            i = (t_ns.saturating_sub(origin) / self.width_ns) as usize;
+        }
+        if self.buckets.len() <= i {
+            self.buckets.resize(i + 1, None);
+        }
+        match &mut self.buckets[i] {
+            Some(b) => b.add((t_ns, y)),
+            slot => *slot = Some(Bucket::new((t_ns, y))),
+        }
+    }
+
+    /// The points kept, in time order, as `(s since t0, y)`.
+    fn points(&self, t0_ns: u64) -> Vec<(f64, f64)> {
+        let mut out: Vec<(f64, f64)> = Vec::new();
+        for b in self.buckets.iter().flatten() {
+            let mut pts = b.0;
+            pts.sort_by_key(|p| p.0);
+            for (t, y) in pts {
+                let p = (t.saturating_sub(t0_ns) as f64 * 1e-9, y);
+                if out.last() != Some(&p) {
+                    out.push(p);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Seconds of the zoom figure ([5.5, 6.5] s), kept at full resolution, and a margin.
+const ZOOM_S: (f64, f64) = (5.4, 6.6);
+
+/// The figures' data, gathered as the log is read (see the module's documentation).
+#[derive(Debug, Clone, Default)]
+pub struct PlotData {
+    /// The earliest sample time of the states and torques, ns.
+    t0_ns: Option<u64>,
+    /// The last controller state's sample time, ns.
+    last_state_ns: Option<u64>,
+    /// The sample time of the first state at or after the first latched fault, ns.
+    fault_ns: Option<u64>,
+    errors: [Gathered; 3],
+    mass: Gathered,
+    torques: [Gathered; 3],
+    /// The errors within [`ZOOM_S`], every point.
+    zoom: [Vec<(u64, f64)>; 3],
+}
+
+impl PlotData {
+    fn seen(&mut self, t_ns: u64) {
+        self.t0_ns = Some(self.t0_ns.map_or(t_ns, |t| t.min(t_ns)));
+    }
+
+    /// A gated torque (the torque figure shows the whole run).
+    pub fn torque(&mut self, r: &GatedTorqueRecord) {
+        self.seen(r.t_sample_ns);
+        for i in 0..3 {
+            self.torques[i].push(r.t_sample_ns, r.tau_nm[i]);
+        }
+    }
+
+    /// A controller state of cycle `seq` (`fault`: the first latched fault's cycle, if known).
+    pub fn state(&mut self, seq: u64, t_sample_ns: u64, fault: Option<u64>) {
+        self.seen(t_sample_ns);
+        self.last_state_ns = Some(t_sample_ns);
+        if self.fault_ns.is_none() && fault.is_some_and(|f| seq >= f) {
+            self.fault_ns = Some(t_sample_ns);
+        }
+    }
+
+    /// A controller state's tracking figures (before the fault, as the RMSE).
+    pub fn tracking(&mut self, t_sample_ns: u64, e_x_mm: &[f64; 3], m_tp_hat_kg: f64) {
+        let t0 = self.t0_ns.unwrap_or(t_sample_ns);
+        let s = t_sample_ns.saturating_sub(t0) as f64 * 1e-9;
+        for (i, &e) in e_x_mm.iter().enumerate() {
+            self.errors[i].push(t_sample_ns, e);
+            if (ZOOM_S.0..=ZOOM_S.1).contains(&s) {
+                self.zoom[i].push((t_sample_ns, e));
+            }
+        }
+        self.mass.push(t_sample_ns, m_tp_hat_kg);
+    }
+}
+
+/// Writes the figures of a log into `dir` (created if needed): `data` from the report's pass,
+/// `wake` and `loop_latency` its histograms; returns their paths.
 pub fn write_plots(
     dir: &Path,
-    c: &LogContents,
+    data: &PlotData,
+    wake: &Hist,
+    loop_latency: &Hist,
     torque_limit_nm: f64,
 ) -> Result<Vec<PathBuf>, PlotError> {
     std::fs::create_dir_all(dir).map_err(|source| PlotError::Io {
         path: dir.display().to_string(),
         source,
     })?;
-    let t0 = c
-        .controller_state
-        .iter()
-        .map(|r| r.t_sample_ns)
-        .chain(c.torque.iter().map(|r| r.t_sample_ns))
-        .min()
-        .unwrap_or(0);
+    let t0 = data.t0_ns.unwrap_or(0);
     let t = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
     // Tracking figures stop at the latched fault, as the RMSE does (after it the robot is
     // stopping, not tracking); the titles say so.
-    let end = crate::report::metric_end_cycle(c);
-    let fault_t = c
-        .events
-        .iter()
-        .filter(|e| e.is_fault)
-        .min_by_key(|e| e.cycle)
-        .and_then(|e| c.controller_state.iter().find(|r| r.seq >= e.cycle))
-        .map(|r| t(r.t_sample_ns));
+    let fault_t = data.fault_ns.map(t);
     let until = fault_t.map_or(String::new(), |f| format!(", until the fault at {f:.2} s"));
     let axis = ["x", "y", "z"];
-    let err_series = || -> Vec<Series> {
+    let err_series = |zoom: bool| -> Vec<Series> {
         (0..3)
             .map(|i| Series {
                 name: format!("e_{}", axis[i]),
-                points: c
-                    .controller_state
-                    .iter()
-                    .filter(|r| r.seq < end)
-                    .map(|r| (t(r.t_sample_ns), r.e_x_mm[i]))
-                    .collect(),
+                points: if zoom {
+                    data.zoom[i].iter().map(|&(ns, y)| (t(ns), y)).collect()
+                } else {
+                    data.errors[i].points(t0)
+                },
             })
             .collect()
     };
@@ -487,12 +636,12 @@ pub fn write_plots(
             title: format!("Cartesian tracking errors (cf. paper Fig. 5 / 9){until}"),
             x_label: "time (s)".into(),
             y_label: "tracking error (mm)".into(),
-            series: err_series(),
+            series: err_series(false),
             hlines: vec![],
             x_range: None,
         }),
     )?);
-    let span = c.controller_state.last().map_or(0.0, |r| t(r.t_sample_ns));
+    let span = data.last_state_ns.map_or(0.0, t);
     let zoom_title = if span >= 6.5 {
         "Cartesian tracking errors, zoom [5.5, 6.5] s (cf. Fig. 6 / 10)".to_owned()
     } else {
@@ -505,7 +654,7 @@ pub fn write_plots(
             title: zoom_title,
             x_label: "time (s)".into(),
             y_label: "tracking error (mm)".into(),
-            series: err_series(),
+            series: err_series(true),
             hlines: vec![],
             x_range: Some((5.5, 6.5)),
         }),
@@ -519,12 +668,7 @@ pub fn write_plots(
             y_label: "estimated m_tp (kg)".into(),
             series: vec![Series {
                 name: "m_tp estimate".into(),
-                points: c
-                    .controller_state
-                    .iter()
-                    .filter(|r| r.seq < end)
-                    .map(|r| (t(r.t_sample_ns), r.m_tp_hat_kg))
-                    .collect(),
+                points: data.mass.points(t0),
             }],
             hlines: vec![],
             x_range: None,
@@ -543,11 +687,7 @@ pub fn write_plots(
             series: (0..3)
                 .map(|i| Series {
                     name: format!("tau_{}", i + 1),
-                    points: c
-                        .torque
-                        .iter()
-                        .map(|r| (t(r.t_sample_ns), r.tau_nm[i]))
-                        .collect(),
+                    points: data.torques[i].points(t0),
                 })
                 .collect(),
             hlines: vec![
@@ -563,32 +703,12 @@ pub fn write_plots(
             x_range: None,
         }),
     )?);
-    let wake: Vec<f64> = c
-        .controller_state
-        .iter()
-        .map(|r| r.wake_latency_ns as f64 / 1000.0)
-        .collect();
-    // Lockstep sample times are virtual: measure from the sensor's publication instead (as
-    // the report's `loop_latency_us`).
-    let lockstep = c
-        .metadata
-        .get(crate::writer::METADATA_RUN)
-        .and_then(|m| m.get("clock"))
-        .is_some_and(|v| v == "lockstep");
-    let sensor_pub: std::collections::HashMap<u64, u64> =
-        c.sensor.iter().map(|s| (s.seq, s.t_publish_ns)).collect();
-    let e2e: Vec<f64> = c
-        .torque
-        .iter()
-        .filter_map(|r| {
-            let from = if lockstep {
-                *sensor_pub.get(&r.seq)?
-            } else {
-                r.t_sample_ns
-            };
-            Some((r.t_gate_publish_ns as f64 - from as f64) / 1000.0)
-        })
-        .collect();
+    let us = |h: &Hist| -> Vec<(f64, u64)> {
+        h.buckets()
+            .into_iter()
+            .map(|(ns, n)| (ns as f64 / 1000.0, n))
+            .collect()
+    };
     out.push(write_file(
         dir,
         "latency_histogram.svg",
@@ -596,8 +716,8 @@ pub fn write_plots(
             "Latency histogram",
             "latency (us)",
             &[
-                ("controller wake-up latency".into(), wake),
-                ("sensor sample to applied torque".into(), e2e),
+                ("controller wake-up latency".into(), us(wake)),
+                ("sensor sample to applied torque".into(), us(loop_latency)),
             ],
         ),
     )?);
@@ -623,6 +743,18 @@ mod tests {
         let d = decimate(&pts, 0.0, 100_000.0, 500);
         assert!(d.len() <= 4 * 500);
         assert!(d.iter().any(|p| p.1 == 100.0));
+    }
+
+    #[test]
+    fn when_a_long_series_is_gathered_expect_bounded_buckets_keeping_the_spike() {
+        let mut sut = Gathered::default();
+        for k in 0..1_000_000u64 {
+            sut.push(k * 1_000_000, if k == 654_321 { 100.0 } else { 0.0 });
+        }
+        assert!(sut.buckets.len() <= SERIES_BUCKETS);
+        let pts = sut.points(0);
+        assert!(pts.iter().any(|p| p.1 == 100.0));
+        assert!(pts.windows(2).all(|w| w[0].0 <= w[1].0));
     }
 
     #[test]

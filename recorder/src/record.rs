@@ -2,9 +2,10 @@
 //!
 //! One iceoryx2 node (`<instance>.recorder`) with a subscriber on every topic
 //! (`delta_ipc::open_recorder_ports`, buffers of `recorder.buffer_samples`). A paced loop:
-//! drain every subscriber, convert each payload into its log record, write it; when nothing
-//! was pending, sleep until the next tick of an absolute 2 ms grid (`clock_nanosleep`, no
-//! drift; see [`TICK_NS`]). The recorder never publishes, so it never holds the real-time loop:
+//! drain every subscriber, convert each payload into its log record ([`crate::convert`]),
+//! write it ([`crate::split::RunWriter`]: one file or a split run); when nothing was pending,
+//! sleep until the next tick of an absolute 2 ms grid (`clock_nanosleep`, no drift; see
+//! [`TICK_NS`]). The recorder never publishes, so it never holds the real-time loop:
 //!
 //! - realtime mode: the publishers discard a sample for a full subscriber (`DiscardData`);
 //!   every sample lost that way is a jump in its publisher's count of published samples,
@@ -16,34 +17,35 @@
 //!
 //! The run ends for the recorder when the supervisor reports `finished`, `torque-off` or an
 //! event `run-finished` (then it drains for a short grace period, or until every publisher
-//! is gone), or on SIGINT/SIGTERM; the file is always finished properly.
+//! is gone), or on SIGINT/SIGTERM; the log is always finished properly. The recording ends
+//! early when it cannot go on (a write failed, the disk budget is reached with
+//! `on_budget = "stop"`): the files are closed valid and the recorder ends
+//! ([`RecordSummary::log`] says from when and why; `main` exits 3), which the supervisor's
+//! watcher sees at once.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use delta_core::Vector3;
 use delta_core::config::{ClockMode, StackConfig};
 use delta_core::kinematics::DeltaKinematics;
-use delta_ipc::services::publisher_count;
+use delta_ipc::ports::{Incoming, RecorderPorts};
+use delta_ipc::services::{Payload, publisher_count};
 use delta_ipc::{
-    ControllerState, Event, EventKind, GatedTorque, IpcError, PublisherId, PublisherIdentity, Role,
-    SensorSample, StackNode, SupervisorMode, SupervisorState, TorqueCmd, TorqueMode,
+    EventKind, IpcError, PublishedCount, PublisherId, PublisherIdentity, Role, StackNode,
+    SupervisorMode,
 };
 use thiserror::Error;
 
-use crate::foxglove::RobotGeometry;
-use crate::live::{LiveError, LiveView};
+use crate::convert;
+use crate::live::{LiveError, LiveFeed, LivePayload, LiveView};
 use crate::losses::TopicLosses;
 use crate::machine;
-use crate::messages::{
-    CYCLIC_TOPICS, ControllerStateRecord, EventRecord, GatedTorqueRecord, RecorderStatsRecord,
-    SensorRecord, SupervisorStateRecord, TOPIC_EVENTS, TorqueCmdRecord,
-};
-use crate::run_log::RunLog;
+use crate::messages::{COUNTED_TOPICS, RecorderStatsRecord};
+use crate::split::{RunOutcome, RunSpec, RunWriter};
 use crate::writer::{
-    LogClock, LogWriter, METADATA_CONTROLLER_RT, METADATA_MACHINE, METADATA_RECORDER, METADATA_RUN,
+    LogClock, METADATA_CONTROLLER_RT, METADATA_MACHINE, METADATA_RECORDER, METADATA_RUN,
     WriterError,
 };
 
@@ -64,7 +66,7 @@ const STATS_INTERVAL: Duration = Duration::from_secs(1);
 /// Errors of the recording process.
 #[derive(Debug, Error)]
 pub enum RecordError {
-    /// The log could not be written.
+    /// The log could not be started.
     #[error(transparent)]
     Write(#[from] WriterError),
     /// The IPC services could not be opened.
@@ -78,9 +80,9 @@ pub enum RecordError {
 delta_ipc::ipc_error_from!(RecordError);
 
 /// What the recorder kept and lost, per topic.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RecordSummary {
-    /// Topic names (the stack's topics, in [`TOPICS`] order).
+    /// Topic names (the stack's topics, in [`COUNTED_TOPICS`] order).
     pub topics: Vec<String>,
     /// Samples received per topic (from the stack's writer of the topic).
     pub received: Vec<u64>,
@@ -91,15 +93,16 @@ pub struct RecordSummary {
     /// Samples from publishers other than the stack's writer, per topic (recorded, not
     /// counted in the above).
     pub foreign: Vec<u64>,
-    /// Messages written to the file (all channels).
-    pub messages_written: u64,
     /// Why the recorder stopped.
-    pub stopped_because: &'static str,
+    pub stopped_because: String,
+    /// The log (`None`: live view only): its files, what the budget deleted, and why and
+    /// from when the recording stopped early, if it did.
+    pub log: Option<RunOutcome>,
     /// The live view's counters, if it was on.
     pub live: Option<delta_rt::child_report::LiveCounts>,
 }
 
-/// The process of the stack that writes each of [`TOPICS`].
+/// The process of the stack that writes each of [`COUNTED_TOPICS`].
 pub const WRITERS: [Role; 6] = [
     Role::Plant,
     Role::Controller,
@@ -108,304 +111,6 @@ pub const WRITERS: [Role; 6] = [
     Role::Supervisor,
     Role::Supervisor,
 ];
-
-/// The stack's topics the recorder tracks, in counter order: the cyclic ones, then events.
-pub const TOPICS: [&str; 6] = [
-    CYCLIC_TOPICS[0],
-    CYCLIC_TOPICS[1],
-    CYCLIC_TOPICS[2],
-    CYCLIC_TOPICS[3],
-    CYCLIC_TOPICS[4],
-    TOPIC_EVENTS,
-];
-
-fn mode_name(code: u32) -> &'static str {
-    match TorqueMode::from_code(code) {
-        TorqueMode::Normal => "normal",
-        TorqueMode::SafeStop => "safe-stop",
-        TorqueMode::Off => "off",
-    }
-}
-
-fn verdict_name(code: u32) -> &'static str {
-    match code {
-        0 => "pass",
-        1 => "clamped",
-        2 => "fault",
-        _ => "n/a",
-    }
-}
-
-fn supervisor_mode(code: u32) -> Option<SupervisorMode> {
-    Some(match code {
-        0 => SupervisorMode::Starting,
-        1 => SupervisorMode::Running,
-        2 => SupervisorMode::SafeStop,
-        3 => SupervisorMode::TorqueOff,
-        4 => SupervisorMode::Finished,
-        _ => return None,
-    })
-}
-
-/// Name of a fault reason code (`delta_core::gate::FaultReason`), empty for 0.
-pub fn reason_name(code: u32) -> String {
-    if code == 0 {
-        return String::new();
-    }
-    delta_core::gate::FaultReason::from_code(code)
-        .map_or_else(|| format!("code {code}"), |r| r.as_str().to_owned())
-}
-
-/// `/delta/sensor` record of a payload.
-pub fn sensor_record(s: &SensorSample) -> SensorRecord {
-    SensorRecord {
-        seq: s.seq,
-        t_sample_ns: s.t_sample_ns,
-        t_publish_ns: s.t_publish_ns,
-        q_rad: s.q_rad,
-        tau_applied_nm: s.tau_applied_nm,
-        tau_applied_seq: s.tau_applied_seq,
-        tau_applied_gate_seq: s.tau_applied_gate_seq,
-        tau_applied_mode: crate::messages::ModeRecord::from_code(s.tau_applied_mode),
-        watchdog_tripped: s.flags & delta_ipc::SENSOR_FLAG_WATCHDOG != 0,
-        torque_non_finite: s.flags & delta_ipc::SENSOR_FLAG_TORQUE_NON_FINITE != 0,
-        torque_gaps: u64::from(s.torque_gaps),
-        refused_torques: u64::from(s.refused_torques),
-        published: s.published,
-    }
-}
-
-/// `/delta/torque_cmd` record of a payload.
-pub fn torque_cmd_record(t: &TorqueCmd) -> TorqueCmdRecord {
-    TorqueCmdRecord {
-        seq: t.seq,
-        t_sample_ns: t.t_sample_ns,
-        t_sensor_recv_ns: t.t_sensor_recv_ns,
-        t_wake_ns: t.t_wake_ns,
-        t_publish_ns: t.t_publish_ns,
-        tau_nm: t.tau_nm,
-        sensor_stale: t.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
-        law_error: t.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
-        phase: t.phase,
-        phase_start_seq: t.phase_start_seq,
-        park_requested: t.flags & delta_ipc::CMD_FLAG_PARK_REQUESTED != 0,
-        published: t.published,
-    }
-}
-
-/// The name of a run phase code (`""`: none or unknown).
-pub fn phase_name(code: u32) -> &'static str {
-    delta_core::phases::RunPhase::from_code(code).map_or("", |p| p.as_str())
-}
-
-/// `/delta/torque` record of a payload; `limit_nm` is the gate's limit of the run.
-pub fn torque_record(t: &GatedTorque, limit_nm: f64) -> GatedTorqueRecord {
-    GatedTorqueRecord {
-        seq: t.seq,
-        gate_seq: t.gate_seq,
-        t_sample_ns: t.t_sample_ns,
-        t_cmd_publish_ns: t.t_cmd_publish_ns,
-        t_gate_recv_ns: t.t_gate_recv_ns,
-        t_gate_publish_ns: t.t_gate_publish_ns,
-        tau_nm: t.tau_nm,
-        mode: mode_name(t.mode).into(),
-        verdict: verdict_name(t.verdict).into(),
-        clamped: t.verdict == 1,
-        limit_nm,
-        neg_limit_nm: -limit_nm,
-        run_phase: phase_name(t.run_phase).into(),
-        final_stop: t.flags & delta_ipc::GATED_FLAG_FINAL != 0,
-    }
-}
-
-/// `/delta/controller_state` record of a payload.
-pub fn controller_state_record(c: &ControllerState) -> ControllerStateRecord {
-    ControllerStateRecord {
-        seq: c.seq,
-        t_sample_ns: c.t_sample_ns,
-        qd_rad: c.qd_rad,
-        qd_dot_radps: c.qd_dot_radps,
-        q_meas_rad: c.q_meas_rad,
-        qdot_est_radps: c.qdot_est_radps,
-        xd_m: c.xd_m,
-        x_meas_m: c.x_meas_m,
-        e_x_m: c.e_x_m,
-        e_q_rad: c.e_q_rad,
-        e_x_mm: c.e_x_m.map(|e| e * 1000.0),
-        e_q_deg: c.e_q_rad.map(f64::to_degrees),
-        s_radps: c.s,
-        w_nm: c.w,
-        theta_hat: c.theta_hat,
-        m_tp_hat_kg: c.theta_hat[delta_core::params::THETA_M_TP],
-        tau_cmd_nm: c.tau_cmd_nm,
-        wake_latency_ns: c.wake_latency_ns,
-        compute_ns: c.compute_ns,
-        sensor_stale: c.flags & delta_ipc::CMD_FLAG_SENSOR_STALE != 0,
-        law_error: c.flags & delta_ipc::CMD_FLAG_LAW_ERROR != 0,
-        sensor_gaps: u64::from(c.sensor_gaps),
-        phase: c.phase,
-        phase_start_seq: c.phase_start_seq,
-        park_requested: c.flags & delta_ipc::CMD_FLAG_PARK_REQUESTED != 0,
-        published: c.published,
-    }
-}
-
-/// `/delta/supervisor_state` record of a payload.
-pub fn supervisor_state_record(s: &SupervisorState) -> SupervisorStateRecord {
-    SupervisorStateRecord {
-        seq: s.seq,
-        t_ns: s.t_ns,
-        state: supervisor_mode(s.state).map_or_else(
-            || format!("unknown ({})", s.state),
-            |m| m.as_str().to_owned(),
-        ),
-        fault_reason: u64::from(s.fault_reason),
-        fault_reason_name: reason_name(s.fault_reason),
-        fault_cycle: s.fault_cycle,
-        deadline_late_total: s.deadline_late_total,
-        deadline_missed_total: s.deadline_missed_total,
-        consecutive_misses: s.consecutive_misses,
-        max_abs_tau_nm: s.max_abs_tau_nm,
-        cycles_gated: s.cycles_gated,
-        cycles_clamped: s.cycles_clamped,
-        cmd_gaps: s.cmd_gaps,
-        run_phase: phase_name(s.run_phase).into(),
-        park_requested: s.flags & delta_ipc::SUPERVISOR_FLAG_PARK_REQUESTED != 0,
-        run_complete: s.flags & delta_ipc::SUPERVISOR_FLAG_RUN_COMPLETE != 0,
-        published: s.published,
-    }
-}
-
-/// `/delta/events` record of a payload.
-pub fn event_record(e: &Event) -> EventRecord {
-    let kind = EventKind::from_code(e.kind);
-    EventRecord {
-        seq: e.seq,
-        cycle: e.cycle,
-        t_ns: e.t_ns,
-        kind: kind.map_or_else(
-            || format!("unknown ({})", e.kind),
-            |k| k.as_str().to_owned(),
-        ),
-        reason: u64::from(e.reason),
-        // A phase change's reason is the phase's code.
-        reason_name: if kind == Some(EventKind::PhaseChanged) {
-            phase_name(e.reason).to_owned()
-        } else {
-            reason_name(e.reason)
-        },
-        joint: if e.joint < 3 {
-            u64::from(e.joint) + 1
-        } else {
-            0
-        },
-        value: e.value,
-        message: e.message_str().to_owned(),
-        is_fault: kind == Some(EventKind::FaultLatched),
-    }
-}
-
-/// The robot's geometry for measured angles `q_rad`, from the kinematics (`None` where FK
-/// has no solution or the angles are not finite).
-pub fn geometry_of(kin: &DeltaKinematics, q_rad: &[f64; 3]) -> Option<RobotGeometry> {
-    let q = Vector3::from(*q_rad);
-    if !q.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    let x = kin.forward(&q).ok()?;
-    Some(RobotGeometry {
-        base_joints_m: kin.base_joint_positions(),
-        elbows_m: kin.elbow_positions(&q),
-        plate_joints_m: kin.plate_joint_positions(&x),
-        plate_m: x,
-    })
-}
-
-/// Points of the scene's reference path.
-const PATH_POINTS: usize = 64;
-
-/// The plate centre's reference path of the run (one half cycle, A to B over the top of the
-/// ellipse; the way back is the same arc), base frame, m; empty if the trajectory cannot be
-/// built (the run then fails elsewhere with the reason).
-pub fn reference_path_m(cfg: &StackConfig) -> Vec<Vector3<f64>> {
-    let Ok(traj) =
-        delta_core::trajectory::Trajectory::new(&cfg.trajectory, cfg.run.scenario, &cfg.robot)
-    else {
-        return Vec::new();
-    };
-    let half_s = traj.half_period_s();
-    (0..=PATH_POINTS)
-        .map(|i| traj.cartesian(half_s * i as f64 / PATH_POINTS as f64).x_m)
-        .collect()
-}
-
-/// The IPC payload type names of this build, comma-separated (`delta_rt.<Type>.v<N>`): the
-/// `payload_types` of the `delta.run` metadata, by which a replay refuses a log of another
-/// message layout.
-pub fn payload_types() -> String {
-    use iceoryx2::prelude::ZeroCopySend;
-    // SAFETY: `type_name` only returns the type's `#[type_name]` string; it is `unsafe` to
-    // implement (a wrong name breaks the layout check), not to call.
-    let names = unsafe {
-        [
-            <SensorSample as ZeroCopySend>::type_name(),
-            <TorqueCmd as ZeroCopySend>::type_name(),
-            <GatedTorque as ZeroCopySend>::type_name(),
-            <ControllerState as ZeroCopySend>::type_name(),
-            <SupervisorState as ZeroCopySend>::type_name(),
-            <Event as ZeroCopySend>::type_name(),
-        ]
-    };
-    names.join(",")
-}
-
-/// The `delta.run` metadata: configuration and what the run is.
-pub fn run_metadata(cfg: &StackConfig, config_path: &Path) -> BTreeMap<String, String> {
-    let mut m = BTreeMap::new();
-    m.insert("instance".into(), cfg.run.instance.clone());
-    m.insert("controller".into(), cfg.run.controller.as_str().into());
-    m.insert("scenario".into(), cfg.run.scenario.as_str().into());
-    m.insert("clock".into(), cfg.run.clock.as_str().into());
-    m.insert("duration_s".into(), cfg.run.duration_s.to_string());
-    m.insert("period_ns".into(), cfg.run.period_ns.to_string());
-    m.insert("cycles".into(), cfg.cycles().to_string());
-    m.insert("phases".into(), cfg.run.phases.to_string());
-    m.insert("max_cycles".into(), cfg.max_cycles().to_string());
-    m.insert(
-        "gains".into(),
-        match cfg.run.controller {
-            delta_core::config::ControllerKind::StSmc => format!("{:?}", cfg.control.st_smc),
-            delta_core::config::ControllerKind::FfStSmc => {
-                format!("{:?}", cfg.control.ff_st_smc)
-            }
-            delta_core::config::ControllerKind::AffStSmc => {
-                format!("{:?}", cfg.control.aff_st_smc)
-            }
-        },
-    );
-    m.insert("lambda_per_s".into(), cfg.control.lambda_per_s.to_string());
-    m.insert(
-        "velocity_estimator".into(),
-        format!("{:?}", cfg.control.velocity),
-    );
-    m.insert(
-        "torque_limit_nm".into(),
-        cfg.safety.torque_limit_nm.to_string(),
-    );
-    m.insert(
-        "controller_rt_requested".into(),
-        format!(
-            "SCHED_FIFO priority {} core {:?} mlockall {}",
-            cfg.realtime.controller_priority,
-            cfg.realtime.controller_core,
-            cfg.realtime.lock_memory
-        ),
-    );
-    m.insert("config_path".into(), config_path.display().to_string());
-    m.insert("payload_types".into(), payload_types());
-    m.insert("config_toml".into(), cfg.to_toml_string());
-    m
-}
 
 /// Keeps the recorder off the controller's core (best effort; returns whether it did).
 fn avoid_controller_core(cfg: &StackConfig) -> bool {
@@ -457,7 +162,7 @@ impl Counters {
             seq: self.stats_seq,
             t_ns: delta_rt::clock::monotonic_ns(),
             cycle: self.last_cycle,
-            topics: TOPICS.iter().map(|t| (*t).to_owned()).collect(),
+            topics: COUNTED_TOPICS.iter().map(|t| (*t).to_owned()).collect(),
             received: self.trackers.iter().map(|t| t.received).collect(),
             lost: self.trackers.iter().map(|t| t.lost).collect(),
             never_published: self.trackers.iter().map(|t| t.never_published()).collect(),
@@ -465,16 +170,289 @@ impl Counters {
             final_stats,
             // Filled by the live view when it is on (`LiveFeed::fill_stats`).
             live_on: false,
-            live_queued: vec![0; TOPICS.len()],
-            live_queue_dropped: vec![0; TOPICS.len()],
+            live_queued: vec![0; COUNTED_TOPICS.len()],
+            live_queue_dropped: vec![0; COUNTED_TOPICS.len()],
             live_client_dropped: 0,
             live_clients: 0,
         }
     }
 }
 
-/// Records the stack `cfg.run.instance` into `out` (if given) and serves it live on `live`
-/// (if given, [`crate::live`]) until the run ends.
+/// What the writer of `cfg`'s run is made with.
+fn run_spec(cfg: &StackConfig, config_path: &Path) -> RunSpec {
+    let clock = match cfg.run.clock {
+        ClockMode::Realtime => LogClock::monotonic_now(),
+        ClockMode::Lockstep => LogClock::virtual_from_now(cfg.run.period_ns),
+    };
+    RunSpec {
+        cfg: cfg.recorder.clone(),
+        run_duration_s: cfg.run.duration_s,
+        period_ns: cfg.run.period_ns,
+        clock,
+        scene_path_m: convert::reference_path_m(cfg),
+        metadata: vec![
+            (
+                METADATA_RUN.to_owned(),
+                convert::run_metadata(cfg, config_path),
+            ),
+            (METADATA_MACHINE.to_owned(), machine::machine_facts()),
+        ],
+        run_id: format!(
+            "{}-{}-{}",
+            cfg.run.instance,
+            crate::writer::epoch_ns(),
+            std::process::id()
+        ),
+    }
+}
+
+/// Drains one subscriber: counts each sample ([`TopicLosses`]), hands it to the live view,
+/// then to `write`. Returns how many it received.
+fn drain<T: Payload + PublishedCount + LivePayload>(
+    port: &Incoming<T>,
+    losses: &mut TopicLosses,
+    writer: &PublisherIdentity,
+    mut live: Option<&mut LiveFeed>,
+    mut write: impl FnMut(&T),
+) -> usize {
+    let mut n = 0;
+    while let Ok(Some(sample)) = port.subscriber.receive() {
+        n += 1;
+        let origin = PublisherId::of_sample(&sample);
+        let v = *sample;
+        drop(sample);
+        losses.observe(origin, v.seq(), &v, || writer.owns(&port.service, origin));
+        if let Some(feed) = live.as_deref_mut() {
+            feed.offer(&v);
+        }
+        write(&v);
+    }
+    n
+}
+
+/// The recorder's loop state: its counters, how the run's end is seen, the live view.
+struct Recording {
+    instance: String,
+    kin: DeltaKinematics,
+    limit_nm: f64,
+    scene_decimation: u64,
+    lockstep: bool,
+    counters: Counters,
+    live: Option<(LiveFeed, LiveView)>,
+    faults: crate::fault::RecorderFaults,
+    rt_written: bool,
+    next_tick: u64,
+    last_stats: Instant,
+    /// When the supervisor said the run ended.
+    ended_at: Option<Instant>,
+    /// The last drain that found something, once the run has ended (the grace counts from it).
+    last_after_end: Option<Instant>,
+}
+
+impl Recording {
+    fn new(cfg: &StackConfig, live: Option<(LiveFeed, LiveView)>) -> Self {
+        Self {
+            instance: cfg.run.instance.clone(),
+            kin: DeltaKinematics::new(&cfg.robot),
+            limit_nm: cfg.safety.torque_limit_nm,
+            scene_decimation: u64::from(cfg.recorder.scene_decimation.max(1)),
+            lockstep: cfg.run.clock == ClockMode::Lockstep,
+            counters: Counters {
+                trackers: Default::default(),
+                writers: WRITERS.map(|r| PublisherIdentity::of_role(&cfg.run.instance, r)),
+                last_cycle: 0,
+                stats_seq: 0,
+            },
+            live,
+            faults: crate::fault::RecorderFaults::new(&cfg.fault_injection),
+            rt_written: false,
+            next_tick: delta_rt::clock::monotonic_ns(),
+            last_stats: Instant::now(),
+            ended_at: None,
+            last_after_end: None,
+        }
+    }
+
+    /// Drains every subscriber into the log; returns how many samples came.
+    fn drain(&mut self, ports: &RecorderPorts, mut log: Option<&mut RunWriter>) -> usize {
+        let c = &mut self.counters;
+        macro_rules! feed {
+            () => {
+                self.live.as_mut().map(|(f, _)| f)
+            };
+        }
+        let (kin, limit, dec) = (&self.kin, self.limit_nm, self.scene_decimation);
+        let [sensor, cmd, torque, state, sup, events] = &mut c.trackers;
+        let w = &c.writers;
+        let mut n = drain(&ports.sensor, sensor, &w[0], feed!(), |s| {
+            if let Some(log) = log.as_deref_mut() {
+                log.write_record(&convert::sensor_record(s));
+                if s.seq % dec == 0
+                    && let Some(g) = convert::geometry_of(kin, &s.q_rad)
+                {
+                    log.write_pose(s.seq, s.t_sample_ns, &g);
+                }
+            }
+        });
+        n += drain(&ports.torque_cmd, cmd, &w[1], feed!(), |t| {
+            if let Some(log) = log.as_deref_mut() {
+                log.write_record(&convert::torque_cmd_record(t));
+            }
+        });
+        n += drain(&ports.torque, torque, &w[2], feed!(), |t| {
+            if let Some(log) = log.as_deref_mut() {
+                log.write_record(&convert::torque_record(t, limit));
+            }
+        });
+        let last_cycle = &mut c.last_cycle;
+        n += drain(&ports.controller_state, state, &w[3], feed!(), |s| {
+            *last_cycle = (*last_cycle).max(s.seq);
+            if let Some(log) = log.as_deref_mut() {
+                log.write_record(&convert::controller_state_record(s));
+            }
+        });
+        let ended_at = &mut self.ended_at;
+        n += drain(&ports.supervisor_state, sup, &w[4], feed!(), |s| {
+            let mode = convert::supervisor_mode(s.state);
+            if matches!(
+                mode,
+                Some(SupervisorMode::Finished | SupervisorMode::TorqueOff)
+            ) {
+                ended_at.get_or_insert_with(Instant::now);
+            }
+            if let Some(log) = log.as_deref_mut() {
+                log.write_record(&convert::supervisor_state_record(s));
+            }
+        });
+        n += drain(&ports.events, events, &w[5], feed!(), |e| {
+            if EventKind::from_code(e.kind) == Some(EventKind::RunFinished) {
+                ended_at.get_or_insert_with(Instant::now);
+            }
+            if let Some(log) = log.as_deref_mut() {
+                log.write_event(&convert::event_record(e));
+            }
+        });
+        n
+    }
+
+    /// What comes after a drain: the controller's real-time settings (once its first state
+    /// arrived: it has set them up by then), the injected stall, the counters every second,
+    /// the flush and the split.
+    fn after_drain(&mut self, log: Option<&mut RunWriter>, n: usize) {
+        let now = Instant::now();
+        if n > 0 && self.ended_at.is_some() {
+            self.last_after_end = Some(now);
+        }
+        self.faults.after_drain(self.counters.last_cycle);
+        let Some(log) = log else {
+            self.write_stats(None, now);
+            return;
+        };
+        if !self.rt_written && self.counters.trackers[3].received > 0 {
+            self.rt_written = true;
+            match controller_pid(&self.instance) {
+                Some(pid) => {
+                    log.write_metadata(METADATA_CONTROLLER_RT, machine::sched_metadata(pid))
+                }
+                None => tracing::warn!("controller node not found: its scheduling is not logged"),
+            }
+        }
+        self.write_stats(Some(&mut *log), now);
+        log.maybe_flush(now);
+        log.after_drain(now);
+    }
+
+    /// `/delta/recorder` every [`STATS_INTERVAL`].
+    fn write_stats(&mut self, log: Option<&mut RunWriter>, now: Instant) {
+        if now.duration_since(self.last_stats) < STATS_INTERVAL {
+            return;
+        }
+        let stats = self.stats(false);
+        if let Some(log) = log {
+            log.write_record(&stats);
+        }
+        self.counters.stats_seq += 1;
+        self.last_stats = now;
+    }
+
+    /// The counters now, the live view's filled in and handed the record.
+    fn stats(&mut self, final_stats: bool) -> RecorderStatsRecord {
+        let mut stats = self.counters.stats(final_stats);
+        if let Some((feed, _)) = self.live.as_mut() {
+            feed.fill_stats(&mut stats);
+            feed.offer_stats(&stats);
+        }
+        stats
+    }
+
+    /// Why the loop ends now, if it does (after a drain that found `n` samples): the run
+    /// ended (quiet for the grace, and in lockstep the plant gone), a stop was requested, or
+    /// the recording stopped. Otherwise it sleeps until the next tick when nothing came.
+    fn end(&mut self, n: usize, ports: &RecorderPorts, log: Option<&RunWriter>) -> Option<String> {
+        if let Some(stop) = log.and_then(RunWriter::stopped) {
+            return Some(format!("the recording stopped: {}", stop.reason));
+        }
+        if n > 0 {
+            return None;
+        }
+        let now = Instant::now();
+        if let Some(t) = self.ended_at {
+            let plant_gone = publisher_count(&ports.sensor.service) == 0;
+            let publishers_gone = plant_gone
+                && publisher_count(&ports.torque.service) == 0
+                && publisher_count(&ports.controller_state.service) == 0;
+            let quiet = now.duration_since(self.last_after_end.unwrap_or(t)) >= END_GRACE;
+            let plant_done =
+                !self.lockstep || plant_gone || now.duration_since(t) >= LOCKSTEP_END_CAP;
+            if publishers_gone || (quiet && plant_done) {
+                return Some("the run ended".into());
+            }
+        }
+        if delta_rt::signal::stop_requested() {
+            return Some("stop requested (SIGINT/SIGTERM)".into());
+        }
+        let mono = delta_rt::clock::monotonic_ns();
+        self.next_tick = self.next_tick.saturating_add(TICK_NS).max(mono);
+        delta_rt::clock::sleep_until_ns(self.next_tick);
+        None
+    }
+
+    /// Ends the recording: the final counters into the log and its `delta.recorder` metadata,
+    /// every file closed, the live view stopped.
+    fn finish(mut self, log: Option<RunWriter>, stopped_because: String) -> RecordSummary {
+        let stats = self.stats(true);
+        let log = log.map(|mut log| {
+            log.write_record(&stats);
+            let mut meta = BTreeMap::new();
+            for (i, topic) in COUNTED_TOPICS.iter().enumerate() {
+                meta.insert(format!("{topic}.received"), stats.received[i].to_string());
+                meta.insert(format!("{topic}.lost"), stats.lost[i].to_string());
+                meta.insert(
+                    format!("{topic}.never_published"),
+                    stats.never_published[i].to_string(),
+                );
+                meta.insert(format!("{topic}.foreign"), stats.foreign[i].to_string());
+            }
+            meta.insert("stopped_because".into(), stopped_because.clone());
+            log.finish(Some((METADATA_RECORDER, meta)))
+        });
+        let live = self.live.take().map(|(feed, view)| view.finish(feed));
+        RecordSummary {
+            topics: stats.topics,
+            received: stats.received,
+            lost: stats.lost,
+            never_published: stats.never_published,
+            foreign: stats.foreign,
+            stopped_because,
+            log,
+            live,
+        }
+    }
+}
+
+/// Records the stack `cfg.run.instance` into `out` (if given: a file, or a split run's
+/// folder, [`RunWriter`]) and serves it live on `live` (if given, [`crate::live`]) until the
+/// run ends or the recording cannot go on.
 pub fn run(
     cfg: &StackConfig,
     config_path: &Path,
@@ -484,199 +462,25 @@ pub fn run(
     delta_rt::signal::install_stop_handler();
     let pinned = avoid_controller_core(cfg);
     // After the move off the controller's core: the live view's threads inherit it.
-    let mut live = live.map(|addr| LiveView::start(addr, cfg)).transpose()?;
-    let clock = match cfg.run.clock {
-        ClockMode::Realtime => LogClock::monotonic_now(),
-        ClockMode::Lockstep => LogClock::virtual_from_now(cfg.run.period_ns),
-    };
-    let mut w = RunLog(
-        out.map(|p| LogWriter::create(p, &cfg.recorder, clock))
-            .transpose()?,
-    );
-    let path_m = reference_path_m(cfg);
-    if let Some(log) = w.0.as_mut() {
-        log.set_scene_path(&path_m);
-    }
-    w.write_metadata(METADATA_RUN, run_metadata(cfg, config_path))?;
-    w.write_metadata(METADATA_MACHINE, machine::machine_facts())?;
-    w.flush()?;
-
+    let live = live.map(|addr| LiveView::start(addr, cfg)).transpose()?;
+    let mut log = out
+        .map(|p| RunWriter::open(p, run_spec(cfg, config_path)))
+        .transpose()?;
     let node = StackNode::new(&delta_rt::ipc_settings(cfg), Role::Recorder)?;
     let ports = delta_ipc::open_recorder_ports(&node)?;
     tracing::info!(
         instance = %cfg.run.instance,
-        out = %out.map_or("(none)".into(), |p| p.display().to_string()),
+        out = %log.as_ref().map_or("(none)".into(), |l| l.path().display().to_string()),
         off_controller_core = pinned,
         "recording"
     );
-
-    let kin = DeltaKinematics::new(&cfg.robot);
-    let limit_nm = cfg.safety.torque_limit_nm;
-    let decimation = u64::from(cfg.recorder.scene_decimation.max(1));
-    let tick_ns = TICK_NS;
-    let mut counters = Counters {
-        trackers: Default::default(),
-        writers: WRITERS.map(|r| PublisherIdentity::of_role(&cfg.run.instance, r)),
-        last_cycle: 0,
-        stats_seq: 0,
+    let mut rec = Recording::new(cfg, live);
+    let stopped_because = loop {
+        let n = rec.drain(&ports, log.as_mut());
+        rec.after_drain(log.as_mut(), n);
+        if let Some(why) = rec.end(n, &ports, log.as_ref()) {
+            break why;
+        }
     };
-    let mut next_tick = delta_rt::clock::monotonic_ns();
-    let mut last_stats = Instant::now();
-    let mut ended_at: Option<Instant> = None;
-    // The last drain that found something, once the run has ended (the grace counts from it).
-    let mut last_after_end: Option<Instant> = None;
-    let lockstep = cfg.run.clock == ClockMode::Lockstep;
-    let mut error: Option<WriterError> = None;
-    let mut rt_written = false;
-    let mut faults = crate::fault::RecorderFaults::new(&cfg.fault_injection);
-    let stopped_because;
-
-    loop {
-        let mut n = 0usize;
-        macro_rules! record {
-            ($sub:expr, $i:expr, |$v:ident| $body:expr) => {
-                while let Ok(Some(sample)) = $sub.subscriber.receive() {
-                    n += 1;
-                    let origin = PublisherId::of_sample(&sample);
-                    let $v = *sample;
-                    drop(sample);
-                    let writer = &counters.writers[$i];
-                    counters.trackers[$i]
-                        .observe(origin, $v.seq, &$v, || writer.owns(&$sub.service, origin));
-                    if let Some((feed, _)) = live.as_mut() {
-                        feed.offer(&$v);
-                    }
-                    if error.is_none()
-                        && let Err(e) = $body
-                    {
-                        error = Some(e);
-                    }
-                }
-            };
-        }
-        record!(ports.sensor, 0, |s| {
-            let r = w.write_record(&sensor_record(&s));
-            if r.is_ok()
-                && s.seq % decimation == 0
-                && let Some(g) = geometry_of(&kin, &s.q_rad)
-            {
-                w.write_pose(s.seq, s.t_sample_ns, &g)
-            } else {
-                r
-            }
-        });
-        record!(ports.torque_cmd, 1, |t| w
-            .write_record(&torque_cmd_record(&t)));
-        record!(ports.torque, 2, |t| w
-            .write_record(&torque_record(&t, limit_nm)));
-        record!(ports.controller_state, 3, |c| {
-            counters.last_cycle = counters.last_cycle.max(c.seq);
-            w.write_record(&controller_state_record(&c))
-        });
-        // The controller has set up its real-time settings before its first state: read what
-        // it actually obtained from /proc, once.
-        if !rt_written && counters.trackers[3].received > 0 {
-            rt_written = true;
-            match controller_pid(&cfg.run.instance) {
-                Some(pid) => {
-                    w.write_metadata(METADATA_CONTROLLER_RT, machine::sched_metadata(pid))?
-                }
-                None => tracing::warn!("controller node not found: its scheduling is not logged"),
-            }
-        }
-        record!(ports.supervisor_state, 4, |s| {
-            if ended_at.is_none()
-                && matches!(
-                    supervisor_mode(s.state),
-                    Some(SupervisorMode::Finished | SupervisorMode::TorqueOff)
-                )
-            {
-                ended_at = Some(Instant::now());
-            }
-            w.write_record(&supervisor_state_record(&s))
-        });
-        record!(ports.events, 5, |e| {
-            if ended_at.is_none() && EventKind::from_code(e.kind) == Some(EventKind::RunFinished) {
-                ended_at = Some(Instant::now());
-            }
-            w.write_event(&event_record(&e))
-        });
-        if let Some(e) = error.take() {
-            return Err(e.into());
-        }
-        faults.after_drain(counters.last_cycle);
-
-        let now = Instant::now();
-        if now.duration_since(last_stats) >= STATS_INTERVAL {
-            let mut stats = counters.stats(false);
-            if let Some((feed, _)) = live.as_mut() {
-                feed.fill_stats(&mut stats);
-                feed.offer_stats(&stats);
-            }
-            w.write_record(&stats)?;
-            counters.stats_seq += 1;
-            last_stats = now;
-        }
-        w.maybe_flush(now)?;
-
-        if n > 0 && ended_at.is_some() {
-            last_after_end = Some(now);
-        }
-        if n == 0 {
-            if let Some(t) = ended_at {
-                let plant_gone = publisher_count(&ports.sensor.service) == 0;
-                let publishers_gone = plant_gone
-                    && publisher_count(&ports.torque.service) == 0
-                    && publisher_count(&ports.controller_state.service) == 0;
-                // Quiet for the grace (in lockstep: and the plant gone, which publishes until
-                // its final sample, or the cap).
-                let quiet = now.duration_since(last_after_end.unwrap_or(t)) >= END_GRACE;
-                let plant_done =
-                    !lockstep || plant_gone || now.duration_since(t) >= LOCKSTEP_END_CAP;
-                if publishers_gone || (quiet && plant_done) {
-                    stopped_because = "the run ended";
-                    break;
-                }
-            }
-            if delta_rt::signal::stop_requested() {
-                stopped_because = "stop requested (SIGINT/SIGTERM)";
-                break;
-            }
-            let mono = delta_rt::clock::monotonic_ns();
-            next_tick = next_tick.saturating_add(tick_ns).max(mono);
-            delta_rt::clock::sleep_until_ns(next_tick);
-        }
-    }
-
-    let mut stats = counters.stats(true);
-    if let Some((feed, _)) = live.as_mut() {
-        feed.fill_stats(&mut stats);
-        feed.offer_stats(&stats);
-    }
-    w.write_record(&stats)?;
-    let mut meta = BTreeMap::new();
-    for (i, topic) in TOPICS.iter().enumerate() {
-        meta.insert(format!("{topic}.received"), stats.received[i].to_string());
-        meta.insert(format!("{topic}.lost"), stats.lost[i].to_string());
-        meta.insert(
-            format!("{topic}.never_published"),
-            stats.never_published[i].to_string(),
-        );
-        meta.insert(format!("{topic}.foreign"), stats.foreign[i].to_string());
-    }
-    meta.insert("stopped_because".into(), stopped_because.into());
-    w.write_metadata(METADATA_RECORDER, meta)?;
-    let messages_written = w.messages_written();
-    w.finish()?;
-    let live = live.take().map(|(feed, view)| view.finish(feed));
-    Ok(RecordSummary {
-        topics: stats.topics,
-        received: stats.received,
-        lost: stats.lost,
-        never_published: stats.never_published,
-        foreign: stats.foreign,
-        messages_written,
-        stopped_because,
-        live,
-    })
+    Ok(rec.finish(log, stopped_because))
 }

@@ -1,59 +1,44 @@
-//! `recorder report`: what a run did, from its log alone.
+//! `recorder report`: what a run did, from its log alone, read in one pass.
 //!
 //! RMSE_T (mm) and RMSE_J (deg) are the paper's eq. 24-25 over every `/delta/controller_state`
 //! record's `e_x_m` / `e_q_rad`; per-topic counts and `seq` gaps; deadline misses, faults,
 //! the largest applied torque and the saturated cycles; timing percentiles: wake-up latency,
 //! compute time, each IPC hop from the per-stage time stamps, and sensor sample to applied
 //! torque.
+//!
+//! [`ReportBuilder`] takes the log's items as [`crate::reader::stream_run`] hands them over
+//! (a file, or every file of a split run in order) and keeps what the report needs, not the
+//! records: counters, histograms ([`Hist`]: percentiles within 0.1 %, the maximum exact), and
+//! a window of the newest cycles for the figures that join a cycle's records across topics
+//! ([`cycles`]). Its memory does not grow with the log. The tracking figures stop at the first
+//! latched fault; a fault is logged shortly after its cycle, so they are settled that far
+//! behind the newest cycle; in the rare log where a fault is logged later than that (or a
+//! log's phases are only seen late), the log is read a second time, knowing the end
+//! ([`build`]).
 
-use std::collections::{BTreeMap, HashMap};
+mod cycles;
+mod hist;
 
-use delta_core::metrics::TrackingMetrics;
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::path::Path;
+
 use delta_core::phases::RunPhase;
 use delta_ipc::EventKind;
-use delta_rt::attribution::{CycleStamps, Shares, Stage, StageCounts, attribute};
+use delta_rt::attribution::{Stage, StageCounts};
 use serde::Serialize;
 
-use crate::messages::{CYCLIC_TOPICS, RECORD_TOPICS};
-use crate::reader::LogContents;
+pub use cycles::{RECOVERY_CYCLES, WINDOW_CYCLES};
+pub use hist::{Hist, Percentiles};
+
+use crate::messages::{
+    COUNTED_TOPICS, CYCLIC_TOPICS, ControllerStateRecord, EventRecord, GatedTorqueRecord,
+    RECORD_TOPICS, RecorderStatsRecord, SensorRecord, SupervisorStateRecord, TOPIC_LOG,
+    TOPIC_SCENE, TOPIC_TF, TorqueCmdRecord,
+};
+use crate::plots::PlotData;
+use crate::reader::{Decoded, Item, LogContents, ReadError, ReadOptions, RunRead};
 use crate::writer::{METADATA_CONTROLLER_RT, METADATA_MACHINE, METADATA_RUN};
-
-/// Percentiles of one timing quantity, us.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Percentiles {
-    /// Number of samples.
-    pub samples: u64,
-    /// Median, us.
-    pub p50: f64,
-    /// 99th percentile, us.
-    pub p99: f64,
-    /// 99.9th percentile, us.
-    pub p999: f64,
-    /// Largest, us.
-    pub max: f64,
-}
-
-impl Percentiles {
-    /// Nearest-rank percentiles of durations in ns, reported in us; `None` without samples.
-    pub fn from_ns(values_ns: &mut [i64]) -> Option<Self> {
-        if values_ns.is_empty() {
-            return None;
-        }
-        values_ns.sort_unstable();
-        let n = values_ns.len();
-        let rank = |p: f64| {
-            let idx = ((p * n as f64).ceil() as usize).clamp(1, n) - 1;
-            values_ns[idx] as f64 / 1000.0
-        };
-        Some(Self {
-            samples: n as u64,
-            p50: rank(0.50),
-            p99: rank(0.99),
-            p999: rank(0.999),
-            max: values_ns[n - 1] as f64 / 1000.0,
-        })
-    }
-}
 
 /// Count and lost samples of one topic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -86,10 +71,18 @@ pub struct FaultEntry {
 /// The report of one log; `--json` prints it as one object.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
-    /// The log file.
+    /// The log: the file, or the split run's folder.
     pub file: String,
-    /// The file ended properly.
+    /// The log ended properly: every file closed (footer and end magic), none missing, cut or
+    /// foreign.
     pub complete: bool,
+    /// Only part of the run could be read (a split run with a missing, cut, damaged or foreign
+    /// file: `problems` says which and what): the figures are those of the rest.
+    pub partial: bool,
+    /// What is wrong with the run's files, one line each (`file: problem`).
+    pub problems: Vec<String>,
+    /// The split run's files, in order (empty for a single file).
+    pub files: Vec<FileSummary>,
     /// Controller (from the metadata).
     pub controller: Option<String>,
     /// Scenario (from the metadata).
@@ -169,8 +162,24 @@ pub struct Report {
     /// Kernel and PREEMPT_RT (from the metadata).
     pub machine: BTreeMap<String, String>,
     /// What Foxglove Studio would refuse in the file's chunk indexes and statistics
-    /// (`reader::index_problems`); empty when it opens the file.
+    /// (`reader::FileRead::index_problems`; each prefixed with its file in a split run); empty
+    /// when it opens the file.
     pub index_problems: Vec<String>,
+}
+
+/// One file of a split run in the report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FileSummary {
+    /// Its name.
+    pub file: String,
+    /// It ended properly.
+    pub complete: bool,
+    /// Messages read from it.
+    pub messages: u64,
+    /// Earliest and latest log time, ns since the Unix epoch.
+    pub log_time_span_ns: Option<(u64, u64)>,
+    /// What is wrong with it, if anything.
+    pub problem: Option<String>,
 }
 
 /// One phase of the run (`delta_core::phases`), as the gate accepted it.
@@ -186,549 +195,637 @@ pub struct PhaseEntry {
     pub s: f64,
 }
 
-/// The run's phases from the log: the gate's `phase-changed` events, up to the first cycle of
-/// `done` (or the last controller state).
-pub fn phases(c: &LogContents, period_s: f64) -> Vec<PhaseEntry> {
-    let mut starts: [Option<u64>; 6] = [None; 6];
-    for e in c
-        .events
-        .iter()
-        .filter(|e| e.kind == EventKind::PhaseChanged.as_str())
-    {
-        if let Some(p) = u32::try_from(e.reason).ok().and_then(RunPhase::from_code) {
-            starts[p.index()].get_or_insert(e.cycle);
-        }
-    }
-    let end = starts[RunPhase::Done.index()].unwrap_or_else(|| {
-        c.controller_state
-            .iter()
-            .map(|r| r.seq + 1)
-            .max()
-            .unwrap_or(0)
-    });
-    delta_core::phases::phase_spans(&starts, end)
-        .map(|p| PhaseEntry {
-            phase: p.phase.as_str(),
-            start_cycle: p.start,
-            cycles: p.cycles,
-            s: p.cycles as f64 * period_s,
-        })
-        .collect()
-}
-
-/// The log is of a run with phases (some controller state outside the task).
-fn phased(c: &LogContents) -> bool {
-    c.controller_state
-        .iter()
-        .any(|r| r.phase != RunPhase::Task.code())
-}
-
-/// A controller state the tracking figures count: the task's, before `end`.
-fn counts_for_tracking(r: &crate::messages::ControllerStateRecord, end: u64) -> bool {
-    r.seq < end && r.phase == RunPhase::Task.code()
-}
-
-/// `(lost, never published)` of one of the stack's topics in the log, from its records'
-/// `seq` and publisher's count ([`crate::losses::from_records`]); `None` for the other topics
-/// and for logs without counts. Only the records of the stack's own writer count: on
-/// `torque`, the gate's messages (a rogue's are told by their `gate_seq`, which does not
-/// follow the gate's; not separable from the log alone, so a log with foreign torques may
-/// show them as losses).
-fn topic_losses(c: &LogContents, topic: &str) -> Option<(u64, u64)> {
-    use crate::losses::from_records;
-    let counted = |n: u64| (n > 0).then_some(n);
-    match topic {
-        crate::messages::TOPIC_SENSOR => {
-            from_records(c.sensor.iter().map(|r| (r.seq, counted(r.published))))
-        }
-        crate::messages::TOPIC_TORQUE_CMD => {
-            from_records(c.torque_cmd.iter().map(|r| (r.seq, counted(r.published))))
-        }
-        crate::messages::TOPIC_CONTROLLER_STATE => from_records(
-            c.controller_state
-                .iter()
-                .map(|r| (r.seq, counted(r.published))),
-        ),
-        crate::messages::TOPIC_SUPERVISOR_STATE => from_records(
-            c.supervisor_state
-                .iter()
-                .map(|r| (r.seq, counted(r.published))),
-        ),
-        crate::messages::TOPIC_TORQUE => from_records(
-            c.torque
-                .iter()
-                .map(|r| (r.seq, Some(r.gate_seq.saturating_add(1)))),
-        ),
-        crate::messages::TOPIC_EVENTS => from_records(
-            c.events
-                .iter()
-                .map(|r| (r.seq, Some(r.seq.saturating_add(1)))),
-        ),
-        _ => None,
-    }
-}
-
 /// Missing `seq` values in a sequence meant to increase by one per message.
 pub fn seq_gaps(seqs: impl IntoIterator<Item = u64>) -> u64 {
-    let mut gaps = 0u64;
-    let mut last: Option<u64> = None;
-    for s in seqs {
-        if let Some(l) = last
+    let mut g = SeqGaps::default();
+    seqs.into_iter().for_each(|s| g.observe(s));
+    g.gaps
+}
+
+/// [`seq_gaps`] as the records come.
+#[derive(Debug, Clone, Copy, Default)]
+struct SeqGaps {
+    last: Option<u64>,
+    gaps: u64,
+}
+
+impl SeqGaps {
+    fn observe(&mut self, s: u64) {
+        if let Some(l) = self.last
             && s > l
         {
-            gaps += s - l - 1;
+            self.gaps += s - l - 1;
         }
-        last = Some(last.map_or(s, |l| l.max(s)));
-    }
-    gaps
-}
-
-/// The last control cycle the run's metrics count, exclusive: the cycle of the first
-/// latched fault (what follows is the robot stopping, not tracking), else (the paper's
-/// protocol) the run's `cycles` (from the `delta.run` metadata), else no limit. With the
-/// run's phases the task phase bounds them ([`counts_for_tracking`]). The supervisor's summary
-/// uses the same rule, so the report's RMSE equals the summary's whenever both saw the same
-/// controller states.
-pub fn metric_end_cycle(c: &LogContents) -> u64 {
-    let fault = c
-        .events
-        .iter()
-        .filter(|e| e.is_fault)
-        .map(|e| e.cycle)
-        .min();
-    let cycles = c
-        .metadata
-        .get(METADATA_RUN)
-        .and_then(|m| m.get("cycles"))
-        .and_then(|v| v.parse::<u64>().ok())
-        .filter(|_| !phased(c));
-    match (fault, cycles) {
-        (Some(f), Some(n)) => f.min(n),
-        (Some(f), None) => f,
-        (None, Some(n)) => n,
-        (None, None) => u64::MAX,
+        self.last = Some(self.last.map_or(s, |l| l.max(s)));
     }
 }
 
-/// RMSE_T (mm) and RMSE_J (deg) of eq. 24-25 over the controller's errors of the cycles
-/// before [`metric_end_cycle`], with `delta_core::metrics::TrackingMetrics` (the same code
-/// as the run's own summary).
-pub fn tracking_rmse(c: &LogContents) -> Option<(f64, f64)> {
-    let end = metric_end_cycle(c);
-    let mut m = TrackingMetrics::new();
-    for r in c
-        .controller_state
-        .iter()
-        .filter(|r| counts_for_tracking(r, end))
-    {
-        m.add_arrays(&r.e_x_m, &r.e_q_rad);
-    }
-    Some((m.rmse_t_mm()?, m.rmse_j_deg()?))
+/// `(lost, never published)` of one of the stack's topics from its records' `seq` and
+/// publisher's count, as they come ([`crate::losses::from_records`]): `None` once a record
+/// carries no count (a log of a build before issue 23).
+#[derive(Debug, Clone, Default)]
+struct LossSplit {
+    seqs: Option<delta_ipc::SeqTracker>,
+    last_count: u64,
+    lost: u64,
+    uncounted: bool,
 }
 
-/// Cycles after a disturbed one that [`undisturbed_tracking`] leaves out too: the loop's
-/// recovery (after a 10 ms stall the error is back to its level in 20-30 cycles on the virtual
-/// EtherCAT drives and the simulated plant; docs/BENCHMARKS.md).
-pub const RECOVERY_CYCLES: u64 = 100;
-
-/// The tracking metrics over the cycles before [`metric_end_cycle`] that neither were
-/// disturbed nor follow a disturbed one by less than [`RECOVERY_CYCLES`]. Disturbed: the first
-/// cycle (the start), late or missed ones (the rule of [`late_by_stage`]: no gated torque
-/// within `safety.deadline_us`), those run on a stale sample, and those without a logged
-/// controller state. Lockstep logs have no deadline: only the others count.
-pub fn undisturbed_tracking(c: &LogContents) -> TrackingMetrics {
-    let end = metric_end_cycle(c)
-        .min(
-            c.controller_state
-                .iter()
-                .map(|r| r.seq.saturating_add(1))
-                .max()
-                .unwrap_or(0),
-        )
-        .min(dense_limit(c));
-    let cfg = run_config(c).unwrap_or_default();
-    let states: HashMap<u64, &crate::messages::ControllerStateRecord> =
-        c.controller_state.iter().map(|s| (s.seq, s)).collect();
-    let mut disturbed: std::collections::BTreeSet<u64> = late_or_missed(c, &cfg).collect();
-    disturbed.extend(
-        c.torque_cmd
-            .iter()
-            .filter(|m| m.sensor_stale)
-            .map(|m| m.seq),
-    );
-    disturbed.extend((0..end).filter(|k| !states.contains_key(k)));
-    // The start is one too: the first cycles' transient depends on the plant (the EtherCAT
-    // drives release their brakes two periods before the first sample, and its torque acts a
-    // period after it; the simulated robot is held until the first torque). With the run's
-    // phases, the start of the task.
-    let task_start = c
-        .controller_state
-        .iter()
-        .filter(|r| r.phase == RunPhase::Task.code())
-        .map(|r| r.seq)
-        .min()
-        .unwrap_or(0);
-    disturbed.insert(task_start);
-    let mut m = TrackingMetrics::new();
-    for k in task_start..end {
-        let recent = disturbed
-            .range(k.saturating_sub(RECOVERY_CYCLES)..=k)
-            .next_back()
-            .is_some();
-        if let (false, Some(r)) = (recent, states.get(&k))
-            && counts_for_tracking(r, end)
-        {
-            m.add_arrays(&r.e_x_m, &r.e_q_rad);
+impl LossSplit {
+    fn observe(&mut self, seq: u64, count: Option<u64>) {
+        let Some(count) = count else {
+            self.uncounted = true;
+            return;
+        };
+        self.seqs
+            .get_or_insert_with(|| delta_ipc::SeqTracker::expecting(0))
+            .observe(seq);
+        if count > self.last_count {
+            self.lost += count - self.last_count - 1;
+            self.last_count = count;
         }
     }
-    m
+
+    fn split(&self) -> Option<(u64, u64)> {
+        if self.uncounted {
+            return None;
+        }
+        let dropped = self.seqs.as_ref().map_or(0, |s| s.dropped);
+        Some((self.lost, dropped.saturating_sub(self.lost)))
+    }
 }
 
-/// The most cycles the report walks one by one, whatever the largest `seq` of a log: a real
-/// log has about one record per cycle and topic (the cycles without one are the few it lost),
-/// so four times its records plus a margin cover it; a hostile log's `seq` of 10^18 must not
-/// make the report run for ages (the cycles beyond are not examined one by one).
-fn dense_limit(c: &LogContents) -> u64 {
-    let records = c.sensor.len() + c.torque_cmd.len() + c.torque.len() + c.controller_state.len();
-    (records as u64).saturating_mul(4).saturating_add(100_000)
-}
+/// The largest magnitude seen (a non-finite value is the largest of all).
+#[derive(Debug, Clone, Copy, Default)]
+struct MaxAbs(Option<f64>);
 
-/// The gated torques of normal operation, by seq.
-fn normal_torques(c: &LogContents) -> HashMap<u64, &crate::messages::GatedTorqueRecord> {
-    c.torque
-        .iter()
-        .filter(|t| t.mode == "normal")
-        .map(|t| (t.seq, t))
-        .collect()
-}
-
-/// The cycles of a realtime log, up to the last one the gate forwarded, whose gated torque
-/// came after `safety.deadline_us` or never (none in a lockstep log: no deadline).
-fn late_or_missed<'a>(
-    c: &'a LogContents,
-    cfg: &delta_core::config::StackConfig,
-) -> impl Iterator<Item = u64> + 'a {
-    let lockstep = c
-        .metadata
-        .get(METADATA_RUN)
-        .and_then(|m| m.get("clock"))
-        .is_some_and(|v| v == "lockstep");
-    let deadline_ns = cfg.safety.deadline_us * 1000;
-    let normal = normal_torques(c);
-    let end = match normal.keys().max() {
-        Some(&m) if !lockstep => m.saturating_add(1).min(dense_limit(c)),
-        _ => 0,
-    };
-    (0..end).filter(move |k| {
-        normal
-            .get(k)
-            .is_none_or(|g| g.t_gate_recv_ns.saturating_sub(g.t_sample_ns) > deadline_ns)
-    })
-}
-
-fn max_abs(v: impl Iterator<Item = [f64; 3]>) -> Option<f64> {
-    v.flat_map(|t| t.into_iter())
-        .map(f64::abs)
-        .fold(None, |m: Option<f64>, x| {
-            // A non-finite torque is the largest of all.
-            Some(match m {
+impl MaxAbs {
+    fn add(&mut self, v: &[f64; 3]) {
+        for x in v.iter().map(|x| x.abs()) {
+            self.0 = Some(match self.0 {
                 None => x,
                 Some(m) if x.is_nan() || m.is_nan() => f64::NAN,
                 Some(m) => m.max(x),
-            })
+            });
+        }
+    }
+}
+
+/// The run as its metadata describes it.
+#[derive(Debug, Clone)]
+struct RunFacts {
+    timing: cycles::Timing,
+    /// `cycles` of `delta.run` (the task's).
+    cycles: Option<u64>,
+    /// `phases` of `delta.run` (`None`: a log of an older build).
+    phased: Option<bool>,
+    period_s: f64,
+}
+
+impl RunFacts {
+    fn of(meta: &BTreeMap<String, BTreeMap<String, String>>) -> Self {
+        let run = meta.get(METADATA_RUN);
+        let cfg = run_config_of(meta).unwrap_or_default();
+        Self {
+            timing: cycles::Timing {
+                lockstep: run
+                    .and_then(|m| m.get("clock"))
+                    .is_some_and(|v| v == "lockstep"),
+                deadline_ns: cfg.safety.deadline_us * 1000,
+                phase_ns: cfg.realtime.phase_offset_us * 1000,
+                period_ns: cfg.run.period_ns,
+            },
+            cycles: run
+                .and_then(|m| m.get("cycles"))
+                .and_then(|v| v.parse().ok()),
+            phased: run
+                .and_then(|m| m.get("phases"))
+                .and_then(|v| v.parse().ok()),
+            period_s: cfg.period_s(),
+        }
+    }
+}
+
+/// The run's configuration, from the log's metadata.
+fn run_config_of(
+    meta: &BTreeMap<String, BTreeMap<String, String>>,
+) -> Option<delta_core::config::StackConfig> {
+    meta.get(METADATA_RUN)
+        .and_then(|m| m.get("config_toml"))
+        .and_then(|t| delta_core::config::StackConfig::from_toml_str(t, None).ok())
+}
+
+/// Takes a log's items one by one and keeps what the report needs (see the module's
+/// documentation).
+#[derive(Debug)]
+pub struct ReportBuilder {
+    /// The end of the tracking figures, when a first read found it.
+    known_end: Option<u64>,
+    with_plots: bool,
+    meta: BTreeMap<String, BTreeMap<String, String>>,
+    facts: Option<RunFacts>,
+    cycles: Option<cycles::Cycles>,
+    counts: BTreeMap<String, u64>,
+    seq: [SeqGaps; CYCLIC_TOPICS.len()],
+    losses: [LossSplit; COUNTED_TOPICS.len()],
+    last_sup: Option<SupervisorStateRecord>,
+    clamped: u64,
+    max_tau: MaxAbs,
+    max_cmd: MaxAbs,
+    faults: Vec<FaultEntry>,
+    first_fault: Option<u64>,
+    phase_starts: [Option<u64>; 6],
+    /// `(seq, sensor_gaps)` of the highest controller state, `(seq, torque_gaps)` of the
+    /// highest sample.
+    state_gaps: Option<(u64, u64)>,
+    sensor_gaps: Option<(u64, u64)>,
+    last_stats: Option<RecorderStatsRecord>,
+    states: u64,
+    any_non_task: bool,
+    max_state_seq: Option<u64>,
+    t_sample_span: Option<(u64, u64)>,
+    wake: Hist,
+    compute: Hist,
+    hop_cmd: Hist,
+    gate: Hist,
+    realtime_loop: Hist,
+}
+
+impl ReportBuilder {
+    /// A builder (`with_plots`: gather the figures of `--plots` too).
+    pub fn new(with_plots: bool) -> Self {
+        Self {
+            known_end: None,
+            with_plots,
+            meta: BTreeMap::new(),
+            facts: None,
+            cycles: None,
+            counts: BTreeMap::new(),
+            seq: Default::default(),
+            losses: Default::default(),
+            last_sup: None,
+            clamped: 0,
+            max_tau: MaxAbs::default(),
+            max_cmd: MaxAbs::default(),
+            faults: Vec::new(),
+            first_fault: None,
+            phase_starts: [None; 6],
+            state_gaps: None,
+            sensor_gaps: None,
+            last_stats: None,
+            states: 0,
+            any_non_task: false,
+            max_state_seq: None,
+            t_sample_span: None,
+            wake: Hist::default(),
+            compute: Hist::default(),
+            hop_cmd: Hist::default(),
+            gate: Hist::default(),
+            realtime_loop: Hist::default(),
+        }
+    }
+
+    /// The last control cycle the tracking figures count, exclusive: the cycle of the first
+    /// latched fault (what follows is the robot stopping, not tracking), else (the paper's
+    /// protocol) the run's `cycles`, else no limit. With the run's phases the task phase bounds
+    /// them. The supervisor's summary uses the same rule, so the report's RMSE equals the
+    /// summary's whenever both saw the same controller states.
+    fn end(&self) -> u64 {
+        if let Some(e) = self.known_end {
+            return e;
+        }
+        let phased = self
+            .facts
+            .as_ref()
+            .and_then(|f| f.phased)
+            .unwrap_or(self.any_non_task);
+        let cycles = self
+            .facts
+            .as_ref()
+            .and_then(|f| f.cycles)
+            .filter(|_| !phased);
+        match (self.first_fault, cycles) {
+            (Some(f), Some(n)) => f.min(n),
+            (Some(f), None) => f,
+            (None, Some(n)) => n,
+            (None, None) => u64::MAX,
+        }
+    }
+
+    /// The cycle window, made at the first message (every metadata record of the run's
+    /// start is in by then).
+    fn cycles(&mut self) -> &mut cycles::Cycles {
+        if self.facts.is_none() {
+            self.facts = Some(RunFacts::of(&self.meta));
+        }
+        let timing = self.facts.as_ref().map(|f| f.timing);
+        let plots = self.with_plots.then(PlotData::default);
+        self.cycles.get_or_insert_with(|| {
+            cycles::Cycles::new(
+                timing.unwrap_or(cycles::Timing {
+                    lockstep: false,
+                    deadline_ns: 0,
+                    phase_ns: 0,
+                    period_ns: 1_000_000,
+                }),
+                plots,
+            )
         })
+    }
+
+    /// Takes one item of the log.
+    pub fn take(&mut self, item: Item<'_>) {
+        match item {
+            Item::Metadata(m) => {
+                self.meta
+                    .entry(m.name.clone())
+                    .or_default()
+                    .extend(m.metadata.clone());
+            }
+            Item::Message(msg, decoded) => {
+                *self.counts.entry(msg.channel.topic.clone()).or_default() += 1;
+                self.record(decoded);
+            }
+            Item::Problem { .. } => {}
+        }
+    }
+
+    /// Takes one record.
+    pub fn record(&mut self, d: &Decoded) {
+        match d {
+            Decoded::Sensor(r) => self.sensor(r),
+            Decoded::TorqueCmd(r) => self.torque_cmd(r),
+            Decoded::Torque(r) => self.torque(r),
+            Decoded::ControllerState(r) => self.controller_state(r),
+            Decoded::SupervisorState(r) => self.supervisor_state(r),
+            Decoded::Event(r) => self.event(r),
+            Decoded::RecorderStats(r) => {
+                let newer = self
+                    .last_stats
+                    .as_ref()
+                    .is_none_or(|s| (r.final_stats, r.seq) >= (s.final_stats, s.seq));
+                if newer {
+                    self.last_stats = Some(r.clone());
+                }
+            }
+            Decoded::Other => return,
+        }
+        let end = self.end();
+        self.cycles().settle_behind(end);
+    }
+
+    fn sensor(&mut self, r: &SensorRecord) {
+        self.seq[0].observe(r.seq);
+        self.losses[0].observe(r.seq, (r.published > 0).then_some(r.published));
+        if self.sensor_gaps.is_none_or(|(s, _)| r.seq >= s) {
+            self.sensor_gaps = Some((r.seq, r.torque_gaps));
+        }
+        self.cycles().sensor(r);
+    }
+
+    fn torque_cmd(&mut self, r: &TorqueCmdRecord) {
+        self.seq[1].observe(r.seq);
+        self.losses[1].observe(r.seq, (r.published > 0).then_some(r.published));
+        self.max_cmd.add(&r.tau_nm);
+        self.cycles().torque_cmd(r);
+    }
+
+    fn torque(&mut self, r: &GatedTorqueRecord) {
+        self.seq[2].observe(r.seq);
+        self.losses[2].observe(r.seq, Some(r.gate_seq.saturating_add(1)));
+        self.max_tau.add(&r.tau_nm);
+        self.clamped += u64::from(r.clamped);
+        if r.t_cmd_publish_ns != 0 {
+            self.hop_cmd
+                .record_ns(diff(r.t_gate_recv_ns, r.t_cmd_publish_ns));
+        }
+        if r.t_gate_recv_ns != 0 {
+            self.gate
+                .record_ns(diff(r.t_gate_publish_ns, r.t_gate_recv_ns));
+        }
+        // Lockstep sample times are virtual: the loop latency is measured from the sensor's
+        // publication instead (in the cycle window).
+        let lockstep = self.cycles().lockstep();
+        if !lockstep {
+            self.realtime_loop
+                .record_ns(diff(r.t_gate_publish_ns, r.t_sample_ns));
+        }
+        self.cycles().torque(r);
+    }
+
+    fn controller_state(&mut self, r: &ControllerStateRecord) {
+        self.seq[3].observe(r.seq);
+        self.losses[3].observe(r.seq, (r.published > 0).then_some(r.published));
+        self.states += 1;
+        self.any_non_task |= r.phase != RunPhase::Task.code();
+        self.max_state_seq = Some(self.max_state_seq.map_or(r.seq, |m| m.max(r.seq)));
+        self.t_sample_span = Some(
+            self.t_sample_span
+                .map_or((r.t_sample_ns, r.t_sample_ns), |(a, b)| {
+                    (a.min(r.t_sample_ns), b.max(r.t_sample_ns))
+                }),
+        );
+        if self.state_gaps.is_none_or(|(s, _)| r.seq >= s) {
+            self.state_gaps = Some((r.seq, r.sensor_gaps));
+        }
+        self.wake.record_ns(r.wake_latency_ns as i64);
+        self.compute.record_ns(r.compute_ns as i64);
+        self.cycles().controller_state(r);
+    }
+
+    fn supervisor_state(&mut self, r: &SupervisorStateRecord) {
+        self.seq[4].observe(r.seq);
+        self.losses[4].observe(r.seq, (r.published > 0).then_some(r.published));
+        // The gate's last word: the state published last (its `t_ns`). Not the highest seq:
+        // the final state of a phased run is published with the run's cycles as its seq,
+        // after the states of the category-1 stop, whose seqs follow the plant's samples.
+        if self
+            .last_sup
+            .as_ref()
+            .is_none_or(|s| (r.t_ns, r.seq) >= (s.t_ns, s.seq))
+        {
+            self.last_sup = Some(r.clone());
+        }
+    }
+
+    fn event(&mut self, r: &EventRecord) {
+        self.losses[5].observe(r.seq, Some(r.seq.saturating_add(1)));
+        if r.kind == EventKind::PhaseChanged.as_str()
+            && let Some(p) = u32::try_from(r.reason).ok().and_then(RunPhase::from_code)
+        {
+            self.phase_starts[p.index()].get_or_insert(r.cycle);
+        }
+        if r.is_fault {
+            self.faults.push(FaultEntry {
+                code: u32::try_from(r.reason).unwrap_or(u32::MAX),
+                reason: r.reason_name.clone(),
+                cycle: r.cycle,
+                message: r.message.clone(),
+            });
+            let first = self.first_fault.map_or(r.cycle, |f| f.min(r.cycle));
+            self.first_fault = Some(first);
+            self.cycles().fault = Some(first);
+        }
+    }
+
+    /// Settles every cycle; returns the end the tracking figures need when this read could
+    /// not hold them for it (read the log again with [`ReportBuilder::knowing_end`]).
+    fn settle(&mut self) -> Option<u64> {
+        let end = self.end();
+        let c = self.cycles();
+        c.settle_all(end);
+        (!c.hold_for(end)).then_some(end)
+    }
+
+    /// A builder for a second read that knows the end.
+    fn knowing_end(with_plots: bool, end: u64) -> Self {
+        Self {
+            known_end: Some(end),
+            ..Self::new(with_plots)
+        }
+    }
+
+    /// The report of what was taken (`file`: how the log is named in it).
+    fn report(mut self, file: &str, read: Option<&RunRead>) -> (Report, Option<PlotsOut>) {
+        let end = self.end();
+        self.cycles().settle_all(end);
+        let facts = self
+            .facts
+            .clone()
+            .unwrap_or_else(|| RunFacts::of(&self.meta));
+        let c = self
+            .cycles
+            .take()
+            .unwrap_or_else(|| cycles::Cycles::new(facts.timing, None));
+        let get = |k: &str| self.meta.get(METADATA_RUN).and_then(|m| m.get(k)).cloned();
+        let machine = self.meta.get(METADATA_MACHINE).cloned().unwrap_or_default();
+        let last_sup = self.last_sup.as_ref();
+        let (late, missed) =
+            last_sup.map_or((0, 0), |s| (s.deadline_late_total, s.deadline_missed_total));
+        let mut late_by_stage: StageCounts = c.late;
+        late_by_stage.add_n(
+            Stage::RunEnded,
+            (late + missed).saturating_sub(late_by_stage.total()),
+        );
+        let loop_latency = if facts.timing.lockstep {
+            &c.lockstep_loop
+        } else {
+            &self.realtime_loop
+        };
+        let per_topic = |v: fn(&RecorderStatsRecord) -> &Vec<u64>| {
+            self.last_stats
+                .as_ref()
+                .map(|s| s.topics.iter().cloned().zip(v(s).iter().copied()).collect())
+                .unwrap_or_default()
+        };
+        let report = Report {
+            file: file.to_owned(),
+            complete: read.is_none_or(|r| r.complete() && !r.partial),
+            partial: read.is_some_and(|r| r.partial),
+            problems: read.map(RunRead::problems).unwrap_or_default(),
+            files: read
+                .filter(|r| r.files.len() > 1 || r.partial)
+                .map_or_else(Vec::new, |r| {
+                    r.files
+                        .iter()
+                        .map(|f| FileSummary {
+                            file: f.name.clone(),
+                            complete: f.read.as_ref().is_some_and(|r| r.complete),
+                            messages: f.read.as_ref().map_or(0, |r| r.messages),
+                            log_time_span_ns: f.read.as_ref().and_then(|r| r.log_time_span_ns),
+                            problem: f.problem.clone(),
+                        })
+                        .collect()
+                }),
+            controller: get("controller"),
+            scenario: get("scenario"),
+            clock: get("clock"),
+            git_revision: machine.get("git_revision").cloned(),
+            cycles: self.states,
+            duration_s: self
+                .t_sample_span
+                .map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9),
+            rmse_t_mm: c
+                .tracking
+                .rmse_t_mm()
+                .filter(|_| c.tracking.rmse_j_deg().is_some()),
+            rmse_j_deg: c
+                .tracking
+                .rmse_j_deg()
+                .filter(|_| c.tracking.rmse_t_mm().is_some()),
+            metric_samples: c.metric_samples,
+            phases: self.phases(facts.period_s),
+            rmse_t_undisturbed_mm: c.undisturbed.rmse_t_mm(),
+            undisturbed_samples: c.undisturbed.samples(),
+            max_abs_torque_nm: self.max_tau.0,
+            max_abs_torque_cmd_nm: self.max_cmd.0,
+            saturated_cycles: last_sup.map_or(self.clamped, |s| s.cycles_clamped.max(self.clamped)),
+            deadline_misses: late + missed,
+            cycles_late: late,
+            cycles_missed: missed,
+            late_by_stage,
+            stack_lost: self.stack_lost(),
+            faults: self.faults.clone(),
+            final_state: last_sup.map(|s| s.state.clone()),
+            theta_hat_final: c.theta_final,
+            wake_latency_us: self.wake.percentiles(),
+            compute_us: self.compute.percentiles(),
+            ipc_sensor_to_controller_us: c.hop_sensor.percentiles(),
+            ipc_controller_to_gate_us: self.hop_cmd.percentiles(),
+            gate_us: self.gate.percentiles(),
+            loop_latency_us: loop_latency.percentiles(),
+            topics: self.topics(),
+            recorder_lost: per_topic(|s| &s.lost),
+            recorder_never_published: per_topic(|s| &s.never_published),
+            controller_realtime: self
+                .meta
+                .get(METADATA_CONTROLLER_RT)
+                .cloned()
+                .unwrap_or_default(),
+            machine: machine
+                .into_iter()
+                .filter(|(k, _)| k == "kernel_release" || k == "preempt_rt" || k == "cpu_model")
+                .collect(),
+            index_problems: read.map(RunRead::index_problems).unwrap_or_default(),
+        };
+        let plots = c.plots.map(|data| PlotsOut {
+            data,
+            wake: self.wake.clone(),
+            loop_latency: loop_latency.clone(),
+            torque_limit_nm: torque_limit_of(&self.meta),
+        });
+        (report, plots)
+    }
+
+    /// The run's phases: the gate's `phase-changed` events, up to the first cycle of `done`
+    /// (or the last controller state).
+    fn phases(&self, period_s: f64) -> Vec<PhaseEntry> {
+        let end = self.phase_starts[RunPhase::Done.index()]
+            .unwrap_or_else(|| self.max_state_seq.map_or(0, |m| m + 1));
+        delta_core::phases::phase_spans(&self.phase_starts, end)
+            .map(|p| PhaseEntry {
+                phase: p.phase.as_str(),
+                start_cycle: p.start,
+                cycles: p.cycles,
+                s: p.cycles as f64 * period_s,
+            })
+            .collect()
+    }
+
+    /// Samples lost between the stack's processes (their own counters, from the highest cycle
+    /// of each).
+    fn stack_lost(&self) -> BTreeMap<String, u64> {
+        let mut m = BTreeMap::new();
+        if let Some((_, g)) = self.state_gaps {
+            m.insert("sensor (at the controller)".to_owned(), g);
+        }
+        if let Some(s) = &self.last_sup {
+            m.insert("torque_cmd (at the supervisor)".to_owned(), s.cmd_gaps);
+        }
+        if let Some((_, g)) = self.sensor_gaps {
+            m.insert("torque (at the plant)".to_owned(), g);
+        }
+        m
+    }
+
+    /// Messages, gaps and losses per topic.
+    fn topics(&self) -> BTreeMap<String, TopicStats> {
+        RECORD_TOPICS
+            .iter()
+            .chain([TOPIC_TF, TOPIC_SCENE, TOPIC_LOG].iter())
+            .map(|topic| {
+                let gaps = CYCLIC_TOPICS
+                    .iter()
+                    .position(|t| t == topic)
+                    .map(|i| self.seq[i].gaps);
+                let split = COUNTED_TOPICS
+                    .iter()
+                    .position(|t| t == topic)
+                    .and_then(|i| self.losses[i].split());
+                let stats = TopicStats {
+                    count: self.counts.get(*topic).copied().unwrap_or(0),
+                    gaps,
+                    lost: split.map(|s| s.0),
+                    never_published: split.map(|s| s.1),
+                };
+                ((*topic).to_owned(), stats)
+            })
+            .collect()
+    }
 }
 
 fn diff(a: u64, b: u64) -> i64 {
     (a as i128 - b as i128).clamp(i64::MIN as i128, i64::MAX as i128) as i64
 }
 
-/// The run's configuration, from the log's metadata.
-fn run_config(c: &LogContents) -> Option<delta_core::config::StackConfig> {
-    c.metadata
-        .get(METADATA_RUN)
-        .and_then(|m| m.get("config_toml"))
-        .and_then(|t| delta_core::config::StackConfig::from_toml_str(t, None).ok())
-}
-
-/// The gate's last word: the `supervisor_state` published last (its `t_ns`). Not the highest
-/// seq: the final state of a phased run is published with the run's cycles as its seq, after
-/// the states of the category-1 stop, whose seqs follow the plant's samples beyond them.
-fn last_supervisor_state(c: &LogContents) -> Option<&crate::messages::SupervisorStateRecord> {
-    c.supervisor_state.iter().max_by_key(|s| (s.t_ns, s.seq))
-}
-
-/// The late and missed cycles of a realtime log, each attributed to the stage that blew the
-/// budget (`delta_rt::attribution`, the rule the gate applies online), from the logged
-/// stamps: every cycle up to the last one the gate forwarded is late (its gated torque was
-/// received after `safety.deadline_us`) or missed (no gated torque: attributed from the
-/// cycle's sample, command and controller state, whichever were logged); the supervisor's
-/// late + missed beyond those (cycles after its last forwarded command: a fault, a stop, the
-/// end of the run) are [`Stage::RunEnded`]. Lockstep logs: every late or missed cycle is
-/// `RunEnded` (no deadline).
-pub fn late_by_stage(c: &LogContents) -> StageCounts {
-    let mut counts = StageCounts::default();
-    let last_sup = last_supervisor_state(c);
-    let total = last_sup.map_or(0, |s| s.deadline_late_total + s.deadline_missed_total);
-    let cfg = run_config(c).unwrap_or_default();
-    let deadline_ns = cfg.safety.deadline_us * 1000;
-    let phase_ns = cfg.realtime.phase_offset_us * 1000;
-    let normal = normal_torques(c);
-    let sensor: HashMap<u64, &crate::messages::SensorRecord> =
-        c.sensor.iter().map(|s| (s.seq, s)).collect();
-    let cmd: HashMap<u64, &crate::messages::TorqueCmdRecord> =
-        c.torque_cmd.iter().map(|t| (t.seq, t)).collect();
-    let state: HashMap<u64, &crate::messages::ControllerStateRecord> =
-        c.controller_state.iter().map(|s| (s.seq, s)).collect();
-    let t0 = c
-        .sensor
-        .iter()
-        .map(|s| {
-            s.t_sample_ns
-                .saturating_sub(s.seq.saturating_mul(cfg.run.period_ns))
-        })
-        .min();
-    for k in late_or_missed(c, &cfg) {
-        let gated = normal.get(&k);
-        let s = sensor.get(&k);
-        let m = cmd.get(&k);
-        // The planned t_k (a stale command carries an older sample's time).
-        let t_sample_ns = s
-            .map(|s| s.t_sample_ns)
-            .or(t0.map(|t0| t0.saturating_add(k.saturating_mul(cfg.run.period_ns))))
-            .or(gated.map(|g| g.t_sample_ns))
-            .unwrap_or(0);
-        let t_wake_ns = m.map(|m| m.t_wake_ns).or(state.get(&k).map(|st| {
-            t_sample_ns
-                .saturating_add(phase_ns)
-                .saturating_add(st.wake_latency_ns)
-        }));
-        let stamps = CycleStamps {
-            t_sample_ns,
-            controller_phase_ns: phase_ns,
-            t_sensor_publish_ns: s.map(|s| s.t_publish_ns),
-            t_wake_ns,
-            t_sensor_recv_ns: m.filter(|m| !m.sensor_stale).map(|m| m.t_sensor_recv_ns),
-            t_cmd_publish_ns: m.map(|m| m.t_publish_ns),
-            t_gate_recv_ns: gated.map(|g| g.t_gate_recv_ns),
-            t_plant_recv_ns: None,
-            t_applied_ns: None,
-        };
-        counts.add(attribute(&stamps, &Shares::DEFAULT, deadline_ns).stage);
-    }
-    counts.add_n(Stage::RunEnded, total.saturating_sub(counts.total()));
-    counts
-}
-
-/// Builds the report of a decoded log.
-pub fn build_report(file: &str, c: &LogContents) -> Report {
-    let run = c.metadata.get(METADATA_RUN);
-    let get = |k: &str| run.and_then(|m| m.get(k)).cloned();
-    let machine = c
-        .metadata
-        .get(METADATA_MACHINE)
-        .cloned()
-        .unwrap_or_default();
-
-    let mut topics = BTreeMap::new();
-    for topic in RECORD_TOPICS.iter().chain(
-        [
-            crate::messages::TOPIC_TF,
-            crate::messages::TOPIC_SCENE,
-            crate::messages::TOPIC_LOG,
-        ]
-        .iter(),
-    ) {
-        let count = c.counts.get(*topic).copied().unwrap_or(0);
-        let gaps = if CYCLIC_TOPICS.contains(topic) {
-            Some(match *topic {
-                crate::messages::TOPIC_SENSOR => seq_gaps(c.sensor.iter().map(|r| r.seq)),
-                crate::messages::TOPIC_TORQUE_CMD => seq_gaps(c.torque_cmd.iter().map(|r| r.seq)),
-                crate::messages::TOPIC_TORQUE => seq_gaps(c.torque.iter().map(|r| r.seq)),
-                crate::messages::TOPIC_CONTROLLER_STATE => {
-                    seq_gaps(c.controller_state.iter().map(|r| r.seq))
-                }
-                _ => seq_gaps(c.supervisor_state.iter().map(|r| r.seq)),
-            })
-        } else {
-            None
-        };
-        let split = topic_losses(c, topic);
-        topics.insert(
-            (*topic).to_owned(),
-            TopicStats {
-                count,
-                gaps,
-                lost: split.map(|s| s.0),
-                never_published: split.map(|s| s.1),
-            },
-        );
-    }
-
-    let metric_end = metric_end_cycle(c);
-    let metric_samples = c
-        .controller_state
-        .iter()
-        .filter(|r| counts_for_tracking(r, metric_end))
-        .count() as u64;
-    let (rmse_t_mm, rmse_j_deg) = match tracking_rmse(c) {
-        Some((t, j)) => (Some(t), Some(j)),
-        None => (None, None),
-    };
-    let undisturbed = undisturbed_tracking(c);
-
-    let last_sup = last_supervisor_state(c);
-    let deadline_late = last_sup.map_or(0, |s| s.deadline_late_total);
-    let deadline_missed = last_sup.map_or(0, |s| s.deadline_missed_total);
-    let clamped = c.torque.iter().filter(|t| t.clamped).count() as u64;
-    let saturated_cycles = last_sup.map_or(clamped, |s| s.cycles_clamped.max(clamped));
-    let fault_events: Vec<FaultEntry> = c
-        .events
-        .iter()
-        .filter(|e| e.is_fault)
-        .map(|e| FaultEntry {
-            code: u32::try_from(e.reason).unwrap_or(u32::MAX),
-            reason: e.reason_name.clone(),
-            cycle: e.cycle,
-            message: e.message.clone(),
-        })
-        .collect();
-    let mut stack_lost = BTreeMap::new();
-    if let Some(r) = c.controller_state.iter().max_by_key(|r| r.seq) {
-        stack_lost.insert("sensor (at the controller)".to_owned(), r.sensor_gaps);
-    }
-    if let Some(s) = last_sup {
-        stack_lost.insert("torque_cmd (at the supervisor)".to_owned(), s.cmd_gaps);
-    }
-    if let Some(s) = c.sensor.iter().max_by_key(|s| s.seq) {
-        stack_lost.insert("torque (at the plant)".to_owned(), s.torque_gaps);
-    }
-    let lockstep = get("clock").as_deref() == Some("lockstep");
-
-    // Timing.
-    let mut wake: Vec<i64> = c
-        .controller_state
-        .iter()
-        .map(|r| r.wake_latency_ns as i64)
-        .collect();
-    let mut compute: Vec<i64> = c
-        .controller_state
-        .iter()
-        .map(|r| r.compute_ns as i64)
-        .collect();
-    let sensor_pub: HashMap<u64, u64> = c.sensor.iter().map(|s| (s.seq, s.t_publish_ns)).collect();
-    let mut hop1: Vec<i64> = c
-        .torque_cmd
-        .iter()
-        .filter_map(|t| sensor_pub.get(&t.seq).map(|&p| diff(t.t_sensor_recv_ns, p)))
-        .collect();
-    let mut hop2: Vec<i64> = c
-        .torque
-        .iter()
-        .filter(|t| t.t_cmd_publish_ns != 0)
-        .map(|t| diff(t.t_gate_recv_ns, t.t_cmd_publish_ns))
-        .collect();
-    let mut gate: Vec<i64> = c
-        .torque
-        .iter()
-        .filter(|t| t.t_gate_recv_ns != 0)
-        .map(|t| diff(t.t_gate_publish_ns, t.t_gate_recv_ns))
-        .collect();
-    // Lockstep sample times are virtual: measure from the sensor's publication instead.
-    let mut e2e: Vec<i64> = c
-        .torque
-        .iter()
-        .filter_map(|t| {
-            if lockstep {
-                sensor_pub
-                    .get(&t.seq)
-                    .map(|&p| diff(t.t_gate_publish_ns, p))
-            } else {
-                Some(diff(t.t_gate_publish_ns, t.t_sample_ns))
-            }
-        })
-        .collect();
-
-    let duration_s = match (
-        c.controller_state.iter().map(|r| r.t_sample_ns).min(),
-        c.controller_state.iter().map(|r| r.t_sample_ns).max(),
-    ) {
-        (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
-        _ => 0.0,
-    };
-
-    let last_stats = c
-        .recorder_stats
-        .iter()
-        .max_by_key(|s| (s.final_stats, s.seq));
-    let per_topic = |v: fn(&crate::messages::RecorderStatsRecord) -> &Vec<u64>| {
-        last_stats
-            .map(|s| s.topics.iter().cloned().zip(v(s).iter().copied()).collect())
-            .unwrap_or_default()
-    };
-    let recorder_lost = per_topic(|s| &s.lost);
-    let recorder_never_published = per_topic(|s| &s.never_published);
-
-    Report {
-        file: file.to_owned(),
-        complete: c.complete,
-        controller: get("controller"),
-        scenario: get("scenario"),
-        clock: get("clock"),
-        git_revision: machine.get("git_revision").cloned(),
-        cycles: c.controller_state.len() as u64,
-        duration_s,
-        rmse_t_mm,
-        rmse_j_deg,
-        metric_samples,
-        phases: phases(c, run_config(c).map_or(1e-3, |cfg| cfg.period_s())),
-        rmse_t_undisturbed_mm: undisturbed.rmse_t_mm(),
-        undisturbed_samples: undisturbed.samples(),
-        max_abs_torque_nm: max_abs(c.torque.iter().map(|t| t.tau_nm)),
-        max_abs_torque_cmd_nm: max_abs(c.torque_cmd.iter().map(|t| t.tau_nm)),
-        saturated_cycles,
-        deadline_misses: deadline_late + deadline_missed,
-        cycles_late: deadline_late,
-        cycles_missed: deadline_missed,
-        late_by_stage: late_by_stage(c),
-        stack_lost,
-        faults: fault_events,
-        final_state: last_sup.map(|s| s.state.clone()),
-        theta_hat_final: c
-            .controller_state
-            .iter()
-            .filter(|r| r.seq < metric_end)
-            .max_by_key(|r| r.seq)
-            .map(|r| r.theta_hat),
-        wake_latency_us: Percentiles::from_ns(&mut wake),
-        compute_us: Percentiles::from_ns(&mut compute),
-        ipc_sensor_to_controller_us: Percentiles::from_ns(&mut hop1),
-        ipc_controller_to_gate_us: Percentiles::from_ns(&mut hop2),
-        gate_us: Percentiles::from_ns(&mut gate),
-        loop_latency_us: Percentiles::from_ns(&mut e2e),
-        topics,
-        recorder_lost,
-        recorder_never_published,
-        controller_realtime: c
-            .metadata
-            .get(METADATA_CONTROLLER_RT)
-            .cloned()
-            .unwrap_or_default(),
-        machine: machine
-            .into_iter()
-            .filter(|(k, _)| k == "kernel_release" || k == "preempt_rt" || k == "cpu_model")
-            .collect(),
-        index_problems: c.index_problems.clone(),
-    }
-}
-
 /// The gate's torque limit of the run (from the configuration in the metadata), N m; the
 /// robot's actuator limit of the defaults if the log has no configuration.
-pub fn torque_limit_nm(c: &LogContents) -> f64 {
-    run_config(c).map_or_else(
+fn torque_limit_of(meta: &BTreeMap<String, BTreeMap<String, String>>) -> f64 {
+    run_config_of(meta).map_or_else(
         || delta_core::config::SafetyConfig::default().torque_limit_nm,
         |c| c.safety.torque_limit_nm,
     )
+}
+
+/// The gate's torque limit of the run in `c`'s metadata, N m (the defaults' without one).
+pub fn torque_limit_nm(c: &LogContents) -> f64 {
+    torque_limit_of(&c.metadata)
+}
+
+/// What `--plots` draws, from the report's read.
+#[derive(Debug)]
+pub struct PlotsOut {
+    /// The series.
+    pub data: PlotData,
+    /// The wake-up latency.
+    pub wake: Hist,
+    /// The loop latency.
+    pub loop_latency: Hist,
+    /// The gate's limit, N m.
+    pub torque_limit_nm: f64,
+}
+
+/// The report of the log at `path` (a file, a split run's folder or its manifest), read in one
+/// pass ([`crate::reader::stream_run`]; a second only in the rare case the module's
+/// documentation describes), with the figures of `--plots` when `with_plots`. A single file
+/// that is cut or damaged is an error (run `recorder recover`); a split run's problem files
+/// make a `partial` report of the rest.
+pub fn build(path: &Path, with_plots: bool) -> Result<(Report, Option<PlotsOut>), ReadError> {
+    let file = path.display().to_string();
+    let mut b = ReportBuilder::new(with_plots);
+    let read = crate::reader::stream_run(path, ReadOptions::STRICT, |item| {
+        b.take(item);
+        ControlFlow::Continue(())
+    })?;
+    if let Some(end) = b.settle() {
+        b = ReportBuilder::knowing_end(with_plots, end);
+        crate::reader::stream_run(path, ReadOptions::STRICT, |item| {
+            b.take(item);
+            ControlFlow::Continue(())
+        })?;
+    }
+    Ok(b.report(&file, Some(&read)))
+}
+
+/// The report of a log already in memory (tests, the fuzz targets).
+pub fn build_report(file: &str, c: &LogContents) -> Report {
+    let feed = |b: &mut ReportBuilder| {
+        for (name, m) in &c.metadata {
+            b.meta.insert(name.clone(), m.clone());
+        }
+        c.replay(|d, _| b.record(d));
+        b.counts = c.counts.clone();
+    };
+    let mut b = ReportBuilder::new(false);
+    feed(&mut b);
+    if let Some(end) = b.settle() {
+        b = ReportBuilder::knowing_end(false, end);
+        feed(&mut b);
+    }
+    let (mut r, _) = b.report(file, None);
+    r.complete = c.complete;
+    r.index_problems = c.index_problems.clone();
+    r
 }
 
 fn opt(v: Option<f64>, digits: usize) -> String {
@@ -744,8 +841,31 @@ pub fn render_text(r: &Report) -> String {
         s,
         "log            {}{}",
         r.file,
-        if r.complete { "" } else { " (cut short)" }
+        match (r.complete, r.partial) {
+            (_, true) => " (PARTIAL: some files could not be read wholly, below)",
+            (false, false) => " (cut short)",
+            (true, false) => "",
+        }
     );
+    for p in &r.problems {
+        let _ = writeln!(s, "  problem      {p}");
+    }
+    if !r.files.is_empty() {
+        let _ = writeln!(s, "files          {} (split run)", r.files.len());
+        for f in &r.files {
+            let span = f
+                .log_time_span_ns
+                .map_or(0.0, |(a, b)| b.saturating_sub(a) as f64 * 1e-9);
+            let _ = writeln!(
+                s,
+                "  {:<28} {:>9} messages {:>9.3} s{}",
+                f.file,
+                f.messages,
+                span,
+                if f.complete { "" } else { "  (not complete)" }
+            );
+        }
+    }
     let _ = writeln!(
         s,
         "run            {} / {} / {} clock, {} cycles, {:.3} s, git {}",
@@ -911,22 +1031,26 @@ mod tests {
         // between them took for ever (found by the fuzz target mcap_report).
         let mut c = LogContents::default();
         for seq in [0, 1_000_000_000_000_000_000] {
-            c.controller_state
-                .push(crate::messages::ControllerStateRecord {
-                    seq,
-                    phase: RunPhase::Task.code(),
-                    ..Default::default()
-                });
-            c.torque.push(crate::messages::GatedTorqueRecord {
+            c.controller_state.push(ControllerStateRecord {
+                seq,
+                phase: RunPhase::Task.code(),
+                ..Default::default()
+            });
+            c.order.push((3, c.controller_state.len() as u32 - 1, 0));
+            c.torque.push(GatedTorqueRecord {
                 seq,
                 mode: "normal".into(),
                 ..Default::default()
             });
+            c.order.push((2, c.torque.len() as u32 - 1, 0));
         }
-        let m = undisturbed_tracking(&c);
-        assert_eq!(m.samples(), 0);
-        let counts = late_by_stage(&c);
-        assert!(counts.total() <= dense_limit(&c), "{counts:?}");
+        let r = build_report("hostile", &c);
+        assert_eq!(r.undisturbed_samples, 0);
+        assert!(
+            r.late_by_stage.total() <= 4 * 4 + 100_000,
+            "{:?}",
+            r.late_by_stage
+        );
     }
 
     #[test]
@@ -938,20 +1062,12 @@ mod tests {
     }
 
     #[test]
-    fn when_percentiles_of_1_to_1000_expect_nearest_rank() {
-        let mut v: Vec<i64> = (1..=1000).map(|x| x * 1000).collect();
-        let p = Percentiles::from_ns(&mut v).unwrap();
-        assert_eq!((p.p50, p.p99, p.p999, p.max), (500.0, 990.0, 999.0, 1000.0));
-        assert!(Percentiles::from_ns(&mut []).is_none());
-    }
-
-    #[test]
     fn when_a_torque_is_nan_expect_max_abs_nan() {
-        assert!(
-            max_abs([[1.0, f64::NAN, 2.0]].into_iter())
-                .unwrap()
-                .is_nan()
-        );
-        assert_eq!(max_abs([[1.0, -5.0, 2.0]].into_iter()), Some(5.0));
+        let mut sut = MaxAbs::default();
+        sut.add(&[1.0, f64::NAN, 2.0]);
+        assert!(sut.0.unwrap().is_nan());
+        let mut sut = MaxAbs::default();
+        sut.add(&[1.0, -5.0, 2.0]);
+        assert_eq!(sut.0, Some(5.0));
     }
 }

@@ -84,12 +84,19 @@ mod tests {
         let schema = record_schema::<R>();
         assert_eq!(schema["title"], R::SCHEMA_NAME);
         assert_eq!(schema["type"], "object");
-        assert!(schema["description"].as_str().is_some_and(|d| !d.is_empty()));
+        assert!(
+            schema["description"]
+                .as_str()
+                .is_some_and(|d| !d.is_empty())
+        );
         for (name, p) in schema["properties"].as_object().unwrap() {
             let what = format!("{}.{name}", R::SCHEMA_NAME);
             assert!(p["type"].is_string(), "{what}: {p}");
             assert!(p["description"].is_string(), "{what}: {p}");
-            assert!(p.get("$ref").is_none() && p.get("default").is_none(), "{what}: {p}");
+            assert!(
+                p.get("$ref").is_none() && p.get("default").is_none(),
+                "{what}: {p}"
+            );
             if p["type"] == "object" {
                 assert!(p.get("properties").is_some(), "{what}");
             }

@@ -17,8 +17,7 @@
 //! `recorder.flush_interval_ms`, so a crash loses at most that much.
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{Seek, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -35,6 +34,7 @@ use crate::messages::{
     TorqueCmdRecord,
 };
 use crate::schema;
+use crate::sink::{SpoolFile, SpoolMeter};
 
 /// Name of the metadata record describing the run (configuration, controller, scenario...).
 pub const METADATA_RUN: &str = "delta.run";
@@ -44,6 +44,9 @@ pub const METADATA_MACHINE: &str = "delta.machine";
 pub const METADATA_CONTROLLER_RT: &str = "delta.controller_realtime";
 /// Name of the metadata record with the recorder's final counters (received/lost per topic).
 pub const METADATA_RECORDER: &str = "delta.recorder";
+/// Name of the metadata record that places a file in its split run (`crate::split`): the run's
+/// name and id, the file's index and its first cycle.
+pub const METADATA_SPLIT: &str = "delta.split";
 
 /// Errors of writing a log.
 #[derive(Debug, Error)]
@@ -62,6 +65,14 @@ pub enum WriterError {
     /// A message could not be serialised.
     #[error("JSON serialisation failed: {0}")]
     Json(#[from] serde_json::Error),
+    /// The file could not be written (a full disk, any I/O error).
+    #[error("writing {path} failed: {source}")]
+    Io {
+        /// Path of the file.
+        path: String,
+        /// Underlying error.
+        source: std::io::Error,
+    },
 }
 
 /// How a record's own times become its MCAP log and publish times, ns since the Unix epoch.
@@ -167,7 +178,7 @@ struct Channels {
     log: u16,
 }
 
-/// Per-topic message counts written so far.
+/// Per-topic message counts written so far, and what they span.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct WrittenCounts {
     /// Records written per topic, in [`RECORD_TOPICS`] order.
@@ -178,6 +189,16 @@ pub struct WrittenCounts {
     pub log_lines: u64,
     /// All messages.
     pub total: u64,
+    /// Chunks closed.
+    pub chunks: u64,
+    /// Earliest and latest log time written, ns since the Unix epoch.
+    pub log_time_ns: Option<(u64, u64)>,
+    /// Lowest and highest control cycle written (the records' `cycle`).
+    pub cycles: Option<(u64, u64)>,
+}
+
+fn widen(span: &mut Option<(u64, u64)>, v: u64) {
+    *span = Some(span.map_or((v, v), |(a, b)| (a.min(v), b.max(v))));
 }
 
 /// Writes one run's log.
@@ -207,14 +228,31 @@ impl<W: Write + Seek> std::fmt::Debug for LogWriter<W> {
     }
 }
 
-impl LogWriter<BufWriter<File>> {
+/// A log written to a file, a chunk at a time ([`SpoolFile`]).
+pub type FileLogWriter = LogWriter<SpoolFile>;
+
+impl LogWriter<SpoolFile> {
     /// Creates the file at `path` (replacing it).
     pub fn create(path: &Path, cfg: &RecorderConfig, clock: LogClock) -> Result<Self, WriterError> {
-        let file = File::create(path).map_err(|source| WriterError::Create {
+        let file = SpoolFile::create(path).map_err(|source| WriterError::Create {
             path: path.display().to_string(),
             source,
         })?;
-        Self::new(BufWriter::with_capacity(256 * 1024, file), cfg, clock)
+        Self::new(file, cfg, clock)
+    }
+
+    /// Creates the file at `path` (replacing it); returns its meter too.
+    pub fn create_metered(
+        path: &Path,
+        cfg: &RecorderConfig,
+        clock: LogClock,
+    ) -> Result<(Self, SpoolMeter), WriterError> {
+        let file = SpoolFile::create(path).map_err(|source| WriterError::Create {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let meter = file.meter();
+        Ok((Self::new(file, cfg, clock)?, meter))
     }
 }
 
@@ -271,6 +309,25 @@ fn register_channels<W: Write + Seek>(mcap: &mut Writer<W>) -> Result<Channels, 
         )?,
         log: add_foxglove_channel(mcap, TOPIC_LOG, "foxglove.Log", schema::FOXGLOVE_LOG, &meta)?,
     })
+}
+
+/// Bytes of every schema of the log (what a summary repeats).
+pub fn schema_bytes() -> u64 {
+    let records = [
+        schema::record_schema_bytes::<SensorRecord>().len(),
+        schema::record_schema_bytes::<TorqueCmdRecord>().len(),
+        schema::record_schema_bytes::<GatedTorqueRecord>().len(),
+        schema::record_schema_bytes::<ControllerStateRecord>().len(),
+        schema::record_schema_bytes::<SupervisorStateRecord>().len(),
+        schema::record_schema_bytes::<EventRecord>().len(),
+        schema::record_schema_bytes::<RecorderStatsRecord>().len(),
+    ];
+    let foxglove = [
+        schema::FOXGLOVE_FRAME_TRANSFORMS,
+        schema::FOXGLOVE_SCENE_UPDATE,
+        schema::FOXGLOVE_LOG,
+    ];
+    (records.iter().sum::<usize>() + foxglove.iter().map(|s| s.len()).sum::<usize>()) as u64
 }
 
 /// Bytes of an MCAP message record besides its data: opcode, length, channel id, sequence,
@@ -358,6 +415,7 @@ impl<W: Write + Seek> LogWriter<W> {
         };
         self.mcap.write_to_known_channel(&header, &self.buf)?;
         self.counts.total += 1;
+        widen(&mut self.counts.log_time_ns, log_time);
         // A chunk closes after the message that fills it, so every chunk holds a message.
         self.open_chunk_bytes += (self.buf.len() + MESSAGE_RECORD_OVERHEAD_BYTES) as u64;
         if self.open_chunk_bytes >= self.chunk_size_bytes {
@@ -375,6 +433,7 @@ impl<W: Write + Seek> LogWriter<W> {
                 .stamps(rec.cycle(), rec.valid_time_ns(), rec.published_ns());
         self.write_json(channel, rec.seq(), log_time, publish_time, rec)?;
         self.counts.records[R::INDEX] += 1;
+        widen(&mut self.counts.cycles, rec.cycle());
         Ok(())
     }
 
@@ -436,15 +495,32 @@ impl<W: Write + Seek> LogWriter<W> {
 
     /// Closes the open chunk and flushes it to the file now.
     pub fn flush(&mut self) -> Result<(), WriterError> {
-        self.mcap.flush()?;
+        if self.open_chunk_bytes > 0 {
+            self.counts.chunks += 1;
+        }
+        // Zeroed first: a failed flush has closed the chunk all the same (its bytes wait in
+        // the output), and the next message opens a new one.
         self.open_chunk_bytes = 0;
+        self.mcap.flush()?;
         Ok(())
     }
 
     /// Writes the summary and the footer; the file is complete.
-    pub fn finish(mut self) -> Result<W, WriterError> {
-        self.mcap.finish()?;
-        Ok(self.mcap.into_inner())
+    pub fn finish(self) -> Result<W, WriterError> {
+        let (closed, w) = self.close();
+        closed.map(|()| w)
+    }
+
+    /// Writes the summary and the footer and flushes the output; returns the output whether
+    /// that worked or not (a [`SpoolFile`] keeps what it could not write, for another try).
+    pub fn close(mut self) -> (Result<(), WriterError>, W) {
+        if self.open_chunk_bytes > 0 {
+            self.counts.chunks += 1;
+        }
+        let finished = self.mcap.finish().map(drop);
+        let mut w = self.mcap.into_inner();
+        let flushed = finished.and_then(|()| w.flush().map_err(mcap::McapError::Io));
+        (flushed.map_err(WriterError::from), w)
     }
 }
 

@@ -95,12 +95,15 @@ fn when_report_is_built_expect_rmse_counts_and_faults_of_the_run() {
     assert_eq!(sut.deadline_misses, 2);
     assert_eq!(sut.max_abs_torque_nm, Some(23.0));
     assert_eq!(sut.controller.as_deref(), Some("aff-st-smc"));
+    // Percentiles from a histogram of 3 significant digits: never below the value, at most
+    // 0.1 % above; the maximum exact.
+    let within = |got: f64, want: f64| got >= want && got <= want * 1.001;
     let wake = sut.wake_latency_us.unwrap();
-    assert_eq!(wake.p50, 13.0);
+    assert!(within(wake.p50, 13.0), "{wake:?}");
     assert_eq!(wake.max, 16.0);
-    assert_eq!(sut.ipc_sensor_to_controller_us.unwrap().p50, 10.0);
-    assert_eq!(sut.ipc_controller_to_gate_us.unwrap().p50, 7.0);
-    assert_eq!(sut.loop_latency_us.unwrap().p50, 40.0);
+    assert!(within(sut.ipc_sensor_to_controller_us.unwrap().p50, 10.0));
+    assert!(within(sut.ipc_controller_to_gate_us.unwrap().p50, 7.0));
+    assert!(within(sut.loop_latency_us.unwrap().p50, 40.0));
     assert_eq!(sut.recorder_lost[TOPIC_SENSOR], 0);
     let json = serde_json::to_value(&sut).unwrap();
     for key in [
@@ -132,8 +135,16 @@ fn when_plots_are_written_expect_five_labelled_svg_files() {
             ..Synthetic::default()
         },
     );
-    let contents = recorder::reader::read_log(&path).unwrap();
-    let files = recorder::plots::write_plots(&dir.path("plots"), &contents, 23.0).unwrap();
+    let (_, figures) = recorder::report::build(&path, true).unwrap();
+    let f = figures.expect("the figures' data");
+    let files = recorder::plots::write_plots(
+        &dir.path("plots"),
+        &f.data,
+        &f.wake,
+        &f.loop_latency,
+        f.torque_limit_nm,
+    )
+    .unwrap();
     assert_eq!(files.len(), 5);
     for f in files {
         let svg = std::fs::read_to_string(&f).unwrap();

@@ -371,6 +371,9 @@ impl RunSummary {
                     .as_deref()
                     .map_or(" (no log)".into(), |p| format!(", log {p}"))
             );
+            if let Some(rec) = &r.recording {
+                s += &recording_text(rec);
+            }
             if let Some(l) = &r.live {
                 s += &format!(
                     "  live view        ws://{}: {} connection(s); {} samples queued, {} dropped \
@@ -394,9 +397,74 @@ impl RunSummary {
     }
 }
 
+/// The recording's lines of the summary: its files, what the disk budget deleted, and, loud,
+/// whether and why the log stopped before the run's end.
+fn recording_text(r: &delta_rt::child_report::RecordingOutcome) -> String {
+    let mut s = String::new();
+    let bytes: u64 = r.files.iter().map(|f| f.1).sum();
+    if r.manifest.is_some() || r.files.len() > 1 {
+        s += &format!(
+            "  recording        {} files, {:.1} MB (split run, manifest {}), longest file close \
+             {:.1} ms\n",
+            r.files.len(),
+            bytes as f64 * 1e-6,
+            r.manifest.as_deref().unwrap_or("none"),
+            r.max_close_ms
+        );
+    }
+    if r.dropped_files > 0 {
+        s += &format!(
+            "  recording        the disk budget deleted the {} oldest files ({:.1} MB): the log \
+             holds cycle {} on\n",
+            r.dropped_files,
+            r.dropped_bytes as f64 * 1e-6,
+            r.first_cycle_kept
+        );
+    }
+    if let Some(stop) = &r.stopped {
+        s += &format!(
+            "  recording        INCOMPLETE from cycle {} on{} ({}): {}; {} {}\n",
+            stop.from_cycle,
+            stop.from_log_time_ns
+                .map_or(String::new(), |t| format!(" (log time {t} ns)")),
+            stop.kind,
+            stop.reason,
+            stop.file,
+            if stop.file_complete {
+                "closed valid"
+            } else {
+                "ends at its last complete chunk (run recorder recover)"
+            }
+        );
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn when_a_recording_stopped_expect_incomplete_said_with_cycle_and_reason() {
+        let r = delta_rt::child_report::RecordingOutcome {
+            complete: false,
+            files: vec![("run_0.mcap".into(), 3_000_000)],
+            manifest: Some("run/manifest.json".into()),
+            stopped: Some(delta_rt::child_report::RecordingStop {
+                kind: "write-error".into(),
+                from_cycle: 4321,
+                from_log_time_ns: Some(7),
+                reason: "No space left on device (os error 28)".into(),
+                file: "run/run_0.mcap".into(),
+                file_complete: true,
+            }),
+            ..Default::default()
+        };
+        let text = recording_text(&r);
+        assert!(text.contains("INCOMPLETE from cycle 4321"), "{text}");
+        assert!(text.contains("No space left on device"), "{text}");
+        assert!(text.contains("closed valid"), "{text}");
+    }
 
     #[test]
     fn when_histogram_is_empty_expect_no_percentiles() {

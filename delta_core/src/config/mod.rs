@@ -45,7 +45,7 @@ pub use live::LiveConfig;
 pub use motion::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;
-pub use recorder::RecorderConfig;
+pub use recorder::{BudgetAction, RecorderConfig};
 pub use run::{ClockMode, ControllerKind, MAX_PHASE_HOLD_S, RunConfig, ScenarioKind};
 pub use safety::{EStopCategory, SafeStopConfig, SafetyConfig};
 pub use trajectory::TrajectoryConfig;

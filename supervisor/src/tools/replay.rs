@@ -22,15 +22,26 @@
 //! ([`super::replay_processes`]). In both, a stale cycle of the log is compared as the hold of
 //! the controller's last answer, and the decisions of the recorded run's timing (which cycles
 //! stepped, were stale, were skipped) come from the log.
+//!
+//! The log is read in one pass ([`recorder::reader::stream_run`]: one file, or every file of a
+//! split run in order, so a replay is bit-exact across the files' boundaries), with memory
+//! that does not grow with it: a cycle's command, state and sample are gathered in a window of
+//! the newest cycles and compared once the log has moved [`WINDOW_CYCLES`] past it
+//! ([`Replayer`]); `--record` writes each compared cycle as it goes. A split run with a
+//! missing, cut or foreign file is replayed up to it, `partial` (the controller's state after a
+//! gap would not be the recorded one's).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, VecDeque};
+use std::ops::ControlFlow;
 use std::path::Path;
 
 use delta_core::Vector3;
 use delta_core::config::StackConfig;
 use delta_core::control::ControllerCore;
-use recorder::messages::{SensorRecord, TOPIC_CONTROLLER_STATE, TOPIC_SENSOR};
-use recorder::reader::{LogContents, ReadError};
+use recorder::messages::{
+    ControllerStateRecord, SensorRecord, TOPIC_CONTROLLER_STATE, TOPIC_SENSOR, TorqueCmdRecord,
+};
+use recorder::reader::{Decoded, Item, ReadOptions, RunRead};
 use serde::Serialize;
 
 use crate::cli::ArgsReplay;
@@ -175,14 +186,14 @@ pub struct ReplayReport {
     pub partial_reason: Option<String>,
     /// The controller process of a through-processes replay (`null` in-process).
     pub controller_process: Option<super::replay_processes::ProcessRun>,
-    /// Per cycle (not printed; for `--record`).
-    #[serde(skip)]
-    pub cycles: Vec<ReplayedCycle>,
 }
+
+/// Metadata records by name, as the log's start has them.
+pub type Metadata = BTreeMap<String, BTreeMap<String, String>>;
 
 /// What the controller answered at one cycle, as the log has it.
 #[derive(Debug, Clone, Copy)]
-struct CycleIn {
+pub struct CycleIn {
     t_sample_ns: u64,
     stale: bool,
     /// From the controller state (else the sample's own angles).
@@ -192,6 +203,8 @@ struct CycleIn {
     /// The supervisor had asked for the park when the controller stepped this cycle (the
     /// run's phases).
     park_requested: bool,
+    /// The log time of its record, ns since the Unix epoch (the `--record` output's time).
+    log_time_ns: u64,
 }
 
 /// Bit-identical, NaN equal to NaN (a NaN is logged as `null`, read back as NaN).
@@ -216,14 +229,13 @@ fn merge_toml(base: &mut toml::Value, overlay: toml::Value) {
     }
 }
 
-/// The run's configuration from the log, with `overlay_toml` on top.
+/// The run's configuration from the log's metadata, with `overlay_toml` on top.
 pub fn config_of(
     path: &str,
-    c: &LogContents,
+    meta: &Metadata,
     overlay_toml: Option<&str>,
 ) -> Result<StackConfig, ReplayError> {
-    let text = c
-        .metadata
+    let text = meta
         .get(recorder::writer::METADATA_RUN)
         .and_then(|m| m.get("config_toml"))
         .ok_or_else(|| ReplayError::NoConfig(path.into()))?;
@@ -243,10 +255,9 @@ pub fn config_of(
 
 /// Refuses a log of other payload types; a log that does not name them (older builds) is
 /// accepted.
-fn check_payloads(path: &str, c: &LogContents) -> Result<(), ReplayError> {
-    let ours = recorder::record::payload_types();
-    match c
-        .metadata
+fn check_payloads(path: &str, meta: &Metadata) -> Result<(), ReplayError> {
+    let ours = recorder::convert::payload_types();
+    match meta
         .get(recorder::writer::METADATA_RUN)
         .and_then(|m| m.get("payload_types"))
     {
@@ -256,65 +267,6 @@ fn check_payloads(path: &str, c: &LogContents) -> Result<(), ReplayError> {
             ours,
         }),
         _ => Ok(()),
-    }
-}
-
-/// What the recorded controller did, cycle by cycle, as the log has it: the input of every
-/// replay, whoever answers the samples.
-#[derive(Debug, Clone)]
-pub struct Plan {
-    /// The cycles the controller answered: seq -> what it answered.
-    cycles: BTreeMap<u64, CycleIn>,
-    /// The sensor records by their time of validity (`t_sample_ns`).
-    samples: HashMap<u64, SensorRecord>,
-}
-
-impl Plan {
-    /// The cycles the log's controller answered, from its commands and its states (the recorder
-    /// may have lost a record of either topic, seldom of both), and the samples they answered.
-    pub fn of(path: &str, c: &LogContents) -> Result<Self, ReplayError> {
-        if c.controller_state.is_empty() {
-            return Err(ReplayError::MissingTopic {
-                path: path.into(),
-                topic: TOPIC_CONTROLLER_STATE,
-            });
-        }
-        if c.sensor.is_empty() {
-            return Err(ReplayError::MissingTopic {
-                path: path.into(),
-                topic: TOPIC_SENSOR,
-            });
-        }
-        let mut cycles: BTreeMap<u64, CycleIn> = BTreeMap::new();
-        for t in &c.torque_cmd {
-            cycles.insert(
-                t.seq,
-                CycleIn {
-                    t_sample_ns: t.t_sample_ns,
-                    stale: t.sensor_stale,
-                    q_meas_rad: None,
-                    recorded_nm: t.tau_nm,
-                    recorded_theta_hat: None,
-                    park_requested: t.park_requested,
-                },
-            );
-        }
-        for st in &c.controller_state {
-            let e = cycles.entry(st.seq).or_insert(CycleIn {
-                t_sample_ns: st.t_sample_ns,
-                stale: st.sensor_stale,
-                q_meas_rad: None,
-                recorded_nm: st.tau_cmd_nm,
-                recorded_theta_hat: None,
-                park_requested: st.park_requested,
-            });
-            e.park_requested |= st.park_requested;
-            e.q_meas_rad = Some(st.q_meas_rad);
-            e.recorded_theta_hat = Some(st.theta_hat);
-        }
-        // The sample each cycle answered: the sensor record with its time of validity.
-        let samples = c.sensor.iter().map(|s| (s.t_sample_ns, *s)).collect();
-        Ok(Self { cycles, samples })
     }
 }
 
@@ -389,14 +341,9 @@ impl Answerer for InProcess {
     }
 }
 
-/// An empty report of replaying `path` with the controller of `cfg` (filled by [`compare`]).
-pub fn empty_report(
-    path: &str,
-    c: &LogContents,
-    cfg: &StackConfig,
-    what_if: bool,
-    by: ReplayPath,
-) -> ReplayReport {
+/// An empty report of replaying `path` with the controller of `cfg` (filled by a
+/// [`Replayer`]).
+pub fn empty_report(path: &str, cfg: &StackConfig, what_if: bool, by: ReplayPath) -> ReplayReport {
     ReplayReport {
         log: path.into(),
         controller: cfg.run.controller.as_str().into(),
@@ -409,114 +356,350 @@ pub fn empty_report(
         cycles_stepped: 0,
         cycles_held: 0,
         cycles_without_record: 0,
-        partial: !c.complete,
-        partial_reason: (!c.complete).then(|| match &c.stopped_early {
-            Some(why) => format!("the log was cut short ({why}): its complete chunks are replayed"),
-            None => "the log was cut short: its complete chunks are replayed".to_owned(),
-        }),
+        partial: false,
+        partial_reason: None,
         controller_process: None,
-        cycles: Vec::new(),
     }
 }
 
-/// Replays `plan` with `controller` and compares every command with the log's, bit for bit,
-/// into `report` (from [`empty_report`]). A cycle that stepped gives its sample to the
-/// controller; a stale cycle holds the controller's last answer that was not a law error, as
-/// the recorded controller held its last step (zero before the first).
-pub fn compare<A: Answerer>(
-    mut report: ReplayReport,
-    plan: &Plan,
-    controller: &mut A,
-) -> Result<ReplayReport, A::Error> {
-    report.cycles = Vec::with_capacity(plan.cycles.len());
-    let mut held_nm = [0.0; 3];
-    let mut held_theta = [0.0; 3];
-    let mut sum_sq = [0.0; 3];
-    let mut prev_seq: Option<u64> = None;
-    for (&seq, cyc) in &plan.cycles {
-        if let Some(p) = prev_seq {
-            report.cycles_without_record += seq - p - 1;
+/// Cycles a record may lag the newest cycle of the log and still be joined with its cycle's
+/// (a topic lags the others by at most its subscriber buffer, 2 s at 1 kHz).
+pub const WINDOW_CYCLES: u64 = 8192;
+
+/// A cycle's records, as they come.
+#[derive(Debug, Clone, Copy, Default)]
+struct Gathered {
+    /// The last command of the cycle.
+    cmd: Option<CycleIn>,
+    /// The first state of the cycle (its own command, for a cycle whose command is lost).
+    state_first: Option<CycleIn>,
+    /// The last state's measured angles and estimate.
+    state_last: Option<([f64; 3], [f64; 3])>,
+    /// Some state of the cycle had the park requested.
+    state_park: bool,
+}
+
+impl Gathered {
+    /// What the controller answered, the command's account completed by the state's (as the
+    /// whole-log replay merged them).
+    fn cycle_in(&self) -> Option<CycleIn> {
+        let mut c = self.cmd.or(self.state_first)?;
+        if let Some((q, theta)) = self.state_last {
+            c.q_meas_rad = Some(q);
+            c.recorded_theta_hat = Some(theta);
+            c.park_requested |= self.state_park;
         }
-        prev_seq = Some(seq);
+        Some(c)
+    }
+}
+
+/// Why a replay did not give a report.
+#[derive(Debug)]
+pub enum ReplayFailure<E> {
+    /// The log or the request.
+    Input(ReplayError),
+    /// The controller could not answer.
+    Answer(E),
+}
+
+impl<E> From<ReplayError> for ReplayFailure<E> {
+    fn from(e: ReplayError) -> Self {
+        Self::Input(e)
+    }
+}
+
+/// Replays a log as it is read: gathers each cycle's records, and once the log has moved
+/// [`WINDOW_CYCLES`] past a cycle, gives its sample to the controller (a cycle that stepped)
+/// or holds the controller's last answer (a stale one, as the recorded controller held its
+/// last step: zero before the first), and compares the result with the log's command, bit for
+/// bit.
+pub struct Replayer<'a, A: Answerer> {
+    report: ReplayReport,
+    controller: &'a mut A,
+    out: Option<&'a mut ReplayOut>,
+    window: BTreeMap<u64, Gathered>,
+    /// The samples of the window's cycles by their time of validity, and their order.
+    samples: BTreeMap<u64, SensorRecord>,
+    sample_order: VecDeque<(u64, u64)>,
+    front: Option<u64>,
+    held_nm: [f64; 3],
+    held_theta: [f64; 3],
+    sum_sq: [f64; 3],
+    prev_seq: Option<u64>,
+    states: u64,
+    sensors: u64,
+    /// The replay ended early (a sample missing, a gap in a split run): later cycles are not
+    /// compared.
+    stopped: bool,
+    failure: Option<ReplayFailure<A::Error>>,
+}
+
+impl<A: Answerer> std::fmt::Debug for Replayer<'_, A> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Replayer")
+            .field("report", &self.report)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<'a, A: Answerer> Replayer<'a, A> {
+    /// A replay into `report` (from [`empty_report`]) with `controller`, writing each
+    /// compared cycle to `out` if given.
+    pub fn new(
+        report: ReplayReport,
+        controller: &'a mut A,
+        out: Option<&'a mut ReplayOut>,
+    ) -> Self {
+        Self {
+            report,
+            controller,
+            out,
+            window: BTreeMap::new(),
+            samples: BTreeMap::new(),
+            sample_order: VecDeque::new(),
+            front: None,
+            held_nm: [0.0; 3],
+            held_theta: [0.0; 3],
+            sum_sq: [0.0; 3],
+            prev_seq: None,
+            states: 0,
+            sensors: 0,
+            stopped: false,
+            failure: None,
+        }
+    }
+
+    /// Takes one item of the log; `Break` once nothing more is needed (or on a failure).
+    pub fn take(&mut self, item: Item<'_>) -> ControlFlow<()> {
+        match item {
+            Item::Metadata(_) => {}
+            Item::Message(msg, decoded) => self.record(decoded, msg.log_time),
+            Item::Problem { file, problem } => {
+                // The controller's state after a gap would not be the recorded one's.
+                self.settle_all();
+                self.stop(format!(
+                    "{file}: {problem}; replayed up to there (after a gap the controller's state \
+                     would not be the recorded one's)"
+                ));
+            }
+        }
+        if self.stopped || self.failure.is_some() {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    }
+
+    /// Takes one record logged at `log_time_ns`.
+    pub fn record(&mut self, d: &Decoded, log_time_ns: u64) {
+        let seq = match d {
+            Decoded::Sensor(s) => {
+                self.sensors += 1;
+                self.samples.insert(s.t_sample_ns, *s);
+                self.sample_order.push_back((s.seq, s.t_sample_ns));
+                s.seq
+            }
+            Decoded::TorqueCmd(t) => {
+                self.gathered(t.seq).cmd = Some(cmd_in(t, log_time_ns));
+                t.seq
+            }
+            Decoded::ControllerState(st) => {
+                self.states += 1;
+                let g = self.gathered(st.seq);
+                g.state_first.get_or_insert(state_in(st, log_time_ns));
+                g.state_last = Some((st.q_meas_rad, st.theta_hat));
+                g.state_park |= st.park_requested;
+                st.seq
+            }
+            _ => return,
+        };
+        self.front = Some(self.front.map_or(seq, |f| f.max(seq)));
+        self.settle_behind();
+    }
+
+    fn gathered(&mut self, seq: u64) -> &mut Gathered {
+        self.window.entry(seq).or_default()
+    }
+
+    /// Compares the cycles the log has moved [`WINDOW_CYCLES`] past.
+    fn settle_behind(&mut self) {
+        let Some(front) = self.front else { return };
+        while let Some((&k, _)) = self.window.first_key_value() {
+            if front.saturating_sub(k) < WINDOW_CYCLES || self.stopped {
+                break;
+            }
+            self.settle_first();
+        }
+        // Samples older than the window are no cycle's any more.
+        while let Some(&(seq, t)) = self.sample_order.front() {
+            if front.saturating_sub(seq) < 2 * WINDOW_CYCLES {
+                break;
+            }
+            self.sample_order.pop_front();
+            self.samples.remove(&t);
+        }
+    }
+
+    fn settle_all(&mut self) {
+        while !self.window.is_empty() && !self.stopped && self.failure.is_none() {
+            self.settle_first();
+        }
+    }
+
+    fn stop(&mut self, why: String) {
+        if self.stopped {
+            return;
+        }
+        self.stopped = true;
+        self.report.partial = true;
+        self.report.partial_reason = Some(match self.report.partial_reason.take() {
+            Some(first) => format!("{first}; {why}"),
+            None => why,
+        });
+    }
+
+    /// Compares the first cycle of the window.
+    fn settle_first(&mut self) {
+        let Some((seq, g)) = self.window.pop_first() else {
+            return;
+        };
+        let Some(cyc) = g.cycle_in() else { return };
+        if let Some(p) = self.prev_seq {
+            self.report.cycles_without_record += seq - p - 1;
+        }
+        self.prev_seq = Some(seq);
         let mut s_radps = [0.0; 3];
         let replayed_nm = if cyc.stale {
             // No new measurement: the controller held its last command.
-            report.cycles_held += 1;
-            held_nm
+            self.report.cycles_held += 1;
+            self.held_nm
         } else {
-            let Some(sample) = plan.samples.get(&cyc.t_sample_ns) else {
-                report.partial = true;
-                let why = format!(
+            let Some(sample) = self.samples.get(&cyc.t_sample_ns).copied() else {
+                self.stop(format!(
                     "cycle {seq}: its sample (t_sample_ns {}) is not in the log; replayed up to \
                      there",
                     cyc.t_sample_ns
-                );
-                report.partial_reason = Some(match report.partial_reason.take() {
-                    Some(first) => format!("{first}; {why}"),
-                    None => why,
-                });
-                break;
+                ));
+                return;
             };
-            let answer = controller.answer(
-                sample,
+            let answer = match self.controller.answer(
+                &sample,
                 cyc.q_meas_rad.unwrap_or(sample.q_rad),
                 cyc.park_requested,
-            )?;
-            report.cycles_stepped += 1;
+            ) {
+                Ok(a) => a,
+                Err(e) => {
+                    self.failure = Some(ReplayFailure::Answer(e));
+                    self.stopped = true;
+                    return;
+                }
+            };
+            self.report.cycles_stepped += 1;
             if !answer.law_error {
-                held_nm = answer.tau_nm;
-                held_theta = answer.theta_hat;
+                self.held_nm = answer.tau_nm;
+                self.held_theta = answer.theta_hat;
                 s_radps = answer.s_radps;
             }
             answer.tau_nm
         };
         let recorded_nm = cyc.recorded_nm;
         let diff_nm: [f64; 3] = std::array::from_fn(|j| replayed_nm[j] - recorded_nm[j]);
-        report.cycles_compared += 1;
+        self.report.cycles_compared += 1;
         if (0..3).all(|j| same_bits(recorded_nm[j], replayed_nm[j])) {
-            report.identical += 1;
-        } else if report.first_mismatch.is_none() {
-            report.first_mismatch = Some(Mismatch {
+            self.report.identical += 1;
+        } else if self.report.first_mismatch.is_none() {
+            self.report.first_mismatch = Some(Mismatch {
                 cycle: seq,
                 recorded_nm,
                 replayed_nm,
             });
         }
-        for j in 0..3 {
-            if diff_nm[j].is_finite() {
-                sum_sq[j] += diff_nm[j] * diff_nm[j];
+        for (sum, d) in self.sum_sq.iter_mut().zip(diff_nm) {
+            if d.is_finite() {
+                *sum += d * d;
             }
         }
-        report.cycles.push(ReplayedCycle {
-            seq,
-            t_sample_ns: cyc.t_sample_ns,
-            sensor_stale: cyc.stale,
-            recorded_nm,
-            replayed_nm,
-            diff_nm,
-            s_radps,
-            recorded_theta_hat: cyc.recorded_theta_hat.unwrap_or([f64::NAN; 3]),
-            replayed_theta_hat: held_theta,
-        });
+        if let Some(out) = self.out.as_deref_mut() {
+            let c = ReplayedCycle {
+                seq,
+                t_sample_ns: cyc.t_sample_ns,
+                sensor_stale: cyc.stale,
+                recorded_nm,
+                replayed_nm,
+                diff_nm,
+                s_radps,
+                recorded_theta_hat: cyc.recorded_theta_hat.unwrap_or([f64::NAN; 3]),
+                replayed_theta_hat: self.held_theta,
+            };
+            if let Err(e) = out.write(&c, cyc.log_time_ns) {
+                self.failure = Some(ReplayFailure::Input(e));
+                self.stopped = true;
+            }
+        }
     }
-    let n = report.cycles_compared.max(1) as f64;
-    report.rms_diff_nm = sum_sq.map(|s| (s / n).sqrt());
-    Ok(report)
+
+    /// The report, once the log is read (`read`: what the read found, for `partial`).
+    pub fn finish(mut self, read: &RunRead) -> Result<ReplayReport, ReplayFailure<A::Error>> {
+        self.settle_all();
+        if let Some(f) = self.failure.take() {
+            return Err(f);
+        }
+        let path = self.report.log.clone();
+        if self.states == 0 && !self.report.partial {
+            return Err(ReplayError::MissingTopic {
+                path,
+                topic: TOPIC_CONTROLLER_STATE,
+            }
+            .into());
+        }
+        if self.sensors == 0 && !self.report.partial {
+            return Err(ReplayError::MissingTopic {
+                path,
+                topic: TOPIC_SENSOR,
+            }
+            .into());
+        }
+        if let Some(why) = read
+            .files
+            .iter()
+            .find_map(|f| f.read.as_ref().and_then(|r| r.stopped_early.clone()))
+            .filter(|_| read.files.len() == 1)
+        {
+            let first = format!("the log was cut short ({why}): its complete chunks are replayed");
+            self.report.partial = true;
+            self.report.partial_reason = Some(match self.report.partial_reason.take() {
+                Some(later) => format!("{first}; {later}"),
+                None => first,
+            });
+        }
+        let n = self.report.cycles_compared.max(1) as f64;
+        self.report.rms_diff_nm = self.sum_sq.map(|s| (s / n).sqrt());
+        Ok(self.report)
+    }
 }
 
-/// Replays the controller of `cfg` on the log's samples, in this process, and compares with
-/// its commands.
-pub fn replay_log(
-    path: &str,
-    c: &LogContents,
-    cfg: &StackConfig,
-    what_if: bool,
-) -> Result<ReplayReport, ReplayError> {
-    let plan = Plan::of(path, c)?;
-    let mut controller = InProcess::new(cfg)?;
-    let report = empty_report(path, c, cfg, what_if, ReplayPath::InProcess);
-    let Ok(report) = compare(report, &plan, &mut controller);
-    Ok(report)
+fn cmd_in(t: &TorqueCmdRecord, log_time_ns: u64) -> CycleIn {
+    CycleIn {
+        t_sample_ns: t.t_sample_ns,
+        stale: t.sensor_stale,
+        q_meas_rad: None,
+        recorded_nm: t.tau_nm,
+        recorded_theta_hat: None,
+        park_requested: t.park_requested,
+        log_time_ns,
+    }
+}
+
+fn state_in(st: &ControllerStateRecord, log_time_ns: u64) -> CycleIn {
+    CycleIn {
+        t_sample_ns: st.t_sample_ns,
+        stale: st.sensor_stale,
+        q_meas_rad: None,
+        recorded_nm: st.tau_cmd_nm,
+        recorded_theta_hat: None,
+        park_requested: st.park_requested,
+        log_time_ns,
+    }
 }
 
 /// The JSON schema of `/replay/torque_cmd` (every object has `properties`, as Foxglove needs).
@@ -546,94 +729,245 @@ fn cycle_schema() -> serde_json::Value {
 /// Topic of the side-by-side records.
 pub const TOPIC_REPLAY: &str = "/replay/torque_cmd";
 
-/// Writes the side-by-side MCAP: one chunk per 1 MiB of messages, every chunk with messages
-/// (see `recorder::writer`), log time on the source log's time base.
-pub fn write_replay_mcap(
-    out: &Path,
-    r: &ReplayReport,
-    c: &LogContents,
-    cfg: &StackConfig,
-) -> Result<(), ReplayError> {
-    let err = |e: &dyn std::fmt::Display| ReplayError::Output {
-        path: out.display().to_string(),
-        reason: e.to_string(),
-    };
-    let file = std::fs::File::create(out).map_err(|e| err(&e))?;
-    let mut w = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .compression_threads(0)
-        .chunk_size(None)
-        .create(std::io::BufWriter::new(file))
-        .map_err(|e| err(&e))?;
-    let mut meta = BTreeMap::new();
-    meta.insert("source".to_owned(), r.log.clone());
-    meta.insert("controller".to_owned(), r.controller.clone());
-    meta.insert("what_if".to_owned(), r.what_if.to_string());
-    meta.insert("path".to_owned(), r.path.as_str().to_owned());
-    meta.insert("config_toml".to_owned(), cfg.to_toml_string());
-    w.write_metadata(&mcap::records::Metadata {
-        name: "delta.replay".into(),
-        metadata: meta,
-    })
-    .map_err(|e| err(&e))?;
-    let schema = serde_json::to_vec(&cycle_schema()).map_err(|e| err(&e))?;
-    let sid = w
-        .add_schema("delta.ReplayedCycle", "jsonschema", &schema)
-        .map_err(|e| err(&e))?;
-    let ch = w
-        .add_channel(sid, TOPIC_REPLAY, "json", &BTreeMap::new())
-        .map_err(|e| err(&e))?;
-    // Log time: the source log's first log time + the cycle's time since the first sample.
-    let base_ns = c.log_time_span_ns.map_or(0, |(a, _)| a);
-    let t0 = c.sensor.iter().map(|s| s.t_sample_ns).min().unwrap_or(0);
-    let mut bytes = 0usize;
-    for cyc in &r.cycles {
-        let data = serde_json::to_vec(cyc).map_err(|e| err(&e))?;
-        let t = base_ns.saturating_add(cyc.t_sample_ns.saturating_sub(t0));
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: ch,
-                sequence: cyc.seq as u32,
-                log_time: t,
-                publish_time: t,
-            },
-            &data,
-        )
-        .map_err(|e| err(&e))?;
-        bytes += data.len();
-        if bytes >= 1 << 20 {
-            w.flush().map_err(|e| err(&e))?;
-            bytes = 0;
+/// The side-by-side MCAP of `--record`, written as the cycles are compared: one chunk per
+/// 1 MiB of messages, every chunk with messages (see `recorder::writer`), each cycle at the log
+/// time of its recorded command.
+pub struct ReplayOut {
+    path: String,
+    w: mcap::Writer<std::io::BufWriter<std::fs::File>>,
+    channel: u16,
+    bytes: usize,
+}
+
+impl std::fmt::Debug for ReplayOut {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReplayOut")
+            .field("path", &self.path)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ReplayOut {
+    fn err(&self, e: &dyn std::fmt::Display) -> ReplayError {
+        ReplayError::Output {
+            path: self.path.clone(),
+            reason: e.to_string(),
         }
     }
-    w.finish().map_err(|e| err(&e))?;
-    Ok(())
-}
 
-fn read(path: &Path) -> Result<LogContents, ReplayError> {
-    let bytes = recorder::reader::load_bytes(path).map_err(|e| ReplayError::Read(e.to_string()))?;
-    read_bytes(&path.display().to_string(), &bytes)
-}
-
-/// The log `bytes` (named `path` in errors) as `supervisor replay` reads it: complete, or a
-/// cut log as far as its complete chunks go; a damaged one is an error naming the byte offset.
-pub fn read_bytes(path: &str, bytes: &[u8]) -> Result<LogContents, ReplayError> {
-    match recorder::reader::read_log_bytes(path, bytes) {
-        Ok(c) => Ok(c),
-        // A cut log: replay the part that can be read, and say so.
-        Err(ReadError::Truncated { .. }) => recorder::reader::read_log_lenient_bytes(path, bytes)
-            .map_err(|e| ReplayError::Read(e.to_string())),
-        Err(e) => Err(ReplayError::Read(e.to_string())),
+    /// Starts the output at `out`.
+    pub fn create(
+        out: &Path,
+        source: &str,
+        cfg: &StackConfig,
+        what_if: bool,
+        by: ReplayPath,
+    ) -> Result<Self, ReplayError> {
+        let path = out.display().to_string();
+        let err = |e: &dyn std::fmt::Display| ReplayError::Output {
+            path: path.clone(),
+            reason: e.to_string(),
+        };
+        let file = std::fs::File::create(out).map_err(|e| err(&e))?;
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            .chunk_size(None)
+            .create(std::io::BufWriter::new(file))
+            .map_err(|e| err(&e))?;
+        let mut meta = BTreeMap::new();
+        meta.insert("source".to_owned(), source.to_owned());
+        meta.insert(
+            "controller".to_owned(),
+            cfg.run.controller.as_str().to_owned(),
+        );
+        meta.insert("what_if".to_owned(), what_if.to_string());
+        meta.insert("path".to_owned(), by.as_str().to_owned());
+        meta.insert("config_toml".to_owned(), cfg.to_toml_string());
+        w.write_metadata(&mcap::records::Metadata {
+            name: "delta.replay".into(),
+            metadata: meta,
+        })
+        .map_err(|e| err(&e))?;
+        let schema = serde_json::to_vec(&cycle_schema()).map_err(|e| err(&e))?;
+        let sid = w
+            .add_schema("delta.ReplayedCycle", "jsonschema", &schema)
+            .map_err(|e| err(&e))?;
+        let channel = w
+            .add_channel(sid, TOPIC_REPLAY, "json", &BTreeMap::new())
+            .map_err(|e| err(&e))?;
+        Ok(Self {
+            path,
+            w,
+            channel,
+            bytes: 0,
+        })
     }
+
+    fn write(&mut self, c: &ReplayedCycle, log_time_ns: u64) -> Result<(), ReplayError> {
+        let data = serde_json::to_vec(c).map_err(|e| self.err(&e))?;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel,
+            sequence: c.seq as u32,
+            log_time: log_time_ns,
+            publish_time: log_time_ns,
+        };
+        let written = self.w.write_to_known_channel(&header, &data);
+        written.map_err(|e| self.err(&e))?;
+        self.bytes += data.len();
+        if self.bytes >= 1 << 20 {
+            let flushed = self.w.flush();
+            flushed.map_err(|e| self.err(&e))?;
+            self.bytes = 0;
+        }
+        Ok(())
+    }
+
+    /// Finishes the file.
+    pub fn finish(mut self) -> Result<(), ReplayError> {
+        let done = self.w.finish();
+        done.map(drop).map_err(|e| self.err(&e))
+    }
+}
+
+/// Where a replay reads its log: a path (a file, a split run's folder or manifest), or bytes
+/// in memory (the fuzz target).
+#[derive(Debug, Clone, Copy)]
+pub enum LogSource<'a> {
+    /// On disk.
+    Path(&'a Path),
+    /// In memory, named.
+    Bytes(&'a str, &'a [u8]),
+}
+
+impl LogSource<'_> {
+    fn name(&self) -> String {
+        match self {
+            Self::Path(p) => p.display().to_string(),
+            Self::Bytes(name, _) => (*name).to_owned(),
+        }
+    }
+
+    /// Reads the log in one pass (a complete single file strictly: damage is an error; a cut
+    /// one as far as it goes).
+    fn stream(
+        &self,
+        visit: impl FnMut(Item<'_>) -> ControlFlow<()>,
+    ) -> Result<RunRead, ReplayError> {
+        let read_err = |e: recorder::reader::ReadError| ReplayError::Read(e.to_string());
+        let one = |name: String, r: recorder::reader::FileRead| RunRead {
+            partial: r.stopped_early.is_some(),
+            visitor_stopped: r.visitor_stopped,
+            files: vec![recorder::reader::RunFileRead {
+                name,
+                read: Some(r),
+                problem: None,
+            }],
+            left_out: Vec::new(),
+        };
+        match self {
+            Self::Path(p) => {
+                let opts = if p.is_file() && recorder::reader::file_ends_properly(p) {
+                    ReadOptions::STRICT
+                } else {
+                    ReadOptions::LENIENT
+                };
+                recorder::reader::stream_run(p, opts, visit).map_err(read_err)
+            }
+            Self::Bytes(name, bytes) => {
+                let opts = if recorder::reader::ends_properly(bytes) {
+                    ReadOptions::STRICT
+                } else {
+                    ReadOptions::LENIENT
+                };
+                recorder::reader::stream_file(name, std::io::Cursor::new(*bytes), opts, visit)
+                    .map(|r| one((*name).to_owned(), r))
+                    .map_err(read_err)
+            }
+        }
+    }
+
+    /// The metadata at the log's start (read up to its first message).
+    fn start_metadata(&self) -> Result<Metadata, ReplayError> {
+        let mut meta = Metadata::new();
+        self.stream(|item| match item {
+            Item::Metadata(m) => {
+                meta.entry(m.name.clone())
+                    .or_default()
+                    .extend(m.metadata.clone());
+                ControlFlow::Continue(())
+            }
+            Item::Message(..) | Item::Problem { .. } => ControlFlow::Break(()),
+        })?;
+        Ok(meta)
+    }
+
+    /// Refuses a log without the topics a replay needs, when its files' summaries say so
+    /// (before anything is started; a cut file is checked at its end).
+    fn check_topics(&self) -> Result<(), ReplayError> {
+        let Self::Path(p) = self else { return Ok(()) };
+        let Ok(run) = recorder::manifest::RunFiles::locate(p) else {
+            return Ok(());
+        };
+        let mut counts: BTreeMap<String, u64> = BTreeMap::new();
+        for f in &run.files {
+            let Some(c) = recorder::reader::summary_counts(&f.path) else {
+                return Ok(());
+            };
+            for (t, n) in c {
+                *counts.entry(t).or_default() += n;
+            }
+        }
+        for topic in [TOPIC_CONTROLLER_STATE, TOPIC_SENSOR] {
+            if counts.get(topic).copied().unwrap_or(0) == 0 {
+                return Err(ReplayError::MissingTopic {
+                    path: self.name(),
+                    topic,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Replays `src` with `controller` into `report`, writing `out` if given: one pass over the
+/// log.
+pub fn replay_with<A: Answerer>(
+    src: LogSource<'_>,
+    report: ReplayReport,
+    controller: &mut A,
+    out: Option<&mut ReplayOut>,
+) -> Result<ReplayReport, ReplayFailure<A::Error>> {
+    let mut r = Replayer::new(report, controller, out);
+    let read = src.stream(|item| r.take(item))?;
+    r.finish(&read)
+}
+
+/// The log's configuration (with `overlay`) and the checks that come before any replay: the
+/// payload types, the topics it needs, the law it builds.
+fn prepare(
+    src: LogSource<'_>,
+    overlay: Option<&str>,
+) -> Result<(Metadata, StackConfig), ReplayError> {
+    let path = src.name();
+    let meta = src.start_metadata()?;
+    check_payloads(&path, &meta)?;
+    let cfg = config_of(&path, &meta, overlay)?;
+    src.check_topics()?;
+    Ok((meta, cfg))
 }
 
 /// `supervisor replay` of the log `bytes` in this process, from its reading to its report
 /// (no `--controller`, no `--config`): what the `mcap_replay` fuzz target runs.
 pub fn replay_bytes(path: &str, bytes: &[u8]) -> Result<ReplayReport, ReplayError> {
-    let c = read_bytes(path, bytes)?;
-    check_payloads(path, &c)?;
-    let cfg = config_of(path, &c, None)?;
-    replay_log(path, &c, &cfg, false)
+    let src = LogSource::Bytes(path, bytes);
+    let (_, cfg) = prepare(src, None)?;
+    let mut controller = InProcess::new(&cfg)?;
+    let report = empty_report(path, &cfg, false, ReplayPath::InProcess);
+    replay_with(src, report, &mut controller, None).map_err(|f| match f {
+        ReplayFailure::Input(e) => e,
+        ReplayFailure::Answer(never) => match never {},
+    })
 }
 
 /// The text report.
@@ -718,8 +1052,7 @@ pub fn render_text(r: &ReplayReport) -> String {
 /// `supervisor replay`.
 pub fn run(args: &ArgsReplay) -> CommandResult {
     let path = args.log.display().to_string();
-    let c = read(&args.log).map_err(CommandError::bad_input)?;
-    check_payloads(&path, &c).map_err(CommandError::bad_input)?;
+    let src = LogSource::Path(&args.log);
     let overlay =
         match &args.config {
             Some(p) => Some(std::fs::read_to_string(p).map_err(|e| {
@@ -727,25 +1060,55 @@ pub fn run(args: &ArgsReplay) -> CommandResult {
             })?),
             None => None,
         };
-    let mut cfg = config_of(&path, &c, overlay.as_deref()).map_err(CommandError::bad_input)?;
+    let (_, mut cfg) = prepare(src, overlay.as_deref()).map_err(CommandError::bad_input)?;
     let logged_controller = cfg.run.controller;
     if let Some(k) = args.controller {
         cfg.run.controller = k.into();
     }
     let what_if = overlay.is_some() || cfg.run.controller != logged_controller;
-    let r = if args.through_processes {
+    let by = if args.through_processes {
+        ReplayPath::ThroughProcesses
+    } else {
+        ReplayPath::InProcess
+    };
+    let input = |e: ReplayError| match e {
+        ReplayError::Output { .. } => CommandError::failed(e),
+        e => CommandError::bad_input(e),
+    };
+    let mut out = match &args.record {
+        Some(o) => {
+            Some(ReplayOut::create(o, &path, &cfg, what_if, by).map_err(CommandError::failed)?)
+        }
+        None => None,
+    };
+    let result = if args.through_processes {
         use super::replay_processes::{ProcessError, ReplayProcessesError as E};
-        match super::replay_processes::replay_through_processes(&path, &c, &cfg, what_if) {
-            Ok(r) => r,
-            Err(E::Input(e)) => return Err(CommandError::bad_input(e)),
+        match super::replay_processes::replay_through_processes(src, &cfg, what_if, out.as_mut()) {
+            Ok(r) => Ok(r),
+            Err(E::Input(e)) => Err(input(e)),
             Err(E::Process(ProcessError::Stopped)) => return Ok(Outcome::Stopped),
-            Err(E::Process(e)) => return Err(CommandError::failed(e)),
+            Err(E::Process(e)) => Err(CommandError::failed(e)),
         }
     } else {
-        replay_log(&path, &c, &cfg, what_if).map_err(CommandError::bad_input)?
+        let mut controller = InProcess::new(&cfg).map_err(CommandError::bad_input)?;
+        let report = empty_report(&path, &cfg, what_if, by);
+        replay_with(src, report, &mut controller, out.as_mut()).map_err(|f| match f {
+            ReplayFailure::Input(e) => input(e),
+            ReplayFailure::Answer(never) => match never {},
+        })
     };
-    if let Some(out) = &args.record {
-        write_replay_mcap(out, &r, &c, &cfg).map_err(CommandError::failed)?;
+    let r = match result {
+        Ok(r) => r,
+        Err(e) => {
+            if let Some(o) = &args.record {
+                drop(out);
+                let _ = std::fs::remove_file(o);
+            }
+            return Err(e);
+        }
+    };
+    if let Some(o) = out {
+        o.finish().map_err(CommandError::failed)?;
     }
     print_report(args.json, &r, render_text)?;
     // A what-if is expected to differ; a regression check is not.
@@ -795,57 +1158,61 @@ mod tests {
         }
     }
 
-    /// A realtime-like log: cycles 0, 1 step; 2 is stale (answers sample 1 again); 3 steps;
-    /// 4 was skipped (no record); 5 steps. `tau` gives each cycle's recorded command.
-    fn log(tau: impl Fn(u64) -> [f64; 3]) -> LogContents {
+    /// A realtime-like log, in the order a recorder writes it (each topic's drain in turn):
+    /// cycles 0, 1 step; 2 is stale (answers sample 1 again); 3 steps; 4 was skipped (no
+    /// record); 5 steps. `tau` gives each cycle's recorded command.
+    fn log(tau: impl Fn(u64) -> [f64; 3]) -> Vec<Decoded> {
         let t = |k: u64| k * 1_000_000;
-        let mut c = LogContents {
-            complete: true,
-            ..LogContents::default()
-        };
-        for (seq, sample, stale) in [
+        let cycles = [
             (0, 0, false),
             (1, 1, false),
             (2, 1, true),
             (3, 3, false),
             (5, 5, false),
-        ] {
-            c.sensor.push(SensorRecord {
+        ];
+        let mut v = Vec::new();
+        for &(seq, _, _) in &cycles {
+            v.push(Decoded::Sensor(SensorRecord {
                 seq,
                 t_sample_ns: t(seq),
                 ..SensorRecord::default()
-            });
-            c.torque_cmd.push(recorder::messages::TorqueCmdRecord {
+            }));
+        }
+        for &(seq, sample, stale) in &cycles {
+            v.push(Decoded::TorqueCmd(TorqueCmdRecord {
                 seq,
                 t_sample_ns: t(sample),
                 tau_nm: tau(seq),
                 sensor_stale: stale,
                 ..Default::default()
-            });
-            c.controller_state
-                .push(recorder::messages::ControllerStateRecord {
-                    seq,
-                    t_sample_ns: t(sample),
-                    sensor_stale: stale,
-                    ..Default::default()
-                });
+            }));
         }
-        c
+        for &(seq, sample, stale) in &cycles {
+            v.push(Decoded::ControllerState(ControllerStateRecord {
+                seq,
+                t_sample_ns: t(sample),
+                sensor_stale: stale,
+                ..Default::default()
+            }));
+        }
+        v
     }
 
-    fn replay_with(c: &LogContents, fake: &mut Fake) -> ReplayReport {
-        let plan = Plan::of("log", c).expect("plan");
+    fn replay(records: &[Decoded], fake: &mut Fake) -> ReplayReport {
         let cfg = StackConfig::default();
-        let report = empty_report("log", c, &cfg, false, ReplayPath::InProcess);
-        let Ok(r) = compare(report, &plan, fake);
-        r
+        let report = empty_report("log", &cfg, false, ReplayPath::InProcess);
+        let mut sut = Replayer::new(report, fake, None);
+        for (i, d) in records.iter().enumerate() {
+            sut.record(d, i as u64);
+        }
+        sut.finish(&RunRead::default()).expect("a report")
     }
 
     #[test]
     fn when_cycles_are_stale_or_skipped_expect_only_stepped_samples_answered_and_holds_compared() {
         let c = log(|k| [if k == 2 { 1.0 } else { k as f64 }, 0.0, 0.0]);
         let mut fake = Fake::default();
-        let r = replay_with(&c, &mut fake);
+        let r = replay(&c, &mut fake);
         assert_eq!(fake.seen, [0, 1, 3, 5]);
         assert_eq!((r.cycles_compared, r.identical), (5, 5));
         assert_eq!((r.cycles_stepped, r.cycles_held), (4, 1));
@@ -861,16 +1228,51 @@ mod tests {
             law_error_at: Some(1),
             ..Fake::default()
         };
-        let r = replay_with(&c, &mut fake);
+        let r = replay(&c, &mut fake);
         assert_eq!((r.cycles_compared, r.identical), (5, 5), "{r:?}");
     }
 
     #[test]
     fn when_a_stale_command_is_not_the_hold_expect_a_mismatch_there() {
         let c = log(|k| [k as f64, 0.0, 0.0]);
-        let r = replay_with(&c, &mut Fake::default());
+        let r = replay(&c, &mut Fake::default());
         assert_eq!(r.first_mismatch.map(|m| m.cycle), Some(2));
         assert_eq!(r.identical, 4);
+    }
+
+    #[test]
+    fn when_a_split_run_has_a_gap_expect_the_replay_to_stop_there_partial() {
+        let c = log(|k| [if k == 2 { 1.0 } else { k as f64 }, 0.0, 0.0]);
+        let cfg = StackConfig::default();
+        let mut fake = Fake::default();
+        let mut sut = Replayer::new(
+            empty_report("run", &cfg, false, ReplayPath::InProcess),
+            &mut fake,
+            None,
+        );
+        // Cycles 0 and 1, then the next file is missing.
+        for d in c.iter().filter(|d| match d {
+            Decoded::Sensor(r) => r.seq < 2,
+            Decoded::TorqueCmd(r) => r.seq < 2,
+            Decoded::ControllerState(r) => r.seq < 2,
+            _ => false,
+        }) {
+            sut.record(d, 0);
+        }
+        let flow = sut.take(Item::Problem {
+            file: "run_1.mcap",
+            problem: "missing",
+        });
+        assert!(flow.is_break());
+        let r = sut.finish(&RunRead::default()).expect("a report");
+        assert_eq!((r.cycles_compared, r.identical), (2, 2));
+        assert!(r.partial);
+        assert!(
+            r.partial_reason
+                .as_deref()
+                .is_some_and(|w| w.contains("run_1.mcap: missing")),
+            "{r:?}"
+        );
     }
 
     #[test]

@@ -42,11 +42,11 @@ use delta_rt::clock::monotonic_ns;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use recorder::messages::SensorRecord;
-use recorder::reader::LogContents;
 use serde::Serialize;
 
 use super::replay::{
-    Answer, Answerer, Plan, ReplayError, ReplayPath, ReplayReport, compare, empty_report,
+    Answer, Answerer, LogSource, ReplayError, ReplayFailure, ReplayOut, ReplayPath, ReplayReport,
+    empty_report, replay_with,
 };
 use crate::launch::children::{ChildArgs, LaunchError, Stack, spawn_controller, write_config};
 
@@ -476,23 +476,32 @@ pub enum ReplayProcessesError {
     Process(#[from] ProcessError),
 }
 
-/// Replays the log through the controller process of `cfg` (the log's configuration, with
-/// `--controller` / `--config`) and compares with its commands. Everything about the input is
-/// checked before the process is started.
+/// Replays the log `src` through the controller process of `cfg` (the log's configuration,
+/// with `--controller` / `--config`) and compares with its commands, in one pass over the log
+/// (writing `out` if given). What can be checked about the input before the process is
+/// started is (`supervisor replay` has read the log's configuration and its summaries' topic
+/// counts); a cut log without the topics is refused at its end.
 pub fn replay_through_processes(
-    path: &str,
-    c: &LogContents,
+    src: LogSource<'_>,
     cfg: &StackConfig,
     what_if: bool,
+    out: Option<&mut ReplayOut>,
 ) -> Result<ReplayReport, ReplayProcessesError> {
-    let plan = Plan::of(path, c)?;
     // The law must build from the configuration (the process would exit 2 otherwise).
     super::replay::InProcess::new(cfg)?;
     let pcfg = process_config(cfg, &replay_instance())?;
     delta_rt::signal::install_stop_handler();
     let mut controller = ControllerProcess::start(&pcfg)?;
-    let report = empty_report(path, c, cfg, what_if, ReplayPath::ThroughProcesses);
-    let mut report = compare(report, &plan, &mut controller)?;
+    let path = match src {
+        LogSource::Path(p) => p.display().to_string(),
+        LogSource::Bytes(name, _) => name.to_owned(),
+    };
+    let report = empty_report(&path, cfg, what_if, ReplayPath::ThroughProcesses);
+    let mut report = match replay_with(src, report, &mut controller, out) {
+        Ok(r) => r,
+        Err(ReplayFailure::Input(e)) => return Err(ReplayProcessesError::Input(e)),
+        Err(ReplayFailure::Answer(e)) => return Err(ReplayProcessesError::Process(e)),
+    };
     let mut run = controller.finish()?;
     run.not_replayed = not_replayed(cfg.run.clock, &report);
     report.controller_process = Some(run);
