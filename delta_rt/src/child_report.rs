@@ -69,7 +69,7 @@ pub struct RecordingStop {
     pub kind: String,
     /// The first control cycle not (wholly) in the log.
     pub from_cycle: u64,
-    /// The log time from which on nothing is in the log, ns since the Unix epoch.
+    /// The last log time in the log: nothing after it is in the log, ns since the Unix epoch.
     pub from_log_time_ns: Option<u64>,
     /// What happened.
     pub reason: String,

@@ -107,22 +107,53 @@ pub fn summary_line(lost: &[u64], never_published: &[u64], foreign: &[u64]) -> S
     s
 }
 
-/// `seq` gaps and count gaps of a topic in a log, from its records alone (`recorder
-/// report`): `(lost, never_published)`, or `None` when the records carry no count (a log of
-/// an older build). Records in log order, each `(seq, published)`.
-pub fn from_records(records: impl IntoIterator<Item = (u64, Option<u64>)>) -> Option<(u64, u64)> {
-    let mut seqs = SeqTracker::expecting(0);
-    let mut last_count = 0u64;
-    let mut lost = 0u64;
-    for (seq, count) in records {
-        let count = count?;
-        seqs.observe(seq);
-        if count > last_count {
-            lost += count - last_count - 1;
-            last_count = count;
-        }
+/// `(lost, never published)` of one of the stack's topics in a log, from its records alone
+/// (`recorder report`), as the records come: `observe` each `(seq, published count)`, then
+/// [`RecordLosses::split`]; `None` once a record carries no count (a log of a build before
+/// issue 23). Lost = the highest count minus the records counted: the publisher numbered every
+/// sample from 1, so whatever order the records come in (a split run's old file takes a late
+/// record of its cycles after the new file has taken newer ones), what is missing is what was
+/// lost.
+#[derive(Debug, Clone, Default)]
+pub struct RecordLosses {
+    seqs: Option<SeqTracker>,
+    max_count: u64,
+    counted: u64,
+    uncounted: bool,
+}
+
+impl RecordLosses {
+    /// One record: its `seq` and its publisher's count (`None`: not counted).
+    pub fn observe(&mut self, seq: u64, count: Option<u64>) {
+        let Some(count) = count else {
+            self.uncounted = true;
+            return;
+        };
+        self.seqs
+            .get_or_insert_with(|| SeqTracker::expecting(0))
+            .observe(seq);
+        self.max_count = self.max_count.max(count);
+        self.counted += 1;
     }
-    Some((lost, seqs.dropped.saturating_sub(lost)))
+
+    /// `(lost, never published)`, or `None` for records without counts.
+    pub fn split(&self) -> Option<(u64, u64)> {
+        if self.uncounted {
+            return None;
+        }
+        let lost = self.max_count.saturating_sub(self.counted);
+        let gaps = self.seqs.as_ref().map_or(0, |s| s.dropped);
+        Some((lost, gaps.saturating_sub(lost)))
+    }
+}
+
+/// `seq` gaps and count gaps of a topic in a log, from its records alone: `(lost,
+/// never_published)`, or `None` when the records carry no count. Records each `(seq,
+/// published)` ([`RecordLosses`]).
+pub fn from_records(records: impl IntoIterator<Item = (u64, Option<u64>)>) -> Option<(u64, u64)> {
+    let mut l = RecordLosses::default();
+    records.into_iter().for_each(|(s, c)| l.observe(s, c));
+    l.split()
 }
 
 #[cfg(test)]
@@ -195,5 +226,22 @@ mod tests {
         let r = from_records([(0, Some(1)), (2, Some(3)), (5, Some(4))]);
         assert_eq!(r, Some((1, 2)));
         assert_eq!(from_records([(0, None), (1, None)]), None);
+    }
+
+    #[test]
+    fn when_a_split_run_holds_a_late_record_in_its_old_file_expect_no_loss_from_the_order() {
+        // The final state of cycle 4 (count 8) in the old file, read before the new file's
+        // states of cycles 5-7 (counts 5-7).
+        let r = from_records([
+            (0, Some(1)),
+            (1, Some(2)),
+            (2, Some(3)),
+            (3, Some(4)),
+            (4, Some(8)),
+            (5, Some(5)),
+            (6, Some(6)),
+            (7, Some(7)),
+        ]);
+        assert_eq!(r, Some((0, 0)));
     }
 }

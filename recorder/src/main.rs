@@ -102,7 +102,7 @@ fn report(file: PathBuf, json: bool, plots: Option<PathBuf>) -> anyhow::Result<(
 fn recover(input: PathBuf, output: Option<PathBuf>) -> anyhow::Result<()> {
     let Some(output) = output else {
         let r = recorder::recover::recover_run(&input)?;
-        if r.repaired.is_empty() {
+        if r.repaired.is_empty() && r.set_aside.is_empty() {
             println!(
                 "every file of {} ended properly: nothing rebuilt",
                 r.dir.display()
@@ -119,6 +119,13 @@ fn recover(input: PathBuf, output: Option<PathBuf>) -> anyhow::Result<()> {
             if let Some(why) = &f.summary.stopped_because {
                 println!("  reading stopped at the cut: {why}");
             }
+        }
+        for (name, kept) in &r.set_aside {
+            println!(
+                "{name} held no complete chunk (opened just before the recorder died): set \
+                 aside as {}, the run ends with the file before it",
+                kept.display()
+            );
         }
         for (name, why) in &r.unrepairable {
             println!("could not rebuild {name}: {why}");

@@ -70,7 +70,7 @@ pub struct StopEntry {
     pub kind: String,
     /// The first control cycle not in the log.
     pub from_cycle: u64,
-    /// The log time from which on nothing was written, ns since the Unix epoch.
+    /// The last log time in the log: nothing after it was written, ns since the Unix epoch.
     pub from_log_time_ns: Option<u64>,
     /// What happened (the system's error text for a write error).
     pub reason: String,

@@ -38,8 +38,11 @@ pub trait LogRecord: Serialize + DeserializeOwned + JsonSchema {
     const SCHEMA_NAME: &'static str;
     /// The record's `seq` (the MCAP sequence).
     fn seq(&self) -> u64;
-    /// The control cycle the record belongs to (lockstep log times derive from it).
-    fn cycle(&self) -> u64;
+    /// The control cycle the record belongs to (lockstep log times derive from it); its
+    /// `seq` unless said otherwise.
+    fn cycle(&self) -> u64 {
+        self.seq()
+    }
     /// The time at which its data was valid (its sample's time), ns: the MCAP log time
     /// derives from it (see `crate::writer::LogClock`).
     fn valid_time_ns(&self) -> u64;
@@ -180,9 +183,6 @@ impl LogRecord for SensorRecord {
     fn seq(&self) -> u64 {
         self.seq
     }
-    fn cycle(&self) -> u64 {
-        self.seq
-    }
     fn valid_time_ns(&self) -> u64 {
         self.t_sample_ns
     }
@@ -233,9 +233,6 @@ impl LogRecord for TorqueCmdRecord {
     const INDEX: usize = 1;
     const SCHEMA_NAME: &'static str = "delta.TorqueCmd";
     fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn cycle(&self) -> u64 {
         self.seq
     }
     fn valid_time_ns(&self) -> u64 {
@@ -293,9 +290,6 @@ impl LogRecord for GatedTorqueRecord {
     const INDEX: usize = 2;
     const SCHEMA_NAME: &'static str = "delta.GatedTorque";
     fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn cycle(&self) -> u64 {
         self.seq
     }
     fn valid_time_ns(&self) -> u64 {
@@ -398,9 +392,6 @@ impl LogRecord for ControllerStateRecord {
     fn seq(&self) -> u64 {
         self.seq
     }
-    fn cycle(&self) -> u64 {
-        self.seq
-    }
     fn valid_time_ns(&self) -> u64 {
         self.t_sample_ns
     }
@@ -458,9 +449,6 @@ impl LogRecord for SupervisorStateRecord {
     const INDEX: usize = 4;
     const SCHEMA_NAME: &'static str = "delta.SupervisorState";
     fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn cycle(&self) -> u64 {
         self.seq
     }
     fn valid_time_ns(&self) -> u64 {

@@ -936,6 +936,8 @@ pub struct RunRead {
     pub files: Vec<RunFileRead>,
     /// Files of the folder left out (not in the manifest), each with why.
     pub left_out: Vec<(String, String)>,
+    /// Files the disk budget deleted, as the manifest lists them (oldest first).
+    pub dropped: Vec<String>,
     /// Some file could not be read wholly: what was read is only part of the run.
     pub partial: bool,
     /// The visitor ended the read early.
@@ -1014,11 +1016,17 @@ pub fn stream_run(
                 problem: None,
             }],
             left_out: Vec::new(),
+            dropped: Vec::new(),
         });
     };
     let dir = run.display();
     let mut out = RunRead {
         left_out: run.problems.clone(),
+        dropped: run
+            .manifest
+            .iter()
+            .flat_map(|m| m.dropped.iter().map(|f| f.name.clone()))
+            .collect(),
         ..RunRead::default()
     };
     for f in &run.files {

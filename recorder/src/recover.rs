@@ -244,6 +244,9 @@ pub struct RunRepair {
     pub dir: PathBuf,
     /// The files rebuilt (none: every file was complete).
     pub repaired: Vec<RepairedFile>,
+    /// Files that held no complete chunk (a file opened just before the kill), set aside as
+    /// `NAME_<i>.mcap.cut` and left out of the manifest: the run ends with the file before.
+    pub set_aside: Vec<(String, PathBuf)>,
     /// Files that could not be rebuilt, each with why (nothing saved from it).
     pub unrepairable: Vec<(String, String)>,
     /// Files the manifest lists that are not in the folder.
@@ -263,6 +266,7 @@ pub fn recover_run(path: &Path) -> Result<RunRepair, RecoverError> {
     let mut repair = RunRepair {
         dir: dir.clone(),
         repaired: Vec::new(),
+        set_aside: Vec::new(),
         unrepairable: Vec::new(),
         missing: Vec::new(),
     };
@@ -302,6 +306,14 @@ pub fn recover_run(path: &Path) -> Result<RunRepair, RecoverError> {
                         kept_as,
                     });
                 }
+                Err(RecoverError::Nothing { .. }) => {
+                    let kept = cut_name(&f.path);
+                    match std::fs::rename(&f.path, &kept) {
+                        Ok(()) => repair.set_aside.push((name.clone(), kept)),
+                        Err(e) => repair.unrepairable.push((name.clone(), e.to_string())),
+                    }
+                    continue;
+                }
                 Err(e) => {
                     repair.unrepairable.push((name.clone(), e.to_string()));
                     continue;
@@ -319,17 +331,27 @@ pub fn recover_run(path: &Path) -> Result<RunRepair, RecoverError> {
             entries[i - 1].last_cycle = next_first.checked_sub(1);
         }
     }
+    // A killed recorder leaves its reserve of disk space behind.
+    let _ = std::fs::remove_file(dir.join(".reserve"));
     manifest.files = entries;
-    manifest.status = if repair.repaired.is_empty() && manifest.status != RunStatus::Recording {
+    manifest.status = if repair.repaired.is_empty()
+        && repair.set_aside.is_empty()
+        && manifest.status != RunStatus::Recording
+    {
         manifest.status
     } else {
         RunStatus::Recovered
     };
     manifest.clean = false;
-    manifest.recovered = Some(if repair.repaired.is_empty() {
-        "recorder recover: every file ended properly, nothing rebuilt".into()
-    } else {
-        repair
+    let set_aside = repair
+        .set_aside
+        .iter()
+        .map(|(n, _)| format!("{n} held no complete chunk: set aside as {n}.cut"));
+    manifest.recovered = Some(
+        if repair.repaired.is_empty() && repair.set_aside.is_empty() {
+            "recorder recover: every file ended properly, nothing rebuilt".into()
+        } else {
+            repair
             .repaired
             .iter()
             .map(|r| {
@@ -348,9 +370,11 @@ pub fn recover_run(path: &Path) -> Result<RunRepair, RecoverError> {
                         .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
                 )
             })
+            .chain(set_aside)
             .collect::<Vec<_>>()
             .join("; ")
-    });
+        },
+    );
     manifest
         .write(&dir)
         .map_err(|source| RecoverError::Create {
@@ -363,15 +387,22 @@ pub fn recover_run(path: &Path) -> Result<RunRepair, RecoverError> {
     Ok(repair)
 }
 
+/// `path` with `ext` added.
+fn with_ext(path: &Path, ext: &str) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(ext);
+    PathBuf::from(s)
+}
+
+/// Where a cut file is kept: `NAME.mcap.cut`.
+fn cut_name(path: &Path) -> PathBuf {
+    with_ext(path, ".cut")
+}
+
 /// Rebuilds the cut file `path` in place; returns what was saved and where the cut original
 /// is kept.
 fn repair_file(path: &Path) -> Result<(RecoverSummary, PathBuf), RecoverError> {
-    let with = |ext: &str| {
-        let mut s = path.as_os_str().to_owned();
-        s.push(ext);
-        PathBuf::from(s)
-    };
-    let (tmp, kept) = (with(".recovering"), with(".cut"));
+    let (tmp, kept) = (with_ext(path, ".recovering"), cut_name(path));
     let summary = recover(path, &tmp)?;
     let create = |source| RecoverError::Create {
         path: path.display().to_string(),

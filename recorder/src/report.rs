@@ -83,6 +83,9 @@ pub struct Report {
     pub problems: Vec<String>,
     /// The split run's files, in order (empty for a single file).
     pub files: Vec<FileSummary>,
+    /// Files of the split run the disk budget deleted (`recorder.on_budget =
+    /// "delete-oldest"`): the log holds the newest cycles of the run, not its start.
+    pub dropped_files: u64,
     /// Controller (from the metadata).
     pub controller: Option<String>,
     /// Scenario (from the metadata).
@@ -220,41 +223,6 @@ impl SeqGaps {
     }
 }
 
-/// `(lost, never published)` of one of the stack's topics from its records' `seq` and
-/// publisher's count, as they come ([`crate::losses::from_records`]): `None` once a record
-/// carries no count (a log of a build before issue 23).
-#[derive(Debug, Clone, Default)]
-struct LossSplit {
-    seqs: Option<delta_ipc::SeqTracker>,
-    last_count: u64,
-    lost: u64,
-    uncounted: bool,
-}
-
-impl LossSplit {
-    fn observe(&mut self, seq: u64, count: Option<u64>) {
-        let Some(count) = count else {
-            self.uncounted = true;
-            return;
-        };
-        self.seqs
-            .get_or_insert_with(|| delta_ipc::SeqTracker::expecting(0))
-            .observe(seq);
-        if count > self.last_count {
-            self.lost += count - self.last_count - 1;
-            self.last_count = count;
-        }
-    }
-
-    fn split(&self) -> Option<(u64, u64)> {
-        if self.uncounted {
-            return None;
-        }
-        let dropped = self.seqs.as_ref().map_or(0, |s| s.dropped);
-        Some((self.lost, dropped.saturating_sub(self.lost)))
-    }
-}
-
 /// The largest magnitude seen (a non-finite value is the largest of all).
 #[derive(Debug, Clone, Copy, Default)]
 struct MaxAbs(Option<f64>);
@@ -327,7 +295,7 @@ pub struct ReportBuilder {
     cycles: Option<cycles::Cycles>,
     counts: BTreeMap<String, u64>,
     seq: [SeqGaps; CYCLIC_TOPICS.len()],
-    losses: [LossSplit; COUNTED_TOPICS.len()],
+    losses: [crate::losses::RecordLosses; COUNTED_TOPICS.len()],
     last_sup: Option<SupervisorStateRecord>,
     clamped: u64,
     max_tau: MaxAbs,
@@ -623,6 +591,7 @@ impl ReportBuilder {
             complete: read.is_none_or(|r| r.complete() && !r.partial),
             partial: read.is_some_and(|r| r.partial),
             problems: read.map(RunRead::problems).unwrap_or_default(),
+            dropped_files: read.map_or(0, |r| r.dropped.len() as u64),
             files: read
                 .filter(|r| r.files.len() > 1 || r.partial)
                 .map_or_else(Vec::new, |r| {
@@ -851,7 +820,19 @@ pub fn render_text(r: &Report) -> String {
         let _ = writeln!(s, "  problem      {p}");
     }
     if !r.files.is_empty() {
-        let _ = writeln!(s, "files          {} (split run)", r.files.len());
+        let _ = writeln!(
+            s,
+            "files          {} (split run){}",
+            r.files.len(),
+            if r.dropped_files > 0 {
+                format!(
+                    "; the {} oldest deleted by the disk budget: the run's start is not in the log",
+                    r.dropped_files
+                )
+            } else {
+                String::new()
+            }
+        );
         for f in &r.files {
             let span = f
                 .log_time_span_ns

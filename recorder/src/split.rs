@@ -58,7 +58,7 @@ pub struct Stop {
     pub kind: &'static str,
     /// The first control cycle not (or not wholly) in the log.
     pub from_cycle: u64,
-    /// The log time from which on nothing was written, ns since the Unix epoch.
+    /// The last log time in the log: nothing after it was written, ns since the Unix epoch.
     pub from_log_time_ns: Option<u64>,
     /// What happened.
     pub reason: String,
@@ -584,6 +584,11 @@ impl RunWriter {
             .max()
     }
 
+    /// The newest log time of the closed files.
+    fn newest_log_time_closed(&self) -> Option<u64> {
+        self.closed.iter().filter_map(|f| f.end_log_time_ns).max()
+    }
+
     /// A write failed: the recording stops (see the module's documentation).
     fn fail(&mut self, e: WriterError, path: &Path) {
         let reason = match &e {
@@ -601,11 +606,8 @@ impl RunWriter {
         if self.stop.is_some() {
             return;
         }
-        let (from_cycle, from_log_time_ns) = if kind == "budget" {
-            (self.first_incomplete_cycle(), self.newest_log_time())
-        } else {
-            self.durable
-        };
+        // What the disk holds for sure; once the files are closed, what they hold.
+        let (from_cycle, from_log_time_ns) = self.durable;
         let file = at.unwrap_or_else(|| {
             self.current
                 .as_ref()
@@ -640,8 +642,13 @@ impl RunWriter {
             .rev()
             .find(|e| Some(&e.name) == name.as_ref())
             .is_none_or(|e| e.complete);
+        let newest = (self.first_incomplete_cycle(), self.newest_log_time_closed());
         if let Some(s) = self.stop.as_mut() {
             s.file_complete = file_complete;
+            // Closed with everything written: the log holds every cycle written so far.
+            if file_complete {
+                (s.from_cycle, s.from_log_time_ns) = newest;
+            }
         }
         if let Some(s) = &self.stop {
             tracing::error!(

@@ -170,10 +170,54 @@ fn drawn(stats: &Value) -> bool {
         || stats["distinct_colors"].as_u64().unwrap_or(0) >= DRAWN_DISTINCT_COLORS
 }
 
-/// Every assertion of the viewer check on one log.
+/// Every assertion of the viewer check on one log; a split run (its folder or manifest) is one
+/// run: each of its files is checked on its own (each must open alone, with the layout).
 pub fn assert_plays_in_foxglove(log: &Path, out_dir: &Path) {
+    let run = recorder::manifest::RunFiles::locate(log)
+        .unwrap_or_else(|e| panic!("{}: {e}", log.display()));
+    if run.is_split() {
+        assert!(
+            !run.files.is_empty(),
+            "{}: a split run without files",
+            log.display()
+        );
+        for f in &run.files {
+            assert!(f.missing.is_none(), "{}: {:?}", f.path.display(), f.missing);
+            let name = f.path.file_name().expect("a file name").to_owned();
+            assert_file_plays_in_foxglove(&f.path, &out_dir.join(name), true);
+        }
+        return;
+    }
+    assert_file_plays_in_foxglove(log, out_dir, false);
+}
+
+/// The topics each panel of the shipped layout plots (from its `paths`), by panel id.
+fn panel_topics() -> Vec<(String, Vec<String>)> {
+    let text = std::fs::read(repo_root().join("foxglove/delta-rt-layout.json")).expect("layout");
+    let layout: Value = serde_json::from_slice(&text).expect("layout JSON");
+    layout["configById"]
+        .as_object()
+        .expect("configById")
+        .iter()
+        .map(|(id, cfg)| {
+            let topics = cfg["paths"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|p| p["value"].as_str()?.split('.').next().map(str::to_owned))
+                .collect();
+            (id.clone(), topics)
+        })
+        .collect()
+}
+
+/// Every assertion of the viewer check on one MCAP file. `part`: a file of a split run, whose
+/// last file may hold only the end of the run after the controller was done (the plant's and
+/// the gate's final stop): a panel of topics the file has no message on is not asked to draw.
+fn assert_file_plays_in_foxglove(log: &Path, out_dir: &Path, part: bool) {
     let topics = logged_topics(log);
     let names: Vec<String> = topics.iter().map(|(t, _)| t.clone()).collect();
+    let controller = ["/delta/torque_cmd", "/delta/controller_state"];
     for core in [
         "/delta/sensor",
         "/delta/torque_cmd",
@@ -182,7 +226,10 @@ pub fn assert_plays_in_foxglove(log: &Path, out_dir: &Path) {
         "/delta/supervisor_state",
         "/tf",
         "/delta/scene",
-    ] {
+    ]
+    .into_iter()
+    .filter(|t| !(part && controller.contains(t)))
+    {
         assert!(
             names.iter().any(|n| n == core),
             "the log has no message on {core}: {names:?}"
@@ -217,7 +264,15 @@ pub fn assert_plays_in_foxglove(log: &Path, out_dir: &Path) {
         .map(|(_, v)| v.clone())
         .unwrap_or_else(|| panic!("no panel statistics after the seek to 50 %: {s}"));
     let panels = at_half.as_object().expect("panels");
+    let plotted = panel_topics();
+    let has_data = |id: &str| {
+        plotted
+            .iter()
+            .find(|(p, _)| p == id)
+            .is_none_or(|(_, ts)| ts.is_empty() || ts.iter().any(|t| names.contains(t)))
+    };
     let mut plots = 0;
+    let mut without_data = 0;
     let mut three_d = 0;
     let mut transitions = 0;
     for (id, stats) in panels {
@@ -226,6 +281,10 @@ pub fn assert_plays_in_foxglove(log: &Path, out_dir: &Path) {
         // The run's phase (`/delta/supervisor_state.run_phase`, issue 21).
         let is_states = id.starts_with("StateTransitions!");
         if !(is_plot || is_3d || is_states) {
+            continue;
+        }
+        if part && !has_data(id) {
+            without_data += 1;
             continue;
         }
         assert!(drawn(stats), "panel {id} is blank after the seek: {stats}");
@@ -241,5 +300,15 @@ pub fn assert_plays_in_foxglove(log: &Path, out_dir: &Path) {
         transitions, 1,
         "the layout's phase panel was not measured: {at_half}"
     );
-    assert!(plots >= 5, "only {plots} plot panels measured: {at_half}");
+    if without_data > 0 {
+        println!(
+            "{}: {without_data} panel(s) of topics without a message in this file (the run's end \
+             after the controller was done), not asked to draw",
+            log.display()
+        );
+    }
+    assert!(
+        plots + without_data >= 5,
+        "only {plots} plot panels measured: {at_half}"
+    );
 }

@@ -2,8 +2,9 @@
 //! by the kit in `shared/tools/foxglove_view` with the shipped layout
 //! `foxglove/delta-rt-layout.json`.
 //!
-//! For a lockstep run of the stack, and for a log cut by `kill -9` of the recorder and repaired
-//! by `recorder recover`, it asserts: the file loaded; every topic of the log is listed, with the
+//! For a lockstep run of the stack, a lockstep run split into files (each file on its own:
+//! issue 30), and a log cut by `kill -9` of the recorder and repaired by `recorder recover`, it
+//! asserts: the file loaded; every topic of the log is listed, with the
 //! log's message count; no problems, no error notifications, no page errors; every plot panel,
 //! the 3D panel and the run-phase panel (state transitions) are drawn (not blank) after a seek
 //! to 50 %.
@@ -25,6 +26,34 @@ fn when_lockstep_run_is_recorded_expect_it_to_play_in_foxglove_with_the_shipped_
     let res = record_run("lockstep", "2", &instance, &log, &[]);
     assert_eq!(res.code, 0, "stderr: {}", res.stderr);
     assert_plays_in_foxglove(&log, &dir.0.join("view"));
+}
+
+#[test]
+fn when_lockstep_run_is_split_expect_each_file_to_play_in_foxglove_on_its_own() {
+    let dir = TempDir::new("split");
+    let cfg = dir.path("split.toml");
+    std::fs::write(&cfg, "[recorder]\nmax_file_duration_s = 1.5\n").expect("config");
+    let log = dir.path("run.mcap");
+    let instance = unique_instance("foxs");
+    let res = record_run(
+        "lockstep",
+        "3",
+        &instance,
+        &log,
+        &["--config", cfg.to_str().expect("utf-8")],
+    );
+    assert_eq!(res.code, 0, "stderr: {}", res.stderr);
+    // The run is the folder `run/`, with `run_0.mcap` ... and its manifest.
+    let run = dir.path("run");
+    let files = std::fs::read_dir(&run)
+        .expect("the run's folder")
+        .filter(|e| {
+            e.as_ref()
+                .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+        })
+        .count();
+    assert!(files >= 3, "{files} files");
+    assert_plays_in_foxglove(&run, &dir.0.join("view"));
 }
 
 #[test]

@@ -409,3 +409,147 @@ pub fn every_object_has_properties(schema: &Value, path: &str) -> Result<(), Str
     }
     Ok(())
 }
+
+/// The writer's settings of a synthetic run through `recorder::split::RunWriter`.
+pub fn run_spec(cfg: RecorderConfig, run_id: &str) -> recorder::split::RunSpec {
+    let mut cfg_full = delta_core::config::StackConfig::default();
+    cfg_full.run.clock = delta_core::config::ClockMode::Lockstep;
+    cfg_full.run.phases = false;
+    let mut run = BTreeMap::new();
+    run.insert("controller".to_owned(), "aff-st-smc".to_owned());
+    run.insert("clock".to_owned(), "lockstep".to_owned());
+    run.insert("phases".to_owned(), "false".to_owned());
+    run.insert("config_toml".to_owned(), cfg_full.to_toml_string());
+    recorder::split::RunSpec {
+        cfg,
+        run_duration_s: 10.0,
+        period_ns: PERIOD_NS,
+        clock: LogClock::Virtual {
+            start_epoch_ns: 1_700_000_000_000_000_000,
+            period_ns: PERIOD_NS,
+        },
+        scene_path_m: Vec::new(),
+        metadata: vec![(METADATA_RUN.to_owned(), run)],
+        run_id: run_id.to_owned(),
+    }
+}
+
+/// Writes `cycles` synthetic cycles through a `RunWriter` at `out`, as the recorder's loop
+/// does: a drain every `drain` cycles, each topic's records of the drain in turn (sensor,
+/// command, gated torque, controller state, supervisor state), then `after_drain`. Returns
+/// the log's outcome and the RMSE_T (mm) of eq. 24 over every cycle.
+pub fn write_run(
+    out: &Path,
+    cfg: RecorderConfig,
+    cycles: u64,
+    drain: u64,
+) -> (recorder::split::RunOutcome, f64) {
+    write_run_as(out, cfg, cycles, drain, "synthetic-run")
+}
+
+/// [`write_run`] with the run id `run_id`.
+pub fn write_run_as(
+    out: &Path,
+    cfg: RecorderConfig,
+    cycles: u64,
+    drain: u64,
+    run_id: &str,
+) -> (recorder::split::RunOutcome, f64) {
+    let mut w = recorder::split::RunWriter::open(out, run_spec(cfg, run_id)).unwrap();
+    let mut sx = 0.0;
+    let task = delta_core::phases::RunPhase::Task.code();
+    let mut k0 = 0;
+    let mut lagging = 0..0;
+    while k0 < cycles {
+        let ks = k0..(k0 + drain).min(cycles);
+        let t = |k: u64| 5_000_000_000 + k * PERIOD_NS;
+        for k in ks.clone() {
+            w.write_record(&SensorRecord {
+                seq: k,
+                t_sample_ns: t(k),
+                t_publish_ns: t(k) + 2_000,
+                q_rad: [0.3, 0.31, 0.32],
+                published: k + 1,
+                ..Default::default()
+            });
+            if k % 10 == 0 {
+                w.write_pose(k, t(k), &geometry(k));
+            }
+        }
+        for k in ks.clone() {
+            w.write_record(&TorqueCmdRecord {
+                seq: k,
+                t_sample_ns: t(k),
+                t_sensor_recv_ns: t(k) + 12_000,
+                t_publish_ns: t(k) + 30_000,
+                tau_nm: [k as f64 * 1e-3, -1.0, 0.5],
+                phase: task,
+                published: k + 1,
+                ..Default::default()
+            });
+        }
+        for k in ks.clone() {
+            w.write_record(&GatedTorqueRecord {
+                seq: k,
+                gate_seq: k,
+                t_sample_ns: t(k),
+                t_gate_recv_ns: t(k) + 37_000,
+                t_gate_publish_ns: t(k) + 40_000,
+                tau_nm: [k as f64 * 1e-3, -1.0, 0.5],
+                mode: "normal".into(),
+                verdict: "pass".into(),
+                limit_nm: 23.0,
+                neg_limit_nm: -23.0,
+                ..Default::default()
+            });
+        }
+        for k in ks.clone() {
+            let (ex, eq) = errors(k);
+            sx += ex.iter().map(|e| e * e).sum::<f64>();
+            w.write_record(&ControllerStateRecord {
+                seq: k,
+                t_sample_ns: t(k),
+                e_x_m: ex,
+                e_q_rad: eq,
+                e_x_mm: ex.map(|e| e * 1000.0),
+                phase: task,
+                published: k + 1,
+                ..Default::default()
+            });
+        }
+        // The gate's states lag a drain behind (its topic comes last and is slower): a split
+        // meanwhile must still put them with their cycles.
+        let sup = |w: &mut recorder::split::RunWriter, ks: std::ops::Range<u64>| {
+            for k in ks {
+                w.write_record(&SupervisorStateRecord {
+                    seq: k,
+                    t_ns: t(k) + 41_000,
+                    state: "running".into(),
+                    cycles_gated: k + 1,
+                    fault_cycle: u64::MAX,
+                    published: k + 1,
+                    ..Default::default()
+                });
+            }
+        };
+        sup(&mut w, lagging.clone());
+        lagging = ks.clone();
+        w.maybe_flush(std::time::Instant::now());
+        w.after_drain(std::time::Instant::now());
+        k0 += drain;
+    }
+    let t = |k: u64| 5_000_000_000 + k * PERIOD_NS;
+    for k in lagging {
+        w.write_record(&SupervisorStateRecord {
+            seq: k,
+            t_ns: t(k) + 41_000,
+            state: "finished".into(),
+            cycles_gated: k + 1,
+            fault_cycle: u64::MAX,
+            published: k + 1,
+            ..Default::default()
+        });
+    }
+    let outcome = w.finish(None);
+    (outcome, (sx / cycles as f64).sqrt() * 1000.0)
+}

@@ -864,6 +864,7 @@ impl LogSource<'_> {
                 problem: None,
             }],
             left_out: Vec::new(),
+            dropped: Vec::new(),
         };
         match self {
             Self::Path(p) => {
