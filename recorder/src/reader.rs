@@ -451,7 +451,9 @@ struct Pass<'a, F> {
     channels: ChannelAccumulator<'static>,
     out: FileRead,
     chunks: Vec<ChunkSeen>,
-    chunk_indexes: Vec<mcap::records::ChunkIndex>,
+    /// The chunk indexes checked so far: their problems, how many, and the messages they
+    /// reach (count, earliest and latest log time).
+    index: IndexCheck,
     statistics: Option<mcap::records::Statistics>,
     summary_start: Option<u64>,
     in_summary: bool,
@@ -531,7 +533,7 @@ impl<F: FnMut(Item<'_>) -> ControlFlow<()>> Pass<'_, F> {
             .map_err(|e| Ok(e.to_string()))?;
         if self.in_summary {
             match rec {
-                Record::ChunkIndex(ci) => self.chunk_indexes.push(ci),
+                Record::ChunkIndex(ci) => self.index.chunk_index(&ci, &self.chunks),
                 Record::Statistics(st) => self.statistics = Some(st),
                 Record::Footer(f) => self.summary_start = Some(f.summary_start),
                 _ => {}
@@ -612,55 +614,100 @@ impl<F: FnMut(Item<'_>) -> ControlFlow<()>> Pass<'_, F> {
         if self.summary_start == Some(0) {
             return vec!["no summary section".into()];
         }
-        let mut problems = Vec::new();
-        let (mut first, mut last, mut count) = (u64::MAX, 0u64, 0u64);
-        for (i, ci) in self.chunk_indexes.iter().enumerate() {
-            if ci.message_index_offsets.is_empty() || ci.message_index_length == 0 {
-                problems.push(format!("chunk {i} has no message index"));
-            }
-            let Ok(k) = self
-                .chunks
-                .binary_search_by_key(&ci.chunk_start_offset, |c| c.offset)
-            else {
-                problems.push(format!(
-                    "chunk {i} unreadable: no chunk at byte offset {}",
-                    ci.chunk_start_offset
-                ));
-                continue;
-            };
-            let c = self.chunks[k];
-            if c.n == 0 {
-                problems.push(format!("chunk {i} holds no message"));
-                continue;
-            }
-            if (ci.message_start_time, ci.message_end_time) != (c.lo, c.hi) {
-                problems.push(format!(
-                    "chunk {i} claims log times {}..{} but its messages span {}..{}",
-                    ci.message_start_time, ci.message_end_time, c.lo, c.hi
-                ));
-            }
-            first = first.min(c.lo);
-            last = last.max(c.hi);
-            count += c.n;
+        let ix = &self.index;
+        let mut problems = ix.problems.clone();
+        if ix.more > 0 {
+            problems.push(format!("... and {} more chunk problems", ix.more));
         }
         match &self.statistics {
             None => problems.push("no statistics record".into()),
             Some(st) => {
-                if st.message_count != count {
+                if st.message_count != ix.count {
                     problems.push(format!(
-                        "statistics count {} messages, the chunks hold {count}",
-                        st.message_count
+                        "statistics count {} messages, the chunks hold {}",
+                        st.message_count, ix.count
                     ));
                 }
-                if count > 0 && (st.message_start_time, st.message_end_time) != (first, last) {
+                if ix.count > 0
+                    && (st.message_start_time, st.message_end_time) != (ix.first, ix.last)
+                {
                     problems.push(format!(
-                        "statistics claim log times {}..{} but the messages span {first}..{last}",
-                        st.message_start_time, st.message_end_time
+                        "statistics claim log times {}..{} but the messages span {}..{}",
+                        st.message_start_time, st.message_end_time, ix.first, ix.last
                     ));
                 }
             }
         }
         problems
+    }
+}
+
+/// The summary's chunk indexes, checked one by one against the chunks as read.
+#[derive(Debug, Clone)]
+struct IndexCheck {
+    problems: Vec<String>,
+    /// Problems beyond [`MAX_INDEX_PROBLEMS`].
+    more: u64,
+    n: usize,
+    first: u64,
+    last: u64,
+    count: u64,
+}
+
+impl Default for IndexCheck {
+    fn default() -> Self {
+        Self {
+            problems: Vec::new(),
+            more: 0,
+            n: 0,
+            first: u64::MAX,
+            last: 0,
+            count: 0,
+        }
+    }
+}
+
+/// The most index problems listed one by one (a hostile file can claim millions).
+const MAX_INDEX_PROBLEMS: usize = 100;
+
+impl IndexCheck {
+    fn problem(&mut self, p: String) {
+        if self.problems.len() < MAX_INDEX_PROBLEMS {
+            self.problems.push(p);
+        } else {
+            self.more += 1;
+        }
+    }
+
+    /// One chunk index: it has message indexes, and its time range bounds exactly the
+    /// messages of the chunk it points to.
+    fn chunk_index(&mut self, ci: &mcap::records::ChunkIndex, chunks: &[ChunkSeen]) {
+        let i = self.n;
+        self.n += 1;
+        if ci.message_index_offsets.is_empty() || ci.message_index_length == 0 {
+            self.problem(format!("chunk {i} has no message index"));
+        }
+        let Ok(k) = chunks.binary_search_by_key(&ci.chunk_start_offset, |c| c.offset) else {
+            self.problem(format!(
+                "chunk {i} unreadable: no chunk at byte offset {}",
+                ci.chunk_start_offset
+            ));
+            return;
+        };
+        let c = chunks[k];
+        if c.n == 0 {
+            self.problem(format!("chunk {i} holds no message"));
+            return;
+        }
+        if (ci.message_start_time, ci.message_end_time) != (c.lo, c.hi) {
+            self.problem(format!(
+                "chunk {i} claims log times {}..{} but its messages span {}..{}",
+                ci.message_start_time, ci.message_end_time, c.lo, c.hi
+            ));
+        }
+        self.first = self.first.min(c.lo);
+        self.last = self.last.max(c.hi);
+        self.count += c.n;
     }
 }
 
@@ -803,7 +850,7 @@ pub fn stream_file<R: Read + Seek>(
             ..FileRead::default()
         },
         chunks: Vec::new(),
-        chunk_indexes: Vec::new(),
+        index: IndexCheck::default(),
         statistics: None,
         summary_start: None,
         in_summary: false,

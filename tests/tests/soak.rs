@@ -17,7 +17,10 @@
 //!
 //! The first test runs [`CI_SOAK_S`] (`.ci/run`); the 10-minute run of the documentation is
 //! `cargo test --release -p delta_tests --test soak -- --ignored --nocapture 10_minutes`
-//! (`DELTA_SOAK_S` overrides either duration).
+//! (`DELTA_SOAK_S` overrides either duration). The hour of issue 30, its log split every 10
+//! minutes (the recorder's RSS is then bounded by one file, not the run):
+//! `cargo test --release -p delta_tests --test soak -- --ignored --nocapture an_hour`
+//! (`DELTA_SOAK_SPLIT_S` sets the file length of any of them, s; 0: one file).
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -92,18 +95,22 @@ fn snapshot(pids: &BTreeMap<&'static str, u32>) -> BTreeMap<&'static str, Held> 
         .collect()
 }
 
-fn soak(duration_s: f64) {
-    let duration_s = std::env::var("DELTA_SOAK_S")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(duration_s);
+/// `split_s`: the log's file length (`recorder.max_file_duration_s`; 0: one file).
+fn soak(duration_s: f64, split_s: f64) {
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let duration_s = env("DELTA_SOAK_S").unwrap_or(duration_s);
+    let split_s = env("DELTA_SOAK_SPLIT_S").unwrap_or(split_s);
     let inst = unique_instance("soak");
     let dir = TempDir::new(&inst);
-    let log = dir.path("soak.mcap");
-    let log_s = log.display().to_string();
+    // A split run is the folder `soak/` (`soak_0.mcap`, ..., `manifest.json`).
+    let log = dir.path(if split_s > 0.0 { "soak" } else { "soak.mcap" });
+    let log_s = dir.path("soak.mcap").display().to_string();
     let addr = free_address();
     let addr_s = addr.to_string();
-    let config = format!("[run]\nduration_s = {duration_s:.1}\n{SOAK_CONFIG}");
+    let config = format!(
+        "[run]\nduration_s = {duration_s:.1}\n{SOAK_CONFIG}[recorder]\nmax_file_duration_s = \
+         {split_s:.1}\n"
+    );
     let started = Instant::now();
     let (sup, _cfg) = spawn_with_config(&inst, &config, &["--record", &log_s, "--live", &addr_s]);
     let reading = counting_client(addr);
@@ -239,7 +246,22 @@ fn soak(duration_s: f64) {
     }
 
     // The log's size and the misses, as measured.
-    let bytes = std::fs::metadata(&log).expect("the log").len();
+    let recording = &rec["recording"];
+    let files = recording["files"].as_array().cloned().unwrap_or_default();
+    let bytes: u64 = files.iter().filter_map(|f| f[1].as_u64()).sum();
+    for f in &files {
+        println!(
+            "SOAK file {} {:.1} MB",
+            f[0],
+            f[1].as_u64().unwrap_or(0) as f64 / 1e6
+        );
+    }
+    println!(
+        "SOAK {} file(s), the longest close {} ms",
+        files.len(),
+        recording["max_close_ms"]
+    );
+    assert_eq!(recording["complete"], true, "{recording}");
     let minutes = duration_s / 60.0;
     let misses = j["deadline_misses"].as_u64().unwrap_or(0);
     println!(
@@ -271,11 +293,17 @@ fn soak(duration_s: f64) {
 
 #[test]
 fn when_a_recorded_realtime_run_with_live_clients_lasts_minutes_expect_nothing_lost_or_grown() {
-    soak(CI_SOAK_S);
+    soak(CI_SOAK_S, 0.0);
 }
 
 #[test]
 #[ignore = "10 minutes: the documented measurement (docs/BENCHMARKS.md)"]
 fn when_the_soak_lasts_10_minutes_expect_nothing_lost_or_grown() {
-    soak(600.0);
+    soak(600.0, 0.0);
+}
+
+#[test]
+#[ignore = "an hour: the benchmark of issue 30 (docs/BENCHMARKS.md), for the lead to run"]
+fn when_the_soak_lasts_an_hour_split_every_10_minutes_expect_nothing_lost_or_grown() {
+    soak(3600.0, 600.0);
 }
