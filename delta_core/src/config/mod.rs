@@ -52,7 +52,7 @@ pub use motion::{
 pub use motion_limits::MotionLimitsConfig;
 pub use plant::PlantConfig;
 pub use realtime::RealtimeConfig;
-pub use recorder::RecorderConfig;
+pub use recorder::{BudgetAction, RecorderConfig};
 pub use run::{ClockMode, ControllerKind, MAX_PHASE_HOLD_S, RunConfig, ScenarioKind};
 pub use safety::{EStopCategory, SafeStopConfig, SafetyConfig};
 pub use trajectory::TrajectoryConfig;
