@@ -23,6 +23,7 @@
 pub mod convert;
 pub mod fault;
 pub mod foxglove;
+pub mod hist;
 pub mod live;
 pub mod live_relay;
 pub mod losses;

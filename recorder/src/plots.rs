@@ -18,8 +18,8 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
+use crate::hist::Hist;
 use crate::messages::GatedTorqueRecord;
-use crate::report::Hist;
 
 /// Errors of writing the figures.
 #[derive(Debug, Error)]

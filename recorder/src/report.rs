@@ -17,7 +17,6 @@
 //! ([`build`]).
 
 mod cycles;
-mod hist;
 
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
@@ -28,8 +27,8 @@ use delta_ipc::EventKind;
 use delta_rt::attribution::{Stage, StageCounts};
 use serde::Serialize;
 
+pub use crate::hist::{Hist, Percentiles};
 pub use cycles::{RECOVERY_CYCLES, WINDOW_CYCLES};
-pub use hist::{Hist, Percentiles};
 
 use crate::messages::{
     COUNTED_TOPICS, CYCLIC_TOPICS, ControllerStateRecord, EventRecord, GatedTorqueRecord,

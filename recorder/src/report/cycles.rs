@@ -15,7 +15,7 @@ use delta_core::metrics::TrackingMetrics;
 use delta_core::phases::RunPhase;
 use delta_rt::attribution::{CycleStamps, Shares, Stage, StageCounts, attribute};
 
-use super::hist::Hist;
+use crate::hist::Hist;
 use crate::messages::{ControllerStateRecord, GatedTorqueRecord, SensorRecord, TorqueCmdRecord};
 use crate::plots::PlotData;
 

@@ -5,7 +5,8 @@
 //! - [`ethercat_scan`]: `supervisor ethercat scan`, the bus read and what the driver would do.
 //! - [`ethercat_check`]: `supervisor ethercat check`, the first power-up check of the drives.
 //! - [`model`]: `supervisor model`, the robot model at one configuration.
-//! - [`replay`]: `supervisor replay`, a recorded run's samples through the controller again;
+//! - [`replay_command`]: `supervisor replay`, a recorded run's samples through the controller
+//!   again: [`replay`] the engine and its report, in process;
 //!   [`replay_processes`]: its `--through-processes`, the real `controller` process in lockstep.
 //! - [`study`]: `supervisor study`, the in-process control-quality study.
 pub mod control;
@@ -14,5 +15,6 @@ pub mod ethercat_check;
 pub mod ethercat_scan;
 pub mod model;
 pub mod replay;
+pub mod replay_command;
 pub mod replay_processes;
 pub mod study;

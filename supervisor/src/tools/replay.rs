@@ -19,7 +19,7 @@
 //! log's cycles): in this process ([`replay_log`], pure: a log's contents in, a report out;
 //! `ControllerCore::step`, which the controller's cycle calls), or, with
 //! `--through-processes`, the real `controller` process in lockstep over iceoryx2
-//! ([`super::replay_processes`]). In both, a stale cycle of the log is compared as the hold of
+//! (`replay_processes`). In both, a stale cycle of the log is compared as the hold of
 //! the controller's last answer, and the decisions of the recorded run's timing (which cycles
 //! stepped, were stale, were skipped) come from the log.
 //!
@@ -43,9 +43,6 @@ use recorder::messages::{
 };
 use recorder::reader::{Decoded, Item, ReadOptions, RunRead};
 use serde::Serialize;
-
-use crate::cli::ArgsReplay;
-use crate::outcome::{CommandError, CommandResult, Outcome, print_report};
 
 /// What was wrong with the log or the request (bad input: exit 2).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -135,7 +132,7 @@ pub struct ReplayedCycle {
 pub enum ReplayPath {
     /// The controller's step (`ControllerCore::step`) in this process.
     InProcess,
-    /// The `controller` process, in lockstep, over iceoryx2 ([`super::replay_processes`]).
+    /// The `controller` process, in lockstep, over iceoryx2 (`replay_processes`).
     ThroughProcesses,
 }
 
@@ -185,7 +182,7 @@ pub struct ReplayReport {
     /// Why, when `partial`.
     pub partial_reason: Option<String>,
     /// The controller process of a through-processes replay (`null` in-process).
-    pub controller_process: Option<super::replay_processes::ProcessRun>,
+    pub controller_process: Option<ProcessRun>,
 }
 
 /// Metadata records by name, as the log's start has them.
@@ -946,7 +943,7 @@ pub fn replay_with<A: Answerer>(
 
 /// The log's configuration (with `overlay`) and the checks that come before any replay: the
 /// payload types, the topics it needs, the law it builds.
-fn prepare(
+pub(crate) fn prepare(
     src: LogSource<'_>,
     overlay: Option<&str>,
 ) -> Result<(Metadata, StackConfig), ReplayError> {
@@ -1050,70 +1047,27 @@ pub fn render_text(r: &ReplayReport) -> String {
     s
 }
 
-/// `supervisor replay`.
-pub fn run(args: &ArgsReplay) -> CommandResult {
-    let path = args.log.display().to_string();
-    let src = LogSource::Path(&args.log);
-    let overlay =
-        match &args.config {
-            Some(p) => Some(std::fs::read_to_string(p).map_err(|e| {
-                CommandError::bad_input(format!("cannot read {}: {e}", p.display()))
-            })?),
-            None => None,
-        };
-    let (_, mut cfg) = prepare(src, overlay.as_deref()).map_err(CommandError::bad_input)?;
-    let logged_controller = cfg.run.controller;
-    if let Some(k) = args.controller {
-        cfg.run.controller = k.into();
-    }
-    let what_if = overlay.is_some() || cfg.run.controller != logged_controller;
-    let by = if args.through_processes {
-        ReplayPath::ThroughProcesses
-    } else {
-        ReplayPath::InProcess
-    };
-    let input = |e: ReplayError| match e {
-        ReplayError::Output { .. } => CommandError::failed(e),
-        e => CommandError::bad_input(e),
-    };
-    let mut out = match &args.record {
-        Some(o) => {
-            Some(ReplayOut::create(o, &path, &cfg, what_if, by).map_err(CommandError::failed)?)
-        }
-        None => None,
-    };
-    let result = if args.through_processes {
-        use super::replay_processes::{ProcessError, ReplayProcessesError as E};
-        match super::replay_processes::replay_through_processes(src, &cfg, what_if, out.as_mut()) {
-            Ok(r) => Ok(r),
-            Err(E::Input(e)) => Err(input(e)),
-            Err(E::Process(ProcessError::Stopped)) => return Ok(Outcome::Stopped),
-            Err(E::Process(e)) => Err(CommandError::failed(e)),
-        }
-    } else {
-        let mut controller = InProcess::new(&cfg).map_err(CommandError::bad_input)?;
-        let report = empty_report(&path, &cfg, what_if, by);
-        replay_with(src, report, &mut controller, out.as_mut()).map_err(|f| match f {
-            ReplayFailure::Input(e) => input(e),
-            ReplayFailure::Answer(never) => match never {},
-        })
-    };
-    let r = match result {
-        Ok(r) => r,
-        Err(e) => {
-            if let Some(o) = &args.record {
-                drop(out);
-                let _ = std::fs::remove_file(o);
-            }
-            return Err(e);
-        }
-    };
-    if let Some(o) = out {
-        o.finish().map_err(CommandError::failed)?;
-    }
-    print_report(args.json, &r, render_text)?;
-    // A what-if is expected to differ; a regression check is not.
-    Ok(Outcome::success_if(what_if || r.first_mismatch.is_none()))
+/// What the controller process did (the `controller_process` of the report).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ProcessRun {
+    /// Its iceoryx2 instance.
+    pub instance: String,
+    /// Its pid.
+    pub pid: u32,
+    /// Samples it answered (each with one `torque_cmd` and one `controller_state`).
+    pub samples_answered: u64,
+    /// Cycles its loop ran, from its end-of-run report (`null` if it wrote none).
+    pub loop_cycles: Option<u64>,
+    /// How it ended: `finished` (its loop ran the whole run: its phases done, or the paper's
+    /// protocol's every cycle, and it exited by itself) or `stopped` (SIGTERM after the last
+    /// sample: the log had fewer cycles to give it than the run's length).
+    pub ended: &'static str,
+    /// Its exit, as numbers (`exit_code`, `signal`).
+    #[serde(flatten)]
+    pub exit: gate::process::ExitNumbers,
+    /// What of the recorded run the process did not run again (`null`: nothing; a lockstep
+    /// log without stale cycles).
+    pub not_replayed: Option<String>,
 }
 
 #[cfg(test)]

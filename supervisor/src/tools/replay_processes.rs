@@ -8,7 +8,7 @@
 //! the recorded controller stepped its law it publishes that cycle's sensor sample (the
 //! `/delta/sensor` record as a `delta_ipc::SensorSample`) and notifies `sensor/ready`, waits
 //! for the `torque_cmd` and `controller_state` the process answers, and hands the answer to the
-//! same comparison as the in-process replay ([`super::replay::compare`]).
+//! same comparison as the in-process replay (`replay::compare`).
 //!
 //! Realtime logs. The recorded controller did not step in every cycle: in a *stale* cycle
 //! sample k had not come within its wait, and it held its last command (flagged
@@ -42,11 +42,10 @@ use delta_rt::clock::monotonic_ns;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use recorder::messages::SensorRecord;
-use serde::Serialize;
 
 use super::replay::{
-    Answer, Answerer, LogSource, ReplayError, ReplayFailure, ReplayOut, ReplayPath, ReplayReport,
-    empty_report, replay_with,
+    Answer, Answerer, LogSource, ProcessRun, ReplayError, ReplayFailure, ReplayOut, ReplayPath,
+    ReplayReport, empty_report, replay_with,
 };
 use crate::launch::children::{ChildArgs, LaunchError, Stack, spawn_controller, write_config};
 
@@ -58,29 +57,6 @@ const ANSWER_TIMEOUT_NS: u64 = delta_ipc::LOCKSTEP_PEER_TIMEOUT_NS;
 
 /// Longest single wait between two checks of the stop flag and of the process, ns.
 const WAIT_SLICE_NS: u64 = 1_000_000;
-
-/// What the controller process did (the `controller_process` of the report).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct ProcessRun {
-    /// Its iceoryx2 instance.
-    pub instance: String,
-    /// Its pid.
-    pub pid: u32,
-    /// Samples it answered (each with one `torque_cmd` and one `controller_state`).
-    pub samples_answered: u64,
-    /// Cycles its loop ran, from its end-of-run report (`null` if it wrote none).
-    pub loop_cycles: Option<u64>,
-    /// How it ended: `finished` (its loop ran the whole run: its phases done, or the paper's
-    /// protocol's every cycle, and it exited by itself) or `stopped` (SIGTERM after the last
-    /// sample: the log had fewer cycles to give it than the run's length).
-    pub ended: &'static str,
-    /// Its exit, as numbers (`exit_code`, `signal`).
-    #[serde(flatten)]
-    pub exit: gate::process::ExitNumbers,
-    /// What of the recorded run the process did not run again (`null`: nothing; a lockstep
-    /// log without stale cycles).
-    pub not_replayed: Option<String>,
-}
 
 /// Why a through-processes replay could not be carried out (at run time: exit 1).
 #[derive(Debug, thiserror::Error)]
