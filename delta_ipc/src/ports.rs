@@ -206,6 +206,19 @@ pub struct SupervisorPorts {
     pub park: Wake<Notifier<Ipc>>,
 }
 
+impl SupervisorPorts {
+    /// Connects the gate's notifiers to every listener there is now. iceoryx2 connects a
+    /// notifier lazily, at its first notification after a listener appeared, and allocates
+    /// doing so (a socket name, a path hash): the park request is first sent on a stop path,
+    /// long after start-up. The gate calls this once every child is up, before its loop is
+    /// armed, so that no stop or fault path allocates (`DELTA_ALLOC_TRACE=1` found it).
+    pub fn connect_notifiers(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.park.port.update_connections();
+        let _ = self.torque_ready.port.update_connections();
+    }
+}
+
 /// Opens the supervisor's ports.
 pub fn open_supervisor_ports(node: &StackNode) -> Result<SupervisorPorts, OpenError> {
     Ok(SupervisorPorts {

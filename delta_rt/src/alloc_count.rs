@@ -36,6 +36,9 @@ pub struct CountingAlloc;
 static INSTALLED: AtomicBool = AtomicBool::new(false);
 static COUNT: AtomicU64 = AtomicU64::new(0);
 static RECYCLED: AtomicU64 = AtomicU64::new(0);
+/// `DELTA_ALLOC_TRACE=1` (read by [`arm`]): every allocation counted in the steady state
+/// prints its backtrace to stderr (a diagnostic to find one; it costs the loop its timing).
+static TRACE: AtomicBool = AtomicBool::new(false);
 
 /// Blocks an armed thread keeps for reuse instead of freeing them. iceoryx2 frees its
 /// per-sample states in bursts when a subscriber with a deep buffer (the recorder's) releases
@@ -116,6 +119,22 @@ fn flush_cache() {
     });
 }
 
+/// With [`TRACE`] on and the warm-up over: the backtrace of this counted allocation, printed
+/// with the thread disarmed (what printing allocates is neither counted nor traced).
+#[cold]
+fn trace_counted(layout: Layout) {
+    if !TRACE.load(Ordering::Relaxed) || WARM_BASE.load(Ordering::Relaxed) == u64::MAX {
+        return;
+    }
+    let _ = ARMED.try_with(|a| a.set(false));
+    eprintln!(
+        "counted allocation of {} bytes in the steady state:\n{}",
+        layout.size(),
+        std::backtrace::Backtrace::force_capture()
+    );
+    let _ = ARMED.try_with(|a| a.set(true));
+}
+
 #[inline]
 fn note_installed() {
     if !INSTALLED.load(Ordering::Relaxed) {
@@ -136,6 +155,7 @@ unsafe impl GlobalAlloc for CountingAlloc {
                 return p;
             }
             COUNT.fetch_add(1, Ordering::Relaxed);
+            trace_counted(layout);
         }
         // SAFETY: forwarded with the caller's guarantees.
         unsafe { System.alloc(layout) }
@@ -151,6 +171,7 @@ unsafe impl GlobalAlloc for CountingAlloc {
                 return p;
             }
             COUNT.fetch_add(1, Ordering::Relaxed);
+            trace_counted(layout);
         }
         // SAFETY: forwarded with the caller's guarantees.
         unsafe { System.alloc_zeroed(layout) }
@@ -168,6 +189,7 @@ unsafe impl GlobalAlloc for CountingAlloc {
         note_installed();
         if armed() {
             COUNT.fetch_add(1, Ordering::Relaxed);
+            trace_counted(layout);
         }
         // SAFETY: forwarded with the caller's guarantees.
         unsafe { System.realloc(ptr, layout, new_size) }
@@ -189,6 +211,10 @@ static WARM_BASE: AtomicU64 = AtomicU64::new(u64::MAX);
 
 /// Starts counting the calling thread's allocations (the counters are reset).
 pub fn arm() {
+    TRACE.store(
+        std::env::var_os("DELTA_ALLOC_TRACE").is_some_and(|v| v == "1"),
+        Ordering::Relaxed,
+    );
     COUNT.store(0, Ordering::Relaxed);
     RECYCLED.store(0, Ordering::Relaxed);
     WARM_BASE.store(u64::MAX, Ordering::Relaxed);

@@ -37,6 +37,7 @@ pub fn run_lockstep(
     io.event(0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "lockstep");
     let mut k = 0u64;
     let mut waited_ns = 0u64;
+    ports.connect_notifiers();
     delta_rt::alloc_count::arm();
     while k < cycles {
         delta_rt::alloc_count::warm_up(k);

@@ -42,6 +42,7 @@ pub fn run_realtime(
     let deadline_ns = cfg.safety.deadline_us * 1000;
     io.event(0, EventKind::RunStarted, 0, NO_JOINT, 0.0, "realtime");
     let mut wake_by_ns = t0_ns;
+    ports.connect_notifiers();
     delta_rt::alloc_count::arm();
     loop {
         delta_rt::alloc_count::warm_up(mon.next_cycle());

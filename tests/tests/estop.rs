@@ -14,7 +14,7 @@ fn start(inst: &str, log: &std::path::Path) -> Supervisor {
         "--clock",
         "lockstep",
         "--duration-s",
-        "3600",
+        delta_tests::LONG_RUN_S,
         "--instance",
         inst,
         "--json",
@@ -45,6 +45,14 @@ fn when_estop_is_sent_expect_emergency_stop_latched_and_the_plant_at_safe_stop_t
     assert_eq!(sent.code, 0, "{}", sent.stderr);
     let out = sut.wait();
     let j: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    // The stop path allocates nothing after start-up, in any process.
+    for role in ["controller", "plant", "supervisor"] {
+        assert_eq!(
+            j["loop_allocations"][role], 0,
+            "{role}: {}",
+            j["loop_allocations"]
+        );
+    }
     assert_eq!(
         out.status.code(),
         Some(1),
@@ -66,6 +74,14 @@ fn when_stop_is_sent_expect_a_stop_without_fault_and_the_plant_at_zero() {
     assert_eq!(sent.code, 0, "{}", sent.stderr);
     let out = sut.wait();
     let j: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    // The stop path allocates nothing after start-up, in any process.
+    for role in ["controller", "plant", "supervisor"] {
+        assert_eq!(
+            j["loop_allocations"][role], 0,
+            "{role}: {}",
+            j["loop_allocations"]
+        );
+    }
     assert_eq!(out.status.code(), Some(130), "{j}");
     assert_eq!(j["faults"].as_array().map(Vec::len), Some(0), "{j}");
     delta_tests::assert_plant_stopped(&log, 23.0, true, "stop");

@@ -82,3 +82,39 @@ fn when_realtime_runs_clean_expect_zero_steady_state_allocations_in_every_proces
     }
     panic!("no realtime run of 3 finished without a fault: nothing was checked");
 }
+
+#[test]
+fn when_a_realtime_run_is_stopped_by_sigint_expect_zero_allocations_on_the_stop_path() {
+    // Ctrl-C in the task: the gate sends the park request, the controller parks, the safe
+    // stop, torque off. Each on its first use after start-up (issue 31: the park notifier
+    // connected lazily, and allocated 9-10 times in the gate).
+    for attempt in 1..=3 {
+        let inst = unique_instance(&format!("na-int{attempt}"));
+        let (sut, _cfg) = delta_tests::spawn_with_config(
+            &inst,
+            &format!("[run]\nduration_s = 60.0\n{RELAXED}"),
+            &["--clock", "realtime", "--no-record"],
+        );
+        let pid = sut.pid();
+        let t0 = delta_tests::plant_t0_ns(pid, std::time::Duration::from_secs(20))
+            .expect("the plant's T0");
+        // Past the warm-up (100 cycles) and the hold: 1.5 s of the run.
+        while delta_tests::monotonic_ns() < t0 + 1_500_000_000 {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        delta_tests::send_signal(pid, libc::SIGINT);
+        let out = sut.wait();
+        let j: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+        if j["faults"].as_array().is_some_and(|f| !f.is_empty()) {
+            let why = delta_tests::machine_disturbed(&j, "the run faulted before the stop");
+            println!("attempt {attempt}: {why}; again");
+            continue;
+        }
+        assert_eq!(out.status.code(), Some(130), "{j}");
+        for role in ROLES {
+            assert_eq!(steady_allocations(&j, role), 0, "{role}: {j}");
+        }
+        return;
+    }
+    panic!("no realtime run of 3 reached the stop without a fault: nothing was checked");
+}

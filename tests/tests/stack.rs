@@ -242,7 +242,7 @@ fn when_sigint_arrives_in_a_recorded_run_expect_the_plant_at_safe_stop_then_zero
         "--clock",
         "lockstep",
         "--duration-s",
-        "3600",
+        delta_tests::LONG_RUN_S,
         "--instance",
         &inst,
         "--json",
@@ -270,6 +270,15 @@ fn when_sigint_arrives_in_a_recorded_run_expect_the_plant_at_safe_stop_then_zero
     );
     let j: Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
     assert_eq!(j["faults"].as_array().map(Vec::len), Some(0), "{j}");
+    // The stop path (the park request, the safe stop, torque off) allocates nothing after
+    // start-up, in any process (issue 31: the park notifier connected lazily, and allocated).
+    for role in ["controller", "plant", "supervisor"] {
+        assert_eq!(
+            j["loop_allocations"][role], 0,
+            "{role}: {}",
+            j["loop_allocations"]
+        );
+    }
     // What the plant applied: the safe stop (gravity plus damping), then zero, never above
     // the limit; and the gate's messages in that order.
     let first_off = delta_tests::assert_plant_stopped(&log, 23.0, true, "sigint");
