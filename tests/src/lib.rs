@@ -56,6 +56,11 @@ pub const STACK_EXAMPLES: [&str; 1] = ["external_plant"];
 /// Torque limit of the gate and the actuators (`safety.torque_limit_nm` default), N m.
 pub const LIMIT_NM: f64 = 23.0;
 
+/// `--duration-s` of a run that a test stops itself (a signal, `supervisor stop`, a kill):
+/// longer than any test waits on any machine, and under the recorder's automatic split
+/// (`delta_core::config::recorder::AUTO_SPLIT_FROM_S`, an hour), so a recorded run is one file.
+pub const LONG_RUN_S: &str = "1800";
+
 /// Most runs a realtime fault test makes before it fails ([`conclusive`]). CI's machine on
 /// 2026-12-21 made three runs of 3.6 s in a row inconclusive (16-30 % of the cycles late, the
 /// controller's wake-up p99 at 813 us where this VM has 0.2 us when quiet): an attempt costs
@@ -722,7 +727,7 @@ pub fn recorder_recover(log: &Path, fixed: &Path) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// A one-hour lockstep `supervisor run --json` on `instance`, returned once its children
+/// A long lockstep `supervisor run --json` ([`LONG_RUN_S`]) on `instance`, returned once its children
 /// (plant and controller at least) are up: a stack that is surely still running whatever the
 /// machine's speed, for the tests that signal, kill or duplicate it.
 pub fn spawn_long_lockstep(instance: &str) -> Supervisor {
@@ -731,7 +736,7 @@ pub fn spawn_long_lockstep(instance: &str) -> Supervisor {
         "--clock",
         "lockstep",
         "--duration-s",
-        "3600",
+        LONG_RUN_S,
         "--instance",
         instance,
         "--json",

@@ -172,7 +172,7 @@ fn when_a_foreign_layout_peer_joins_a_running_stack_expect_peer_refused_and_run_
     // (an hour of robot time) that is surely still running when the peer tries, stopped once
     // the peer was refused (`supervisor stop`, exit 130).
     let inst = unique_instance("foreign-join");
-    let sup = Supervisor::spawn(&lockstep_args(&inst, "3600"));
+    let sup = Supervisor::spawn(&lockstep_args(&inst, delta_tests::LONG_RUN_S));
     let pid = sup.pid();
     assert!(
         eventually(Duration::from_secs(20), || children_of(pid).len() >= 2),

@@ -39,7 +39,7 @@ fn when_the_whole_process_group_gets_sigint_expect_only_the_supervisor_to_get_it
             "--clock",
             "lockstep",
             "--duration-s",
-            "3600",
+            delta_tests::LONG_RUN_S,
             "--instance",
             &instance,
             "--record",

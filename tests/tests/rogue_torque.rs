@@ -94,7 +94,11 @@ fn when_a_rogue_joins_a_running_stack_expect_its_torque_publisher_refused_and_th
         let inst = unique_instance("rogue-join");
         // Lockstep: a long run (an hour of robot time), surely running when the rogue tries,
         // stopped once it was refused. Realtime: 3 s, the rogue 0.3 s after T0.
-        let duration = if clock == "lockstep" { "3600" } else { "3" };
+        let duration = if clock == "lockstep" {
+            delta_tests::LONG_RUN_S
+        } else {
+            "3"
+        };
         let (mut sup, _cfg) = spawn_with_config(
             &inst,
             RELAXED_GATE,
@@ -482,8 +486,16 @@ const SPARE_CMD_PUBLISHER: &str = "[fault_injection]\ntorque_cmd_spare_publisher
 fn when_a_rogue_joins_torque_cmd_of_a_running_stack_expect_its_publisher_refused() {
     let inst = unique_instance("rogue-cmd-join");
     // A long run (an hour of robot time), stopped once the rogue was refused.
-    let (mut sup, _cfg) =
-        spawn_with_config(&inst, "", &["--clock", "lockstep", "--duration-s", "3600"]);
+    let (mut sup, _cfg) = spawn_with_config(
+        &inst,
+        "",
+        &[
+            "--clock",
+            "lockstep",
+            "--duration-s",
+            delta_tests::LONG_RUN_S,
+        ],
+    );
     wait_for_children(&mut sup);
     let tap = wait_for_loops(&inst, "lockstep", sup.pid());
     let out = rogue(&inst, &["--clock", "lockstep", "--topic", "torque_cmd"]);
