@@ -86,7 +86,13 @@ pub struct Args {
     #[arg(long)]
     pub start_in_fault: bool,
     /// The answer to the N-th frame received (from 0) comes `--stall-ms` late, once.
-    #[arg(long, value_name = "N", group = "stall_when", requires = "stall_ms")]
+    #[arg(
+        long,
+        value_name = "N",
+        group = "stall_when",
+        requires = "stall_ms",
+        allow_negative_numbers = true
+    )]
     pub stall_at_frame: Option<u64>,
     /// The same for the first frame this long after Operation enabled.
     #[arg(long, value_name = "MS", group = "stall_when", requires = "stall_ms")]
