@@ -11,7 +11,7 @@
 //! Both loops feed the monitor what they observe and send what it answers: a gated command,
 //! the safe-stop torque (gravity compensation plus damping, answering each sensor sample for
 //! `safety.safe_stop.duration_ms`) or torque off. Process deaths come from the watcher thread
-//! (`crate::launch::watcher`) through a channel.
+//! ([`watcher`]) through a channel.
 
 pub mod lockstep;
 pub mod origin;
