@@ -83,6 +83,9 @@ pub struct GateOutcome {
     pub theta_hat_final: [f64; 3],
     /// Tracking metrics over `controller_state`.
     pub metrics: TrackingMetrics,
+    /// The per-cycle figures of a cyclic motion (pick-and-place; empty otherwise), over the
+    /// same states as `metrics`.
+    pub motion_cycles: Vec<delta_core::metrics::CycleFigures>,
     /// Wake-up latency of the controller.
     pub wake_hist: LatencyHist,
     /// Loop latency.
@@ -259,6 +262,12 @@ impl<'a, P: GatePorts> GateIo<'a, P> {
                 .with_deadline(
                     cfg.safety.deadline_us * 1000,
                     cfg.realtime.phase_offset_us * 1000,
+                )
+                .with_cycles(
+                    delta_core::motion::of_run(cfg)
+                        .as_ref()
+                        .map_or(&[][..], |m| m.cycles()),
+                    cfg.period_s(),
                 ),
             latched_death: None,
             event_seq: 0,
@@ -756,6 +765,7 @@ impl<'a, P: GatePorts> GateIo<'a, P> {
             final_mode,
             theta_hat_final: s.theta_hat_final,
             metrics: s.metrics,
+            motion_cycles: s.cycle_metrics.figures(),
             wake_hist: s.wake_hist,
             loop_hist: s.loop_hist,
             drops,

@@ -6,7 +6,7 @@
 
 use core::time::Duration;
 
-use delta_core::metrics::TrackingMetrics;
+use delta_core::metrics::{CycleMetrics, TrackingMetrics};
 use delta_core::phases::RunPhase;
 use delta_core::safety::monitor::Counts;
 use delta_ipc::{CMD_FLAG_SENSOR_STALE, ControllerState, SensorSample, SeqTracker, TorqueCmd};
@@ -27,6 +27,9 @@ pub struct GateStats {
     pub sensor_tracker: SeqTracker,
     /// Tracking metrics over `controller_state`, up to the fault's cycle.
     pub metrics: TrackingMetrics,
+    /// The per-cycle figures of a cyclic motion over the same states (its slots made before
+    /// the loop; adding a state is O(1) and allocation-free).
+    pub cycle_metrics: CycleMetrics,
     /// The controller's last estimate.
     pub theta_hat_final: [f64; 3],
     /// Wake-up latency of the controller (realtime).
@@ -68,6 +71,7 @@ impl GateStats {
             state_tracker: SeqTracker::expecting(0),
             sensor_tracker: SeqTracker::expecting(0),
             metrics: TrackingMetrics::new(),
+            cycle_metrics: CycleMetrics::default(),
             theta_hat_final: [0.0; 3],
             wake_hist: LatencyHist::new(),
             loop_hist: LatencyHist::new(),
@@ -91,6 +95,13 @@ impl GateStats {
     pub fn with_deadline(mut self, deadline_ns: u64, phase_ns: u64) -> Self {
         self.deadline_ns = deadline_ns;
         self.phase_ns = phase_ns;
+        self
+    }
+
+    /// The per-cycle figures of the motion with the cycle marks `marks` (pick-and-place;
+    /// empty: none), the task's states sampled every `period_s`.
+    pub fn with_cycles(mut self, marks: &[delta_core::motion::CycleMark], period_s: f64) -> Self {
+        self.cycle_metrics = CycleMetrics::new(marks, period_s);
         self
     }
 
@@ -206,6 +217,14 @@ impl GateStats {
                 // The tracking figures are the task's (the run's phases, crate::phases).
                 if s.phase == RunPhase::Task.code() {
                     self.metrics.add_arrays(&s.e_x_m, &s.e_q_rad);
+                    if self.cycle_metrics.is_cyclic() {
+                        // The task's own time, as the controller's reference
+                        // (`delta_core::phases::Timeline::reference`).
+                        let t_s = s.seq.saturating_sub(s.phase_start_seq) as f64
+                            * self.period_ns as f64
+                            * 1e-9;
+                        self.cycle_metrics.add(t_s, &s.e_x_m);
+                    }
                     self.theta_hat_final = s.theta_hat;
                 }
                 if self.realtime {

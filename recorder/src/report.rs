@@ -114,6 +114,13 @@ pub struct Report {
     pub rmse_t_undisturbed_mm: Option<f64>,
     /// Controller states `rmse_t_undisturbed_mm` counts.
     pub undisturbed_samples: u64,
+    /// The figures of each cycle of a motion with cycles (pick-and-place; the run's
+    /// configuration in the metadata gives the cycle marks), over the states the RMSE counts:
+    /// the supervisor's `motion.cycles` (`delta_core::metrics::CycleMetrics`). Empty without
+    /// cycles.
+    pub motion_cycles: Vec<delta_core::metrics::CycleFigures>,
+    /// Their medians and worst (`null` without cycles).
+    pub motion_cycle_stats: Option<delta_core::metrics::CycleStats>,
     /// Largest |applied torque| (`/delta/torque`) over all joints, N m.
     pub max_abs_torque_nm: Option<f64>,
     /// Largest |commanded torque| (`/delta/torque_cmd`) over all joints, N m.
@@ -247,13 +254,23 @@ struct RunFacts {
     /// `phases` of `delta.run` (`None`: a log of an older build).
     phased: Option<bool>,
     period_s: f64,
+    /// The cycle marks of the run's motion (pick-and-place; empty otherwise or without a
+    /// configuration in the metadata).
+    marks: Vec<delta_core::motion::CycleMark>,
 }
 
 impl RunFacts {
     fn of(meta: &BTreeMap<String, BTreeMap<String, String>>) -> Self {
         let run = meta.get(METADATA_RUN);
-        let cfg = run_config_of(meta).unwrap_or_default();
+        let cfg = run_config_of(meta);
+        let marks = cfg
+            .as_ref()
+            .and_then(|c| delta_core::motion::of_run(c).ok())
+            .map(|m| m.cycles().to_vec())
+            .unwrap_or_default();
+        let cfg = cfg.unwrap_or_default();
         Self {
+            marks,
             timing: cycles::Timing {
                 lockstep: run
                     .and_then(|m| m.get("clock"))
@@ -386,6 +403,7 @@ impl ReportBuilder {
             self.facts = Some(RunFacts::of(&self.meta));
         }
         let timing = self.facts.as_ref().map(|f| f.timing);
+        let marks = self.facts.as_ref().map_or(&[][..], |f| &f.marks[..]);
         let plots = self.with_plots.then(PlotData::default);
         self.cycles.get_or_insert_with(|| {
             cycles::Cycles::new(
@@ -397,6 +415,7 @@ impl ReportBuilder {
                 }),
                 plots,
             )
+            .with_cycles(marks)
         })
     }
 
@@ -625,6 +644,8 @@ impl ReportBuilder {
             phases: self.phases(facts.period_s),
             rmse_t_undisturbed_mm: c.undisturbed.rmse_t_mm(),
             undisturbed_samples: c.undisturbed.samples(),
+            motion_cycles: c.cycle_metrics.figures(),
+            motion_cycle_stats: delta_core::metrics::CycleStats::of(&c.cycle_metrics.figures()),
             max_abs_torque_nm: self.max_tau.0,
             max_abs_torque_cmd_nm: self.max_cmd.0,
             saturated_cycles: last_sup.map_or(self.clamped, |s| s.cycles_clamped.max(self.clamped)),
@@ -893,6 +914,9 @@ pub fn render_text(r: &Report) -> String {
         r.undisturbed_samples,
         r.metric_samples
     );
+    if let Some(c) = &r.motion_cycle_stats {
+        s += &c.to_text();
+    }
     let _ = writeln!(
         s,
         "torque         max |applied| {} N m, max |commanded| {} N m, saturated cycles {}",

@@ -460,9 +460,11 @@ fn summarise(
         plant: plant_report.and_then(|r| r.loop_allocations),
         supervisor: outcome.loop_allocations,
     };
+    let motion = crate::summary::MotionSummary::of_run(cfg, outcome.motion_cycles.clone());
     RunSummary {
         controller: cfg.run.controller.as_str().into(),
-        scenario: cfg.run.scenario.as_str().into(),
+        scenario: motion.label.clone(),
+        motion,
         clock: cfg.run.clock.as_str().into(),
         instance: cfg.run.instance.clone(),
         cycles: outcome.cycles,

@@ -46,13 +46,81 @@ impl PhaseTime {
     }
 }
 
+/// The motion the run executed (`delta_core::motion`) and, for a motion with cycles
+/// (pick-and-place), the figures of each cycle.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MotionSummary {
+    /// The motion's name: `ellipse`, `hold`, `waypoints` or `pick-place`.
+    pub name: String,
+    /// What the summary calls it: the scenario for the paper's ellipse, `path FILE` for a
+    /// waypoint file, `pick-place` (the `scenario` key says the same).
+    pub label: String,
+    /// `run.scenario` as configured (`nominal` for a `--path` run).
+    pub scenario: String,
+    /// The waypoint file (`--path`, `motion.path`), if any.
+    pub path: Option<String>,
+    /// The motion's duration, s (`null`: repeats or holds for `run.duration_s`).
+    pub duration_s: Option<f64>,
+    /// The planned cycle time of a motion with cycles, s.
+    pub planned_cycle_s: Option<f64>,
+    /// The cycles' figures (`delta_core::metrics::CycleMetrics`, over the task's controller
+    /// states the RMSE counts): one entry per cycle completed; empty without cycles.
+    pub cycles: Vec<delta_core::metrics::CycleFigures>,
+    /// Their medians and worst (`null` without cycles).
+    pub cycle_stats: Option<delta_core::metrics::CycleStats>,
+}
+
+impl MotionSummary {
+    /// The motion of `cfg` (`None` if it cannot be built: the run was refused before) with
+    /// the cycle figures `cycles`.
+    pub fn of_run(
+        cfg: &delta_core::config::StackConfig,
+        cycles: Vec<delta_core::metrics::CycleFigures>,
+    ) -> Self {
+        let motion = delta_core::motion::of_run(cfg).ok();
+        let name = motion.as_ref().map_or("unknown", |m| m.name());
+        Self {
+            name: name.into(),
+            label: motion_label(cfg, name),
+            scenario: cfg.run.scenario.as_str().into(),
+            path: cfg.motion.path.clone(),
+            duration_s: motion.as_ref().and_then(|m| m.duration_s()),
+            planned_cycle_s: motion
+                .as_ref()
+                .filter(|m| !m.cycles().is_empty())
+                .and_then(|m| m.cycles().first().map(|c| c.cycle_time_s())),
+            cycle_stats: delta_core::metrics::CycleStats::of(&cycles),
+            cycles,
+        }
+    }
+}
+
+/// What the summary calls the motion of `cfg` (named `name`): `path FILE` (or `path` for
+/// waypoints given in the configuration) for a waypoint path, else the scenario's name
+/// (`nominal`, `high-speed`, `payload-step`, `hold`, `pick-place`).
+pub fn motion_label(cfg: &delta_core::config::StackConfig, name: &str) -> String {
+    use delta_core::config::ScenarioKind;
+    match (cfg.run.scenario, name) {
+        (ScenarioKind::Hold | ScenarioKind::PickPlace, _) => cfg.run.scenario.as_str().into(),
+        (_, "waypoints") => match &cfg.motion.path {
+            Some(p) => format!("path {p}"),
+            None => "path".into(),
+        },
+        _ => cfg.run.scenario.as_str().into(),
+    }
+}
+
 /// The summary of one run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
     /// Control law.
     pub controller: String,
-    /// Scenario.
+    /// Scenario: what the run executed (`nominal`, `high-speed`, `payload-step`, `hold`,
+    /// `pick-place`, or `path FILE` for a waypoint run; `motion.scenario` is the configured
+    /// `run.scenario`).
     pub scenario: String,
+    /// The motion and its per-cycle figures.
+    pub motion: MotionSummary,
     /// Clock mode.
     pub clock: String,
     /// Instance name.
@@ -176,6 +244,9 @@ impl RunSummary {
             f(self.rmse_j_deg, 4),
             self.metric_samples
         );
+        if let Some(c) = &self.motion.cycle_stats {
+            s += &c.to_text();
+        }
         s += &format!(
             "  max |tau|        {:.3} N m   clamped cycles {}\n",
             self.max_abs_torque_nm, self.saturated_cycles

@@ -11,7 +11,7 @@
 
 use std::collections::BTreeMap;
 
-use delta_core::metrics::TrackingMetrics;
+use delta_core::metrics::{CycleMetrics, TrackingMetrics};
 use delta_core::phases::RunPhase;
 use delta_rt::attribution::{CycleStamps, Shares, Stage, StageCounts, attribute};
 
@@ -38,6 +38,7 @@ struct State {
     theta_hat: [f64; 3],
     m_tp_hat_kg: f64,
     phase: u32,
+    phase_start_seq: u64,
     wake_latency_ns: u64,
 }
 
@@ -115,6 +116,8 @@ pub struct Cycles {
     pub theta_final: Option<[f64; 3]>,
     /// The undisturbed tracking.
     pub undisturbed: TrackingMetrics,
+    /// The per-cycle figures of a cyclic motion, over the states `tracking` counts.
+    pub cycle_metrics: CycleMetrics,
     last_disturbed: Option<u64>,
     task_start: Option<u64>,
     /// The highest seq of a state counted, the lowest of one left out for the end: whether
@@ -158,6 +161,7 @@ impl Cycles {
             metric_samples: 0,
             theta_final: None,
             undisturbed: TrackingMetrics::new(),
+            cycle_metrics: CycleMetrics::default(),
             last_disturbed: None,
             task_start: None,
             counted_max: None,
@@ -165,6 +169,13 @@ impl Cycles {
             plots,
             fault: None,
         }
+    }
+
+    /// The per-cycle figures of the motion with the cycle marks `marks` (the run's, from its
+    /// configuration; empty: none).
+    pub fn with_cycles(mut self, marks: &[delta_core::motion::CycleMark]) -> Self {
+        self.cycle_metrics = CycleMetrics::new(marks, self.timing.period_ns as f64 * 1e-9);
+        self
     }
 
     /// The run is in lockstep (no deadline, virtual sample times).
@@ -238,6 +249,7 @@ impl Cycles {
                 theta_hat: r.theta_hat,
                 m_tp_hat_kg: r.m_tp_hat_kg,
                 phase: r.phase,
+                phase_start_seq: r.phase_start_seq,
                 wake_latency_ns: r.wake_latency_ns,
             });
         }
@@ -432,6 +444,13 @@ impl Cycles {
         if st.phase == RunPhase::Task.code() {
             self.tracking.add_arrays(&st.e_x_m, &st.e_q_rad);
             self.metric_samples += 1;
+            if self.cycle_metrics.is_cyclic() {
+                // The task's own time, as the gate's statistics compute it.
+                let t_s = st.seq.saturating_sub(st.phase_start_seq) as f64
+                    * self.timing.period_ns as f64
+                    * 1e-9;
+                self.cycle_metrics.add(t_s, &st.e_x_m);
+            }
         }
     }
 
