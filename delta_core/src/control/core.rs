@@ -4,7 +4,7 @@
 use nalgebra::Vector3;
 
 use super::{ControlError, ControlLaw, LawInput, VelocityEstimator, all_finite};
-use crate::config::{ControllerKind, StackConfig};
+use crate::config::{ControllerKind, ModelConfig, StackConfig};
 use crate::dynamics::DeltaModel;
 use crate::kinematics::DeltaKinematics;
 use crate::phases::{PhasePlan, RunPhase, Sequencer};
@@ -50,6 +50,10 @@ pub struct ControllerStep {
 pub struct ControllerCore {
     kin: DeltaKinematics,
     model: DeltaModel,
+    /// `[model]`'s friction, added as feedforward on the reference's velocity by the
+    /// feedforward laws (FF-ST-SMC, AFF-ST-SMC); `None` for ST-SMC (no model) and when
+    /// `[model]` sets no friction (then the torque is the law's, bit for bit).
+    friction: Option<ModelConfig>,
     sequencer: Sequencer,
     estimator: VelocityEstimator,
     law: ControlLaw,
@@ -67,7 +71,10 @@ pub struct ControllerCore {
 
 impl ControllerCore {
     /// The controller of `cfg.run.controller` on the scenario `cfg.run.scenario`, with the
-    /// nominal model of `cfg.robot`. The configuration should have passed
+    /// nominal model of `cfg.robot`, or for the feedforward laws `[model]`'s (`cfg.model`: its
+    /// `theta` replaces the one computed from `[robot]`, and they add its friction at the
+    /// reference's velocity, [`ModelConfig::friction_nm`]). ST-SMC has no model to identify
+    /// and ignores `[model]` (its `M(q)` gain stays `[robot]`'s). The configuration should have passed
     /// [`StackConfig::validate`]; the values the controller relies on are checked again.
     pub fn new(cfg: &StackConfig) -> Result<Self, ControlError> {
         Self::with_kind(cfg, cfg.run.controller)
@@ -95,12 +102,22 @@ impl ControllerCore {
             ));
         }
         let kin = DeltaKinematics::new(&cfg.robot);
-        let model = DeltaModel::new(&cfg.robot);
+        // ST-SMC has no model to identify: its `M(q)` input gain stays `[robot]`'s, so that
+        // the baseline is the same law with or without `[model]` (docs/CONTROL_STUDY.md).
+        let model = if kind == ControllerKind::StSmc {
+            DeltaModel::new(&cfg.robot)
+        } else {
+            cfg.model.delta_model(&cfg.robot)
+        };
+        let has_friction =
+            cfg.model.viscous_nms_per_rad.is_some() || cfg.model.coulomb_nm.is_some();
+        let friction = (has_friction && kind != ControllerKind::StSmc).then_some(cfg.model);
         let plan = PhasePlan::new(cfg)?;
         let law = ControlLaw::new(kind, &cfg.control, &model.theta);
         Ok(Self {
             kin,
             model,
+            friction,
             sequencer: Sequencer::new(plan),
             estimator: VelocityEstimator::new(&cfg.control.velocity),
             law,
@@ -123,7 +140,7 @@ impl ControllerCore {
         &self.sequencer
     }
 
-    /// The controller's nominal model.
+    /// The controller's nominal model (`[model]`'s theta when given).
     pub fn model(&self) -> &DeltaModel {
         &self.model
     }
@@ -188,9 +205,15 @@ impl ControllerCore {
         // meanwhile (the last one commanded), one Taylor step, and the reference there.
         let (q_law, law_ref, e_law, e_dot_law, s_law) = if self.prediction_horizon_s > 0.0 {
             let h = self.prediction_horizon_s;
-            let qdd =
-                self.model
-                    .forward_dynamics(q_meas_rad, &qdot_est_radps, &self.last_tau_nm)?;
+            // The model's own torque: the friction feedforward is there to cancel the
+            // plant's friction, which the rigid-body model does not include.
+            let tau_rigid_nm = match &self.friction {
+                Some(f) => self.last_tau_nm - f.friction_nm(&qdot_est_radps),
+                None => self.last_tau_nm,
+            };
+            let qdd = self
+                .model
+                .forward_dynamics(q_meas_rad, &qdot_est_radps, &tau_rigid_nm)?;
             let q_p = q_meas_rad + h * qdot_est_radps + 0.5 * h * h * qdd;
             let ref_p = self.sequencer.reference_ahead(k, h, &reference)?;
             let e_p = ref_p.q_rad - q_p;
@@ -209,7 +232,14 @@ impl ControllerCore {
             dt_s: integration_dt_s,
             adapt: phase.adapt,
         };
-        let out = self.law.step(&self.model, &input)?;
+        let mut out = self.law.step(&self.model, &input)?;
+        if let Some(f) = &self.friction {
+            let tau_nm = out.tau_nm + f.friction_nm(&law_ref.qd_radps);
+            if !all_finite(&tau_nm) {
+                return Err(ControlError::NonFiniteOutput);
+            }
+            out.tau_nm = tau_nm;
+        }
         self.last_tau_nm = out.tau_nm;
         self.last_k = Some(k);
         self.sequencer.observe(k, q_meas_rad);
