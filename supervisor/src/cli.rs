@@ -40,6 +40,13 @@ pub enum Command {
     /// Replay a recorded run's samples through the controller: bit-exact check of its
     /// commands, or (with --controller / --config) an open-loop what-if.
     Replay(ArgsReplay),
+    /// Identify the robot's model (Theta = [I_arm, m_tp, m_req], viscous and Coulomb
+    /// friction) from a recorded run (--from LOG.mcap) or from an excitation run (--excite:
+    /// IN PROCESS ONLY, on the simulated plant of [plant], not through the stack's processes);
+    /// writes the [model] snippet (LOG.model.toml) and a plot (LOG.torque_fit.svg) beside the
+    /// log. Exit 0: fitted; 1: the fit does not describe a Delta robot (no snippet); 2: bad
+    /// input.
+    Identify(ArgsIdentify),
     /// Ask the running stack of an instance to stop (stop category 1: the safe stop, then
     /// torque off; not a fault), as Ctrl-C does.
     Stop(ArgsControl),
@@ -126,6 +133,40 @@ pub fn ethercat_config(
     cfg.hardware.ethercat.interface = interface.to_string();
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// `supervisor identify (--from LOG | --excite [--duration-s S] [--record FILE])
+/// [--validate LOG] [--config FILE] [--json]`.
+#[derive(Debug, Clone, Args)]
+pub struct ArgsIdentify {
+    /// Fit this recorded run (MCAP written by `supervisor run --record`): the measured angles
+    /// and the torque the plant applied (`/delta/sensor`), the robot's geometry from the log's
+    /// configuration.
+    #[arg(long, value_name = "LOG")]
+    pub from: Option<PathBuf>,
+    /// Run the designed excitation (a joint-space Fourier series, FF-ST-SMC) and fit it. In
+    /// process only: on the simulated plant of the configuration's [plant], not through the
+    /// stack's processes nor on a robot; recorded to --record (default
+    /// identify-excite.mcap), then fitted as --from that log.
+    #[arg(long)]
+    pub excite: bool,
+    /// With --excite: its length, s (rounded up to whole periods of 5 s; default 60).
+    #[arg(long, value_name = "S")]
+    pub duration_s: Option<f64>,
+    /// With --excite: the log to write.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+    /// Validate on this recorded run (torque predicted against measured, RMS per joint);
+    /// default: the paper's ellipse, FF-ST-SMC on the simulated plant, in process.
+    #[arg(long, value_name = "LOG")]
+    pub validate: Option<PathBuf>,
+    /// With --from: a TOML overlay on the log's configuration; with --excite: the
+    /// configuration (the plant, the limits).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `supervisor stop|estop --instance X`.

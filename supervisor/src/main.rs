@@ -52,6 +52,7 @@ fn dispatch(command: &Command) -> (&'static str, CommandResult) {
         Command::BenchIpc(a) => ("bench-ipc", bench::ipc::run(a)),
         Command::BenchLockstep(a) => ("bench-lockstep", bench::lockstep::run(a)),
         Command::Replay(a) => ("replay", tools::replay_command::run(a)),
+        Command::Identify(a) => ("identify", tools::identify::run(a)),
         Command::Stop(a) => ("stop", tools::control::run(a, ControlRequest::Stop)),
         Command::Estop(a) => ("estop", tools::control::run(a, ControlRequest::EStop)),
         Command::Ethercat(EthercatCommand::Scan(a)) => {

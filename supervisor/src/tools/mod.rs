@@ -4,6 +4,7 @@
 //! - [`doctor`]: `supervisor doctor`, is this PC ready for real time (gather, then evaluate).
 //! - [`ethercat_scan`]: `supervisor ethercat scan`, the bus read and what the driver would do.
 //! - [`ethercat_check`]: `supervisor ethercat check`, the first power-up check of the drives.
+//! - [`identify`]: `supervisor identify`, the robot's model fitted from a run (issue 29).
 //! - [`model`]: `supervisor model`, the robot model at one configuration.
 //! - [`replay_command`]: `supervisor replay`, a recorded run's samples through the controller
 //!   again: [`replay`] the engine and its report, in process;
@@ -13,6 +14,7 @@ pub mod control;
 pub mod doctor;
 pub mod ethercat_check;
 pub mod ethercat_scan;
+pub mod identify;
 pub mod model;
 pub mod replay;
 pub mod replay_command;
