@@ -309,7 +309,7 @@ pub fn read_samples(
                     .or_default()
                     .extend(m.metadata.clone());
             }
-            Item::Message(_, Decoded::Sensor(s)) => sensor.push(s.clone()),
+            Item::Message(_, Decoded::Sensor(s)) => sensor.push(*s),
             _ => {}
         }
         ControlFlow::Continue(())
@@ -390,7 +390,7 @@ fn validate_on_ellipse(
     opts: &FitOptions,
 ) -> Result<ValidationReport, CommandError> {
     let mut sim_cfg = StackConfig::paper_protocol();
-    sim_cfg.robot = cfg.robot.clone();
+    sim_cfg.robot = cfg.robot;
     sim_cfg.plant = cfg.plant.clone();
     sim_cfg.plant.initial_q_rad = None;
     sim_cfg.run.duration_s = VALIDATION_S;
