@@ -202,12 +202,21 @@ fn when_the_input_is_bad_expect_exit_2_and_no_snippet() {
     assert_eq!(code, 2, "{err}");
     assert!(!dir.path("junk.model.toml").exists());
 
-    // Too short to identify anything: a 0.5 s task (with its hold, approach and park).
+    // Too short: a 0.5 s task of the paper's protocol (no phases around it). (A 0.5 s task
+    // with its phases, 1.9 s under the controller's torque, is enough on this plant.)
     let short = dir.path("short.mcap");
     let inst = format!("id29_{}", unique_instance("short"));
-    let res = record_run("lockstep", "0.5", &inst, &short, &[]);
+    let protocol = config_file("ident-short", "[run]\nphases = false\n");
+    let res = record_run(
+        "lockstep",
+        "0.5",
+        &inst,
+        &short,
+        &["--config", &protocol.path_str()],
+    );
     assert_eq!(res.code, 0, "{}", res.stderr);
     let (code, _, err) = identify(&["--from", short.to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
+    assert!(err.contains("too short"), "{err}");
     assert!(!dir.path("short.model.toml").exists());
 }
