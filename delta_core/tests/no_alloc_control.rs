@@ -115,6 +115,16 @@ fn when_every_law_runs_many_cycles_expect_no_allocation() {
                     0,
                     "{kind:?} {velocity:?} delay compensation {compensation}"
                 );
+                // With an identified model (`[model]`: theta and the friction feedforward).
+                let mut identified = cfg.clone();
+                identified.model.theta = Some([0.0093, 0.241, 0.0401]);
+                identified.model.viscous_nms_per_rad = Some([0.02; 3]);
+                identified.model.coulomb_nm = Some([0.05; 3]);
+                assert_eq!(
+                    allocations_in_loop(&identified, 400),
+                    0,
+                    "{kind:?} {velocity:?} delay compensation {compensation}, [model]"
+                );
             }
         }
     }
