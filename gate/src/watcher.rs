@@ -66,6 +66,11 @@ pub struct WatchPlan {
     /// counter is process-wide: only in a process where no other thread is armed, e.g. a test
     /// or the `death_reaction` example, never in `supervisor run`, whose gate is armed).
     pub count_allocations: bool,
+    /// Remove the iceoryx2 resources of a child that did not end by itself (SIGKILL, a
+    /// crash), once it is reaped. Lockstep runs need it: their publishers retry until
+    /// delivered, and a dead subscriber's full queue would block them for good. It allocates
+    /// (iceoryx2 lists the nodes), on this non-real-time thread only and only on such a death.
+    pub cleanup_after_abnormal_exit: bool,
 }
 
 /// What the watcher thread did.
@@ -192,6 +197,13 @@ impl Watcher<'_> {
         // A readable pidfd means the process has exited: this wait returns at once.
         let exit = ChildExit::from_wait(p.child.wait());
         p.exited = Some(exit);
+        if self.plan.cleanup_after_abnormal_exit && !exit.success() {
+            // A process that did not end by itself (SIGKILL, a crash) left its iceoryx2 ports
+            // behind: in lockstep a publisher retries until delivered, and a dead subscriber's
+            // full queue would block it for good. Removing the dead node's resources releases
+            // it (this thread is not real-time; the gate is what waits).
+            let _ = delta_ipc::services::cleanup_dead_nodes();
+        }
         let Some(reason) = reason_of(p.role) else {
             return;
         };

@@ -325,6 +325,8 @@ fn gate_the_run(
         },
         core: t0_ns.and(cfg.realtime.plant_core),
         count_allocations: false,
+        // Lockstep (no T0): its publishers block on a dead subscriber.
+        cleanup_after_abnormal_exit: t0_ns.is_none(),
     };
     let (gated, _watcher_stats) =
         gate::watcher::with_watcher(&mut stack.procs, &plan, |watch| -> Result<_, RunError> {
