@@ -139,6 +139,24 @@ struct TappedRun {
     window: Option<(u64, u64)>,
 }
 
+impl TappedRun {
+    /// The machine's disturbance (`ethercat_disturbed`), if the run latched its fault for a
+    /// sample published before `t_ns` (what the test provoked): then it is not the reaction.
+    fn faulted_before(&self, t_ns: u64, what: &str) -> Option<String> {
+        let before = self.tap.last_before(t_ns).map_or(0, |s| s.seq);
+        let early = self.sut.json.as_ref().is_some_and(|j| {
+            first_fault(j)["cycle"]
+                .as_u64()
+                .is_some_and(|c| c <= before)
+        });
+        if early {
+            ethercat_disturbed(&self.sut, what)
+        } else {
+            None
+        }
+    }
+}
+
 /// `supervisor run --plant ethercat` for `duration_s` on the defaults against virtual drives
 /// started with `emulator`, tapped; `during(t0)` runs while it does (given the plant's T0) and
 /// may return the instants around what it provoked. No stack process may be left.
@@ -209,13 +227,7 @@ fn when_a_drive_faults_mid_run_expect_hardware_fault_within_2_samples_and_drives
             return Attempt::Preempted(why);
         };
         // A fault latched for a sample published before the injection: not its reaction.
-        let before = r.tap.last_before(at).map_or(0, |s| s.seq);
-        if let Some(j) = &r.sut.json
-            && first_fault(j)["cycle"]
-                .as_u64()
-                .is_some_and(|c| c <= before)
-            && let Some(why) = ethercat_disturbed(&r.sut, "a fault before the injection")
-        {
+        if let Some(why) = r.faulted_before(at, "a fault before the injection") {
             return Attempt::Preempted(why);
         }
         Attempt::Conclusive(r)
@@ -298,13 +310,7 @@ fn when_the_link_goes_down_mid_run_expect_hardware_fault_within_3_samples_and_th
             }))
         });
         let (t_down, _) = r.window.expect("the link's cut");
-        let before = r.tap.last_before(t_down).map_or(0, |s| s.seq);
-        if let Some(j) = &r.sut.json
-            && first_fault(j)["cycle"]
-                .as_u64()
-                .is_some_and(|c| c <= before)
-            && let Some(why) = ethercat_disturbed(&r.sut, "a fault before the link went down")
-        {
+        if let Some(why) = r.faulted_before(t_down, "a fault before the link went down") {
             return Attempt::Preempted(why);
         }
         Attempt::Conclusive(r)
@@ -465,13 +471,7 @@ fn when_60_frames_in_a_row_are_lost_mid_run_expect_the_stop_at_the_20th_period_a
                 .unwrap_or_else(|| panic!("no fault and no drop: {}", r.seen.text));
             return Attempt::Preempted(why);
         };
-        let before = r.tap.last_before(at).map_or(0, |s| s.seq);
-        if let Some(j) = &r.sut.json
-            && first_fault(j)["cycle"]
-                .as_u64()
-                .is_some_and(|c| c <= before)
-            && let Some(why) = ethercat_disturbed(&r.sut, "a fault before the drop")
-        {
+        if let Some(why) = r.faulted_before(at, "a fault before the drop") {
             return Attempt::Preempted(why);
         }
         Attempt::Conclusive(r)
