@@ -212,6 +212,32 @@ impl SupervisorPorts {
     /// doing so (a socket name, a path hash): the park request is first sent on a stop path,
     /// long after start-up. The gate calls this once every child is up, before its loop is
     /// armed, so that no stop or fault path allocates (`DELTA_ALLOC_TRACE=1` found it).
+    /// The first of the gate's peers not there yet (`None`: all are): a subscriber of each
+    /// of its publishers (`peers` says whether the recorder takes part) and a listener of each
+    /// of its notifiers. The gate waits for all before it arms: a listener created after
+    /// [`Self::connect_notifiers`] would be connected at the first notification, which
+    /// allocates; the controller opens its park listener last, and a loaded machine let a
+    /// run's gate arm before it (the park request, on the stop path, then allocated 15 times).
+    pub fn missing_peer(&self, peers: crate::Peers) -> Option<&'static str> {
+        use crate::services::{listener_count, subscriber_count};
+        if subscriber_count(&self.torque.service) < peers.subscribers(Topic::Torque) {
+            return Some("a subscriber of 'torque' (the plant)");
+        }
+        if listener_count(&self.torque_ready.service) < 1 {
+            return Some("a listener of 'torque/ready' (the plant)");
+        }
+        if listener_count(&self.park.service) < 1 {
+            return Some("a listener of 'park' (the controller)");
+        }
+        if subscriber_count(&self.state.service) < peers.subscribers(Topic::SupervisorState) {
+            return Some("a subscriber of 'supervisor_state' (the recorder)");
+        }
+        if subscriber_count(&self.events.service) < peers.subscribers(Topic::Events) {
+            return Some("a subscriber of 'events' (the recorder)");
+        }
+        None
+    }
+
     pub fn connect_notifiers(&self) {
         use iceoryx2::port::update_connections::UpdateConnections;
         let _ = self.park.port.update_connections();

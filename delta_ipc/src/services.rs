@@ -494,6 +494,11 @@ pub fn subscriber_count<T: Payload>(service: &PubSubService<T>) -> usize {
     service.dynamic_config().number_of_subscribers()
 }
 
+/// Listener count of an event service now.
+pub fn listener_count(service: &EventService) -> usize {
+    service.dynamic_config().number_of_listeners()
+}
+
 /// Publisher count of a service now.
 pub fn publisher_count<T: Payload>(service: &PubSubService<T>) -> usize {
     service.dynamic_config().number_of_publishers()

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use delta_core::config::{ClockMode, StackConfig};
-use delta_ipc::{Peers, Role, StackNode, Topic, open_supervisor_ports};
+use delta_ipc::{Peers, Role, StackNode, open_supervisor_ports};
 use delta_rt::instance_lock::InstanceLockError;
 use delta_rt::rt::{RtRequest, setup_realtime};
 use thiserror::Error;
@@ -274,20 +274,30 @@ fn wait_for_children(
     let peers = Peers { recorder };
     let connect = Duration::from_millis(delta_ipc::CONNECT_TIMEOUT_MS);
     let mut died: Option<String> = None;
-    delta_ipc::services::wait_until(
+    // Every peer of the gate's ports (subscribers and listeners) before it arms: the last
+    // one missing names the timeout.
+    let mut missing = Some("the children's ports");
+    let waited = delta_ipc::services::wait_until(
         connect,
         || {
             if let Some(d) = stack.reap_exited() {
                 died = Some(d.detail);
                 return true;
             }
-            use delta_ipc::services::subscriber_count as n;
-            n(&ports.torque.service) >= peers.subscribers(Topic::Torque)
-                && n(&ports.state.service) >= peers.subscribers(Topic::SupervisorState)
-                && n(&ports.events.service) >= peers.subscribers(Topic::Events)
+            missing = ports.missing_peer(peers);
+            missing.is_none()
         },
-        "the plant has not subscribed to 'torque'",
-    )?;
+        "the gate's peers",
+    );
+    if let (Err(delta_ipc::WaitError::NotReady { waited_ms, .. }), Some(what)) = (&waited, missing)
+    {
+        return Err(delta_ipc::WaitError::NotReady {
+            what,
+            waited_ms: *waited_ms,
+        }
+        .into());
+    }
+    waited?;
     if let Some(detail) = died {
         return Err(RunError::ChildFailed(detail));
     }

@@ -228,6 +228,12 @@ impl Supervisor {
     /// `--record PATH` nor `--no-record` gets `--no-record`, so tests never leave a log under
     /// `runs/` (the default of `supervisor run`).
     pub fn spawn(args: &[&str]) -> Self {
+        Self::spawn_with_env(args, &[])
+    }
+
+    /// [`Self::spawn`] with environment variables `env` set for the supervisor (and so for
+    /// its children).
+    pub fn spawn_with_env(args: &[&str], env: &[(&str, &str)]) -> Self {
         let unrecorded = args.first() == Some(&"run")
             && !args.iter().any(|a| *a == "--record" || *a == "--no-record");
         // A panicking test poisons the lock; the next one may still run.
@@ -236,6 +242,7 @@ impl Supervisor {
         let child = Command::new(bin("supervisor"))
             .args(args)
             .args(unrecorded.then_some("--no-record"))
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
