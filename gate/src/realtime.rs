@@ -68,16 +68,14 @@ pub fn run_realtime(
         }
         let now = monotonic_ns();
         // Commands first (the latency path), then everything else.
-        let mut new_sensor = false;
         while let Some((from, cmd)) = ports.receive_command() {
             if !io.is_from_controller(from, mon.next_cycle()) {
                 continue;
             }
             let t_recv = monotonic_ns();
-            if !new_sensor {
-                // The sample the command answers (the plant's flags are checked first).
-                new_sensor = io.drain_sensor(&mut mon, |_| now)?;
-            }
+            // The samples first, before every command (the plant's flags are checked first):
+            // a late sample, flagged, can arrive between two commands of one wake-up.
+            io.drain_sensor(&mut mon, |_| now)?;
             io.stats.cmd_tracker.observe(cmd.seq);
             let step = io.command(&mut mon, t_recv, &cmd, cmd.t_sample_ns, t_recv)?;
             if !step.notes.ignored {

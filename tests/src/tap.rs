@@ -34,6 +34,8 @@ pub struct TapSample {
     pub seq: u64,
     /// When the plant published it (CLOCK_MONOTONIC), ns.
     pub t_publish_ns: u64,
+    /// When it was sampled (its identity in the commands that answer it), ns.
+    pub t_sample_ns: u64,
     /// `SENSOR_FLAG_*`.
     pub flags: u32,
     /// The plant's count of samples published, this one included.
@@ -64,6 +66,9 @@ pub struct TapTorque {
     pub mode: u32,
     /// When the gate published it, ns.
     pub t_publish_ns: u64,
+    /// `t_sample_ns` of the sample the controller's command answered (older than the cycle's
+    /// own sample when the command was stale).
+    pub t_sample_ns: u64,
 }
 
 /// What a [`Tap`] saw, in the order received.
@@ -104,8 +109,8 @@ impl TapLog {
     /// The reaction to a hardware fault in the plant's samples (the tap): the first sample that
     /// carried `SENSOR_FLAG_HARDWARE_FAULT` is at most `within` samples the plant published after
     /// the last one published before `t_ns` (the injection's instant), the gate latched the fault
-    /// for that very sample (`fault_cycle`), forwarded no normal torque once it was published
-    /// nor for any later sample, and the plant took the torque off (its samples under the
+    /// for that very sample (`fault_cycle`), forwarded no normal torque answering it or a later
+    /// sample, nor any after its first other torque, and the plant took the torque off (its samples under the
     /// gate's torque-off message).
     /// Returns (the last sample before, the flagged sample, samples published in between + 1).
     pub fn assert_flagged_within(
@@ -142,16 +147,30 @@ impl TapLog {
             "{label}: the fault is not latched for the first flagged sample: {}",
             self.around(flagged.seq, 3)
         );
-        // No normal torque once the flagged sample was there, nor for any later sample. (The
-        // controller's command for the flagged sample's cycle may come first: when a sample
-        // is late it answers the last one it has, a stale cycle, and the gate forwards that
-        // before the flagged sample exists; the gate reads the sample before every command.)
+        // No normal torque answering the flagged sample or any later one, and none after the
+        // gate's first other torque from the flagged cycle on. The one normal torque allowed
+        // for the flagged cycle is its stale command: when a sample is late, the controller
+        // answers the last one it has, and the gate may forward that in the microseconds
+        // before the late, flagged sample reaches it (CI saw it 2 us before: the publish
+        // instants of two processes order nothing). The gate reads the samples before each
+        // command, so once it has the flagged sample it forwards nothing normal again: the
+        // torques' own order (gate_seq) says so, not the clocks.
         let normal = TorqueMode::Normal as u32;
+        let first_other = self
+            .torque
+            .iter()
+            .filter(|g| g.mode != normal && g.seq >= flagged.seq)
+            .map(|g| g.gate_seq)
+            .min()
+            .unwrap_or(u64::MAX);
         let forwarded: Vec<_> = self
             .torque
             .iter()
             .filter(|g| {
-                g.mode == normal && (g.seq > flagged.seq || g.t_publish_ns > flagged.t_publish_ns)
+                g.mode == normal
+                    && (g.seq > flagged.seq
+                        || (g.seq == flagged.seq && g.t_sample_ns >= flagged.t_sample_ns)
+                        || g.gate_seq > first_other)
             })
             .collect();
         assert!(
@@ -286,6 +305,7 @@ impl Tap {
                         log.sensor.push(TapSample {
                             seq: s.seq,
                             t_publish_ns: s.t_publish_ns,
+                            t_sample_ns: s.t_sample_ns,
                             flags: s.flags,
                             published: s.published,
                             mode: s.tau_applied_mode,
@@ -303,6 +323,7 @@ impl Tap {
                             gate_seq: g.gate_seq,
                             mode: g.mode,
                             t_publish_ns: g.t_gate_publish_ns,
+                            t_sample_ns: g.t_sample_ns,
                         });
                     }
                     if stopping {
