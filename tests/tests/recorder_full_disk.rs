@@ -130,41 +130,52 @@ fn when_the_disk_fills_in_lockstep_expect_the_run_to_go_on_and_the_log_closed_va
 #[test]
 fn when_the_disk_fills_in_realtime_during_a_split_run_expect_every_file_closed_valid_and_said_incomplete()
  {
-    let disk = SmallDisk::new("realtime");
-    let log = disk.path("run.mcap");
-    let res = run(
-        "realtime",
-        "20",
-        &log,
-        &format!("{RELAXED}[recorder]\nmax_file_duration_s = 2.0\n"),
-    );
-    let stop = assert_said_incomplete(&res);
-    let run_dir = disk.path("run");
-    let m: Value =
-        serde_json::from_slice(&std::fs::read(run_dir.join("manifest.json")).expect("manifest"))
-            .expect("JSON");
-    assert_eq!(
-        (&m["status"], &m["clean"]),
-        (&Value::from("stopped"), &Value::Bool(false)),
-        "{m}"
-    );
-    assert_eq!(m["stopped"]["from_cycle"], stop["from_cycle"], "{m}");
-    assert!(
-        m["files"]
-            .as_array()
-            .expect("files")
-            .iter()
-            .all(|f| f["complete"] == true),
-        "{m}"
-    );
-    // The folder reads as one run, whole up to the stop.
-    let rep = recorder_report(&run_dir);
-    assert_eq!(
-        (&rep["complete"], &rep["partial"]),
-        (&Value::Bool(true), &Value::Bool(false)),
-        "{rep}"
-    );
-    assert_eq!(rep["index_problems"], serde_json::json!([]), "{rep}");
+    for attempt in 1..=3 {
+        let disk = SmallDisk::new("realtime");
+        let log = disk.path("run.mcap");
+        let res = run(
+            "realtime",
+            "20",
+            &log,
+            &format!("{RELAXED}[recorder]\nmax_file_duration_s = 2.0\n"),
+        );
+        if delta_tests::is_timing_fault(delta_tests::first_fault(res.summary())) {
+            // The host stopped the run before the disk filled (the stack counted it): again.
+            let why = delta_tests::machine_disturbed(res.summary(), "the run faulted first");
+            println!("attempt {attempt}: {why}; again");
+            continue;
+        }
+        let stop = assert_said_incomplete(&res);
+        let run_dir = disk.path("run");
+        let m: Value = serde_json::from_slice(
+            &std::fs::read(run_dir.join("manifest.json")).expect("manifest"),
+        )
+        .expect("JSON");
+        assert_eq!(
+            (&m["status"], &m["clean"]),
+            (&Value::from("stopped"), &Value::Bool(false)),
+            "{m}"
+        );
+        assert_eq!(m["stopped"]["from_cycle"], stop["from_cycle"], "{m}");
+        assert!(
+            m["files"]
+                .as_array()
+                .expect("files")
+                .iter()
+                .all(|f| f["complete"] == true),
+            "{m}"
+        );
+        // The folder reads as one run, whole up to the stop.
+        let rep = recorder_report(&run_dir);
+        assert_eq!(
+            (&rep["complete"], &rep["partial"]),
+            (&Value::Bool(true), &Value::Bool(false)),
+            "{rep}"
+        );
+        assert_eq!(rep["index_problems"], serde_json::json!([]), "{rep}");
+        return;
+    }
+    panic!("no realtime run of 3 reached the full disk before a timing fault: nothing checked");
 }
 
 #[test]
